@@ -1,0 +1,186 @@
+"""Readable controller object: explicit state, pure step (``init`` / ``rates`` / ``step``)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from ..errors import ScenarioError, SingularityError
+from ..robots.base import RobotModel
+from ..trajectories import Reference
+from . import law
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """What a real robot gives the controller at time t: q, qd (rad, rad/s; m, m/s for
+    prismatic joints) and the force-sensor magnitude f (N)."""
+
+    t: float
+    q: np.ndarray
+    qd: np.ndarray
+    f: float
+
+
+@dataclass(frozen=True)
+class Gains:
+    """Gains of eqs (8), (22), (25), (26), (27). D is (n, n); Gamma (2,); Gamma_n (d,)."""
+
+    alpha: float
+    beta: float
+    gamma: float
+    k_f: float
+    D: np.ndarray
+    Gamma: np.ndarray
+    Gamma_n: np.ndarray
+    epsilon: float = 0.5
+
+    def __post_init__(self):
+        for name in ("alpha", "beta"):
+            if not getattr(self, name) > 0:
+                raise ScenarioError(f"gain {name} must be > 0, got {getattr(self, name)}")
+        for name in ("gamma", "k_f"):
+            if not getattr(self, name) >= 0:
+                raise ScenarioError(f"gain {name} must be >= 0, got {getattr(self, name)}")
+        D = np.atleast_1d(np.asarray(self.D, dtype=float))
+        D = np.diag(D) if D.ndim == 1 else D
+        if D.shape[0] != D.shape[1] or np.any(np.linalg.eigvalsh(0.5 * (D + D.T)) <= 0):
+            raise ScenarioError(f"gain D must be positive definite, got {D.tolist()}")
+        object.__setattr__(self, "D", D)
+        for name in ("Gamma", "Gamma_n"):
+            v = np.atleast_1d(np.asarray(getattr(self, name), dtype=float))
+            if np.any(v <= 0):
+                raise ScenarioError(f"gain {name} entries must be > 0, got {v.tolist()}")
+            object.__setattr__(self, name, v)
+        if self.Gamma.size != 2:
+            raise ScenarioError(f"gain Gamma needs 2 entries, got {self.Gamma.size}")
+        if not 0 < self.epsilon:
+            raise ScenarioError(f"epsilon must be > 0, got {self.epsilon}")
+
+
+@dataclass(frozen=True)
+class ControllerState:
+    """Estimates carried from step to step: theta_hat = [theta0_hat, theta1_hat] (m/N^(1/mu), m),
+    n_hat (d,) surface-normal estimate, delta_F (N s) force-error integral, and n0 = n_hat(0)
+    which fixes the set S of eq (27)."""
+
+    theta_hat: np.ndarray
+    n_hat: np.ndarray
+    delta_F: float
+    n0: np.ndarray
+
+    def as_vector(self) -> np.ndarray:
+        return np.concatenate([self.theta_hat, self.n_hat, [self.delta_F]])
+
+    def from_vector(self, x: np.ndarray) -> ControllerState:
+        d = self.n_hat.size
+        return replace(self, theta_hat=x[:2].copy(), n_hat=x[2 : 2 + d].copy(), delta_F=float(x[2 + d]))
+
+
+@dataclass(frozen=True)
+class StateRates:
+    theta_hat: np.ndarray
+    n_hat: np.ndarray
+    delta_F: float
+
+    def as_vector(self) -> np.ndarray:
+        return np.concatenate([self.theta_hat, self.n_hat, [self.delta_F]])
+
+
+@dataclass(frozen=True)
+class AdaptiveController:
+    """The adaptive force/position controller of Karayiannidis & Doulgeri, any task dimension.
+
+    ``model`` is the controller's own model of the robot (eq 22 is model based); ``radius`` the
+    fingertip radius r (m); ``mu`` the exponent of the assumed force law (Remark 2).
+    """
+
+    model: RobotModel
+    gains: Gains
+    radius: float
+    mu: float = 1.0
+    _gvec: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self):
+        if self.gains.D.shape != (self.model.n_joints, self.model.n_joints):
+            raise ScenarioError(
+                f"gain D must be {self.model.n_joints}x{self.model.n_joints} for this robot, "
+                f"got shape {self.gains.D.shape}"
+            )
+        if self.gains.Gamma_n.size != self.model.position_dim:
+            raise ScenarioError(
+                f"gain Gamma_n needs {self.model.position_dim} entries, "
+                f"got {self.gains.Gamma_n.size}"
+            )
+        if self.model.n_joints != self.model.task_dim:
+            raise ScenarioError(
+                "the controller needs a non-redundant robot (eqs 19-21 invert J): "
+                f"{self.model.n_joints} joints vs {self.model.task_dim} task coordinates"
+            )
+        g = self.gains
+        gvec = np.zeros(law.N_GAINS)
+        gvec[[law.ALPHA, law.BETA, law.GAMMA, law.K_F, law.EPSILON, law.MU, law.RADIUS]] = (
+            g.alpha, g.beta, g.gamma, g.k_f, g.epsilon, self.mu, self.radius,
+        )  # fmt: skip
+        object.__setattr__(self, "_gvec", gvec)
+
+    def init(self, theta_hat, n_hat, delta_F: float = 0.0) -> ControllerState:
+        """Initial state. ``n_hat`` is n_hat_s(0) and defines S; it must satisfy
+        ||n_hat(0)||^2 >= epsilon (it must lie in S)."""
+        n_hat = np.asarray(n_hat, dtype=float)
+        theta_hat = np.asarray(theta_hat, dtype=float)
+        if n_hat.shape != (self.model.position_dim,):
+            raise ScenarioError(
+                f"initial normal estimate needs {self.model.position_dim} components, "
+                f"got {n_hat.size}"
+            )
+        nn = float(n_hat @ n_hat)
+        if nn == 0 or not np.isfinite(nn):
+            raise ScenarioError(
+                f"initial normal estimate must be a non-zero finite vector, got {n_hat.tolist()}"
+            )
+        if nn < self.gains.epsilon:
+            raise ScenarioError(
+                f"initial normal estimate {n_hat.tolist()} lies outside S: "
+                f"||n_hat(0)||^2 = {nn:.4g} < epsilon = {self.gains.epsilon}; "
+                "lower epsilon or scale the estimate"
+            )
+        if theta_hat.shape != (2,) or not theta_hat[0] > 0:
+            raise ScenarioError(
+                f"initial theta_hat must be [theta0 > 0, theta1], got {theta_hat.tolist()}"
+            )
+        return ControllerState(theta_hat.copy(), n_hat.copy(), float(delta_F), n_hat.copy())
+
+    def evaluate(self, state: ControllerState, meas: Measurement, ref: Reference, adapt=True):
+        """Torque and estimate rates at one instant: (u, StateRates, info dict).
+
+        info holds s (n,), p_r_dot, p_r_ddot (m,), and jac_measure.
+        Raises SingularityError near a singular Jacobian.
+        """
+        M, C, g, p, J, Jdot = self.model.terms(meas.q, meas.qd)
+        g_ = self.gains
+        u, th_dot, n_dot, dF_dot, s, pr_dot, pr_ddot, jm = law.adaptive_law(
+            M, C, g, p, J, Jdot, np.asarray(meas.qd, dtype=float), float(meas.f),
+            ref.fd, ref.fd_dot, ref.fd_ddot, ref.pd, ref.pd_dot, ref.pd_ddot,
+            state.theta_hat, state.n_hat, state.delta_F, state.n0,
+            self._gvec, g_.D, g_.Gamma, g_.Gamma_n, 1.0 if adapt else 0.0,
+        )  # fmt: skip
+        if jm < law.SINGULARITY_TOL:
+            raise SingularityError(
+                f"rigid-tip Jacobian is singular at t = {meas.t:.4f} s, q = "
+                f"{np.round(meas.q, 4).tolist()} (|det J|/prod||J_i|| = {jm:.2e} < "
+                f"{law.SINGULARITY_TOL}); keep the arm away from stretched or folded poses"
+            )
+        info = {"s": s, "p_r_dot": pr_dot, "p_r_ddot": pr_ddot, "jac_measure": jm, "p": p}
+        return u, StateRates(th_dot, n_dot, dF_dot), info
+
+    def step(self, state: ControllerState, meas: Measurement, ref: Reference, dt: float,
+             adapt=True):  # fmt: skip
+        """One sampled-data step: (u, next state, info). The torque is held for dt seconds."""
+        u, rates, info = self.evaluate(state, meas, ref, adapt)
+        th, n_new, dF = law.euler_update(
+            state.theta_hat, state.n_hat, state.delta_F, rates.theta_hat, rates.n_hat,
+            rates.delta_F, dt, state.n0, self.gains.Gamma_n, self.gains.epsilon,
+        )  # fmt: skip
+        return u, replace(state, theta_hat=th, n_hat=n_new, delta_F=float(dF)), info

@@ -1,0 +1,121 @@
+"""The result of a simulation: time series and what is needed to read them. Metrics, figures and
+files read only this object."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+SERIES = ("t", "q", "qd", "p", "f", "f_d", "p_d", "e_tan", "theta_hat", "n_hat", "delta_F",
+          "u", "V", "W", "n_s", "theta", "status")  # fmt: skip
+
+
+@dataclass
+class SimulationResult:
+    """Sampled time series of one closed-loop run (SI units; T samples).
+
+    t (T,) s; q, qd (T, n); p (T, m) rigid-tip position; f, f_d (T,) N; p_d (T, m);
+    e_tan (T,) position error along the surface (signed o^T dp for d = 2, ||Q_s dp|| for d = 3);
+    theta_hat (T, 2); n_hat (T, d); delta_F (T,); u (T, n) N m; V, W (T,) from eqs (29), (30)
+    using the true parameters; n_s (T, d) and theta (T, 2) the true values; status (T,) int
+    codes of :mod:`adaptive_contact.supervisor`-style status (0 = nominal);
+    W_int (T,) the running integral of W where the ODE integrated it (continuous mode), else None.
+
+    ``outcome`` is "ok" or the reason the run stopped early ("diverged", "singular", ...), with
+    ``reason`` in words; the series then hold everything computed before the stop.
+    """
+
+    t: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    p: np.ndarray
+    f: np.ndarray
+    f_d: np.ndarray
+    p_d: np.ndarray
+    e_tan: np.ndarray
+    theta_hat: np.ndarray
+    n_hat: np.ndarray
+    delta_F: np.ndarray
+    u: np.ndarray
+    V: np.ndarray
+    W: np.ndarray
+    n_s: np.ndarray
+    theta: np.ndarray
+    status: np.ndarray
+    W_int: np.ndarray | None = None
+    f_measured: np.ndarray | None = None
+    mode: str = "continuous"
+    rate_hz: float | None = None
+    duration: float = 0.0
+    outcome: str = "ok"
+    reason: str = ""
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def n_joints(self) -> int:
+        return self.q.shape[1]
+
+    @property
+    def position_dim(self) -> int:
+        return self.n_hat.shape[1]
+
+    @property
+    def completed(self) -> bool:
+        return self.outcome == "ok"
+
+    def columns(self) -> dict[str, np.ndarray]:
+        """Flat named columns, as written to timeseries.csv."""
+        cols: dict[str, np.ndarray] = {"t": self.t, "f": self.f, "f_d": self.f_d}
+        if self.f_measured is not None:
+            cols["f_meas"] = self.f_measured
+        cols["e_tan"] = self.e_tan
+        for i in range(self.position_dim):
+            cols[f"nhat_{i + 1}"] = self.n_hat[:, i]
+        for i in range(self.position_dim):
+            cols[f"ns_{i + 1}"] = self.n_s[:, i]
+        cols["theta0_hat"] = self.theta_hat[:, 0]
+        cols["theta1_hat"] = self.theta_hat[:, 1]
+        cols["theta0"] = self.theta[:, 0]
+        cols["theta1"] = self.theta[:, 1]
+        cols["delta_F"] = self.delta_F
+        for name, arr in (("q", self.q), ("qd", self.qd), ("u", self.u)):
+            for i in range(arr.shape[1]):
+                cols[f"{name}_{i + 1}"] = arr[:, i]
+        for name, arr in (("p", self.p), ("pd", self.p_d)):
+            for i in range(arr.shape[1]):
+                cols[f"{name}_{i + 1}"] = arr[:, i]
+        cols["V"] = self.V
+        cols["W"] = self.W
+        if self.W_int is not None:
+            cols["W_int"] = self.W_int
+        cols["status"] = self.status
+        return cols
+
+    def to_csv(self, path: str | Path) -> Path:
+        path = Path(path)
+        cols = self.columns()
+        data = np.column_stack([np.asarray(v, dtype=float) for v in cols.values()])
+        np.savetxt(path, data, delimiter=",", header=",".join(cols), comments="", fmt="%.10g")
+        return path
+
+    def summary(self) -> dict:
+        return {"mode": self.mode, "rate_hz": self.rate_hz, "duration_s": self.duration,
+                "samples": int(self.t.size), "outcome": self.outcome, "reason": self.reason,
+                **self.meta}  # fmt: skip
+
+    def write_meta(self, path: str | Path) -> Path:
+        path = Path(path)
+        path.write_text(json.dumps(self.summary(), indent=2, default=str))
+        return path
+
+
+def read_csv(path: str | Path) -> dict[str, np.ndarray]:
+    """Read a timeseries.csv back as named columns."""
+    path = Path(path)
+    with path.open() as fh:
+        names = fh.readline().strip().split(",")
+    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    return {n: data[:, i] for i, n in enumerate(names)}

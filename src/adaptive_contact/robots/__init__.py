@@ -1,0 +1,7 @@
+"""Robot models: rigid-body terms M, C, g and rigid-tip kinematics p, J, Jdot."""
+
+from .base import RobotModel
+from .cartesian import CartesianRobot
+from .planar import PlanarTwoLink
+
+__all__ = ["RobotModel", "PlanarTwoLink", "CartesianRobot"]

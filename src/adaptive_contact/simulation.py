@@ -1,0 +1,242 @@
+"""Closed-loop simulation: plant and controller together, continuous or sampled time.
+
+``simulate(plant, controller, references, initial, duration, mode)`` returns a
+:class:`~adaptive_contact.result.SimulationResult`. Independent choices are independent
+arguments: the plant, the controller, the references, the integration mode.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from .contact import ContactModel
+from .controller import AdaptiveController, ControllerState, Measurement
+from .controller.law import force_shape
+from .errors import SimulationError, SingularityError
+from .result import SimulationResult
+from .trajectories import Reference, References
+
+
+@dataclass(frozen=True)
+class ContinuousTime:
+    """Plant, controller and adaptive laws integrated together by ``scipy.integrate.solve_ivp``.
+
+    Defaults: DOP853 (8th-order Runge-Kutta), rtol = 1e-9, atol = 1e-12, output every 1 ms.
+    The integral of W is integrated as an extra ODE state so that V(t) - V(0) + int W dt can be
+    checked to the solver's tolerance. The run is integrated in ``chunk`` s segments so that a
+    failure keeps every finished segment.
+    """
+
+    rtol: float = 1e-9
+    atol: float = 1e-12
+    method: str = "DOP853"
+    output_dt: float = 1e-3
+    max_step: float = np.inf
+    chunk: float = 0.5
+    name = "continuous"
+
+
+@dataclass(frozen=True)
+class SampledData:
+    """The controller at a fixed ``rate_hz`` with zero-order-hold torque and Euler-discretised
+    adaptive laws; the plant integrated between samples by its own ``advance`` (RK4 for the
+    analytic plant). One row is recorded per control period."""
+
+    rate_hz: float = 1000.0
+    name = "sampled"
+
+    @property
+    def dt(self) -> float:
+        return 1.0 / self.rate_hz
+
+
+@dataclass(frozen=True)
+class Initial:
+    """Initial joint state (q0, qd0) and controller state."""
+
+    q: np.ndarray
+    qd: np.ndarray
+    controller: ControllerState
+
+
+# Joint speeds above this (rad/s or m/s) mean the loop has gone unstable.
+DIVERGENCE_SPEED = 1e3
+
+
+def lyapunov(plant, controller: AdaptiveController, state: ControllerState, meas: Measurement,
+             ref: Reference, s: np.ndarray, p: np.ndarray, with_V: bool = True):  # fmt: skip
+    """V of eq (29) and W of eq (30) from the true parameters (the plant's robot and contact).
+
+    I(dx) = P(dx) - P(dx_d) - f_d (dx - dx_d) with P' = f, which is (1/2) k_s dx^2 for mu = 1.
+    With ``with_V=False`` only W is computed (V is returned as NaN).
+    """
+    contact: ContactModel = plant.contact
+    g = controller.gains
+    kp = g.k_f + 1.0
+    t = meas.t
+    surf = contact.surface_at(t)
+    theta = contact.theta(t)
+    h, _, _ = force_shape(ref.fd, ref.fd_dot, ref.fd_ddot, controller.mu)
+    dx = contact.radius - surf.normal @ (surf.point - p[: surf.normal.size])
+    dx_d = theta[0] * h
+    delta_x = dx - dx_d
+    f_true = contact.force_of_deformation(dx, t)
+    df = f_true - ref.fd
+    W = g.beta * kp * delta_x * df + s @ g.D @ s
+    if not with_V:
+        return float("nan"), float(W)
+    M = plant.robot.mass_matrix(meas.q)
+    I_pot = contact.potential(dx, t) - contact.potential(dx_d, t) - ref.fd * delta_x
+    n_err = surf.normal - state.n_hat
+    th_err = theta - state.theta_hat
+    V = (0.5 * s @ M @ s + kp * I_pot + 0.5 * kp * g.gamma * state.delta_F**2
+         + 0.5 * np.sum(n_err**2 / g.Gamma_n) + 0.5 * np.sum(th_err**2 / g.Gamma))  # fmt: skip
+    return float(V), float(W)
+
+
+def _tangential_error(p, pd, n_s):
+    dp = p[: n_s.size] - pd[: n_s.size]
+    if n_s.size == 2:
+        return float(-n_s[1] * dp[0] + n_s[0] * dp[1])  # o^T dp, o = n_s turned +90 deg
+    return float(np.linalg.norm(dp - n_s * (n_s @ dp)))
+
+
+class _Recorder:
+    def __init__(self):
+        self.rows: dict[str, list] = {}
+
+    def add(self, **kw):
+        for k, v in kw.items():
+            self.rows.setdefault(k, []).append(v)
+
+    def result(self, **extra) -> SimulationResult:
+        r = {k: np.asarray(v, dtype=float) for k, v in self.rows.items()}
+        if not r:
+            raise SimulationError("the simulation stopped before its first sample: " + extra["reason"])
+        return SimulationResult(
+            t=r["t"], q=r["q"], qd=r["qd"], p=r["p"], f=r["f"], f_d=r["f_d"], p_d=r["p_d"],
+            e_tan=r["e_tan"], theta_hat=r["theta_hat"], n_hat=r["n_hat"], delta_F=r["delta_F"],
+            u=r["u"], V=r["V"], W=r["W"], n_s=r["n_s"], theta=r["theta"],
+            status=r.get("status", np.zeros_like(r["t"])), W_int=r.get("W_int"),
+            f_measured=r.get("f_measured"), **extra,
+        )  # fmt: skip
+
+
+def _record(rec, plant, controller, state, meas, ref, u, info, status=0, f_true=None, **extra):
+    s, p = info["s"], info["p"]
+    V, W = lyapunov(plant, controller, state, meas, ref, s, p)
+    surf = plant.contact.surface_at(meas.t)
+    rec.add(t=meas.t, q=meas.q, qd=meas.qd, p=p, f=meas.f if f_true is None else f_true,
+            f_d=ref.fd, p_d=ref.pd, e_tan=_tangential_error(p, ref.pd, surf.normal),
+            theta_hat=state.theta_hat, n_hat=state.n_hat, delta_F=state.delta_F, u=u, V=V, W=W,
+            n_s=surf.normal, theta=plant.contact.theta(meas.t), status=status, **extra)  # fmt: skip
+
+
+def simulate(plant, controller: AdaptiveController, references: References, initial: Initial,
+             duration: float, mode=None, meta: dict | None = None) -> SimulationResult:  # fmt: skip
+    """Run plant and controller together for ``duration`` seconds.
+
+    ``mode`` is :class:`ContinuousTime` (default) or :class:`SampledData`. A run that diverges,
+    meets a singular Jacobian or fails in the solver stops early: the result keeps every sample
+    computed so far, with ``outcome`` and ``reason`` saying why.
+    """
+    mode = ContinuousTime() if mode is None else mode
+    if not duration > 0:
+        raise ValueError(f"duration must be > 0 s, got {duration}")
+    if isinstance(mode, SampledData):
+        return _simulate_sampled(plant, controller, references, initial, duration, mode, meta or {})
+    if isinstance(mode, ContinuousTime):
+        return _simulate_continuous(plant, controller, references, initial, duration, mode,
+                                    meta or {})  # fmt: skip
+    raise TypeError(f"mode must be ContinuousTime or SampledData, got {type(mode).__name__}")
+
+
+def _simulate_sampled(plant, controller, references, initial, duration, mode, meta):
+    dt = mode.dt
+    steps = int(round(duration / dt))
+    x = plant.reset(initial.q, initial.qd)
+    state = initial.controller
+    rec = _Recorder()
+    outcome, reason = "ok", ""
+    for k in range(steps + 1):
+        t = k * dt
+        meas = plant.measure(x, t)
+        ref = references.at(t)
+        try:
+            u, new_state, info = controller.step(state, meas, ref, dt)
+        except SingularityError as exc:
+            outcome, reason = "singular", str(exc)
+            break
+        _record(rec, plant, controller, state, meas, ref, u, info)
+        if k == steps:
+            break
+        state = new_state
+        x = plant.advance(x, u, t, dt)
+        q, qd = plant.joint_state(x)
+        if not (np.all(np.isfinite(x)) and np.max(np.abs(qd)) < DIVERGENCE_SPEED):
+            outcome = "diverged"
+            reason = (f"joint state became non-finite or faster than {DIVERGENCE_SPEED:g} "
+                      f"at t = {t + dt:.4f} s")  # fmt: skip
+            break
+    return rec.result(mode="sampled", rate_hz=mode.rate_hz, duration=duration, outcome=outcome,
+                      reason=reason, meta=meta)  # fmt: skip
+
+
+def _simulate_continuous(plant, controller, references, initial, duration, mode, meta):
+    n = plant.n_joints
+    d = initial.controller.n_hat.size
+    template = initial.controller
+    c_sl = slice(2 * n, 2 * n + 3 + d)
+
+    def unpack(t, z):
+        x = z[: 2 * n]
+        state = template.from_vector(z[c_sl])
+        return x, state, plant.measure(x, t)
+
+    def evaluate(t, z):
+        x, state, meas = unpack(t, z)
+        ref = references.at(t)
+        u, rates, info = controller.evaluate(state, meas, ref)
+        return x, state, meas, ref, u, rates, info
+
+    def rhs(t, z):
+        x, state, meas, ref, u, rates, info = evaluate(t, z)
+        _, W = lyapunov(plant, controller, state, meas, ref, info["s"], info["p"], False)
+        return np.concatenate([plant.derivative(x, u, t), rates.as_vector(), [W]])
+
+    z = np.concatenate([plant.reset(initial.q, initial.qd), template.as_vector(), [0.0]])
+    n_out = int(round(duration / mode.output_dt))
+    t_out = np.linspace(0.0, n_out * mode.output_dt, n_out + 1)
+    rec = _Recorder()
+    outcome, reason = "ok", ""
+    t0 = 0.0
+    done = 0
+    while done < t_out.size:
+        t1 = min(t0 + mode.chunk, t_out[-1])
+        sel = t_out[(t_out >= t0) & (t_out <= t1 + 1e-12)][(1 if done else 0) :]
+        try:
+            sol = solve_ivp(rhs, (t0, t1), z, method=mode.method, rtol=mode.rtol,
+                            atol=mode.atol, max_step=mode.max_step, dense_output=True)  # fmt: skip
+        except SingularityError as exc:
+            outcome, reason = "singular", str(exc)
+            break
+        if sol.status != 0:
+            outcome, reason = "solver_failed", f"solve_ivp: {sol.message} near t = {sol.t[-1]:.4f} s"
+            break
+        for tk in sel:
+            zk = sol.sol(tk)
+            x, state, meas, ref, u, rates, info = evaluate(tk, zk)
+            _record(rec, plant, controller, state, meas, ref, u, info, W_int=zk[-1])
+        done += sel.size
+        z = sol.y[:, -1]
+        t0 = t1
+        if not (np.all(np.isfinite(z)) and np.max(np.abs(z[n : 2 * n])) < DIVERGENCE_SPEED):
+            outcome, reason = "diverged", f"state non-finite or too fast at t = {t1:.4f} s"
+            break
+        if t1 >= t_out[-1]:
+            break
+    return rec.result(mode="continuous", rate_hz=None, duration=duration, outcome=outcome,
+                      reason=reason, meta=meta)  # fmt: skip

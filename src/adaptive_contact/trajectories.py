@@ -1,0 +1,115 @@
+"""Reference trajectories: value, first and second time derivative at t.
+
+A trajectory's ``at(t)`` returns ``(y, y_dot, y_ddot)``; y is a float for a force reference
+f_d(t) (N) and an (m,) array for a position reference p_d(t) (m). All are immutable.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import ScenarioError
+
+
+def _arr(v):
+    a = np.asarray(v, dtype=float)
+    return a if a.ndim else float(a)
+
+
+@dataclass(frozen=True)
+class Constant:
+    value: float | np.ndarray
+
+    def at(self, t: float):
+        v = _arr(self.value)
+        z = v * 0.0
+        return v, z, z
+
+
+@dataclass(frozen=True)
+class Sinusoid:
+    """y = offset + amplitude * sin(omega t + phase); omega in rad/s, phase in rad.
+
+    The paper's f_d = 9 + 3 cos t is Sinusoid(9, 3, 1, pi/2).
+    """
+
+    offset: float | np.ndarray
+    amplitude: float | np.ndarray
+    omega: float = 1.0
+    phase: float | np.ndarray = 0.0
+
+    def at(self, t: float):
+        a = _arr(self.amplitude)
+        arg = self.omega * t + _arr(self.phase)
+        s, c = np.sin(arg), np.cos(arg)
+        return _arr(self.offset) + a * s, a * self.omega * c, -a * self.omega**2 * s
+
+
+@dataclass(frozen=True)
+class MinimumJerk:
+    """Smooth transition from ``start`` to ``end`` over [t0, t0 + duration]:
+    y = start + (end - start)(10 s^3 - 15 s^4 + 6 s^5), s = (t - t0)/duration, held outside."""
+
+    start: float | np.ndarray
+    end: float | np.ndarray
+    duration: float
+    t0: float = 0.0
+
+    def __post_init__(self):
+        if not self.duration > 0:
+            raise ScenarioError(f"minimum-jerk duration must be > 0 s, got {self.duration}")
+
+    def at(self, t: float):
+        T = self.duration
+        s = min(max((t - self.t0) / T, 0.0), 1.0)
+        d = _arr(self.end) - _arr(self.start)
+        inside = 0.0 < s < 1.0
+        y = _arr(self.start) + d * (10 * s**3 - 15 * s**4 + 6 * s**5)
+        yd = d * (30 * s**2 - 60 * s**3 + 30 * s**4) / T * inside
+        ydd = d * (60 * s - 180 * s**2 + 120 * s**3) / T**2 * inside
+        return y, yd, ydd
+
+
+@dataclass(frozen=True)
+class Sum:
+    """Sum of trajectories, e.g. a minimum-jerk ramp plus a sinusoid."""
+
+    parts: tuple
+
+    def at(self, t: float):
+        vals = [p.at(t) for p in self.parts]
+        return tuple(sum(v[i] for v in vals) for i in range(3))
+
+
+@dataclass(frozen=True)
+class References:
+    """Desired force magnitude f_d(t) and rigid-tip position p_d(t) together."""
+
+    force: object
+    position: object
+
+    def at(self, t: float) -> Reference:
+        fd, fd_dot, fd_ddot = self.force.at(t)
+        pd, pd_dot, pd_ddot = self.position.at(t)
+        return Reference(
+            float(fd),
+            float(fd_dot),
+            float(fd_ddot),
+            np.atleast_1d(pd).astype(float),
+            np.atleast_1d(pd_dot).astype(float),
+            np.atleast_1d(pd_ddot).astype(float),
+        )
+
+
+@dataclass(frozen=True)
+class Reference:
+    """References evaluated at one time: f_d, f_d', f_d'' (N, N/s, N/s^2); p_d, p_d', p_d''."""
+
+    fd: float
+    fd_dot: float
+    fd_ddot: float
+    pd: np.ndarray
+    pd_dot: np.ndarray
+    pd_ddot: np.ndarray
