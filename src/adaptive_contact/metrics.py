@@ -1,0 +1,100 @@
+"""Headline metrics of a run, computed from the result object alone."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from .geometry import angle_between_deg
+from .result import SimulationResult
+
+# Relative force band for the force settling time, and the tangential band (m).
+FORCE_BAND = 0.02
+TANGENTIAL_BAND = 1e-3
+
+
+def last_time_outside(t: np.ndarray, outside: np.ndarray) -> float:
+    """The last time at which ``outside`` holds (0.0 when it never does)."""
+    idx = np.flatnonzero(outside)
+    return float(t[idx[-1]]) if idx.size else 0.0
+
+
+def normal_angle_error_deg(result: SimulationResult) -> np.ndarray:
+    """Angle between n_hat(t) and the true n_s(t), degrees."""
+    return angle_between_deg(result.n_hat, result.n_s)
+
+
+def compute_metrics(result: SimulationResult) -> dict:
+    """Metrics of one run. Settling times are the last time the error is outside its band:
+    |f - f_d| >= 2 % of f_d(t) for the force, |e_tan| >= 1 mm along the surface."""
+    t = result.t
+    df = result.f - result.f_d
+    ang = normal_angle_error_deg(result)
+    dV = np.diff(result.V)
+    # V decreases by sum(W dt); tolerate round-off and the sampled loop's O(dt^2) defect.
+    tol = 1e-9 * max(1.0, float(np.max(np.abs(result.V)))) if result.V.size else 0.0
+    finite_u = np.all(np.isfinite(result.u), axis=1)
+    m = {
+        "outcome": result.outcome,
+        "reason": result.reason,
+        "mode": result.mode,
+        "rate_hz": result.rate_hz,
+        "duration_s": float(t[-1]) if t.size else 0.0,
+        "force_settling_time_s": last_time_outside(t, np.abs(df) >= FORCE_BAND * result.f_d),
+        "tangential_settling_time_s": last_time_outside(t, np.abs(result.e_tan) >= TANGENTIAL_BAND),
+        "normal_settling_time_1deg_s": last_time_outside(t, ang >= 1.0),
+        "final_normal_angle_error_deg": float(ang[-1]),
+        "initial_normal_angle_error_deg": float(ang[0]),
+        "max_force_overshoot_N": float(max(0.0, np.max(df))),
+        "max_abs_force_error_after_0p5s_N": float(np.max(np.abs(df[t >= 0.5]), initial=0.0)),
+        "final_abs_tangential_error_m": float(abs(result.e_tan[-1])),
+        "rms_force_error_last_2s_N": float(np.sqrt(np.mean(df[t >= t[-1] - 2.0] ** 2))),
+        "contact_lost": bool(np.any(result.f <= 0.0)),
+        "min_force_N": float(np.min(result.f)),
+        "V_initial": float(result.V[0]),
+        "V_final": float(result.V[-1]),
+        "V_non_increasing": bool(np.all(dV <= tol)),
+        "max_V_increase": float(max(0.0, np.max(dV, initial=0.0))),
+        "max_abs_torque_Nm": float(np.max(np.abs(result.u[finite_u]), initial=0.0)),
+        "non_finite_torques": int(np.sum(~finite_u)),
+        "final_theta0_hat": float(result.theta_hat[-1, 0]),
+        "final_theta1_hat": float(result.theta_hat[-1, 1]),
+    }
+    if result.W_int is not None:
+        m["lyapunov_identity_max_error"] = float(
+            np.max(np.abs(result.V - result.V[0] + result.W_int))
+        )
+    codes, counts = np.unique(result.status.astype(int), return_counts=True)
+    from .supervisor import STATUS_NAMES
+
+    m["status_counts"] = {STATUS_NAMES.get(int(c), str(int(c))): int(n)
+                          for c, n in zip(codes, counts, strict=True)}  # fmt: skip
+    return m
+
+
+# The paper's claims for its Section IV example (paper.md Section IV and ERRATA).
+PAPER_CLAIMS = [
+    ("force error within 2 % of f_d after", "force_settling_time_s", 0.5, "s", "<="),
+    ("along-surface error below 1 mm after", "tangential_settling_time_s", 4.0, "s", "<="),
+    ("normal estimate within 1 deg of n_s after", "normal_settling_time_1deg_s", 4.0, "s", "<="),
+    ("contact lost", "contact_lost", False, "", "=="),
+    ("V never increases", "V_non_increasing", True, "", "=="),
+]
+
+
+def paper_comparison(metrics: dict) -> list[dict]:
+    """Rows setting the measured metrics beside the paper's claims."""
+    rows = []
+    for text, key, claim, unit, op in PAPER_CLAIMS:
+        value = metrics[key]
+        ok = value <= claim if op == "<=" else value == claim
+        rows.append({"claim": text, "paper": claim, "measured": value, "unit": unit, "holds": ok})
+    return rows
+
+
+def write_metrics(metrics: dict, path: str | Path) -> Path:
+    path = Path(path)
+    path.write_text(json.dumps(metrics, indent=2, default=float))
+    return path

@@ -1,0 +1,211 @@
+"""From a validated :class:`Scenario` to the objects ``simulate`` takes, with the physical checks
+that need more than one section (dimensions, contact at t = 0, reachability, the set S)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .. import contact as contact_mod
+from .. import trajectories as traj
+from ..controller import AdaptiveController, Gains
+from ..controller.law import SINGULARITY_TOL, jacobian_measure
+from ..errors import ScenarioError
+from ..geometry import normal_from_angle
+from ..plants import AnalyticPlant
+from ..robots import CartesianRobot, PlanarTwoLink
+from ..simulation import ContinuousTime, Initial, SampledData
+from . import schema
+
+
+@dataclass(frozen=True)
+class Setup:
+    """Everything one run needs, built from a scenario."""
+
+    scenario: schema.Scenario
+    robot: object
+    contact: contact_mod.ContactModel
+    references: traj.References
+    controller: AdaptiveController
+    plant: object
+    initial: Initial
+    mode: object
+    duration: float
+
+    def run(self, mode=None, plant=None):
+        from ..simulation import simulate
+
+        return simulate(plant or self.plant, self.controller, self.references, self.initial,
+                        self.duration, mode or self.mode,
+                        meta={"scenario": self.scenario.name})  # fmt: skip
+
+
+def make_robot(cfg):
+    if isinstance(cfg, schema.PlanarRobot):
+        return PlanarTwoLink(cfg.link_lengths, cfg.masses, cfg.com_distances, cfg.inertias,
+                             cfg.gravity, cfg.base)  # fmt: skip
+    offset = tuple(cfg.offset) if cfg.offset is not None else None
+    return CartesianRobot(tuple(cfg.masses), cfg.gravity, offset)
+
+
+def _vec(v, d, what):
+    a = np.atleast_1d(np.asarray(v, dtype=float))
+    if a.size == 1 and d > 1:
+        return float(a[0])
+    if a.shape != (d,) and a.size != 1:
+        raise ScenarioError(f"{what} needs {d} components for this robot, got {a.size}")
+    return a
+
+
+def make_trajectory(cfg, d, what):
+    """A trajectory with scalar (d = 0) or d-vector values."""
+    conv = (lambda v: float(np.asarray(v))) if d == 0 else (lambda v: _vec(v, d, what))
+    if d == 0:
+        for name in ("value", "offset", "amplitude", "start", "end", "phase_deg"):
+            if isinstance(getattr(cfg, name, 0.0), list):
+                raise ScenarioError(f"{what} {name} must be a number, got a list")
+    if isinstance(cfg, schema.ConstantRef):
+        return traj.Constant(conv(cfg.value))
+    if isinstance(cfg, schema.SinusoidRef):
+        return traj.Sinusoid(conv(cfg.offset), conv(cfg.amplitude), cfg.omega,
+                             np.radians(conv(cfg.phase_deg)))  # fmt: skip
+    return traj.MinimumJerk(conv(cfg.start), conv(cfg.end), cfg.duration, cfg.t0)
+
+
+def make_events(cfg: schema.Surface, d: int):
+    events = []
+    for ev in cfg.events:
+        if isinstance(ev, schema.ShiftEvent):
+            events.append(contact_mod.SurfaceShift(ev.start, ev.duration, ev.distance))
+        elif isinstance(ev, schema.StiffnessEvent):
+            events.append(contact_mod.StiffnessChange(ev.time, ev.stiffness))
+        else:
+            if d == 3 and ev.axis is None:
+                raise ScenarioError("[surface.events] a rotation of a 3-D surface needs an axis")
+            pivot = None if ev.pivot is None else _vec(ev.pivot, d, "rotation pivot")
+            events.append(contact_mod.SurfaceRotation(ev.start, ev.duration,
+                                                      np.radians(ev.rate_deg_s), pivot, ev.axis))  # fmt: skip
+    return tuple(events)
+
+
+def make_contact(sc: schema.Scenario, d: int) -> contact_mod.ContactModel:
+    s = sc.surface
+    if s.angle_deg is not None:
+        if d != 2:
+            raise ScenarioError("[surface] angle_deg is for planar robots; give normal = [x, y, z]")
+        n = normal_from_angle(np.radians(s.angle_deg))
+    else:
+        n = np.asarray(s.normal, dtype=float)
+        if n.size != d:
+            raise ScenarioError(f"[surface] normal needs {d} components, got {n.size}")
+        if not np.linalg.norm(n) > 0:
+            raise ScenarioError("[surface] normal must be a non-zero vector")
+    point = np.asarray(s.point, dtype=float)
+    if point.size != d:
+        raise ScenarioError(f"[surface] point needs {d} components, got {point.size}")
+    return contact_mod.ContactModel(contact_mod.FlatSurface(n, point), sc.fingertip.radius,
+                                    sc.contact.stiffness, sc.contact.exponent,
+                                    make_events(s, d))  # fmt: skip
+
+
+def initial_joints(sc: schema.Scenario, robot, contact) -> np.ndarray:
+    ini = sc.initial
+    n = robot.n_joints
+    if ini.contact_point is not None:
+        pc = np.asarray(ini.contact_point, dtype=float)
+        if pc.size != robot.position_dim:
+            raise ScenarioError(f"[initial] contact_point needs {robot.position_dim} components")
+        surf = contact.surface
+        off = float(surf.normal @ (pc - surf.point))
+        if abs(off) > 1e-6:
+            raise ScenarioError(
+                f"[initial] contact_point {pc.tolist()} is {off * 1e3:.3f} mm off the surface; "
+                "it must lie on the surface (n_s^T p_c = n_s^T p_s)"
+            )
+        dx0 = contact.deformation_for_force(ini.force)
+        if dx0 >= contact.radius:
+            raise ScenarioError(
+                f"[initial] force {ini.force} N needs a deformation of {dx0 * 1e3:.2f} mm, more "
+                f"than the fingertip radius {contact.radius * 1e3:.2f} mm"
+            )
+        p_t = pc - (contact.radius - dx0) * surf.normal
+        q0 = robot.inverse_kinematics(p_t, ini.elbow)
+    elif ini.joint_angles_deg is not None:
+        q0 = np.radians(np.asarray(ini.joint_angles_deg, dtype=float))
+    else:
+        q0 = np.asarray(ini.joints, dtype=float)
+    if q0.size != n:
+        raise ScenarioError(f"[initial] needs {n} joint values for this robot, got {q0.size}")
+    return q0
+
+
+def build(sc: schema.Scenario) -> Setup:
+    """Robot, contact, references, controller, plant and initial state of a scenario."""
+    robot = make_robot(sc.robot)
+    d, n = robot.position_dim, robot.n_joints
+    contact = make_contact(sc, d)
+    q0 = initial_joints(sc, robot, contact)
+    qd0 = np.zeros(n) if sc.initial.joint_velocities is None else np.asarray(
+        sc.initial.joint_velocities, dtype=float)  # fmt: skip
+    if qd0.size != n:
+        raise ScenarioError(f"[initial] joint_velocities needs {n} entries, got {qd0.size}")
+
+    p0 = robot.fk(q0)
+    dx0 = contact.deformation(p0, 0.0)
+    if not dx0 > 0:
+        raise ScenarioError(
+            f"the fingertip is not in contact at t = 0: deformation {dx0 * 1e3:.3f} mm <= 0 "
+            f"(tip at {np.round(p0, 5).tolist()}); move the initial pose or the surface"
+        )
+    if jacobian_measure(robot.jacobian(q0)) < SINGULARITY_TOL:
+        raise ScenarioError(f"the initial pose q = {np.round(q0, 4).tolist()} is singular")
+
+    c = sc.controller
+    if len(c.D) != n:
+        raise ScenarioError(f"[controller] D needs {n} entries (diagonal), got {len(c.D)}")
+    if len(c.Gamma_n) != d:
+        raise ScenarioError(f"[controller] Gamma_n needs {d} entries, got {len(c.Gamma_n)}")
+    gains = Gains(c.alpha, c.beta, c.gamma, c.k_f, np.asarray(c.D), np.asarray(c.Gamma),
+                  np.asarray(c.Gamma_n), c.epsilon)  # fmt: skip
+    mu = c.mu if c.mu is not None else sc.contact.exponent
+    controller = AdaptiveController(robot, gains, sc.fingertip.radius, mu)
+
+    e = sc.estimates
+    if e.normal_angle_deg is not None:
+        if d != 2:
+            raise ScenarioError("[estimates] normal_angle_deg is for planar robots; give normal")
+        n0 = normal_from_angle(np.radians(e.normal_angle_deg))
+    else:
+        n0 = np.asarray(e.normal, dtype=float)
+    theta0 = e.theta0 if e.theta0 is not None else e.stiffness ** (-1.0 / mu)
+    try:
+        state0 = controller.init([theta0, e.theta1], n0, e.delta_F)
+    except ScenarioError as exc:
+        raise ScenarioError(f"[estimates] {exc}") from None
+    n_true = contact.surface.normal
+    if float(n0 @ n_true) < c.epsilon:
+        ang = np.degrees(np.arccos(np.clip(n0 @ n_true / np.linalg.norm(n0), -1, 1)))
+        raise ScenarioError(
+            f"[estimates] the set S = {{n0^T n >= epsilon = {c.epsilon}}} does not contain the "
+            f"true normal (n0^T n_s = {float(n0 @ n_true):.4f}, {ang:.1f} deg apart); "
+            "lower [controller] epsilon or improve the initial normal estimate"
+        )
+
+    refs = traj.References(make_trajectory(sc.reference.force, 0, "[reference.force]"),
+                           make_trajectory(sc.reference.position, robot.task_dim,
+                                           "[reference.position]"))  # fmt: skip
+    sim = sc.simulation
+    grid = np.linspace(0.0, sim.duration, 2001)
+    fmin = min(refs.force.at(t)[0] for t in grid)
+    if not fmin > 0:
+        raise ScenarioError(
+            f"[reference.force] f_d(t) must stay > 0 N (the controller presses), min {fmin:.4g} N"
+        )
+    plant = AnalyticPlant(robot, contact, sim.plant_substeps)
+    if sim.mode == "continuous":
+        mode = ContinuousTime(sim.rtol, sim.atol, sim.method, sim.output_dt)
+    else:
+        mode = SampledData(sim.rate_hz)
+    return Setup(sc, robot, contact, refs, controller, plant, Initial(q0, qd0, state0), mode,
+                 sim.duration)  # fmt: skip

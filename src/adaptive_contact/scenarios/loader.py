@@ -1,0 +1,191 @@
+"""Reading scenario files: TOML -> validated :class:`Scenario`, with errors a person can act on."""
+
+from __future__ import annotations
+
+import copy
+import difflib
+import tomllib
+import types
+import typing
+from importlib import resources
+from pathlib import Path
+
+from pydantic import BaseModel, ValidationError
+
+from ..errors import ScenarioError
+from .schema import Scenario
+
+_SHIPPED = resources.files("adaptive_contact.scenarios") / "data"
+
+
+def shipped_scenarios() -> dict[str, str]:
+    """Names of the scenarios shipped with the package and their one-line descriptions."""
+    out = {}
+    for entry in sorted(_SHIPPED.iterdir(), key=lambda e: e.name):
+        if entry.name.endswith(".toml"):
+            raw = tomllib.loads(entry.read_text())
+            out[entry.name[:-5]] = raw.get("description", "")
+    return out
+
+
+def scenario_text(name_or_path: str | Path) -> str:
+    """The TOML text of a shipped scenario or a scenario file."""
+    p = Path(name_or_path)
+    return p.read_text() if p.is_file() else (_SHIPPED / f"{name_or_path}.toml").read_text()
+
+
+def resolve(name_or_path: str | Path) -> tuple[dict, str]:
+    """Raw TOML dict and a label for messages, from a shipped name or a file path."""
+    p = Path(name_or_path)
+    if p.suffix == ".toml" or p.exists():
+        if not p.is_file():
+            raise ScenarioError(f"scenario file {str(p)!r} does not exist")
+        text, label = p.read_text(), p.name
+    else:
+        names = shipped_scenarios()
+        if str(name_or_path) not in names:
+            hint = difflib.get_close_matches(str(name_or_path), names, n=1)
+            extra = f" (did you mean {hint[0]!r}?)" if hint else ""
+            raise ScenarioError(
+                f"no shipped scenario named {str(name_or_path)!r}{extra}; shipped: "
+                f"{', '.join(names)}; or give a path to a .toml file"
+            )
+        text, label = (_SHIPPED / f"{name_or_path}.toml").read_text(), f"{name_or_path}.toml"
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"scenario {label} is not valid TOML: {exc}") from None
+    return raw, label
+
+
+def set_field(raw: dict, dotted: str, value) -> dict:
+    """Copy of ``raw`` with the field at ``dotted`` (e.g. "controller.alpha", "controller.D.0")
+    set to ``value``."""
+    out = copy.deepcopy(raw)
+    node = out
+    parts = dotted.split(".")
+    for part in parts[:-1]:
+        node = node[int(part)] if isinstance(node, list) else node.setdefault(part, {})
+    last = parts[-1]
+    if isinstance(node, list):
+        node[int(last)] = value
+    else:
+        node[last] = value
+    return out
+
+
+def load_scenario(name_or_path: str | Path, overrides: dict | None = None) -> Scenario:
+    """Load and validate a scenario by shipped name ("paper") or path; ``overrides`` maps dotted
+    field names to values applied before validation."""
+    raw, label = resolve(name_or_path)
+    for key, value in (overrides or {}).items():
+        raw = set_field(raw, key, value)
+    return validate(raw, label)
+
+
+def validate(raw: dict, label: str = "<dict>") -> Scenario:
+    try:
+        return Scenario.model_validate(raw)
+    except ValidationError as exc:
+        lines = [_describe(err) for err in exc.errors()]
+        msg = "; ".join(dict.fromkeys(lines))
+        raise ScenarioError(f"{msg} (scenario {label})") from None
+
+
+def _where(loc: tuple) -> tuple[str, str]:
+    """'[section.sub]' and the key name, from a pydantic location (union tags dropped)."""
+    parts = [str(p) for p in loc]
+    cleaned = []
+    model: typing.Any = Scenario
+    for p in parts:
+        nxt = _child(model, p)
+        if nxt is _TAG:
+            continue
+        cleaned.append(p)
+        model = nxt
+    key = cleaned[-1] if cleaned else ""
+    section = ".".join(cleaned[:-1])
+    return (f"[{section}]" if section else "top level"), key
+
+
+_TAG = object()
+
+
+def _members(tp):
+    origin = typing.get_origin(tp)
+    if origin is typing.Annotated:
+        return _members(typing.get_args(tp)[0])
+    if origin in (typing.Union, types.UnionType):
+        out = []
+        for a in typing.get_args(tp):
+            out.extend(_members(a))
+        return out
+    return [tp]
+
+
+def _child(model, part):
+    """Type found one step down ``part`` from ``model``; _TAG for a union's tag; None if unknown."""
+    if model is None:
+        return None
+    for m in _members(model):
+        if isinstance(m, type) and issubclass(m, BaseModel):
+            if part in m.model_fields:
+                return m.model_fields[part].annotation
+            tag = m.model_fields.get("type")
+            if tag is not None and part in typing.get_args(tag.annotation):
+                return _TAG
+        origin = typing.get_origin(m)
+        if origin in (list, tuple) and part.isdigit():
+            args = typing.get_args(m)
+            return args[0] if args else None
+    # a union member chosen by tag: descend into the member whose tag matches
+    return None
+
+
+def _model_at(loc: tuple):
+    model: typing.Any = Scenario
+    tag = None
+    for p in [str(x) for x in loc]:
+        nxt = _child(model, p)
+        if nxt is _TAG:
+            tag = p
+            continue
+        model = nxt
+    members = [m for m in _members(model) if isinstance(m, type) and issubclass(m, BaseModel)]
+    if tag is not None:
+        tagged = [m for m in members if tag in typing.get_args(m.model_fields["type"].annotation)]
+        members = tagged or members
+    return members[0] if members else None
+
+
+def _describe(err: dict) -> str:
+    loc = tuple(err["loc"])
+    where, key = _where(loc)
+    kind = err["type"]
+    given = err.get("input")
+    ctx = err.get("ctx") or {}
+    if kind == "extra_forbidden":
+        parent = _model_at(loc[:-1])
+        names = list(parent.model_fields) if parent else []
+        hint = difflib.get_close_matches(key, names, n=1)
+        did = f" (did you mean {hint[0]!r}?)" if hint else ""
+        allowed = f"; allowed: {', '.join(names)}" if names else ""
+        return f"unknown key {key!r} in {where}{did}{allowed}"
+    if kind == "missing":
+        return f"missing key {key!r} in {where}"
+    if kind in ("greater_than", "greater_than_equal", "less_than", "less_than_equal"):
+        op = {"greater_than": ">", "greater_than_equal": ">=", "less_than": "<",
+              "less_than_equal": "<="}[kind]  # fmt: skip
+        bound = next(iter(ctx.values()), "?")
+        return f"{where} {key} must be {op} {bound}, got {given!r}"
+    if kind == "union_tag_invalid":
+        return (f"{where} {key}: unknown type {ctx.get('tag')!r}; "
+                f"expected one of {ctx.get('expected_tags')}")  # fmt: skip
+    if kind == "union_tag_not_found":
+        return f"{where} {key}: missing 'type' (one of the allowed kinds)"
+    if kind == "value_error":
+        section = f"[{key}]" if where == "top level" else f"{where[:-1]}.{key}]"
+        return f"{section if key else where}: {err['msg'].removeprefix('Value error, ')}"
+    if kind.endswith("_type") or kind.endswith("_parsing"):
+        return f"{where} {key}: {err['msg'].lower()}, got {given!r}"
+    return f"{where} {key}: {err['msg']}, got {given!r}"
