@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .controller.safety import FAULT, STATUS_NAMES
 from .geometry import angle_between_deg
 from .result import SimulationResult
 
@@ -67,10 +68,27 @@ def compute_metrics(result: SimulationResult) -> dict:
             np.max(np.abs(result.V - result.V[0] + result.W_int))
         )
     codes, counts = np.unique(result.status.astype(int), return_counts=True)
-    from .supervisor import STATUS_NAMES
-
     m["status_counts"] = {STATUS_NAMES.get(int(c), str(int(c))): int(n)
                           for c, n in zip(codes, counts, strict=True)}  # fmt: skip
+    m["fault_samples"] = int(np.sum(result.status == FAULT))
+    theta0 = result.theta_hat[:, 0]
+    mu = float(result.meta.get("mu", 1.0))
+    k_hat = np.where(theta0 > 0, np.abs(theta0) ** (-mu), np.inf)
+    m["max_estimated_stiffness"] = float(np.max(k_hat))
+    limit = result.meta.get("stiffness_limit")
+    if limit is not None:
+        # The sampled loop's stability limit for its rate, against the controller's estimate and
+        # (known to the simulator only) the surface's true stiffness.
+        frac = float(result.meta.get("stiffness_warn_fraction", 0.8))
+        k_true = float(result.meta.get("true_stiffness_max", 0.0))
+        m["stiffness_limit"] = float(limit)
+        m["stiffness_margin"] = float(limit / m["max_estimated_stiffness"])
+        m["stiffness_near_limit"] = bool(m["max_estimated_stiffness"] >= frac * limit)
+        m["true_stiffness_max"] = k_true
+        m["true_stiffness_near_limit"] = bool(k_true >= frac * limit)
+    if result.f_measured is not None:
+        fm = result.f_measured
+        m["non_finite_force_readings"] = int(np.sum(~np.isfinite(fm)))
     return m
 
 

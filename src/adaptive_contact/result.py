@@ -22,7 +22,8 @@ class SimulationResult:
     theta_hat (T, 2); n_hat (T, d); delta_F (T,); u (T, n) N m; V, W (T,) from eqs (29), (30)
     using the true parameters; n_s (T, d) and theta (T, 2) the true values; status (T,) int
     codes of :mod:`adaptive_contact.supervisor`-style status (0 = nominal);
-    W_int (T,) the running integral of W where the ODE integrated it (continuous mode), else None.
+    W_int (T,) the running integral of W where the ODE integrated it (continuous mode), else None;
+    f_measured (T,) the sensor reading where a sensor model is present.
 
     ``outcome`` is "ok" or the reason the run stopped early ("diverged", "singular", ...), with
     ``reason`` in words; the series then hold everything computed before the stop.

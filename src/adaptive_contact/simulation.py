@@ -43,10 +43,19 @@ class ContinuousTime:
 class SampledData:
     """The controller at a fixed ``rate_hz`` with zero-order-hold torque and Euler-discretised
     adaptive laws; the plant integrated between samples by its own ``advance`` (RK4 for the
-    analytic plant). One row is recorded per control period."""
+    analytic plant). One row is recorded per control period. ``jitter`` makes each actual
+    period dt (1 + jitter U(-1, 1)) (seeded by ``seed``) while the controller assumes dt."""
 
     rate_hz: float = 1000.0
+    jitter: float = 0.0
+    seed: int = 0
     name = "sampled"
+
+    def __post_init__(self):
+        if not self.rate_hz > 0:
+            raise ValueError(f"rate_hz must be > 0, got {self.rate_hz}")
+        if not 0 <= self.jitter < 1:
+            raise ValueError(f"jitter must be in [0, 1) of the period, got {self.jitter}")
 
     @property
     def dt(self) -> float:
@@ -125,11 +134,13 @@ class _Recorder:
         )  # fmt: skip
 
 
-def _record(rec, plant, controller, state, meas, ref, u, info, status=0, f_true=None, **extra):
-    s, p = info["s"], info["p"]
+def _record(rec, plant, controller, state, meas, ref, u, info, status=0, **extra):
+    """One row. ``meas`` holds the true joint state and force; s is the controller's."""
+    s = info["s"]
+    p = plant.robot.fk(meas.q)
     V, W = lyapunov(plant, controller, state, meas, ref, s, p)
     surf = plant.contact.surface_at(meas.t)
-    rec.add(t=meas.t, q=meas.q, qd=meas.qd, p=p, f=meas.f if f_true is None else f_true,
+    rec.add(t=meas.t, q=meas.q, qd=meas.qd, p=p, f=meas.f,
             f_d=ref.fd, p_d=ref.pd, e_tan=_tangential_error(p, ref.pd, surf.normal),
             theta_hat=state.theta_hat, n_hat=state.n_hat, delta_F=state.delta_F, u=u, V=V, W=W,
             n_s=surf.normal, theta=plant.contact.theta(meas.t), status=status, **extra)  # fmt: skip
@@ -149,37 +160,59 @@ def simulate(plant, controller: AdaptiveController, references: References, init
     if isinstance(mode, SampledData):
         return _simulate_sampled(plant, controller, references, initial, duration, mode, meta or {})
     if isinstance(mode, ContinuousTime):
+        if not hasattr(controller, "evaluate") or hasattr(plant, "true_force"):
+            raise TypeError("sensor models and supervised controllers run in sampled-data mode only; "
+                            "use SampledData(rate_hz)")
         return _simulate_continuous(plant, controller, references, initial, duration, mode,
                                     meta or {})  # fmt: skip
     raise TypeError(f"mode must be ContinuousTime or SampledData, got {type(mode).__name__}")
 
 
+def _true_force(plant, x, t):
+    return plant.true_force(x, t) if hasattr(plant, "true_force") else None
+
+
 def _simulate_sampled(plant, controller, references, initial, duration, mode, meta):
     dt = mode.dt
-    steps = int(round(duration / dt))
     x = plant.reset(initial.q, initial.qd)
     state = initial.controller
     rec = _Recorder()
     outcome, reason = "ok", ""
-    for k in range(steps + 1):
-        t = k * dt
+    rng = np.random.default_rng(mode.seed)
+    sensed = hasattr(plant, "true_force")
+    limit = getattr(controller, "stiffness_limit_at", lambda r: None)(mode.rate_hz)
+    if limit is not None:
+        ks = [plant.contact.stiffness] + [getattr(e, "stiffness", 0.0) for e in plant.contact.events]
+        meta = {**meta, "stiffness_limit": limit, "true_stiffness_max": max(ks),
+                "stiffness_warn_fraction": controller.config.stiffness_warn_fraction}  # fmt: skip
+    t, k = 0.0, 0
+    while True:
         meas = plant.measure(x, t)
+        q_true, qd_true = plant.joint_state(x)
+        f_true = _true_force(plant, x, t)
+        truth = Measurement(t, q_true.copy(), qd_true.copy(), meas.f if f_true is None else f_true)
         ref = references.at(t)
         try:
             u, new_state, info = controller.step(state, meas, ref, dt)
         except SingularityError as exc:
             outcome, reason = "singular", str(exc)
             break
-        _record(rec, plant, controller, state, meas, ref, u, info)
-        if k == steps:
+        extra = {"f_measured": meas.f} if sensed else {}
+        _record(rec, plant, controller, state, truth, ref, u, info, status=info.get("status", 0),
+                **extra)  # fmt: skip
+        if t >= duration - 1e-9:
             break
+        h = dt if mode.jitter == 0 else dt * (1.0 + mode.jitter * rng.uniform(-1.0, 1.0))
+        h = min(h, duration - t) if duration - t > 1e-9 else h
         state = new_state
-        x = plant.advance(x, u, t, dt)
+        x = plant.advance(x, u, t, h)
+        k += 1
+        t = k * dt if mode.jitter == 0 else t + h
         q, qd = plant.joint_state(x)
         if not (np.all(np.isfinite(x)) and np.max(np.abs(qd)) < DIVERGENCE_SPEED):
             outcome = "diverged"
             reason = (f"joint state became non-finite or faster than {DIVERGENCE_SPEED:g} "
-                      f"at t = {t + dt:.4f} s")  # fmt: skip
+                      f"at t = {t:.4f} s")  # fmt: skip
             break
     return rec.result(mode="sampled", rate_hz=mode.rate_hz, duration=duration, outcome=outcome,
                       reason=reason, meta=meta)  # fmt: skip

@@ -75,7 +75,7 @@ def project_estimate(n_hat_s, n0, Gamma_n, epsilon):
 @register_jitable
 def adaptive_law(M, C, g, p, J, Jdot, qd, f, fd, fd_dot, fd_ddot, pd, pd_dot, pd_ddot,
                  theta_hat, n_hat_s, delta_F, n0, gains, D, Gamma, Gamma_n, adapt):  # fmt: skip
-    """Control torque and estimate rates at one instant.
+    """Control torque and estimate rates at one instant: the paper's law.
 
     Inputs: robot terms (M, C, g, p, J, Jdot) at the measured (q, qd); measured force magnitude
     f (N); references f_d, p_d and derivatives; estimates theta_hat = [theta0_hat, theta1_hat],
@@ -83,6 +83,21 @@ def adaptive_law(M, C, g, p, J, Jdot, qd, f, fd, fd_dot, fd_ddot, pd, pd_dot, pd
     D (n, n); Gamma (2,); Gamma_n (d,); adapt = 1.0 to adapt, 0.0 to freeze the estimates.
 
     Returns (u, theta_hat_dot, n_hat_s_dot, delta_F_dot, s, p_r_dot, p_r_ddot, jac_measure).
+    """
+    return adaptive_law_blended(M, C, g, p, J, Jdot, qd, f, fd, fd_dot, fd_ddot, pd, pd_dot,
+                                pd_ddot, theta_hat, n_hat_s, delta_F, n0, gains, D, Gamma, Gamma_n,
+                                adapt, 1.0, 0.0)  # fmt: skip
+
+
+@register_jitable
+def adaptive_law_blended(M, C, g, p, J, Jdot, qd, f, fd, fd_dot, fd_ddot, pd, pd_dot, pd_ddot,
+                         theta_hat, n_hat_s, delta_F, n0, gains, D, Gamma, Gamma_n, adapt,
+                         engage, v_approach):  # fmt: skip
+    """The law of :func:`adaptive_law` with the normal channel blended for contact recovery.
+
+    engage = 1 is the paper's law exactly. For engage < 1 the normal part of the reference
+    velocity is engage * (law) + (1 - engage) * v_approach along n_hat/||n_hat|| (m/s), and
+    the force terms of eq (22) scale by engage (engage is held constant over a step).
     """
     alpha, beta, gamma = gains[ALPHA], gains[BETA], gains[GAMMA]
     k_f, epsilon, mu, r = gains[K_F], gains[EPSILON], gains[MU], gains[RADIUS]
@@ -108,6 +123,8 @@ def adaptive_law(M, C, g, p, J, Jdot, qd, f, fd, fd_dot, fd_ddot, pd, pd_dot, pd
     dxd_rate_hat = th0 * h_dot  # eq (5)
     ddx_hat = dx_hat - dxd_hat  # delta x_hat
     bracket = dxd_rate_hat - beta * ddx_hat - gamma * delta_F
+    if engage < 1.0:
+        bracket = engage * bracket + (1.0 - engage) * v_approach * np.sqrt(nn)
     v_tan = pd_dot - alpha * dp
     p_r_dot = Q_hat @ v_tan + n_over * bracket  # eq (8), ERRATA 1
 
@@ -144,7 +161,7 @@ def adaptive_law(M, C, g, p, J, Jdot, qd, f, fd, fd_dot, fd_ddot, pd, pd_dot, pd
         dQ_hat @ v_tan
         + Q_hat @ (pd_ddot - alpha * dp_dot)
         + dn_over * bracket
-        + n_over * (d_dxd_rate_hat - beta * (d_dx_hat - d_dxd_hat) - gamma * delta_F_dot)
+        + n_over * (engage * (d_dxd_rate_hat - beta * (d_dx_hat - d_dxd_hat) - gamma * delta_F_dot))
     )
     if jm < SINGULARITY_TOL:
         q_r_ddot = np.zeros(qd.shape[0])
@@ -152,7 +169,7 @@ def adaptive_law(M, C, g, p, J, Jdot, qd, f, fd, fd_dot, fd_ddot, pd, pd_dot, pd
         q_r_ddot = np.linalg.solve(J, p_r_ddot - Jdot @ q_r_dot)  # eq (21)
 
     # Control law, eq (22), with the Christoffel C (ERRATA 12).
-    u = J.T @ n_hat * (fd - k_f * df) - D @ s + M @ q_r_ddot + C @ q_r_dot + g
+    u = J.T @ n_hat * (engage * (fd - k_f * df)) - D @ s + M @ q_r_ddot + C @ q_r_dot + g
     return u, theta_hat_dot, n_hat_s_dot, delta_F_dot, s, p_r_dot, p_r_ddot, jm
 
 

@@ -11,9 +11,11 @@ from .. import contact as contact_mod
 from .. import trajectories as traj
 from ..controller import AdaptiveController, Gains
 from ..controller.law import SINGULARITY_TOL, jacobian_measure
+from ..controller.safety import SafetyConfig, SupervisedController
 from ..errors import ScenarioError
 from ..geometry import normal_from_angle
 from ..plants import AnalyticPlant
+from ..plants.sensors import Encoder, ForceSensor, Saturated, Sensed
 from ..robots import CartesianRobot, PlanarTwoLink
 from ..simulation import ContinuousTime, Initial, SampledData
 from . import schema
@@ -38,7 +40,7 @@ class Setup:
 
         return simulate(plant or self.plant, self.controller, self.references, self.initial,
                         self.duration, mode or self.mode,
-                        meta={"scenario": self.scenario.name})  # fmt: skip
+                        meta={"scenario": self.scenario.name, "mu": self.controller.mu})  # fmt: skip
 
 
 def make_robot(cfg):
@@ -140,6 +142,30 @@ def initial_joints(sc: schema.Scenario, robot, contact) -> np.ndarray:
     return q0
 
 
+def wrap_real_loop(sc: schema.Scenario, plant, controller, n: int):
+    """Sensor and actuator wrappers around the plant, and the defences around the controller."""
+    if sc.sensors is not None:
+        fs, enc = sc.sensors.force, sc.sensors.encoder
+        plant = Sensed(plant, ForceSensor(fs.noise_std, fs.bias, fs.resolution, fs.delay_samples,
+                                          fs.dropout_prob, fs.spike_prob, fs.spike_magnitude,
+                                          tuple(tuple(b) for b in fs.nan_bursts)),
+                       Encoder(enc.resolution, enc.velocity_noise_std), sc.sensors.seed,
+                       1.0 / sc.simulation.rate_hz)  # fmt: skip
+    if sc.actuators is not None:
+        tau = sc.actuators.tau_max
+        if isinstance(tau, list) and len(tau) != n:
+            raise ScenarioError(f"[actuators] tau_max needs {n} entries, got {len(tau)}")
+        plant = Saturated(plant, tuple(tau) if isinstance(tau, list) else tau)
+    if sc.safety is not None:
+        cfg = sc.safety.model_dump()
+        if isinstance(cfg["tau_max"], list):
+            if len(cfg["tau_max"]) != n:
+                raise ScenarioError(f"[safety] tau_max needs {n} entries, got {len(cfg['tau_max'])}")
+            cfg["tau_max"] = tuple(cfg["tau_max"])
+        controller = SupervisedController(controller, SafetyConfig(**cfg))
+    return plant, controller
+
+
 def build(sc: schema.Scenario) -> Setup:
     """Robot, contact, references, controller, plant and initial state of a scenario."""
     robot = make_robot(sc.robot)
@@ -169,7 +195,7 @@ def build(sc: schema.Scenario) -> Setup:
     gains = Gains(c.alpha, c.beta, c.gamma, c.k_f, np.asarray(c.D), np.asarray(c.Gamma),
                   np.asarray(c.Gamma_n), c.epsilon)  # fmt: skip
     mu = c.mu if c.mu is not None else sc.contact.exponent
-    controller = AdaptiveController(robot, gains, sc.fingertip.radius, mu)
+    controller = base_controller = AdaptiveController(robot, gains, sc.fingertip.radius, mu)
 
     e = sc.estimates
     if e.normal_angle_deg is not None:
@@ -203,9 +229,17 @@ def build(sc: schema.Scenario) -> Setup:
             f"[reference.force] f_d(t) must stay > 0 N (the controller presses), min {fmin:.4g} N"
         )
     plant = AnalyticPlant(robot, contact, sim.plant_substeps)
+    plant, controller = wrap_real_loop(sc, plant, controller, n)
+    if controller is not base_controller:
+        state0 = controller.init(state0.theta_hat, state0.n_hat, state0.delta_F)
     if sim.mode == "continuous":
+        if sc.sensors is not None or sc.safety is not None or sc.actuators is not None or sim.jitter:
+            raise ScenarioError(
+                "[simulation] sensors, actuators, safety and jitter model a real sampled loop: "
+                'set [simulation] mode = "sampled"'
+            )
         mode = ContinuousTime(sim.rtol, sim.atol, sim.method, sim.output_dt)
     else:
-        mode = SampledData(sim.rate_hz)
+        mode = SampledData(sim.rate_hz, sim.jitter, sim.seed)
     return Setup(sc, robot, contact, refs, controller, plant, Initial(q0, qd0, state0), mode,
                  sim.duration)  # fmt: skip

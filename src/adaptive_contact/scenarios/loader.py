@@ -55,7 +55,28 @@ def resolve(name_or_path: str | Path) -> tuple[dict, str]:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"scenario {label} is not valid TOML: {exc}") from None
+    base = raw.pop("extends", None)
+    if base is not None:
+        if not isinstance(base, str):
+            raise ScenarioError(f"'extends' must name a scenario, got {base!r} (scenario {label})")
+        if base == Path(label).stem:
+            raise ScenarioError(f"scenario {label} extends itself")
+        if p.is_file() and base.endswith(".toml") and not Path(base).is_absolute():
+            base = str(p.parent / base)  # a relative path is relative to this file
+        parent, _ = resolve(base)
+        raw = deep_merge(parent, raw)
     return raw, label
+
+
+def deep_merge(base: dict, over: dict) -> dict:
+    """``over`` laid on ``base``: tables merge key by key, other values (lists too) replace."""
+    out = copy.deepcopy(base)
+    for key, value in over.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = deep_merge(out[key], value)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
 
 
 def set_field(raw: dict, dotted: str, value) -> dict:
@@ -101,7 +122,10 @@ def _where(loc: tuple) -> tuple[str, str]:
         nxt = _child(model, p)
         if nxt is _TAG:
             continue
-        cleaned.append(p)
+        if p.isdigit() and cleaned:
+            cleaned[-1] += f"[{p}]"  # list entry: "D[1]", not a key named "1"
+        else:
+            cleaned.append(p)
         model = nxt
     key = cleaned[-1] if cleaned else ""
     section = ".".join(cleaned[:-1])

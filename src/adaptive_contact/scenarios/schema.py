@@ -177,6 +177,59 @@ class Estimates(Strict):
         return self
 
 
+class ForceSensorCfg(Strict):
+    """Force-sensor model (N): white noise, bias, quantisation, delay (samples), NaN dropouts,
+    spikes, and forced NaN bursts [[t_start_s, n_samples], ...]."""
+
+    noise_std: Annotated[float, Field(ge=0)] = 0.0
+    bias: float = 0.0
+    resolution: Annotated[float, Field(ge=0)] = 0.0
+    delay_samples: Annotated[int, Field(ge=0)] = 0
+    dropout_prob: Annotated[float, Field(ge=0, le=1)] = 0.0
+    spike_prob: Annotated[float, Field(ge=0, le=1)] = 0.0
+    spike_magnitude: Annotated[float, Field(ge=0)] = 0.0
+    nan_bursts: list[tuple[Annotated[float, Field(ge=0)], Annotated[int, Field(ge=1)]]] = []
+
+
+class EncoderCfg(Strict):
+    resolution: Annotated[float, Field(ge=0)] = 0.0
+    velocity_noise_std: Annotated[float, Field(ge=0)] = 0.0
+
+
+class Sensors(Strict):
+    """Seeded sensor models (sampled-data mode only)."""
+
+    seed: int = 0
+    force: ForceSensorCfg = ForceSensorCfg()
+    encoder: EncoderCfg = EncoderCfg()
+
+
+class Actuators(Strict):
+    """Torque limit of the real actuators (N m or N), scalar or one per joint."""
+
+    tau_max: PositiveFloat | list[PositiveFloat]
+
+
+class Safety(Strict):
+    """The controller's defences (see adaptive_contact.controller.safety.SafetyConfig)."""
+
+    force_filter_hz: PositiveFloat | None = None
+    max_invalid: Annotated[int, Field(ge=1)] = 50
+    recover_samples: Annotated[int, Field(ge=1)] = 10
+    supervise_contact: bool = True
+    contact_lost_force: Annotated[float, Field(ge=0)] = 0.5
+    contact_lost_time: Annotated[float, Field(ge=0)] = 0.01
+    contact_force: PositiveFloat = 1.0
+    approach_speed: PositiveFloat = 0.002
+    blend_time: PositiveFloat = 0.05
+    tau_max: PositiveFloat | list[PositiveFloat] | None = None
+    anti_windup: bool = True
+    leakage: Annotated[float, Field(ge=0)] = 0.0
+    stiffness_limit: PositiveFloat | None = None
+    stiffness_limit_rate_hz: PositiveFloat = 1000.0
+    stiffness_warn_fraction: Annotated[float, Field(gt=0, le=1)] = 0.8
+
+
 class Simulation(Strict):
     """``continuous`` (solve_ivp) or ``sampled`` (controller at rate_hz, ZOH torque)."""
 
@@ -188,6 +241,8 @@ class Simulation(Strict):
     method: Literal["DOP853", "RK45", "Radau", "LSODA", "BDF", "RK23"] = "DOP853"
     output_dt: PositiveFloat = 1e-3
     plant_substeps: Annotated[int, Field(ge=1)] = 1
+    jitter: Annotated[float, Field(ge=0, lt=1)] = 0.0
+    seed: int = 0
 
 
 class Scenario(Strict):
@@ -202,3 +257,6 @@ class Scenario(Strict):
     controller: Controller
     estimates: Estimates
     simulation: Simulation = Simulation()
+    sensors: Sensors | None = None
+    actuators: Actuators | None = None
+    safety: Safety | None = None
