@@ -53,11 +53,22 @@ def _print_metrics(metrics: dict):
     table.add_column("value", justify="right")
     for key in ("outcome", "force_settling_time_s", "tangential_settling_time_s",
                 "final_normal_angle_error_deg", "max_force_overshoot_N", "contact_lost",
-                "V_non_increasing", "max_abs_torque_Nm", "non_finite_torques",
-                "lyapunov_identity_max_error"):  # fmt: skip
+                "V_non_increasing", "max_abs_torque_Nm", "non_finite_torques", "fault_samples",
+                "rms_force_error_last_2s_N", "lyapunov_identity_max_error", "stiffness_margin"):  # fmt: skip
         if key in metrics:
             table.add_row(key, _fmt(metrics[key]))
+    counts = metrics.get("status_counts", {})
+    if set(counts) - {"adapting"}:
+        table.add_row("status_counts", ", ".join(f"{k}: {v}" for k, v in counts.items()))
     console.print(table)
+    if metrics.get("stiffness_near_limit") or metrics.get("true_stiffness_near_limit"):
+        which = ("the estimated" if metrics.get("stiffness_near_limit") else "the surface's true")
+        k = metrics["max_estimated_stiffness" if metrics.get("stiffness_near_limit") else
+                    "true_stiffness_max"]  # fmt: skip
+        err_console.print(
+            f"[bold yellow]warning:[/] {which} contact stiffness {k:.3g} N/m is near the sampled "
+            f"loop's stability limit {metrics['stiffness_limit']:.3g} N/m at {metrics['rate_hz']:g} Hz; "
+            "raise the rate or lower the force gains", highlight=False, soft_wrap=True)
 
 
 @app.command()
@@ -112,6 +123,44 @@ def scenarios():
     for name, desc in shipped_scenarios().items():
         table.add_row(name, desc)
     console.print(table)
+
+
+@app.command()
+def sweep(
+    campaign: Annotated[str, typer.Argument(help="shipped campaign name or path to a campaign .toml")],
+    out: Annotated[Path, typer.Option("--out", help="output directory; a rerun resumes it")],
+    workers: Annotated[int | None, typer.Option(help="local processes (default: all cores)")] = None,
+    scheduler: Annotated[str | None, typer.Option(help="dask.distributed scheduler tcp://HOST:PORT")] = None,
+    engine: Annotated[str, typer.Option(help="'reference' or package.module:function")] = "reference",
+    chunk_size: Annotated[int | None, typer.Option(help="runs per batch (one Parquet part each)")] = None,
+    progress: Annotated[bool, typer.Option(help="show a progress bar with an ETA")] = True,
+    dry_run: Annotated[bool, typer.Option("--dry-run", help="count the runs, run nothing")] = False,
+):
+    """Run a campaign: OUT/results.parquet (one row per run), summary.json and plots."""
+    from .campaign import CampaignError, expand, load_campaign, run_campaign
+
+    try:
+        camp = load_campaign(campaign)
+        n_runs = len(expand(camp))
+    except ScenarioError as exc:
+        _fail(str(exc))
+    params = ", ".join(camp.param_names) or "none"
+    console.print(f"campaign [bold]{camp.name}[/]: {n_runs} runs of {camp.base_label} over {params}")
+    if dry_run:
+        return
+    try:
+        summary = run_campaign(camp, out, workers=workers, scheduler=scheduler, engine=engine,
+                               chunk_size=chunk_size, progress=progress)  # fmt: skip
+    except (ScenarioError, CampaignError) as exc:
+        _fail(str(exc), 1)
+    table = Table(title=f"{camp.name}: {summary['runs']} runs")
+    table.add_column("status")
+    table.add_column("runs", justify="right")
+    for status, count in summary["counts"].items():
+        table.add_row(status, str(count))
+    console.print(table)
+    console.print(f"success rate {summary['success_rate']:.1%}; wrote {out}/ (results.parquet, summary.json, "
+                  f"{', '.join(summary['plots'])})")  # fmt: skip
 
 
 def main():

@@ -34,7 +34,7 @@ def compute_metrics(result: SimulationResult) -> dict:
     df = result.f - result.f_d
     ang = normal_angle_error_deg(result)
     dV = np.diff(result.V)
-    # V decreases by sum(W dt); tolerate round-off and the sampled loop's O(dt^2) defect.
+    # V may not rise by more than round-off relative to its size (1e-9 max(1, max|V|)).
     tol = 1e-9 * max(1.0, float(np.max(np.abs(result.V)))) if result.V.size else 0.0
     finite_u = np.all(np.isfinite(result.u), axis=1)
     m = {

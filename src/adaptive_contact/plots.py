@@ -126,6 +126,31 @@ def fig_normal_angle(r: SimulationResult):
     return fig
 
 
+def fig_fault(r: SimulationResult):
+    """Fault injection: force, f_d, normal-estimate error and the supervisor status over time."""
+    from .controller.safety import STATUS_NAMES
+
+    fig, ax = plt.subplots(3, 1, figsize=(7.5, 6.5), sharex=True, constrained_layout=True,
+                           gridspec_kw={"height_ratios": [2, 1, 1]})  # fmt: skip
+    if r.f_measured is not None:
+        ax[0].plot(r.t, r.f_measured, color="0.75", lw=0.5, label="f measured")
+    ax[0].plot(r.t, r.f, color="C0", label="f (true)")
+    ax[0].plot(r.t, r.f_d, "--", color="C1", label="f_d")
+    ax[0].set_ylabel("force (N)")
+    ax[0].legend(loc="upper right")
+    ax[0].set_title(f"Fault injection: {r.meta.get('scenario', '')}")
+    ax[1].plot(r.t, normal_angle_error_deg(r), color="C2")
+    ax[1].set_ylabel("n_hat error (deg)")
+    ax[2].step(r.t, r.status, where="post", color="C3")
+    ax[2].set_yticks(list(STATUS_NAMES), list(STATUS_NAMES.values()), fontsize=7)
+    ax[2].set_ylim(-0.5, max(STATUS_NAMES) + 0.5)
+    ax[2].set_ylabel("status")
+    ax[2].set_xlabel("t (s)")
+    for a in ax:
+        a.grid(True, alpha=0.3)
+    return fig
+
+
 def fig_overview(r: SimulationResult, title: str = ""):
     """One-page summary: force, tangential error, normal-angle error, V."""
     fig, ax = plt.subplots(2, 2, figsize=(10, 6), sharex=True, constrained_layout=True)
@@ -158,6 +183,7 @@ FIGURES = {
     "lyapunov.png": fig_lyapunov,
     "normal_angle_error.png": fig_normal_angle,
     "overview.png": fig_overview,
+    "fault_injection.png": fig_fault,
 }
 
 

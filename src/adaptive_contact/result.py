@@ -21,7 +21,7 @@ class SimulationResult:
     e_tan (T,) position error along the surface (signed o^T dp for d = 2, ||Q_s dp|| for d = 3);
     theta_hat (T, 2); n_hat (T, d); delta_F (T,); u (T, n) N m; V, W (T,) from eqs (29), (30)
     using the true parameters; n_s (T, d) and theta (T, 2) the true values; status (T,) int
-    codes of :mod:`adaptive_contact.supervisor`-style status (0 = nominal);
+    codes of :mod:`adaptive_contact.controller.safety` (0 = adapting, the nominal state);
     W_int (T,) the running integral of W where the ODE integrated it (continuous mode), else None;
     f_measured (T,) the sensor reading where a sensor model is present.
 

@@ -32,8 +32,8 @@ SUP_HEAD = 11
 
 # Layout of the configuration vector ``cfg``.
 (C_FILTER_HZ, C_MAX_INVALID, C_RECOVER, C_F_LOST, C_T_LOST, C_F_CONTACT, C_V_APPROACH,
- C_T_BLEND, C_ANTIWINDUP, C_LEAK, C_SUPERVISE) = range(11)  # fmt: skip
-N_CFG = 11
+ C_T_BLEND, C_ANTIWINDUP, C_LEAK, C_SUPERVISE, C_K_APPROACH) = range(12)  # fmt: skip
+N_CFG = 12
 
 
 @dataclass(frozen=True)
@@ -44,7 +44,9 @@ class SafetyConfig:
     max_invalid: non-finite measurements in a row before a fault (the last valid value is held
     meanwhile); recover_samples: valid samples in a row that clear a fault.
     contact_lost_force / contact_lost_time: f below this force for this long means contact is
-    lost: adaptation and delta_F freeze and the tip approaches along n_hat at approach_speed.
+    lost: adaptation and delta_F freeze and the tip tracks a point moving along n_hat at
+    approach_speed, with approach_gain (1/s) on the lag behind it (so a blocked tip presses
+    harder the longer it is blocked).
     contact_force: f at or above this re-engages, blending the force law back in over
     blend_time (adaptation stays frozen until the blend ends).
     tau_max: (n,) or scalar torque limit (None: unlimited); anti_windup stops delta_F while
@@ -63,6 +65,7 @@ class SafetyConfig:
     contact_lost_time: float = 0.01
     contact_force: float = 1.0
     approach_speed: float = 0.002
+    approach_gain: float = 100.0
     blend_time: float = 0.05
     tau_max: float | tuple | None = None
     anti_windup: bool = True
@@ -77,6 +80,7 @@ class SafetyConfig:
                   "contact_lost_time": self.contact_lost_time >= 0,
                   "contact_force": self.contact_force > self.contact_lost_force,
                   "approach_speed": self.approach_speed > 0, "blend_time": self.blend_time > 0,
+                  "approach_gain": self.approach_gain > 0,
                   "leakage": self.leakage >= 0}  # fmt: skip
         for name, ok in checks.items():
             if not ok:
@@ -99,6 +103,7 @@ class SafetyConfig:
         c[C_ANTIWINDUP] = 1.0 if self.anti_windup else 0.0
         c[C_LEAK] = self.leakage
         c[C_SUPERVISE] = 1.0 if self.supervise_contact else 0.0
+        c[C_K_APPROACH] = self.approach_gain
         return c
 
     def tau_limits(self, n: int) -> np.ndarray:
@@ -208,7 +213,7 @@ def supervised_step(sup, M, C, g, p, J, Jdot, qd, f, fd, fd_dot, fd_ddot, pd, pd
             sup[S_APP_REF] = depth
             sup[S_APP_NEW] = 0.0
         sup[S_APP_REF] += v_app * dt
-        v_app = v_app + gains[law.ALPHA] * (sup[S_APP_REF] - depth)
+        v_app = v_app + cfg[C_K_APPROACH] * (sup[S_APP_REF] - depth)
     u, th_dot, n_dot, dF_dot, s, prd, prdd, jm = law.adaptive_law_blended(
         M, C, g, p, J, Jdot, qd, f, fd, fd_dot, fd_ddot, pd, pd_dot, pd_ddot,
         theta_hat, n_hat_s, delta_F, n0, gains, D, Gamma, Gamma_n, adapt, engage,

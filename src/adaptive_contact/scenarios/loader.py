@@ -64,7 +64,7 @@ def resolve(name_or_path: str | Path) -> tuple[dict, str]:
         if p.is_file() and base.endswith(".toml") and not Path(base).is_absolute():
             base = str(p.parent / base)  # a relative path is relative to this file
         parent, _ = resolve(base)
-        raw = deep_merge(parent, raw)
+        raw = deep_merge(parent, {"name": Path(label).stem, **raw})
     return raw, label
 
 

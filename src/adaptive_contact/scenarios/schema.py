@@ -1,6 +1,7 @@
 """Typed, validated scenario configuration (pydantic). One TOML file = one :class:`Scenario`.
 
-Units are SI except fields whose name ends in ``_deg`` (degrees).
+Units are SI except fields named in degrees (``_deg``, ``rate_deg_s``) and rates in hertz
+(``_hz``).
 """
 
 from __future__ import annotations
@@ -221,6 +222,7 @@ class Safety(Strict):
     contact_lost_time: Annotated[float, Field(ge=0)] = 0.01
     contact_force: PositiveFloat = 1.0
     approach_speed: PositiveFloat = 0.002
+    approach_gain: PositiveFloat = 100.0
     blend_time: PositiveFloat = 0.05
     tau_max: PositiveFloat | list[PositiveFloat] | None = None
     anti_windup: bool = True
