@@ -1,0 +1,58 @@
+"""Shared fixtures: the paper's Section IV set-up and its two reference runs.
+
+The runs are session-scoped. Under pytest-xdist each worker is its own session, so the first
+worker to need a run computes it and the others read the same result from the run's shared
+temporary directory instead of integrating it again.
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+
+import pytest
+
+import adaptive_contact as ac
+
+try:
+    import fcntl
+except ImportError:  # pragma: no cover - non-POSIX: every worker computes its own runs
+    fcntl = None
+
+
+def _shared(tmp_path_factory, name: str, compute):
+    """``compute()``, done once per test run and shared between xdist workers."""
+    if os.environ.get("PYTEST_XDIST_WORKER") is None or fcntl is None:
+        return compute()
+    root = tmp_path_factory.getbasetemp().parent  # common to all workers of this run
+    path = root / f"{name}.pkl"
+    with open(root / f"{name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            if path.is_file():
+                return pickle.loads(path.read_bytes())
+            value = compute()
+            tmp = path.with_suffix(".tmp")
+            tmp.write_bytes(pickle.dumps(value))
+            tmp.replace(path)
+            return value
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
+@pytest.fixture(scope="session")
+def paper_setup() -> ac.Setup:
+    """The shipped ``paper`` scenario, built (planar arm, 105 deg line, k_s = 1e4 N/m)."""
+    return ac.build(ac.load_scenario("paper"))
+
+
+@pytest.fixture(scope="session")
+def paper_continuous(paper_setup, tmp_path_factory) -> ac.SimulationResult:
+    """The paper's 10 s run in the scenario's default continuous-time mode (DOP853, 1 ms output)."""
+    return _shared(tmp_path_factory, "paper_continuous", paper_setup.run)
+
+
+@pytest.fixture(scope="session")
+def paper_sampled(paper_setup, tmp_path_factory) -> ac.SimulationResult:
+    """The paper's 10 s run with the controller sampled at 1 kHz (ZOH torque, Euler updates)."""
+    return _shared(tmp_path_factory, "paper_sampled", lambda: paper_setup.run(ac.SampledData(1000.0)))

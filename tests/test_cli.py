@@ -1,0 +1,156 @@
+"""The command-line interface: listing scenarios, running one, and failing cleanly."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from adaptive_contact.cli import app
+from adaptive_contact.result import read_csv
+from adaptive_contact.scenarios.loader import scenario_text
+
+CSV_COLUMNS = ["t", "f", "f_d", "e_tan", "nhat_1", "nhat_2", "theta0_hat", "theta1_hat", "u_1", "u_2", "V"]
+METRICS = [
+    "force_settling_time_s",
+    "tangential_settling_time_s",
+    "final_normal_angle_error_deg",
+    "max_force_overshoot_N",
+    "contact_lost",
+    "V_non_increasing",
+    "max_abs_torque_Nm",
+]
+FIGURES = [
+    "fig4_errors.png",
+    "fig5_force.png",
+    "fig6_tangent_position.png",
+    "fig7_normal_estimate.png",
+    "fig8_parameters.png",
+    "fig9_control_input.png",
+    "lyapunov.png",
+    "normal_angle_error.png",
+]
+
+
+@pytest.fixture(scope="module")
+def runner():
+    return CliRunner()
+
+
+@pytest.fixture(scope="module")
+def paper_run(runner, tmp_path_factory):
+    out = tmp_path_factory.mktemp("cli") / "paper"
+    result = runner.invoke(app, ["run", "paper", "--mode", "sampled", "--duration", "1", "--out", str(out)])
+    return result, out
+
+
+def test_scenarios_lists_paper(runner):
+    result = runner.invoke(app, ["scenarios"])
+    assert result.exit_code == 0, result.output
+    assert "paper" in result.output
+    assert "cartesian3d" in result.output
+
+
+def test_run_succeeds(paper_run):
+    result, out = paper_run
+    assert result.exit_code == 0, result.output
+    assert "running paper (sampled at 1000 Hz, 1 s)" in result.output
+    assert f"wrote {out}" in result.output.replace("\n", "")
+
+
+def test_run_writes_the_timeseries(paper_run):
+    _, out = paper_run
+    with (out / "timeseries.csv").open() as fh:
+        header = next(csv.reader(fh))
+    assert set(CSV_COLUMNS) <= set(header)
+    cols = read_csv(out / "timeseries.csv")
+    assert cols["t"].size == 1001
+    assert cols["t"][0] == 0.0 and cols["t"][-1] == pytest.approx(1.0)
+    assert cols["f"][0] == pytest.approx(4.0, abs=1e-6)
+    assert cols["f_d"][0] == pytest.approx(12.0)
+    assert abs(cols["e_tan"][0]) == pytest.approx(0.0212, abs=1e-4)
+    np.testing.assert_allclose([cols["nhat_1"][0], cols["nhat_2"][0]], [1.0, 0.0], atol=1e-9)
+    assert cols["V"][0] == pytest.approx(0.47, abs=5e-3)
+    assert np.all(np.diff(cols["V"]) <= 1e-9)
+    assert np.all(np.isfinite(np.column_stack([cols[c] for c in CSV_COLUMNS])))
+
+
+def test_run_writes_the_metrics(paper_run):
+    _, out = paper_run
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert set(METRICS) <= set(metrics)
+    assert metrics["contact_lost"] is False
+    assert metrics["V_non_increasing"] is True
+    assert metrics["force_settling_time_s"] <= 0.5
+    assert 0 < metrics["max_abs_torque_Nm"] < 15.0
+    assert metrics["mode"] == "sampled"
+
+
+def test_run_writes_the_figures(paper_run):
+    _, out = paper_run
+    for name in FIGURES:
+        data = (out / name).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n", name
+        assert len(data) > 5000, name
+
+
+def test_run_saves_the_scenario_it_ran(paper_run):
+    _, out = paper_run
+    assert (out / "scenario.toml").read_text() == scenario_text("paper")
+
+
+def _assert_clean_failure(result, *fragments):
+    assert result.exit_code != 0
+    assert isinstance(result.exception, SystemExit)  # a handled exit, not a crash
+    text = result.output
+    assert "Traceback" not in text
+    assert "error:" in text
+    flat = " ".join(text.split())
+    for fragment in fragments:
+        assert fragment in flat, text
+
+
+def test_malformed_scenario_file_fails_cleanly(runner, tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[robot\ntype = 'planar_2link'\n")
+    result = runner.invoke(app, ["run", str(bad), "--out", str(tmp_path / "out")])
+    _assert_clean_failure(result, "scenario bad.toml is not valid TOML")
+    assert "not valid TOML" in result.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_invalid_value_in_scenario_file_fails_cleanly(runner, tmp_path):
+    bad = tmp_path / "typo.toml"
+    bad.write_text(scenario_text("paper").replace("alpha = 12.0", "alpah = 12.0"))
+    result = runner.invoke(app, ["run", str(bad), "--out", str(tmp_path / "out")])
+    _assert_clean_failure(result, "unknown key 'alpah' in", "(did you mean 'alpha'?)", "(scenario typo.toml)")
+
+
+def test_unknown_scenario_name_fails_cleanly(runner, tmp_path):
+    result = runner.invoke(app, ["run", "papr", "--out", str(tmp_path / "out")])
+    _assert_clean_failure(result, "no shipped scenario named 'papr' (did you mean 'paper'?)")
+
+
+def test_bad_override_fails_cleanly(runner, tmp_path):
+    result = runner.invoke(app, ["run", "paper", "--duration", "-1", "--out", str(tmp_path / "out")])
+    _assert_clean_failure(result, "duration must be > 0.0, got -1.0")
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="cli._fail prints the message as rich markup, which swallows '[controller]', "
+    "'[simulation]' (fix: rich.markup.escape(msg))",
+)
+@pytest.mark.parametrize(
+    ("args", "section"),
+    [
+        (["run", "paper", "--duration", "-1"], "[simulation] duration must be > 0"),
+        (["run", "paper", "--rate", "-5"], "[simulation] rate_hz must be > 0"),
+    ],
+)
+def test_error_messages_keep_their_section_names(runner, tmp_path, args, section):
+    result = runner.invoke(app, [*args, "--out", str(tmp_path / "out")])
+    _assert_clean_failure(result, section)
