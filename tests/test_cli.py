@@ -139,11 +139,6 @@ def test_bad_override_fails_cleanly(runner, tmp_path):
     _assert_clean_failure(result, "duration must be > 0.0, got -1.0")
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="cli._fail prints the message as rich markup, which swallows '[controller]', "
-    "'[simulation]' (fix: rich.markup.escape(msg))",
-)
 @pytest.mark.parametrize(
     ("args", "section"),
     [

@@ -8,6 +8,7 @@ from typing import Annotated
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 from .errors import ScenarioError, SimulationError
@@ -25,7 +26,7 @@ class Mode(StrEnum):
 
 
 def _fail(msg: str, code: int = 2):
-    err_console.print(f"[bold red]error:[/] {msg}", highlight=False, soft_wrap=True)
+    err_console.print(f"[bold red]error:[/] {escape(msg)}", highlight=False, soft_wrap=True)
     raise typer.Exit(code)
 
 
@@ -100,7 +101,7 @@ def run(
         _fail(str(exc))
     label = f"{setup.mode.name}" + (f" at {setup.mode.rate_hz:g} Hz" if setup.mode.name ==
                                     "sampled" else "")  # fmt: skip
-    console.print(f"running [bold]{sc.name}[/] ({label}, {setup.duration:g} s) ...")
+    console.print(f"running [bold]{escape(sc.name)}[/] ({label}, {setup.duration:g} s) ...")
     try:
         result = setup.run()
     except SimulationError as exc:
