@@ -167,7 +167,20 @@ def wrap_real_loop(sc: schema.Scenario, plant, controller, n: int):
 
 
 def build(sc: schema.Scenario) -> Setup:
-    """Robot, contact, references, controller, plant and initial state of a scenario."""
+    """Robot, contact, references, controller, plant and initial state of a scenario.
+
+    Raises ScenarioError, naming the scenario, for set-ups that validate field by field but
+    make no physical sense together.
+    """
+    try:
+        return _build(sc)
+    except ScenarioError as exc:
+        if "(scenario " in str(exc):
+            raise
+        raise ScenarioError(f"{exc} (scenario {sc.name})") from None
+
+
+def _build(sc: schema.Scenario) -> Setup:
     robot = make_robot(sc.robot)
     d, n = robot.position_dim, robot.n_joints
     contact = make_contact(sc, d)
