@@ -549,3 +549,16 @@ def test_controller_init_keeps_n0():
     again = st0.from_vector(st0.as_vector() + 1.0)
     np.testing.assert_array_equal(again.n0, st0.n0)
     np.testing.assert_array_equal(again.n_hat, [2.0, 1.0])
+
+
+def test_p_r_ddot_matches_finite_difference_for_a_nonlinear_law_and_varying_fd():
+    """mu = 1.5 with f_d = 9 + 3 cos t: the Remark 2 terms h, h', h'' enter p_r_ddot."""
+    setup = ac.build(ac.load_scenario("paper", {"contact.exponent": 1.5, "simulation.duration": 0.3}))
+    assert setup.controller.mu == 1.5
+    s = setup
+    res = ac.simulate(s.plant, s.controller, s.references, s.initial, 0.3, ac.ContinuousTime(output_dt=1e-4))
+    assert res.outcome == "ok"
+    centres = np.arange(1, res.t.size - 1, 5)
+    err, scale = central_difference_check(setup, res, centres)
+    assert scale > 0.1
+    assert err < 5e-4 * max(1.0, scale / 3.8)
