@@ -1,0 +1,155 @@
+"""Figures of a campaign, read from its results table: histograms of the metrics by status, and
+for a two-parameter grid a heat map of the success rate (with each cell's commonest status) and
+one of a chosen metric's median."""
+
+from __future__ import annotations
+
+from collections import Counter
+from pathlib import Path
+
+import matplotlib
+import numpy as np
+from matplotlib.figure import Figure
+
+from .batch import _canonical
+from .campaign import _uncell
+
+STATUS_COLOURS = {"converged": "#2ca02c", "not_converged": "#ff7f0e", "contact_lost": "#9467bd",
+                  "diverged": "#d62728", "invalid": "#7f7f7f"}  # fmt: skip
+STATUS_CODES = {"converged": "C", "not_converged": "N", "contact_lost": "L", "diverged": "D", "invalid": "I"}
+
+
+def write_plots(table, campaign, out: str | Path) -> list[Path]:
+    """Write histograms.png and, where the grid has two swept axes (or ``[plots] heatmap``
+    names two), heatmap_success.png and heatmap_<metric>.png into ``out``."""
+    out = Path(out)
+    cols = table.to_pydict()
+    spec = campaign.spec.plots
+    written = []
+    path = out / "histograms.png"
+    histograms(cols, spec.histograms).savefig(path, dpi=110)
+    written.append(path)
+    axes = heatmap_axes(campaign)
+    if axes is not None:
+        grid = campaign.grid_points()
+        x, y = axes
+        fig = heatmap_success(cols, x, grid[x], y, grid[y])
+        path = out / "heatmap_success.png"
+        fig.savefig(path, dpi=110)
+        written.append(path)
+        if spec.heatmap_metric in cols:
+            fig = heatmap_metric(cols, x, grid[x], y, grid[y], spec.heatmap_metric)
+            path = out / f"heatmap_{spec.heatmap_metric}.png"
+            fig.savefig(path, dpi=110)
+            written.append(path)
+    return written
+
+
+def heatmap_axes(campaign) -> tuple[str, str] | None:
+    if campaign.spec.plots.heatmap is not None:
+        return tuple(campaign.spec.plots.heatmap)
+    swept = [name for name, pts in campaign.grid_points().items() if len(pts) > 1]
+    return (swept[0], swept[1]) if len(swept) == 2 else None
+
+
+def histograms(cols: dict, metrics: list[str]) -> Figure:
+    """One panel per metric: stacked histograms of the finite values, one colour per status."""
+    metrics = [m for m in metrics if m in cols]
+    n = max(1, len(metrics))
+    ncol = min(3, n)
+    nrow = int(np.ceil(n / ncol))
+    fig = Figure(figsize=(4.2 * ncol, 3.0 * nrow), constrained_layout=True)
+    axs = fig.subplots(nrow, ncol, squeeze=False).ravel()
+    status = cols.get("status", [])
+    for ax, m in zip(axs, metrics, strict=False):
+        data, labels, colours = [], [], []
+        for s, c in STATUS_COLOURS.items():
+            a = np.asarray([v for v, st in zip(cols[m], status, strict=True) if st == s and v is not None],
+                           dtype=float)  # fmt: skip
+            a = a[np.isfinite(a)]
+            if a.size:
+                data.append(a)
+                labels.append(f"{s} ({a.size})")
+                colours.append(c)
+        if data:
+            ax.hist(data, bins=20, stacked=True, color=colours, label=labels)
+            ax.legend(fontsize=7)
+        else:
+            ax.text(0.5, 0.5, "no finite values", ha="center", va="center", transform=ax.transAxes)
+        ax.set_title(m, fontsize=9)
+        ax.set_ylabel("runs")
+        ax.grid(True, alpha=0.3)
+    for ax in axs[len(metrics) :]:
+        ax.set_visible(False)
+    if not metrics:
+        axs[0].set_visible(True)
+        axs[0].text(0.5, 0.5, "no metrics (no run completed)", ha="center", va="center")
+    return fig
+
+
+def _cells(cols: dict, x: str, xs: list, y: str, ys: list):
+    """For each (j, i) cell of the y-by-x grid, the row indices that fall in it."""
+    kx = {_canonical(v): i for i, v in enumerate(xs)}
+    ky = {_canonical(v): j for j, v in enumerate(ys)}
+    cells: dict[tuple[int, int], list[int]] = {}
+    for r, (vx, vy) in enumerate(zip(cols[x], cols[y], strict=True)):
+        i, j = kx.get(_canonical(_uncell(vx))), ky.get(_canonical(_uncell(vy)))
+        if i is not None and j is not None:
+            cells.setdefault((j, i), []).append(r)
+    return cells
+
+
+def _frame(fig: Figure, ax, x, xs, y, ys, image, label, cmap=None, clim=None):
+    im = ax.imshow(np.ma.masked_invalid(image), origin="lower", aspect="auto", interpolation="nearest",
+                   cmap=cmap)  # fmt: skip
+    if clim is not None:
+        im.set_clim(*clim)
+    ax.set_xticks(range(len(xs)), [f"{v:g}" if isinstance(v, float) else str(v) for v in xs],
+                  rotation=45 if len(xs) > 8 else 0, fontsize=7)  # fmt: skip
+    ax.set_yticks(range(len(ys)), [f"{v:g}" if isinstance(v, float) else str(v) for v in ys], fontsize=7)
+    ax.set_xlabel(x)
+    ax.set_ylabel(y)
+    fig.colorbar(im, ax=ax, label=label)
+    return im
+
+
+def heatmap_success(cols: dict, x: str, xs: list, y: str, ys: list) -> Figure:
+    """Fraction of converged runs per cell, annotated with the commonest status (C converged,
+    N not converged, L contact lost, D diverged, I invalid)."""
+    img = np.full((len(ys), len(xs)), np.nan)
+    text = {}
+    for (j, i), rows in _cells(cols, x, xs, y, ys).items():
+        st = [cols["status"][r] for r in rows]
+        valid = [s for s in st if s != "invalid"]
+        if valid:  # a cell of invalid runs only stays blank (grey)
+            img[j, i] = sum(s == "converged" for s in valid) / len(valid)
+        text[(j, i)] = STATUS_CODES.get(Counter(st).most_common(1)[0][0], "?")
+    fig = Figure(figsize=_size(xs, ys), constrained_layout=True)
+    ax = fig.subplots()
+    cmap = matplotlib.colormaps["RdYlGn"].with_extremes(bad="#d9d9d9")
+    _frame(fig, ax, x, xs, y, ys, img, "converged / valid runs", cmap=cmap, clim=(0, 1))
+    for (j, i), t in text.items():
+        ax.text(i, j, t, ha="center", va="center", fontsize=7)
+    ax.set_title("commonest status: C converged, N not converged,\nL contact lost, D diverged, "
+                 "I invalid (grey)", fontsize=8)  # fmt: skip
+    return fig
+
+
+def _size(xs, ys):
+    return (max(6.0, 3.2 + 0.45 * len(xs)), max(4.0, 2.2 + 0.3 * len(ys)))
+
+
+def heatmap_metric(cols: dict, x: str, xs: list, y: str, ys: list, metric: str) -> Figure:
+    """Median of ``metric`` per cell over the runs that have a finite value."""
+    img = np.full((len(ys), len(xs)), np.nan)
+    for (j, i), rows in _cells(cols, x, xs, y, ys).items():
+        a = np.asarray([cols[metric][r] for r in rows if cols[metric][r] is not None], dtype=float)
+        a = a[np.isfinite(a)]
+        if a.size:
+            img[j, i] = float(np.median(a))
+    fig = Figure(figsize=_size(xs, ys), constrained_layout=True)
+    ax = fig.subplots()
+    cmap = matplotlib.colormaps["viridis"].with_extremes(bad="#d9d9d9")
+    _frame(fig, ax, x, xs, y, ys, img, metric, cmap=cmap)
+    ax.set_title(f"median {metric} (blank: no completed run)", fontsize=8)
+    return fig

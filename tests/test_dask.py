@@ -1,0 +1,74 @@
+"""A campaign on a real dask.distributed cluster (two worker processes on loopback) gives the
+same table as the local run, through the ``--scheduler`` option of ``adaptive-contact sweep``."""
+
+from __future__ import annotations
+
+import math
+import os
+import textwrap
+
+import pytest
+
+pytest.importorskip("pyarrow")
+distributed = pytest.importorskip("distributed")
+
+from typer.testing import CliRunner  # noqa: E402
+
+from adaptive_contact import campaign  # noqa: E402
+from adaptive_contact.cli import app  # noqa: E402
+
+CAMPAIGN = """
+    base = "paper"
+    seed = 11
+    [overrides]
+    "simulation.duration" = 0.3
+    [[grid]]
+    field = "surface.angle_deg"
+    values = [100.0, 110.0]
+    [[grid]]
+    field = "estimates.normal_angle_deg"
+    relative_to = "surface.angle_deg"
+    values = [-10.0, 65.0]
+    [[random]]
+    field = "controller.alpha"
+    distribution = "uniform"
+    low = 10.0
+    high = 14.0
+    n = 2
+"""
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                  dashboard_address=None) as c:  # fmt: skip
+        yield c
+
+
+def test_dask_table_equals_local_table(tmp_path, cluster):
+    path = tmp_path / "c.toml"
+    path.write_text(textwrap.dedent(CAMPAIGN))
+    args = ["sweep", str(path), "--out", str(tmp_path / "dask"), "--scheduler", cluster.scheduler_address,
+            "--chunk-size", "2", "--no-progress"]  # fmt: skip
+    res = CliRunner().invoke(app, args)
+    assert res.exit_code == 0, res.output
+    local = campaign.run_campaign(campaign.load_campaign(path), tmp_path / "local", workers=1)
+
+    a = campaign.read_results(tmp_path / "dask")
+    b = campaign.read_results(tmp_path / "local")
+    assert a.num_rows == 8 and a.column_names == b.column_names
+    for name in a.column_names:
+        for x, y in zip(a.column(name).to_pylist(), b.column(name).to_pylist(), strict=True):
+            assert x == y or (isinstance(x, float) and math.isnan(x) and math.isnan(y)), name
+    assert sorted(set(a.column("status").to_pylist())) == ["invalid", "not_converged"]
+    assert campaign.read_results(tmp_path / "dask").column("run_id").to_pylist() == [
+        v.run_id for v in campaign.expand(campaign.load_campaign(path))]  # fmt: skip
+    # the batches were computed by the cluster's worker processes, not by this one
+    logs = campaign.read_log(tmp_path / "dask")
+    assert sum(len(e["run_ids"]) for e in logs) == 8 and len(logs) == 4
+    with distributed.Client(cluster.scheduler_address) as client:
+        pids = set(client.run(os.getpid).values())
+    assert {int(e["worker"].rsplit(":", 1)[1]) for e in logs} <= pids
+    assert os.getpid() not in pids
+    assert local["counts"] == {"converged": 0, "not_converged": 4, "contact_lost": 0, "diverged": 0,
+                               "invalid": 4}  # fmt: skip
