@@ -15,6 +15,8 @@ $(STAMP): pyproject.toml | $(BIN)/python
 
 demo: $(STAMP)
 	$(BIN)/adaptive-contact run paper --out results/paper
+	$(BIN)/adaptive-contact run paper --plant mujoco --out results/paper-mujoco
+	$(BIN)/adaptive-contact animate paper --out results/paper/paper.gif
 
 test: $(STAMP)
 	$(BIN)/ruff check src tests

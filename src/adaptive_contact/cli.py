@@ -25,6 +25,27 @@ class Mode(StrEnum):
     sampled = "sampled"
 
 
+class PlantKind(StrEnum):
+    analytic = "analytic"
+    mujoco = "mujoco"
+
+
+class RendererKind(StrEnum):
+    auto = "auto"
+    matplotlib = "matplotlib"
+    mujoco = "mujoco"
+
+
+def _plant_overrides(plant: PlantKind, mode, friction: float, overrides: dict) -> None:
+    """The MuJoCo plant runs in sampled data only; friction needs it."""
+    if plant is PlantKind.mujoco:
+        if mode is Mode.continuous:
+            _fail("the MuJoCo plant runs in sampled-data mode only; drop --mode continuous")
+        overrides["simulation.mode"] = "sampled"
+    elif friction != 0.0:
+        _fail("--friction is a property of the MuJoCo plant; add --plant mujoco")
+
+
 def _fail(msg: str, code: int = 2):
     err_console.print(f"[bold red]error:[/] {escape(msg)}", highlight=False, soft_wrap=True)
     raise typer.Exit(code)
@@ -80,6 +101,11 @@ def run(
     rate: Annotated[float | None, typer.Option(help="controller rate (Hz), sampled mode")] = None,
     duration: Annotated[float | None, typer.Option(help="override duration (s)")] = None,
     figures: Annotated[bool, typer.Option(help="write the PNG figures")] = True,
+    plant: Annotated[PlantKind, typer.Option(
+        help="the analytic model, or MuJoCo as the real robot (sampled data; also runs the "
+             "analytic plant and writes analytic_vs_mujoco.png/.json)")] = PlantKind.analytic,
+    friction: Annotated[float, typer.Option(help="fingertip-surface friction coefficient "
+                                                 "(MuJoCo plant)")] = 0.0,
 ):
     """Simulate a scenario and write timeseries.csv, metrics.json and figures to OUT."""
     from .report import write_run
@@ -94,19 +120,37 @@ def run(
         overrides.setdefault("simulation.mode", "sampled")
     if duration is not None:
         overrides["simulation.duration"] = duration
+    _plant_overrides(plant, mode, friction, overrides)
     try:
         sc = load_scenario(scenario, overrides)
         setup = build(sc)
     except ScenarioError as exc:
         _fail(str(exc))
-    label = f"{setup.mode.name}" + (f" at {setup.mode.rate_hz:g} Hz" if setup.mode.name ==
-                                    "sampled" else "")  # fmt: skip
+    label = f"{plant.value} plant, {setup.mode.name}" + (
+        f" at {setup.mode.rate_hz:g} Hz" if setup.mode.name == "sampled" else "")  # fmt: skip
     console.print(f"running [bold]{escape(sc.name)}[/] ({label}, {setup.duration:g} s) ...")
+    comparison = None
     try:
-        result = setup.run()
-    except SimulationError as exc:
+        if plant is PlantKind.mujoco:
+            from .plants.mujoco_plant import run_both
+
+            analytic, result, comparison = run_both(setup, setup.mode, friction=friction)
+        else:
+            result = setup.run()
+    except (SimulationError, ScenarioError) as exc:
         _fail(str(exc), 1)
     metrics = write_run(result, out, figures=figures, scenario_text=scenario_text(scenario))
+    if comparison is not None:
+        import json
+
+        from .animation import overlay_figure
+
+        overlay_figure(analytic, result, out / "analytic_vs_mujoco.png")
+        (out / "analytic_vs_mujoco.json").write_text(json.dumps(comparison, indent=2))
+        console.print(f"MuJoCo vs analytic: max |df| = {comparison['max_abs_force_diff_N']:.3g} N, "
+                      f"max |de_tan| = {1e3 * comparison['max_abs_e_tan_diff_m']:.3g} mm, "
+                      f"normal angle {comparison['max_normal_angle_diff_deg']:.3g} deg; "
+                      f"cost {comparison['cost_ratio']:.2f}x the analytic plant (CPU)")  # fmt: skip
     _print_metrics(metrics)
     console.print(f"wrote {out}/ (timeseries.csv, metrics.json{', figures' if figures else ''})")
     if result.outcome != "ok":
@@ -162,6 +206,47 @@ def sweep(
     console.print(table)
     console.print(f"success rate {summary['success_rate']:.1%}; wrote {out}/ (results.parquet, summary.json, "
                   f"{', '.join(summary['plots'])})")  # fmt: skip
+
+
+@app.command()
+def animate(
+    scenario: Annotated[str, typer.Argument(help="shipped scenario name or path to a .toml")],
+    out: Annotated[Path, typer.Option("--out", help="output file, .gif or .mp4")] = Path(
+        "results/animation.gif"),
+    plant: Annotated[PlantKind, typer.Option(help="which plant to simulate")] = PlantKind.analytic,
+    friction: Annotated[float, typer.Option(help="friction coefficient (MuJoCo plant)")] = 0.0,
+    renderer: Annotated[RendererKind, typer.Option(
+        help="auto: MuJoCo offscreen if an OpenGL context can be had, else matplotlib")] = RendererKind.auto,
+    fps: Annotated[float, typer.Option(help="video frames per second")] = 20.0,
+    speed: Annotated[float, typer.Option(help="simulated seconds per video second")] = 1.0,
+    duration: Annotated[float | None, typer.Option(help="override duration (s)")] = None,
+):
+    """Simulate a scenario and write an animation of the motion to OUT (.gif, or .mp4)."""
+    from .animation import RendererUnavailable, VideoWriterUnavailable
+    from .animation import animate as write_animation
+    from .scenarios import build, load_scenario
+
+    if out.suffix.lower() not in (".gif", ".mp4"):
+        _fail(f"--out must end in .gif or .mp4, got {out.name!r}")
+    overrides = {} if duration is None else {"simulation.duration": duration}
+    _plant_overrides(plant, None, friction, overrides)
+    try:
+        setup = build(load_scenario(scenario, overrides))
+    except ScenarioError as exc:
+        _fail(str(exc))
+    console.print(f"running [bold]{escape(setup.scenario.name)}[/] ({plant.value} plant) ...")
+    try:
+        if plant is PlantKind.mujoco:
+            from .plants.mujoco_plant import simulate_on_mujoco
+
+            result = simulate_on_mujoco(setup, friction=friction)
+        else:
+            result = setup.run()
+        write_animation(result, setup.robot, out, fps=fps, speed=speed, renderer=renderer.value,
+                        radius=setup.contact.radius)  # fmt: skip
+    except (SimulationError, RendererUnavailable, VideoWriterUnavailable, ValueError) as exc:
+        _fail(str(exc), 1)
+    console.print(f"wrote {out}")
 
 
 def main():

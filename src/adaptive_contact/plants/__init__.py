@@ -4,3 +4,12 @@ from .analytic import AnalyticPlant
 from .base import Plant
 
 __all__ = ["AnalyticPlant", "Plant"]
+
+
+def __getattr__(name):
+    # The MuJoCo plant loads lazily: mujoco is an optional dependency.
+    if name in ("MujocoPlant", "make_mujoco_plant"):
+        from . import mujoco_plant
+
+        return getattr(mujoco_plant, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
