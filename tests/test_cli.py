@@ -57,7 +57,7 @@ def test_scenarios_lists_paper(runner):
 def test_run_succeeds(paper_run):
     result, out = paper_run
     assert result.exit_code == 0, result.output
-    assert "running paper (sampled at 1000 Hz, 1 s)" in result.output
+    assert "running paper (analytic plant, sampled at 1000 Hz, 1 s)" in result.output
     assert f"wrote {out}" in result.output.replace("\n", "")
 
 
