@@ -249,6 +249,35 @@ def animate(
     console.print(f"wrote {out}")
 
 
+@app.command()
+def bench(
+    json_path: Annotated[Path | None, typer.Option("--json", help="write the figures as JSON here")] = None,
+    batch_runs: Annotated[int, typer.Option(help="10-s paper runs in the batch benchmark")] = 64,
+    cold: Annotated[bool, typer.Option(help="also time a first run with an empty numba cache "
+                                            "(compiles everything, about a minute)")] = True,
+):
+    """Benchmark the compiled fast path against the reference path (side by side, one process)."""
+    from .bench import TARGETS, run_benchmarks, write_benchmarks
+
+    console.print("benchmarking the fast path against the reference path ...")
+    results = run_benchmarks(batch_runs=batch_runs, cold=cold)
+    table = Table(title="Fast path (side by side with the reference path)")
+    for col in ("figure", "measured", "target", "met"):
+        table.add_column(col)
+    for key, (op, target) in TARGETS.items():
+        met = "[green]yes[/]" if results["targets_met"][key] else "[red]no[/]"
+        table.add_row(key, _fmt(results[key]), f"{op} {target:g}", met)
+    console.print(table)
+    r = results
+    console.print(f"reference {r['reference_run_s']:.3g} s vs fast {r['fast_run_s'] * 1e3:.3g} ms per paper "
+                  f"run; {r['batch_threads']} threads, {r['cpu_count']} cores, numba {r['numba_version']}, "
+                  f"load average {r['load_average_before'][0]:.2f}; cold first result "
+                  f"{_fmt(r['cold_first_result_s'])} s")  # fmt: skip
+    if json_path is not None:
+        write_benchmarks(results, json_path)
+        console.print(f"wrote {json_path}")
+
+
 def main():
     app()
 

@@ -10,12 +10,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.integrate import solve_ivp
+from numba.extending import register_jitable
 
 from .contact import ContactModel
 from .controller import AdaptiveController, ControllerState, Measurement
 from .controller.law import force_shape
 from .errors import SimulationError, SingularityError
+from .plants.sensors import JITTER_STREAM, uniform_draw
 from .result import SimulationResult
 from .trajectories import Reference, References
 
@@ -44,7 +45,9 @@ class SampledData:
     """The controller at a fixed ``rate_hz`` with zero-order-hold torque and Euler-discretised
     adaptive laws; the plant integrated between samples by its own ``advance`` (RK4 for the
     analytic plant). One row is recorded per control period. ``jitter`` makes each actual
-    period dt (1 + jitter U(-1, 1)) (seeded by ``seed``) while the controller assumes dt."""
+    period dt (1 + jitter U(-1, 1)) while the controller assumes dt; the k-th period's U is the
+    counter-based draw ``uniform_draw(seed, k, JITTER_STREAM)`` of :mod:`.plants.sensors`, which
+    the compiled loop (:mod:`adaptive_contact.fast`) draws too."""
 
     rate_hz: float = 1000.0
     jitter: float = 0.0
@@ -80,7 +83,8 @@ def lyapunov(plant, controller: AdaptiveController, state: ControllerState, meas
     """V of eq (29) and W of eq (30) from the true parameters (the plant's robot and contact).
 
     I(dx) = P(dx) - P(dx_d) - f_d (dx - dx_d) with P' = f, which is (1/2) k_s dx^2 for mu = 1.
-    With ``with_V=False`` only W is computed (V is returned as NaN).
+    With ``with_V=False`` only W is computed (V is returned as NaN). The arithmetic is
+    :func:`lyapunov_terms`, shared with the compiled path.
     """
     contact: ContactModel = plant.contact
     g = controller.gains
@@ -91,19 +95,53 @@ def lyapunov(plant, controller: AdaptiveController, state: ControllerState, meas
     h, _, _ = force_shape(ref.fd, ref.fd_dot, ref.fd_ddot, controller.mu)
     dx = contact.radius - surf.normal @ (surf.point - p[: surf.normal.size])
     dx_d = theta[0] * h
-    delta_x = dx - dx_d
     f_true = contact.force_of_deformation(dx, t)
-    df = f_true - ref.fd
-    W = g.beta * kp * delta_x * df + s @ g.D @ s
     if not with_V:
-        return float("nan"), float(W)
+        V, W = lyapunov_terms(s, s, g.D, g.Gamma, g.Gamma_n, surf.normal, state.n_hat, theta,
+                              state.theta_hat, 0.0, dx - dx_d, f_true - ref.fd, 0.0, kp, g.beta,
+                              g.gamma, False)  # fmt: skip
+        return float(V), float(W)
     M = plant.robot.mass_matrix(meas.q)
-    I_pot = contact.potential(dx, t) - contact.potential(dx_d, t) - ref.fd * delta_x
-    n_err = surf.normal - state.n_hat
-    th_err = theta - state.theta_hat
-    V = (0.5 * s @ M @ s + kp * I_pot + 0.5 * kp * g.gamma * state.delta_F**2
-         + 0.5 * np.sum(n_err**2 / g.Gamma_n) + 0.5 * np.sum(th_err**2 / g.Gamma))  # fmt: skip
+    I_pot = contact.potential(dx, t) - contact.potential(dx_d, t) - ref.fd * (dx - dx_d)
+    V, W = lyapunov_terms(s, M, g.D, g.Gamma, g.Gamma_n, surf.normal, state.n_hat, theta,
+                          state.theta_hat, state.delta_F, dx - dx_d, f_true - ref.fd, I_pot, kp,
+                          g.beta, g.gamma, True)  # fmt: skip
     return float(V), float(W)
+
+
+@register_jitable(inline="always")
+def quadratic_form(x, A):
+    """x^T A x, summed as (x^T A) x."""
+    acc = 0.0
+    for j in range(x.shape[0]):
+        xa = 0.0
+        for i in range(x.shape[0]):
+            xa += x[i] * A[i, j]
+        acc += xa * x[j]
+    return acc
+
+
+@register_jitable(inline="always")
+def lyapunov_terms(s, M, D, Gamma, Gamma_n, n_s, n_hat, theta, theta_hat, delta_F, delta_x, df,
+                   I_pot, kp, beta, gamma, with_V):  # fmt: skip
+    """(V, W) of eqs (29), (30) from their ingredients: s (n,), the true M (n, n), the gains
+    D, Gamma (2,), Gamma_n (d,), kp = k_f + 1, the true n_s (d,) and theta (2,), the estimates,
+    delta_x = dx - dx_d, df = f - f_d and I_pot = I(dx). M is not read when ``with_V`` is False
+    (V is then NaN)."""
+    W = beta * kp * delta_x * df + quadratic_form(s, D)
+    if not with_V:
+        return np.nan, W
+    n_term = 0.0
+    for i in range(n_s.shape[0]):
+        e = n_s[i] - n_hat[i]
+        n_term += e * e / Gamma_n[i]
+    th_term = 0.0
+    for i in range(2):
+        e = theta[i] - theta_hat[i]
+        th_term += e * e / Gamma[i]
+    V = (0.5 * quadratic_form(s, M) + kp * I_pot + 0.5 * kp * gamma * delta_F * delta_F
+         + 0.5 * n_term + 0.5 * th_term)  # fmt: skip
+    return V, W
 
 
 def _tangential_error(p, pd, n_s):
@@ -178,7 +216,6 @@ def _simulate_sampled(plant, controller, references, initial, duration, mode, me
     state = initial.controller
     rec = _Recorder()
     outcome, reason = "ok", ""
-    rng = np.random.default_rng(mode.seed)
     sensed = hasattr(plant, "true_force")
     limit = getattr(controller, "stiffness_limit_at", lambda r: None)(mode.rate_hz)
     if limit is not None:
@@ -202,7 +239,8 @@ def _simulate_sampled(plant, controller, references, initial, duration, mode, me
                 **extra)  # fmt: skip
         if t >= duration - 1e-9:
             break
-        h = dt if mode.jitter == 0 else dt * (1.0 + mode.jitter * rng.uniform(-1.0, 1.0))
+        h = dt if mode.jitter == 0 else dt * (1.0 + mode.jitter * (
+            2.0 * uniform_draw(mode.seed, k, JITTER_STREAM) - 1.0))  # fmt: skip
         h = min(h, duration - t) if duration - t > 1e-9 else h
         state = new_state
         x = plant.advance(x, u, t, h)
@@ -219,6 +257,8 @@ def _simulate_sampled(plant, controller, references, initial, duration, mode, me
 
 
 def _simulate_continuous(plant, controller, references, initial, duration, mode, meta):
+    from scipy.integrate import solve_ivp  # here, not at import: the sampled paths never need scipy
+
     n = plant.n_joints
     d = initial.controller.n_hat.size
     template = initial.controller

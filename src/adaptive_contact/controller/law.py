@@ -2,7 +2,11 @@
 
 This module is the single source of the controller's equations. The readable path
 (:class:`adaptive_contact.controller.AdaptiveController`) calls these functions as plain numpy;
-the compiled batch path inlines the very same functions through numba (``register_jitable``).
+the compiled path (:mod:`adaptive_contact.fast`) inlines the very same functions through numba
+(``register_jitable``). The equations are written once, in the ``*_into`` kernels, as loops over
+the (small) dimensions that write into caller-owned arrays, so that the compiled loop allocates
+nothing per step; the functions without the suffix are thin allocating wrappers with the
+original signatures.
 
 Symbols follow the paper; see docs/derivation.md for the mapping line by line.
 Dimensions: n joints, m task coordinates (p in R^m), d position coordinates (n_s in R^d, d <= m).
@@ -19,7 +23,7 @@ N_GAINS = 7
 SINGULARITY_TOL = 1e-6
 
 
-@register_jitable
+@register_jitable(inline="always")
 def force_shape(fd, fd_dot, fd_ddot, mu):
     """h = f_d^(1/mu) and its derivatives (Remark 2). For mu = 1, h = f_d exactly.
 
@@ -35,16 +39,168 @@ def force_shape(fd, fd_dot, fd_ddot, mu):
     return h, h_dot, h_ddot
 
 
+# Rows of the scratch array ``work`` that :func:`adaptive_law_into` uses; its last n rows are
+# the LU scratch of the n > 3 solves. Shape: :func:`law_work_shape`.
+W_NHAT, W_NOVER, W_PDOT, W_VTAN, W_ACC, W_QRD, W_QRDD, W_NDOT, W_RHS = range(9)
+LAW_WORK_ROWS = 9
+
+
+@register_jitable
+def law_work_shape(n, m):
+    return LAW_WORK_ROWS + n, max(m, n)
+
+
+@register_jitable(inline="always")
+def dot(a, b):
+    """a^T b of two vectors of the same length."""
+    acc = 0.0
+    for i in range(a.shape[0]):
+        acc += a[i] * b[i]
+    return acc
+
+
+@register_jitable(inline="always")
+def matvec_into(A, x, out):
+    """out = A x (A (r, c), x (c,), out (r,)); out may not alias x."""
+    for i in range(A.shape[0]):
+        acc = 0.0
+        for j in range(A.shape[1]):
+            acc += A[i, j] * x[j]
+        out[i] = acc
+
+
+@register_jitable
+def lu_solve_into(A, b, x, lu):
+    """x = A^-1 b by Gaussian elimination with partial pivoting, in the scratch lu (n, n)."""
+    n = A.shape[0]
+    for i in range(n):
+        x[i] = b[i]
+        for j in range(n):
+            lu[i, j] = A[i, j]
+    for k in range(n):
+        piv = k
+        for i in range(k + 1, n):
+            if abs(lu[i, k]) > abs(lu[piv, k]):
+                piv = i
+        if piv != k:
+            for j in range(n):
+                lu[k, j], lu[piv, j] = lu[piv, j], lu[k, j]
+            x[k], x[piv] = x[piv], x[k]
+        for i in range(k + 1, n):
+            l_ik = lu[i, k] / lu[k, k]
+            for j in range(k, n):
+                lu[i, j] -= l_ik * lu[k, j]
+            x[i] -= l_ik * x[k]
+    for i in range(n - 1, -1, -1):
+        acc = x[i]
+        for j in range(i + 1, n):
+            acc -= lu[i, j] * x[j]
+        x[i] = acc / lu[i, i]
+
+
+@register_jitable
+def lu_determinant(A, lu):
+    """det A by LU with partial pivoting in the scratch lu (n, n)."""
+    n = A.shape[0]
+    for i in range(n):
+        for j in range(n):
+            lu[i, j] = A[i, j]
+    det = 1.0
+    for k in range(n):
+        piv = k
+        for i in range(k + 1, n):
+            if abs(lu[i, k]) > abs(lu[piv, k]):
+                piv = i
+        if lu[piv, k] == 0.0:
+            return 0.0
+        if piv != k:
+            for j in range(n):
+                lu[k, j], lu[piv, j] = lu[piv, j], lu[k, j]
+            det = -det
+        det *= lu[k, k]
+        for i in range(k + 1, n):
+            l_ik = lu[i, k] / lu[k, k]
+            for j in range(k, n):
+                lu[i, j] -= l_ik * lu[k, j]
+    return det
+
+
+@register_jitable(inline="always")
+def determinant(A, lu):
+    """det A of a square A: closed form for n <= 3, else :func:`lu_determinant` in lu (n, n)."""
+    n = A.shape[0]
+    if n == 1:
+        return A[0, 0]
+    if n == 2:
+        return A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
+    if n == 3:
+        return (A[0, 0] * (A[1, 1] * A[2, 2] - A[1, 2] * A[2, 1])
+                - A[0, 1] * (A[1, 0] * A[2, 2] - A[1, 2] * A[2, 0])
+                + A[0, 2] * (A[1, 0] * A[2, 1] - A[1, 1] * A[2, 0]))  # fmt: skip
+    return lu_determinant(A, lu)
+
+
+@register_jitable(inline="always")
+def solve_into(A, b, x, lu):
+    """x = A^-1 b for a square non-singular A: Cramer's rule for n <= 3, else
+    :func:`lu_solve_into` in the scratch lu (n, n). x may not alias b."""
+    n = A.shape[0]
+    if n == 1:
+        x[0] = b[0] / A[0, 0]
+    elif n == 2:
+        det = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
+        x[0] = (A[1, 1] * b[0] - A[0, 1] * b[1]) / det
+        x[1] = (A[0, 0] * b[1] - A[1, 0] * b[0]) / det
+    elif n == 3:
+        c00 = A[1, 1] * A[2, 2] - A[1, 2] * A[2, 1]
+        c01 = A[1, 2] * A[2, 0] - A[1, 0] * A[2, 2]
+        c02 = A[1, 0] * A[2, 1] - A[1, 1] * A[2, 0]
+        det = A[0, 0] * c00 + A[0, 1] * c01 + A[0, 2] * c02
+        x[0] = (c00 * b[0] + (A[0, 2] * A[2, 1] - A[0, 1] * A[2, 2]) * b[1]
+                + (A[0, 1] * A[1, 2] - A[0, 2] * A[1, 1]) * b[2]) / det  # fmt: skip
+        x[1] = (c01 * b[0] + (A[0, 0] * A[2, 2] - A[0, 2] * A[2, 0]) * b[1]
+                + (A[0, 2] * A[1, 0] - A[0, 0] * A[1, 2]) * b[2]) / det  # fmt: skip
+        x[2] = (c02 * b[0] + (A[0, 1] * A[2, 0] - A[0, 0] * A[2, 1]) * b[1]
+                + (A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]) * b[2]) / det  # fmt: skip
+    else:
+        lu_solve_into(A, b, x, lu)
+
+
+@register_jitable(inline="always")
+def jacobian_measure_into(J, lu):
+    """Normalised distance from singularity of a square J: |det J| / prod_i ||J[:, i]|| in [0, 1].
+    lu: (n, n) scratch, used for n > 3."""
+    n = J.shape[1]
+    scale = 1.0
+    for i in range(n):
+        col = 0.0
+        for k in range(J.shape[0]):
+            col += J[k, i] * J[k, i]
+        scale *= np.sqrt(col)
+    if scale == 0.0:
+        return 0.0
+    return abs(determinant(J, lu)) / scale
+
+
 @register_jitable
 def jacobian_measure(J):
     """Normalised distance from singularity of a square J: |det J| / prod_i ||J[:, i]|| in [0, 1]."""
     n = J.shape[1]
-    scale = 1.0
-    for i in range(n):
-        scale *= np.sqrt(np.sum(J[:, i] ** 2))
-    if scale == 0.0:
-        return 0.0
-    return abs(np.linalg.det(J)) / scale
+    return jacobian_measure_into(J, np.empty((n, n)))
+
+
+@register_jitable(inline="always")
+def project_rate_into(n_hat_s, tau_n, n0, Gamma_n, epsilon):
+    """:func:`project_rate` in place: tau_n becomes P(tau_n)."""
+    a = dot(n0, n_hat_s)
+    b = dot(n0, tau_n)
+    if a <= epsilon and b < 0.0:
+        n0Gn0 = 0.0
+        for i in range(n0.shape[0]):
+            n0Gn0 += n0[i] * (Gamma_n[i] * n0[i])
+        c = b / n0Gn0
+        for i in range(n0.shape[0]):
+            tau_n[i] = tau_n[i] - (Gamma_n[i] * n0[i]) * c
 
 
 @register_jitable
@@ -54,22 +210,38 @@ def project_rate(n_hat_s, tau_n, n0, Gamma_n, epsilon):
     On (or outside) the boundary, a rate pointing out of S loses its component along Gamma_n n0,
     which adds a non-positive term to dV/dt.
     """
-    a = np.dot(n0, n_hat_s)
-    b = np.dot(n0, tau_n)
-    if a <= epsilon and b < 0.0:
-        Gn0 = Gamma_n * n0
-        return tau_n - Gn0 * (b / np.dot(n0, Gn0))
-    return tau_n
+    out = tau_n.copy()
+    project_rate_into(n_hat_s, out, n0, Gamma_n, epsilon)
+    return out
+
+
+@register_jitable(inline="always")
+def project_estimate_into(n_hat_s, n0, Gamma_n, epsilon):
+    """:func:`project_estimate` in place."""
+    a = dot(n0, n_hat_s)
+    if a < epsilon:
+        n0Gn0 = 0.0
+        for i in range(n0.shape[0]):
+            n0Gn0 += n0[i] * (Gamma_n[i] * n0[i])
+        c = (epsilon - a) / n0Gn0
+        for i in range(n0.shape[0]):
+            n_hat_s[i] = n_hat_s[i] + (Gamma_n[i] * n0[i]) * c
 
 
 @register_jitable
 def project_estimate(n_hat_s, n0, Gamma_n, epsilon):
     """Sampled-data counterpart: return n_hat_s moved back onto S (in the Gamma_n^-1 metric)."""
-    a = np.dot(n0, n_hat_s)
-    if a < epsilon:
-        Gn0 = Gamma_n * n0
-        return n_hat_s + Gn0 * ((epsilon - a) / np.dot(n0, Gn0))
-    return n_hat_s
+    out = n_hat_s.copy()
+    project_estimate_into(out, n0, Gamma_n, epsilon)
+    return out
+
+
+@register_jitable(inline="always")
+def apply_Q_hat(n_hat, nn, v, out):
+    """out = Q_hat v with Q_hat = I - n_hat n_hat^T / ||n_hat||^2, eq (7); nn = ||n_hat||^2."""
+    c = dot(n_hat, v) / nn
+    for i in range(v.shape[0]):
+        out[i] = v[i] - n_hat[i] * c
 
 
 @register_jitable
@@ -98,85 +270,145 @@ def adaptive_law_blended(M, C, g, p, J, Jdot, qd, f, fd, fd_dot, fd_ddot, pd, pd
     engage = 1 is the paper's law exactly. For engage < 1 the normal part of the reference
     velocity is engage * (law) + (1 - engage) * v_approach along n_hat/||n_hat|| (m/s), and
     the force terms of eq (22) scale by engage (engage is held constant over a step).
+    Same returns as :func:`adaptive_law`; the arithmetic is :func:`adaptive_law_into`'s.
     """
+    n, m, d = qd.shape[0], p.shape[0], n_hat_s.shape[0]
+    out = (np.empty(n), np.empty(2), np.empty(d), np.empty(n), np.empty(m), np.empty(m))
+    work = np.empty(law_work_shape(n, m))
+    delta_F_dot, jm = adaptive_law_into(out, work, (M, C, g, p, J, Jdot), qd, f,
+                                        (fd, fd_dot, fd_ddot, pd, pd_dot, pd_ddot), theta_hat,
+                                        n_hat_s, delta_F, n0, gains, D, Gamma, Gamma_n, adapt,
+                                        engage, v_approach)  # fmt: skip
+    u, theta_hat_dot, n_hat_s_dot, s, p_r_dot, p_r_ddot = out
+    return u, theta_hat_dot, n_hat_s_dot, delta_F_dot, s, p_r_dot, p_r_ddot, jm
+
+
+@register_jitable(inline="always")
+def adaptive_law_into(out, work, terms, qd, f, refs, theta_hat, n_hat_s, delta_F, n0, gains, D,
+                      Gamma, Gamma_n, adapt, engage, v_approach):  # fmt: skip
+    """The blended law written into caller-owned arrays: the one place its arithmetic lives.
+
+    out = (u (n,), theta_hat_dot (2,), n_hat_s_dot (d,), s (n,), p_r_dot (m,), p_r_ddot (m,)) is
+    written; terms = (M, C, g, p, J, Jdot) as ``robot.terms`` returns them; refs = (f_d,
+    f_d', f_d'', p_d, p_d', p_d''); ``work`` is a scratch array of at least
+    :func:`law_work_shape` (rows 0..LAW_WORK_ROWS-1 and the last n rows are touched). Returns
+    (delta_F_dot, jac_measure). The other inputs as for :func:`adaptive_law_blended`.
+    Allocation-free, so the compiled loop runs it without numba's reference counting.
+    """
+    u, theta_hat_dot, n_hat_s_dot, s, p_r_dot, p_r_ddot = out
+    M, C, g, p, J, Jdot = terms
+    fd, fd_dot, fd_ddot, pd, pd_dot, pd_ddot = refs
     alpha, beta, gamma = gains[ALPHA], gains[BETA], gains[GAMMA]
     k_f, epsilon, mu, r = gains[K_F], gains[EPSILON], gains[MU], gains[RADIUS]
     kp = k_f + 1.0  # k'_f
-    m = p.shape[0]
-    d = n_hat_s.shape[0]
+    n, m, d = qd.shape[0], p.shape[0], n_hat_s.shape[0]
+    n_hat, n_over, p_dot = work[W_NHAT, :m], work[W_NOVER, :m], work[W_PDOT, :m]
+    v_tan, acc, rhs, n_dot = work[W_VTAN, :m], work[W_ACC, :m], work[W_RHS, :m], work[W_NDOT, :m]
+    q_r_dot, q_r_ddot = work[W_QRD, :n], work[W_QRDD, :n]
+    lu = work[work.shape[0] - n :, :n]
 
-    n_hat = np.zeros(m)  # generalised normal estimate [n_hat_s; 0]
-    n_hat[:d] = n_hat_s
-    nn = np.dot(n_hat, n_hat)
-    n_over = n_hat / nn  # n_hat / ||n_hat||^2
-    Q_hat = np.eye(m) - np.outer(n_hat, n_hat) / nn  # eq (7)
+    for i in range(m):  # generalised normal estimate [n_hat_s; 0]
+        n_hat[i] = n_hat_s[i] if i < d else 0.0
+    nn = dot(n_hat, n_hat)
+    for i in range(m):
+        n_over[i] = n_hat[i] / nn  # n_hat / ||n_hat||^2
 
     h, h_dot, h_ddot = force_shape(fd, fd_dot, fd_ddot, mu)
     th0, th1 = theta_hat[0], theta_hat[1]
-    p_dot = J @ qd  # eq (1)
-    dp = p - pd
-    dp_dot = p_dot - pd_dot
+    matvec_into(J, qd, p_dot)  # eq (1)
     df = f - fd
 
-    dx_hat = r - th1 + np.dot(n_hat, p)  # eq (6)
+    dx_hat = r - th1 + dot(n_hat, p)  # eq (6)
     dxd_hat = th0 * h  # eq (4)
     dxd_rate_hat = th0 * h_dot  # eq (5)
     ddx_hat = dx_hat - dxd_hat  # delta x_hat
     bracket = dxd_rate_hat - beta * ddx_hat - gamma * delta_F
     if engage < 1.0:
         bracket = engage * bracket + (1.0 - engage) * v_approach * np.sqrt(nn)
-    v_tan = pd_dot - alpha * dp
-    p_r_dot = Q_hat @ v_tan + n_over * bracket  # eq (8), ERRATA 1
+    for i in range(m):
+        v_tan[i] = pd_dot[i] - alpha * (p[i] - pd[i])
+    apply_Q_hat(n_hat, nn, v_tan, p_r_dot)
+    for i in range(m):
+        p_r_dot[i] += n_over[i] * bracket  # eq (8), ERRATA 1
 
-    jm = jacobian_measure(J)
-    if jm < SINGULARITY_TOL:
-        q_r_dot = np.zeros(qd.shape[0])
+    jm = jacobian_measure_into(J, lu)
+    singular = jm < SINGULARITY_TOL
+    if singular:
+        for i in range(n):
+            q_r_dot[i] = 0.0
     else:
-        q_r_dot = np.linalg.solve(J, p_r_dot)  # eq (19)
-    s = qd - q_r_dot  # eq (20)
-    s_p = p_dot - p_r_dot  # eq (11)
+        solve_into(J, p_r_dot, q_r_dot, lu)  # eq (19)
+    for i in range(n):
+        s[i] = qd[i] - q_r_dot[i]  # eq (20)
 
-    # Update laws (25), (26) with the projection of (27).
+    # Update laws (25), (26) with the projection of (27); s_p = p_dot - p_r_dot, eq (11).
     zeta0 = h_dot + beta * h
-    theta_hat_dot = np.empty(2)
     theta_hat_dot[0] = -Gamma[0] * zeta0 * kp * df * adapt
     theta_hat_dot[1] = -Gamma[1] * beta * kp * df * adapt
-    sigma = f * s_p - kp * df * (p_dot + beta * p)
-    tau_n = -Gamma_n * sigma[:d]
-    n_hat_s_dot = project_rate(n_hat_s, tau_n, n0, Gamma_n, epsilon) * adapt
+    for i in range(d):
+        sigma = f * (p_dot[i] - p_r_dot[i]) - kp * df * (p_dot[i] + beta * p[i])
+        n_hat_s_dot[i] = -Gamma_n[i] * sigma  # tau_n
+    project_rate_into(n_hat_s, n_hat_s_dot, n0, Gamma_n, epsilon)
+    for i in range(d):
+        n_hat_s_dot[i] *= adapt
     delta_F_dot = df * adapt
 
     # Reference acceleration, eq (10) with ERRATA 3-6.
-    n_dot = np.zeros(m)
-    n_dot[:d] = n_hat_s_dot
-    nnd = np.dot(n_hat, n_dot)
-    dQ_hat = (2.0 * nnd / (nn * nn)) * np.outer(n_hat, n_hat) - (
-        np.outer(n_dot, n_hat) + np.outer(n_hat, n_dot)
-    ) / nn
-    dn_over = n_dot / nn - n_hat * (2.0 * nnd / (nn * nn))
+    for i in range(m):
+        n_dot[i] = n_hat_s_dot[i] if i < d else 0.0
+    nnd = dot(n_hat, n_dot)
+    c2 = 2.0 * nnd / (nn * nn)
+    nv, ndv = dot(n_hat, v_tan), dot(n_dot, v_tan)
     d_dxd_rate_hat = theta_hat_dot[0] * h_dot + th0 * h_ddot
-    d_dx_hat = -theta_hat_dot[1] + np.dot(n_dot, p) + np.dot(n_hat, p_dot)
+    d_dx_hat = -theta_hat_dot[1] + dot(n_dot, p) + dot(n_hat, p_dot)
     d_dxd_hat = theta_hat_dot[0] * h + th0 * h_dot
-    p_r_ddot = (
-        dQ_hat @ v_tan
-        + Q_hat @ (pd_ddot - alpha * dp_dot)
-        + dn_over * bracket
-        + n_over * (engage * (d_dxd_rate_hat - beta * (d_dx_hat - d_dxd_hat) - gamma * delta_F_dot))
-    )
-    if jm < SINGULARITY_TOL:
-        q_r_ddot = np.zeros(qd.shape[0])
+    d_bracket = engage * (d_dxd_rate_hat - beta * (d_dx_hat - d_dxd_hat) - gamma * delta_F_dot)
+    for i in range(m):
+        acc[i] = pd_ddot[i] - alpha * (p_dot[i] - pd_dot[i])
+    apply_Q_hat(n_hat, nn, acc, p_r_ddot)
+    for i in range(m):
+        dQ_v = c2 * n_hat[i] * nv - (n_dot[i] * nv + n_hat[i] * ndv) / nn  # (d/dt Q_hat) v_tan
+        dn_over = n_dot[i] / nn - n_hat[i] * c2  # d/dt [n_hat / ||n_hat||^2]
+        p_r_ddot[i] += dQ_v + dn_over * bracket + n_over[i] * d_bracket
+    if singular:
+        for i in range(n):
+            q_r_ddot[i] = 0.0
     else:
-        q_r_ddot = np.linalg.solve(J, p_r_ddot - Jdot @ q_r_dot)  # eq (21)
+        matvec_into(Jdot, q_r_dot, rhs)
+        for i in range(m):
+            rhs[i] = p_r_ddot[i] - rhs[i]
+        solve_into(J, rhs, q_r_ddot, lu)  # eq (21)
 
     # Control law, eq (22), with the Christoffel C (ERRATA 12).
-    u = J.T @ n_hat * (engage * (fd - k_f * df)) - D @ s + M @ q_r_ddot + C @ q_r_dot + g
-    return u, theta_hat_dot, n_hat_s_dot, delta_F_dot, s, p_r_dot, p_r_ddot, jm
+    f_term = engage * (fd - k_f * df)
+    for i in range(n):
+        acc_i = g[i]
+        for j in range(n):
+            acc_i += M[i, j] * q_r_ddot[j] + C[i, j] * q_r_dot[j] - D[i, j] * s[j]
+        for j in range(m):
+            acc_i += J[j, i] * n_hat[j] * f_term
+        u[i] = acc_i
+    return delta_F_dot, jm
+
+
+@register_jitable(inline="always")
+def euler_update_into(theta_hat, n_hat_s, delta_F, theta_hat_dot, n_hat_s_dot, delta_F_dot, dt,
+                      n0, Gamma_n, epsilon, theta_out, n_out):  # fmt: skip
+    """:func:`euler_update` into theta_out (2,) and n_out (d,) (either may alias its input);
+    returns the next delta_F."""
+    for i in range(2):
+        theta_out[i] = theta_hat[i] + dt * theta_hat_dot[i]
+    for i in range(n_hat_s.shape[0]):
+        n_out[i] = n_hat_s[i] + dt * n_hat_s_dot[i]
+    project_estimate_into(n_out, n0, Gamma_n, epsilon)
+    return delta_F + dt * delta_F_dot
 
 
 @register_jitable
 def euler_update(theta_hat, n_hat_s, delta_F, theta_hat_dot, n_hat_s_dot, delta_F_dot, dt,
                  n0, Gamma_n, epsilon):  # fmt: skip
     """Discretised update laws for the sampled-data loop: forward Euler, then back onto S."""
-    th = theta_hat + dt * theta_hat_dot
-    n_new = project_estimate(n_hat_s + dt * n_hat_s_dot, n0, Gamma_n, epsilon)
-    return th, n_new, delta_F + dt * delta_F_dot
+    th, n_new = np.empty(2), np.empty(n_hat_s.shape[0])
+    dF = euler_update_into(theta_hat, n_hat_s, delta_F, theta_hat_dot, n_hat_s_dot, delta_F_dot,
+                           dt, n0, Gamma_n, epsilon, th, n_new)  # fmt: skip
+    return th, n_new, dF

@@ -115,17 +115,45 @@ class SafetyConfig:
         return t
 
 
+# Rows of the supervised step's work array (:func:`step_work_shape`): the law's rows, these,
+# then the law's LU scratch (its last n rows).
+W_TH_DOT, W_N_DOT, W_PRD, W_PRDD = range(law.LAW_WORK_ROWS, law.LAW_WORK_ROWS + 4)
+STEP_WORK_ROWS = law.LAW_WORK_ROWS + 4
+
+
 @register_jitable
-def supervisor_init(q, qd, f):
+def step_work_shape(n, m):
+    return STEP_WORK_ROWS + n, max(m, n, 2)
+
+
+@register_jitable(inline="always")
+def all_finite(a):
+    for i in range(a.shape[0]):
+        if not np.isfinite(a[i]):
+            return False
+    return True
+
+
+@register_jitable(inline="always")
+def supervisor_init_into(sup, q, qd, f):
+    """Supervisor memory at the first measurement, written into sup (SUP_HEAD + 2 n,)."""
     n = q.shape[0]
-    sup = np.zeros(SUP_HEAD + 2 * n)
+    for i in range(sup.shape[0]):
+        sup[i] = 0.0
     sup[S_FFILT] = f
     sup[S_FLAST] = f
     sup[S_MODE] = MODE_CONTACT
     sup[S_ENGAGE] = 1.0
     sup[S_INIT] = 1.0
-    sup[SUP_HEAD : SUP_HEAD + n] = q
-    sup[SUP_HEAD + n :] = qd
+    for i in range(n):
+        sup[SUP_HEAD + i] = q[i]
+        sup[SUP_HEAD + n + i] = qd[i]
+
+
+@register_jitable
+def supervisor_init(q, qd, f):
+    sup = np.zeros(SUP_HEAD + 2 * q.shape[0])
+    supervisor_init_into(sup, q, qd, f)
     return sup
 
 
@@ -137,17 +165,29 @@ def screen(sup, cfg, q, qd, f, dt):
     """
     n = q.shape[0]
     s = sup.copy()
-    q_last = s[SUP_HEAD : SUP_HEAD + n]
-    qd_last = s[SUP_HEAD + n :]
+    q_use, qd_use = np.empty(n), np.empty(n)
+    f_use, adapt, engage, approach, fault, held = screen_into(s, cfg, q, qd, f, dt, q_use, qd_use)
+    return s, f_use, q_use, qd_use, adapt, engage, approach, fault, held
+
+
+@register_jitable(inline="always")
+def screen_into(s, cfg, q, qd, f, dt, q_use, qd_use):
+    """:func:`screen` in place: advances the memory ``s`` and writes q_use, qd_use (n,).
+
+    Returns (f_used, adapt, engage, approach, fault, held).
+    """
+    n = q.shape[0]
     valid_f = np.isfinite(f)
-    valid_q = np.all(np.isfinite(q)) and np.all(np.isfinite(qd))
+    valid_q = all_finite(q) and all_finite(qd)
     held = not (valid_f and valid_q)
-    q_use = q.copy() if valid_q else q_last.copy()
-    qd_use = qd.copy() if valid_q else qd_last.copy()
+    for i in range(n):  # the last valid joint state is held meanwhile
+        q_use[i] = q[i] if valid_q else s[SUP_HEAD + i]
+        qd_use[i] = qd[i] if valid_q else s[SUP_HEAD + n + i]
     f_raw = f if valid_f else s[S_FLAST]
     if valid_q:
-        s[SUP_HEAD : SUP_HEAD + n] = q
-        s[SUP_HEAD + n :] = qd
+        for i in range(n):
+            s[SUP_HEAD + i] = q[i]
+            s[SUP_HEAD + n + i] = qd[i]
     if valid_f:
         s[S_FLAST] = f
     if held:
@@ -190,7 +230,7 @@ def screen(sup, cfg, q, qd, f, dt):
     fault = s[S_FAULT] > 0.0
     approach = s[S_MODE] != MODE_CONTACT
     adapt = 0.0 if (held or fault or approach) else 1.0
-    return s, f_use, q_use, qd_use, adapt, s[S_ENGAGE], approach, fault, held
+    return f_use, adapt, s[S_ENGAGE], approach, fault, held
 
 
 @register_jitable
@@ -203,37 +243,69 @@ def supervised_step(sup, M, C, g, p, J, Jdot, qd, f, fd, fd_dot, fd_ddot, pd, pd
     ``approach_speed`` from where contact was lost, so it advances at that speed in free space
     and presses harder the longer it is blocked, until the force re-engages the law; the force
     terms of eq (22) scale by engage. Returns (u, theta_hat, n_hat_s, delta_F, status, s, sup).
+    The arithmetic is :func:`supervised_step_into`'s.
     """
     sup = sup.copy()
+    n, m, d = qd.shape[0], p.shape[0], n_hat_s.shape[0]
+    out = (np.empty(n), np.empty(2), np.empty(d), np.empty(n))
+    work = np.empty(step_work_shape(n, m))
+    dF, status = supervised_step_into(out, work, sup, (M, C, g, p, J, Jdot), qd, f,
+                                      (fd, fd_dot, fd_ddot, pd, pd_dot, pd_ddot), theta_hat,
+                                      n_hat_s, delta_F, n0, theta_ref, gains, D, Gamma, Gamma_n, cfg,
+                                      tau_max, (adapt, engage, approach, fault, held), dt)  # fmt: skip
+    u, th, n_new, s = out
+    return u, th, n_new, dF, status, s, sup
+
+
+@register_jitable(inline="always")
+def approach_speed(sup, cfg, p, n_hat_s, approach, dt):
+    """Normal speed (m/s) that the blended law (engage < 1) approaches with: the tip tracks a
+    point moving along n_hat at ``approach_speed`` from where contact was lost, with
+    ``approach_gain`` on its lag behind it. Advances that point in ``sup``."""
     v_app = cfg[C_V_APPROACH]
     d = n_hat_s.shape[0]
-    depth = np.dot(n_hat_s, p[:d]) / np.sqrt(np.dot(n_hat_s, n_hat_s))
+    depth = law.dot(n_hat_s, p[:d]) / np.sqrt(law.dot(n_hat_s, n_hat_s))
     if approach:
         if sup[S_APP_NEW] > 0.0:
             sup[S_APP_REF] = depth
             sup[S_APP_NEW] = 0.0
         sup[S_APP_REF] += v_app * dt
         v_app = v_app + cfg[C_K_APPROACH] * (sup[S_APP_REF] - depth)
-    u, th_dot, n_dot, dF_dot, s, prd, prdd, jm = law.adaptive_law_blended(
-        M, C, g, p, J, Jdot, qd, f, fd, fd_dot, fd_ddot, pd, pd_dot, pd_ddot,
-        theta_hat, n_hat_s, delta_F, n0, gains, D, Gamma, Gamma_n, adapt, engage,
-        v_app)  # fmt: skip
+    return v_app
+
+
+@register_jitable(inline="always")
+def supervise_output(u, th_dot, n_dot, dF_dot, jm, g, D, qd, theta_hat, theta_ref, cfg, tau_max,
+                     screened):  # fmt: skip
+    """The defences applied to the law's output, in place: safe torque on a fault, a singular
+    Jacobian or a non-finite torque (estimates frozen); saturation of u with anti-windup of
+    delta_F; leakage of theta_hat. screened = (adapt, engage, approach, fault, held) from
+    :func:`screen`. Returns (status, delta_F_dot)."""
+    adapt, engage, approach, fault, held = screened
+    n, d = u.shape[0], n_dot.shape[0]
     status = ADAPTING
     if approach:
         status = APPROACH if engage == 0.0 else REENGAGE
-    if fault or jm < law.SINGULARITY_TOL or not np.all(np.isfinite(u)):
+    if fault or jm < law.SINGULARITY_TOL or not all_finite(u):
         # Safe torque: gravity compensation and joint damping; estimates frozen.
-        u = g - D @ qd
-        if not np.all(np.isfinite(u)):
-            u = np.zeros(qd.shape[0])
-        th_dot = th_dot * 0.0
-        n_dot = n_dot * 0.0
+        for i in range(n):
+            acc = g[i]
+            for j in range(n):
+                acc -= D[i, j] * qd[j]
+            u[i] = acc
+        if not all_finite(u):
+            for i in range(n):
+                u[i] = 0.0
+        for i in range(2):  # NaN rates stay NaN, as th_dot * 0.0 would
+            th_dot[i] *= 0.0
+        for i in range(d):
+            n_dot[i] *= 0.0
         dF_dot = 0.0
         status = FAULT
     elif held:
         status = HOLD
     saturated = False
-    for i in range(u.shape[0]):
+    for i in range(n):
         if u[i] > tau_max[i]:
             u[i] = tau_max[i]
             saturated = True
@@ -246,10 +318,34 @@ def supervised_step(sup, M, C, g, p, J, Jdot, qd, f, fd, fd_dot, fd_ddot, pd, pd
         if status == ADAPTING:
             status = SATURATED
     if cfg[C_LEAK] > 0.0 and adapt > 0.0:
-        th_dot = th_dot - cfg[C_LEAK] * (theta_hat - theta_ref)
-    th, n_new, dF = law.euler_update(theta_hat, n_hat_s, delta_F, th_dot, n_dot, dF_dot, dt, n0,
-                                     Gamma_n, gains[law.EPSILON])  # fmt: skip
-    return u, th, n_new, dF, status, s, sup
+        for i in range(2):
+            th_dot[i] = th_dot[i] - cfg[C_LEAK] * (theta_hat[i] - theta_ref[i])
+    return status, dF_dot
+
+
+@register_jitable(inline="always")
+def supervised_step_into(out, work, sup, terms, qd, f, refs, theta_hat, n_hat_s, delta_F, n0,
+                         theta_ref, gains, D, Gamma, Gamma_n, cfg, tau_max, screened, dt):  # fmt: skip
+    """:func:`supervised_step` into caller-owned arrays: out = (u (n,), theta_out (2,),
+    n_out (d,), s (n,)) is written (theta_out, n_out may alias theta_hat, n_hat_s); ``sup``
+    advances in place; ``work`` is a scratch array of :func:`step_work_shape`; terms and refs
+    as for :func:`.law.adaptive_law_into`; screened = (adapt, engage, approach, fault, held).
+    Returns (next delta_F, status). Allocation-free. It is :func:`approach_speed`, the law,
+    :func:`supervise_output` and the Euler update, in that order."""
+    u, theta_out, n_out, s = out
+    m, d = terms[3].shape[0], n_hat_s.shape[0]
+    adapt, engage, approach = screened[0], screened[1], screened[2]
+    th_dot, n_dot = work[W_TH_DOT, :2], work[W_N_DOT, :d]
+    prd, prdd = work[W_PRD, :m], work[W_PRDD, :m]
+    v_app = approach_speed(sup, cfg, terms[3], n_hat_s, approach, dt)
+    dF_dot, jm = law.adaptive_law_into((u, th_dot, n_dot, s, prd, prdd), work, terms, qd, f, refs,
+                                       theta_hat, n_hat_s, delta_F, n0, gains, D, Gamma, Gamma_n,
+                                       adapt, engage, v_app)  # fmt: skip
+    status, dF_dot = supervise_output(u, th_dot, n_dot, dF_dot, jm, terms[2], D, qd, theta_hat,
+                                      theta_ref, cfg, tau_max, screened)  # fmt: skip
+    dF = law.euler_update_into(theta_hat, n_hat_s, delta_F, th_dot, n_dot, dF_dot, dt, n0,
+                               Gamma_n, gains[law.EPSILON], theta_out, n_out)  # fmt: skip
+    return dF, status
 
 
 @dataclass(frozen=True)

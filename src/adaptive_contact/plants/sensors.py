@@ -5,17 +5,74 @@ restart from the seed at ``reset``, so a run is reproducible from its scenario f
 ``measure`` returns; ``Saturated(plant, tau_max)`` clips the torque the plant receives. The
 wrapped plant's true force stays readable through ``true_force`` for metrics.
 Sensor wrappers are for the sampled-data loop (one ``measure`` call per control period).
+
+Random numbers are counter-based: every draw is a hash (splitmix64) of (seed, sample index,
+stream), turned into a uniform in (0, 1) or, by Box-Muller, a standard normal. A draw therefore
+depends on nothing but its coordinates, so the readable wrapper here and the compiled loop of
+:mod:`adaptive_contact.fast` draw the very same numbers, and so does the sampled loop's timing
+jitter (:data:`JITTER_STREAM`). The corruption of one sample is written once, in
+:func:`sensor_reading` (``register_jitable``), and shared by both paths.
 """
 
 from __future__ import annotations
 
-from collections import deque
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+from numba.extending import overload, register_jitable
 
 from ..controller import Measurement
 from ..errors import ScenarioError
+
+MASK64 = 0xFFFFFFFFFFFFFFFF
+_TWO_M53 = 1.0 / 9007199254740992.0  # 2^-53
+
+# Streams of one sample's draws. A normal of stream j uses the uniform streams 2 j and 2 j + 1.
+NORMAL_FORCE = 0  # force noise (uniform streams 0, 1)
+UNIFORM_SPIKE, UNIFORM_SPIKE_SIGN, UNIFORM_DROPOUT = 2, 3, 4
+NORMAL_VELOCITY = 3  # joint i's velocity noise is normal stream NORMAL_VELOCITY + i
+JITTER_STREAM = 1 << 20  # the sampled loop's period jitter (uniform, seeded by SampledData.seed)
+
+# Layout of the sensor parameter vector (see :func:`sensor_vector`).
+(SP_NOISE, SP_BIAS, SP_RESOLUTION, SP_DELAY, SP_DROPOUT, SP_SPIKE_P, SP_SPIKE_MAG, SP_ENC_RES,
+ SP_VEL_STD) = range(9)  # fmt: skip
+N_SP = 9
+
+
+def to_u64(x):
+    """x as an unsigned 64-bit integer (two's complement for negative x)."""
+    return int(x) & MASK64
+
+
+@overload(to_u64)
+def _to_u64_compiled(x):
+    return lambda x: np.uint64(x)
+
+
+@register_jitable(inline="always")
+def splitmix64(z):
+    """One splitmix64 step (Steele, Lea & Flood 2014): a bijective 64-bit mixer."""
+    z = (z + 0x9E3779B97F4A7C15) & MASK64
+    z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & MASK64
+    z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & MASK64
+    return z ^ (z >> 31)
+
+
+@register_jitable
+def uniform_draw(seed, k, stream):
+    """Uniform in the open interval (0, 1) at (seed, sample index k, stream): 53 random bits."""
+    z = splitmix64(to_u64(seed))
+    z = splitmix64(z ^ to_u64(k))
+    z = splitmix64(z ^ to_u64(stream))
+    return ((z >> 11) + 0.5) * _TWO_M53
+
+
+@register_jitable
+def normal_draw(seed, k, stream):
+    """Standard normal at (seed, k, normal stream): Box-Muller on uniform streams 2 j, 2 j + 1."""
+    u1 = uniform_draw(seed, k, 2 * stream)
+    u2 = uniform_draw(seed, k, 2 * stream + 1)
+    return np.sqrt(-2.0 * np.log(u1)) * np.cos(2.0 * np.pi * u2)
 
 
 @dataclass(frozen=True)
@@ -61,8 +118,60 @@ class Encoder:
             raise ScenarioError("[sensors.encoder] resolution and velocity_noise_std must be >= 0")
 
 
-def _quantise(v, step):
+def sensor_vector(force: ForceSensor, encoder: Encoder) -> np.ndarray:
+    """The sensor parameters as the flat vector :func:`sensor_reading` takes (``SP_*`` layout)."""
+    v = np.zeros(N_SP)
+    v[[SP_NOISE, SP_BIAS, SP_RESOLUTION, SP_DELAY, SP_DROPOUT, SP_SPIKE_P, SP_SPIKE_MAG]] = (
+        force.noise_std, force.bias, force.resolution, force.delay_samples, force.dropout_prob,
+        force.spike_prob, force.spike_magnitude)  # fmt: skip
+    v[SP_ENC_RES], v[SP_VEL_STD] = encoder.resolution, encoder.velocity_noise_std
+    return v
+
+
+def burst_samples(force: ForceSensor, period: float) -> np.ndarray:
+    """NaN bursts as (B, 2) [first sample, number of samples], counted in control periods."""
+    rows = [(float(round(t0 / period)), float(n)) for t0, n in force.nan_bursts]
+    return np.array(rows, dtype=float).reshape(-1, 2)
+
+
+@register_jitable(inline="always")
+def quantise(v, step):
     return np.round(v / step) * step if step > 0 else v
+
+
+@register_jitable
+def sensor_reading(f_true, q, qd, k, seed, sp, bursts, ring, q_out, qd_out):
+    """Corrupt the k-th sample (k = 0, 1, ... from the start of the run) of the true force and
+    joint state: returns the force reading and writes the encoder readings into q_out, qd_out.
+
+    f_meas = Q(f + bias + noise + spike), ``delay`` samples old (the first reading until the
+    line fills), NaN on a dropout or inside a burst; q quantised, qd plus white noise.
+    sp: sensor vector (``SP_*``); bursts (B, 2) from :func:`burst_samples`; ring: the delay line,
+    (delay + 1,) floats carried between samples. A draw is made only where its effect is
+    enabled; with counter-based draws that changes no other draw.
+    """
+    f = f_true + sp[SP_BIAS]
+    if sp[SP_NOISE] > 0.0:
+        f += sp[SP_NOISE] * normal_draw(seed, k, NORMAL_FORCE)
+    if sp[SP_SPIKE_P] > 0.0 and uniform_draw(seed, k, UNIFORM_SPIKE) < sp[SP_SPIKE_P]:
+        sign = 1.0 if uniform_draw(seed, k, UNIFORM_SPIKE_SIGN) < 0.5 else -1.0
+        f += sp[SP_SPIKE_MAG] * sign
+    f = quantise(f, sp[SP_RESOLUTION])
+    length = ring.shape[0]  # delay + 1
+    ring[k % length] = f
+    f = ring[max(0, k - (length - 1)) % length]
+    dropped = sp[SP_DROPOUT] > 0.0 and uniform_draw(seed, k, UNIFORM_DROPOUT) < sp[SP_DROPOUT]
+    for b in range(bursts.shape[0]):
+        if bursts[b, 0] <= k < bursts[b, 0] + bursts[b, 1]:
+            dropped = True
+    if dropped:
+        f = np.nan
+    for i in range(q.shape[0]):
+        q_out[i] = quantise(q[i], sp[SP_ENC_RES])
+        qd_out[i] = qd[i]
+        if sp[SP_VEL_STD] > 0.0:
+            qd_out[i] += sp[SP_VEL_STD] * normal_draw(seed, k, NORMAL_VELOCITY + i)
+    return f
 
 
 @dataclass(eq=False)
@@ -79,8 +188,9 @@ class Sensed:
         self._begin()
 
     def _begin(self):
-        self._rng = np.random.default_rng(self.seed)
-        self._buffer: deque = deque(maxlen=self.force.delay_samples + 1)
+        self._sp = sensor_vector(self.force, self.encoder)
+        self._bursts = burst_samples(self.force, self.period)
+        self._ring = np.zeros(self.force.delay_samples + 1)
         self._k = 0
 
     @property
@@ -110,24 +220,10 @@ class Sensed:
 
     def measure(self, x, t):
         true = self.plant.measure(x, t)
-        fs, rng = self.force, self._rng
-        # Draw every random number every sample so that effects are independent of each other.
-        noise, spike_u, spike_s, drop_u, vel_noise = (rng.standard_normal(), rng.random(),
-                                                      rng.random(), rng.random(),
-                                                      rng.standard_normal(true.qd.size))  # fmt: skip
-        f = true.f + fs.bias + fs.noise_std * noise
-        if spike_u < fs.spike_prob:
-            f += fs.spike_magnitude * (1.0 if spike_s < 0.5 else -1.0)
-        f = _quantise(f, fs.resolution)
-        self._buffer.append(f)
-        f = self._buffer[0]
-        k = self._k
-        if drop_u < fs.dropout_prob or any(round(t0 / self.period) <= k < round(t0 / self.period) + n
-                                           for t0, n in fs.nan_bursts):  # fmt: skip
-            f = float("nan")
+        q, qd = np.empty(true.q.size), np.empty(true.qd.size)
+        f = sensor_reading(float(true.f), np.asarray(true.q, float), np.asarray(true.qd, float),
+                           self._k, self.seed, self._sp, self._bursts, self._ring, q, qd)  # fmt: skip
         self._k += 1
-        q = _quantise(true.q, self.encoder.resolution)
-        qd = true.qd + self.encoder.velocity_noise_std * vel_noise
         return replace(true, q=q, qd=qd, f=float(f))
 
 

@@ -1,0 +1,161 @@
+"""Benchmarks of the fast path against the readable reference path, measured side by side in
+one process (``adaptive-contact bench --json results/bench.json``, ``make bench``).
+
+Figures (keys of :func:`run_benchmarks`):
+
+* ``fast_vs_reference_speedup`` -- the paper's 10-s run at 1 kHz in sampled-data mode:
+  ``Setup.run(SampledData())`` (reference, once) over :func:`~adaptive_contact.fast.run_fast`
+  (best of several), both returning the full SimulationResult.
+* ``batch_periods_per_s`` -- closed-loop control periods per second of
+  :func:`~adaptive_contact.fast.run_fast_batch` over every core (metrics on the fly, no
+  trajectories): the paper arm at 1 kHz, the plant integrated as SampledData does (one RK4 step
+  per period).
+* ``controller_step_us`` -- one :meth:`~adaptive_contact.fast.FastController.step` called from
+  Python, as inside a real 1 kHz loop (timeit over many calls; the reference controller's
+  ``step`` is timed beside it).
+* ``warm_first_result_s`` -- a fresh ``python -c`` process with the cache warm, from its launch
+  to its first finished paper run on the fast path (best of three; the interpreter's teardown
+  after the result is not counted); ``cold_first_result_s`` the same with an empty cache (numba
+  compiles the loop; optional).
+
+Timings depend on what else the machine runs: the load average is recorded with them.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+import timeit
+from pathlib import Path
+
+TARGETS = {"fast_vs_reference_speedup": (">=", 300.0), "batch_periods_per_s": (">=", 10e6),
+           "controller_step_us": ("<=", 5.0), "warm_first_result_s": ("<=", 1.0)}  # fmt: skip
+
+_FIRST_RUN = (
+    "import adaptive_contact as ac\n"
+    "from adaptive_contact.fast import run_fast\n"
+    "r = run_fast(ac.build(ac.load_scenario('paper')), ac.SampledData(1000.0))\n"
+    "import time\n"
+    "print(repr(time.time()))\n"  # the first result is in; interpreter teardown does not count
+    "assert r.outcome == 'ok'\n"
+)
+
+
+def _paper():
+    from .scenarios import build, load_scenario
+
+    return build(load_scenario("paper", {"simulation.mode": "sampled", "simulation.rate_hz": 1000.0}))
+
+
+def _first_result_s(cache_dir: str | None = None) -> float:
+    """Wall time from launching a fresh interpreter to the end of its first paper run (the
+    child stamps the wall clock when its result is in; its teardown is not counted)."""
+    env = dict(os.environ)
+    if cache_dir is not None:
+        env["NUMBA_CACHE_DIR"] = cache_dir
+    t0 = time.time()
+    out = subprocess.run([sys.executable, "-c", _FIRST_RUN], check=True, env=env, capture_output=True,
+                         text=True)  # fmt: skip
+    return float(out.stdout.strip().splitlines()[-1]) - t0
+
+
+def run_benchmarks(batch_runs: int = 64, repeats: int = 5, cold: bool = True) -> dict:
+    """Measure the four figures side by side (see the module docstring) plus their context."""
+    import numba
+    import numpy as np
+
+    from .fast import FastController, default_threads, run_fast, run_fast_batch
+    from .simulation import SampledData
+
+    load_before = os.getloadavg()
+    setup = _paper()
+    mode = SampledData(1000.0)
+    t0 = time.perf_counter()
+    run_fast(setup, mode)  # load the compiled loop (compiles it on the very first call)
+    first_call_s = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    ref = setup.run(mode)
+    reference_s = time.perf_counter() - t0
+    fast_times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fast = run_fast(setup, mode)
+        fast_times.append(time.perf_counter() - t0)
+    fast_s = min(fast_times)
+    agreement = float(np.max(np.abs(fast.f - ref.f)) / np.max(np.abs(ref.f)))
+
+    setups = [setup] * batch_runs
+    threads = default_threads()
+    run_fast_batch(setups[: min(2, batch_runs)], mode=mode, threads=threads)
+    t0 = time.perf_counter()
+    rows = run_fast_batch(setups, mode=mode, threads=threads)
+    batch_s = time.perf_counter() - t0
+    periods = sum(int(r["samples"]) for r in rows)
+    t0 = time.perf_counter()
+    rows1 = run_fast_batch(setups[: max(1, batch_runs // threads)], mode=mode, threads=1)
+    one_thread_s = time.perf_counter() - t0
+    periods1 = sum(int(r["samples"]) for r in rows1)
+
+    ctrl = FastController(setup, mode)
+    x = setup.plant.reset(setup.initial.q, setup.initial.qd)
+    meas = setup.plant.measure(x, 0.0)
+    q, qd, f = np.asarray(meas.q, float), np.asarray(meas.qd, float), float(meas.f)
+    n_calls = 100_000
+    step_us = min(timeit.repeat(lambda: ctrl.step(q, qd, f, 0.5), number=n_calls, repeat=5)) / n_calls * 1e6
+    ref_ref = setup.references.at(0.5)
+    state0 = setup.initial.controller
+    n_ref = 2000
+    ref_step_us = min(timeit.repeat(lambda: setup.controller.step(state0, meas, ref_ref, mode.dt),
+                                    number=n_ref, repeat=3)) / n_ref * 1e6  # fmt: skip
+
+    warm = min(_first_result_s() for _ in range(3))
+    cold_s = None
+    if cold:
+        with tempfile.TemporaryDirectory() as tmp:
+            cold_s = _first_result_s(tmp)
+
+    out = {
+        "fast_vs_reference_speedup": reference_s / fast_s,
+        "batch_periods_per_s": periods / batch_s,
+        "controller_step_us": step_us,
+        "warm_first_result_s": warm,
+        "cold_first_result_s": cold_s,
+        "reference_run_s": reference_s,
+        "fast_run_s": fast_s,
+        "fast_us_per_period": fast_s / fast.t.size * 1e6,
+        "reference_us_per_period": reference_s / ref.t.size * 1e6,
+        "periods_per_run": int(fast.t.size),
+        "fast_vs_reference_max_rel_error_f": agreement,
+        "batch_runs": batch_runs,
+        "batch_periods": periods,
+        "batch_s": batch_s,
+        "batch_threads": threads,
+        "batch_periods_per_s_1thread": periods1 / one_thread_s,
+        "reference_controller_step_us": ref_step_us,
+        "first_call_in_process_s": first_call_s,
+        "cpu_count": os.cpu_count(),
+        "numba_version": numba.__version__,
+        "numba_threads": numba.get_num_threads(),
+        "python": platform.python_version(),
+        "machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
+        "load_average_before": list(load_before),
+        "load_average_after": list(os.getloadavg()),
+        "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "targets": {k: f"{op} {v:g}" for k, (op, v) in TARGETS.items()},
+    }
+    out["targets_met"] = {k: bool(out[k] >= v if op == ">=" else out[k] <= v)
+                          for k, (op, v) in TARGETS.items()}  # fmt: skip
+    return out
+
+
+def write_benchmarks(results: dict, path: str | Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(results, indent=2))
+    return path

@@ -1,0 +1,310 @@
+"""The compiled fast path: the sampled-data closed loop of the analytic robots in numba.
+
+It runs what ``Setup.run(SampledData(...))`` runs (the readable reference path,
+``simulation._simulate_sampled``), with the same controller kernels inlined, and returns the
+same :class:`~adaptive_contact.SimulationResult`::
+
+    import adaptive_contact as ac
+    from adaptive_contact.fast import run_fast, run_fast_batch
+
+    setup = ac.build(ac.load_scenario("paper"))
+    result = run_fast(setup, ac.SampledData(1000.0))         # one run, every sample
+    rows = run_fast_batch([setup] * 100, mode=ac.SampledData())  # one metrics dict per run
+
+* :func:`run_fast` -- one run, every sample (or every ``record``-th).
+* :func:`run_fast_batch` -- many runs in parallel over the cores (threads; the compiled loop
+  releases the GIL): one metrics dict per run computed on the fly (the keys of
+  :func:`~adaptive_contact.compute_metrics`), or the (decimated) results.
+* :func:`fast_engine` -- the batch engine of :mod:`adaptive_contact.batch` (``Engine``): full
+  results, the reference path for set-ups the compiled loop does not support.
+* :class:`FastController` -- one compiled controller step called from Python, for a real loop.
+
+Compiled code is cached on disk (numba ``cache=True``; the cache also tracks the kernel modules
+the loop inlines, see :mod:`._cache`), so only the first process ever pays the compilation.
+Supported set-ups: see :mod:`.problem`; others raise :class:`FastUnsupported`.
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+
+from ..controller.law import SINGULARITY_TOL
+from ..controller.safety import STATUS_NAMES
+from ..errors import SimulationError, SingularityError
+from ..result import SimulationResult
+from ..simulation import DIVERGENCE_SPEED
+from . import layout as L
+from .problem import FastProblem, FastUnsupported, compile_setup
+
+__all__ = ["FastController", "FastProblem", "FastUnsupported", "compile_setup", "default_threads",
+           "fast_engine", "run_fast", "run_fast_batch", "warm_up"]  # fmt: skip
+
+# Set-ups per call that fast_engine suggests to the batch layer (batch.default_chunk_size).
+ENGINE_BATCH = 32
+
+
+def _loop():
+    from . import loop  # imported on first use: plain `import adaptive_contact` stays light
+
+    return loop
+
+
+# Signatures of the compiled entry points (one each: every call passes these types).
+_SIGNATURES = {
+    "run_one": "void(float64[::1], float64[:, ::1], int64, float64[::1], float64[::1])",
+    "controller_step": ("int64(float64[::1], float64[::1], float64[::1], float64[::1], float64[::1], "
+                        "float64, float64, float64[::1])"),
+    "scratch_size": "int64(int64, int64, int64)",
+}  # fmt: skip
+
+
+def _entry(name: str):
+    """The compiled entry point ``name``, loaded from numba's cache (or compiled, the first time
+    ever) on first use. Inlining the kernels makes numba's pedantic IR checks warn; the result is
+    pinned by the agreement tests, so those warnings are silenced here."""
+    fn = getattr(_loop(), name)
+    if not fn.signatures:
+        from numba.core.errors import NumbaIRAssumptionWarning
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", NumbaIRAssumptionWarning)
+            fn.compile(_SIGNATURES[name])
+    return fn
+
+
+def _reason(prob: FastProblem, info: np.ndarray) -> tuple[str, str]:
+    code = int(info[L.I_OUTCOME])
+    t = float(info[L.I_T_STOP])
+    if code == L.OUT_SINGULAR:
+        q = info[L.I_Q : L.I_Q + prob.n]
+        jm = float(info[L.I_JM])
+        return "singular", (
+            f"rigid-tip Jacobian is singular at t = {t:.4f} s, q = {np.round(q, 4).tolist()} "
+            f"(|det J|/prod||J_i|| = {jm:.2e} < {SINGULARITY_TOL}); keep the arm away from "
+            "stretched or folded poses")  # fmt: skip
+    if code == L.OUT_DIVERGED:
+        return "diverged", (f"joint state became non-finite or faster than {DIVERGENCE_SPEED:g} "
+                            f"at t = {t:.4f} s")  # fmt: skip
+    return "ok", ""
+
+
+def _result(prob: FastProblem, rec: np.ndarray, info: np.ndarray) -> SimulationResult:
+    """A SimulationResult from the recorded columns rec (ncols, T), as simulation._Recorder
+    builds it. The series are views of rec: (T,) contiguous, (T, k) its transposed blocks."""
+    outcome, reason = _reason(prob, info)
+    if rec.shape[1] == 0:
+        raise SimulationError("the simulation stopped before its first sample: " + reason)
+    n, m, d = prob.n, prob.m, prob.d
+    (c_t, c_q, c_qd, c_p, c_f, c_fd, c_pd, c_etan, c_th, c_nh, c_dF, c_u, c_V, c_W, c_ns, c_theta,
+     c_status, c_fmeas, _) = L.columns(n, m, d)  # fmt: skip
+
+    def col(c, k=None):
+        return rec[c] if k is None else rec[c : c + k].T
+
+    return SimulationResult(
+        t=col(c_t), q=col(c_q, n), qd=col(c_qd, n), p=col(c_p, m), f=col(c_f), f_d=col(c_fd),
+        p_d=col(c_pd, m), e_tan=col(c_etan), theta_hat=col(c_th, 2), n_hat=col(c_nh, d),
+        delta_F=col(c_dF), u=col(c_u, n), V=col(c_V), W=col(c_W), n_s=col(c_ns, d),
+        theta=col(c_theta, 2), status=col(c_status), W_int=None,
+        f_measured=col(c_fmeas) if prob.sensed else None, mode="sampled", rate_hz=prob.rate_hz,
+        duration=prob.duration, outcome=outcome, reason=reason, meta=dict(prob.meta))  # fmt: skip
+
+
+def _metrics(prob: FastProblem, met: np.ndarray, info: np.ndarray) -> dict:
+    """The dict of :func:`~adaptive_contact.compute_metrics` from the online accumulators, plus
+    samples, finite_series, contact_lost_at_s and the windowed max_rel_force_error_window."""
+    outcome, reason = _reason(prob, info)
+    out = {"outcome": outcome, "reason": reason, "mode": "sampled", "rate_hz": prob.rate_hz}
+    k = int(met[L.MT_SAMPLES])
+    if k == 0:
+        out["samples"] = 0
+        return out
+    V_max = float(met[L.MT_MAX_ABS_V])
+    tol = 1e-9 * (1.0 if met[L.MT_V_NAN] else max(1.0, V_max))
+    max_dV = float(met[L.MT_MAX_DV]) if k > 1 else -np.inf
+    dv_nan = bool(met[L.MT_DV_NAN])
+    out.update({
+        "duration_s": float(met[L.MT_T_LAST]),
+        "force_settling_time_s": float(met[L.MT_FORCE_SETTLE]),
+        "tangential_settling_time_s": float(met[L.MT_TAN_SETTLE]),
+        "normal_settling_time_1deg_s": float(met[L.MT_NORMAL_SETTLE]),
+        "final_normal_angle_error_deg": float(met[L.MT_ANG_LAST]),
+        "initial_normal_angle_error_deg": float(met[L.MT_ANG_FIRST]),
+        "max_force_overshoot_N": float(max(0.0, met[L.MT_MAX_DF])),
+        "max_abs_force_error_after_0p5s_N": float(met[L.MT_MAX_ABS_DF_05]),
+        "final_abs_tangential_error_m": float(abs(met[L.MT_ETAN_LAST])),
+        "rms_force_error_last_2s_N": float(met[L.MT_RMS_LAST2]),
+        "contact_lost": bool(met[L.MT_CONTACT_LOST]),
+        "min_force_N": float(met[L.MT_MIN_F]),
+        "V_initial": float(met[L.MT_V_FIRST]),
+        "V_final": float(met[L.MT_V_LAST]),
+        "V_non_increasing": bool(not dv_nan and max_dV <= tol),
+        "max_V_increase": 0.0 if dv_nan else float(max(0.0, max_dV)),
+        "max_abs_torque_Nm": float(met[L.MT_MAX_ABS_U]),
+        "non_finite_torques": int(met[L.MT_NONFINITE_U]),
+        "final_theta0_hat": float(met[L.MT_TH0_LAST]),
+        "final_theta1_hat": float(met[L.MT_TH1_LAST]),
+    })  # fmt: skip
+    counts = met[L.MT_STATUS : L.MT_STATUS + L.N_STATUS + 1]
+    out["status_counts"] = {STATUS_NAMES.get(c, "other"): int(counts[c])
+                            for c in range(L.N_STATUS + 1) if counts[c] > 0}  # fmt: skip
+    out["fault_samples"] = int(counts[5])
+    out["max_estimated_stiffness"] = float(met[L.MT_MAX_KHAT])
+    limit = prob.meta.get("stiffness_limit")
+    if limit is not None:
+        frac = float(prob.meta.get("stiffness_warn_fraction", 0.8))
+        k_true = float(prob.meta.get("true_stiffness_max", 0.0))
+        out["stiffness_limit"] = float(limit)
+        out["stiffness_margin"] = float(limit / out["max_estimated_stiffness"])
+        out["stiffness_near_limit"] = bool(out["max_estimated_stiffness"] >= frac * limit)
+        out["true_stiffness_max"] = k_true
+        out["true_stiffness_near_limit"] = bool(k_true >= frac * limit)
+    if prob.sensed:
+        out["non_finite_force_readings"] = int(met[L.MT_NONFINITE_FMEAS])
+    lost_t = float(met[L.MT_FIRST_LOST_T])
+    out.update(samples=k, finite_series=not met[L.MT_NONFINITE_SERIES],
+               contact_lost_at_s=None if np.isnan(lost_t) else lost_t,
+               force_window_s=float(prob.vector[L.H_FORCE_WINDOW]),
+               max_rel_force_error_window=float(met[L.MT_MAX_REL_WINDOW]))  # fmt: skip
+    return out
+
+
+def run_fast(setup, mode=None, record: int = 1) -> SimulationResult:
+    """``setup`` run by the compiled loop: the SimulationResult of ``setup.run(mode)``.
+
+    mode: a :class:`~adaptive_contact.SampledData` (default: the setup's own mode, which must be
+    sampled). record: keep every ``record``-th sample (1: all, as the reference path).
+    Raises FastUnsupported for set-ups the loop does not implement.
+    """
+    if not int(record) >= 1:
+        raise ValueError(f"record must be a positive sample stride, got {record}")
+    return _run_prepared(compile_setup(setup, mode), int(record))
+
+
+def _run_prepared(prob: FastProblem, stride: int):
+    rows = prob.max_samples // stride + 1 if stride else 0
+    rec = np.empty((prob.ncols, rows))
+    met = np.empty(L.N_METRICS)
+    info = np.empty(L.info_len(prob.n))
+    _entry("run_one")(prob.vector, rec, stride, met, info)  # releases the GIL (nogil)
+    if stride:
+        return _result(prob, rec[:, : int(info[L.I_ROWS])], info)
+    return _metrics(prob, met, info)
+
+
+def default_threads() -> int:
+    """Threads of :func:`run_fast_batch`: NUMBA_NUM_THREADS if set, else every core."""
+    import numba
+
+    return max(1, int(numba.config.NUMBA_NUM_THREADS or os.cpu_count() or 1))
+
+
+def run_fast_batch(setups: Sequence, record: int | None = None, mode=None, threads: int | None = None,
+                   force_window_s: float = 1.0) -> list:  # fmt: skip
+    """Run many set-ups in parallel over the cores: one compiled run per set-up, ``threads``
+    Python threads (default :func:`default_threads`), the compiled loop releasing the GIL.
+
+    record=None: one metrics dict per set-up (the keys of compute_metrics, computed on the fly
+    without keeping trajectories, plus samples, finite_series, contact_lost_at_s and
+    max_rel_force_error_window over the last ``force_window_s``). record=k: one
+    SimulationResult per set-up with every k-th sample. mode overrides every set-up's mode. A
+    set-up the loop cannot run (or a run that stops before its first sample) gives, in its slot,
+    the exception (results) or a dict with outcome "unsupported" or "error" (metrics); one bad
+    run never stops the batch.
+    """
+    stride = 0 if record is None else int(record)
+    if record is not None and stride < 1:
+        raise ValueError(f"record must be None or a positive sample stride, got {record}")
+
+    def one(setup):
+        try:
+            return _run_prepared(compile_setup(setup, mode, force_window_s), stride)
+        except Exception as exc:  # a set-up's failure is its slot's, not the batch's
+            if stride:
+                return exc
+            kind = "unsupported" if isinstance(exc, FastUnsupported) else "error"
+            return {"outcome": kind, "reason": f"{type(exc).__name__}: {exc}"}
+
+    n_threads = default_threads() if threads is None else max(1, int(threads))
+    if n_threads == 1 or len(setups) <= 1:
+        return [one(s) for s in setups]
+    _entry("run_one")  # load (or compile) once, before the threads race for it
+    with ThreadPoolExecutor(max_workers=min(n_threads, len(setups))) as pool:
+        return list(pool.map(one, setups))
+
+
+def fast_engine(setups: Sequence) -> list:
+    """A :data:`adaptive_contact.batch.Engine`: full SimulationResults (every sample) of each
+    set-up in its own mode, from the compiled loop in parallel; set-ups it does not support
+    (continuous mode, MuJoCo plants, ...) run on the reference path. Never raises for one run."""
+    results = run_fast_batch(setups, record=1)
+    for i, r in enumerate(results):
+        if isinstance(r, FastUnsupported):
+            try:
+                results[i] = setups[i].run()
+            except Exception as exc:
+                results[i] = exc
+    return results
+
+
+fast_engine.batch_size = ENGINE_BATCH
+
+
+class FastController:
+    """The set-up's controller (plain or supervised) as one compiled step callable from Python,
+    for a real loop at the set-up's rate: ``tau = ctrl.step(q, qd, f, t)``.
+
+    The estimates (and the supervisor's memory) live in :attr:`state`, a flat array
+    (theta_hat (2), n_hat (d), delta_F, supervisor memory) that can be copied to checkpoint and
+    assigned back; :meth:`reset` returns to the set-up's initial estimates. Inputs: q, qd (n,)
+    float64 arrays, the measured force magnitude f (N) and the time t (s). Raises
+    SingularityError as AdaptiveController.step does. ``status`` holds the last status code.
+    """
+
+    def __init__(self, setup, mode=None):
+        self.problem = compile_setup(setup, mode)
+        p = self.problem
+        self._step = _entry("controller_step")
+        self._P = p.vector
+        self._scr = np.zeros(int(_entry("scratch_size")(p.n, p.m, p.d)))
+        self._u = np.zeros(p.n)
+        self.status = 0
+        self.reset()
+
+    def reset(self) -> None:
+        p, v = self.problem, self.problem.vector
+        S = np.empty(L.state_len(p.n, p.d))
+        S[0:2] = v[int(v[L.H_THETA0]) :][:2]
+        S[2 : 2 + p.d] = v[int(v[L.H_NHAT0]) :][: p.d]
+        S[2 + p.d] = v[L.H_DF0]
+        S[3 + p.d :] = v[int(v[L.H_SUP0]) :][: S.size - 3 - p.d]
+        self.state = S
+
+    def step(self, q, qd, f, t) -> np.ndarray:
+        """Torque u (n,) for the measurement at time t; advances the estimates."""
+        if type(q) is not np.ndarray:
+            q = np.asarray(q, dtype=float)
+        if type(qd) is not np.ndarray:
+            qd = np.asarray(qd, dtype=float)
+        status = self._step(self._P, self.state, self._scr, q, qd, float(f), float(t), self._u)
+        if status < 0:
+            raise SingularityError(f"rigid-tip Jacobian is singular at t = {t:.4f} s, q = "
+                                   f"{np.round(q, 4).tolist()}; keep the arm away from stretched or "
+                                   "folded poses")  # fmt: skip
+        self.status = status
+        return self._u.copy()
+
+
+def warm_up() -> None:
+    """Load (or, the first time ever, compile) every compiled entry point."""
+    import adaptive_contact as ac
+
+    setup = ac.build(ac.load_scenario("paper", {"simulation.mode": "sampled",
+                                                "simulation.duration": 0.002}))  # fmt: skip
+    run_fast(setup)
+    FastController(setup).step(setup.initial.q, setup.initial.qd, 4.0, 0.0)

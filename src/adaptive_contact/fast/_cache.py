@@ -1,0 +1,78 @@
+"""numba's on-disk cache for the compiled loop, invalidated when any inlined kernel changes.
+
+numba stamps a cached function with a hash of the file that defines it, and only that file. The
+compiled loop inlines kernels from other modules (``register_jitable``: the controller law, the
+defences, the robot terms, the sensor model, V and W), so an edit there would leave a stale
+loop in the cache. The locators below add a hash of every such file to the stamp. They apply to
+the functions of :mod:`adaptive_contact.fast.loop` only; every other cached function keeps
+numba's own locators. If numba's (private) caching layout changes, the fast path still works,
+with numba's default stamp (a warning says so).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import warnings
+from pathlib import Path
+
+_PACKAGE = Path(__file__).resolve().parent.parent
+# Every module whose register_jitable kernels the compiled loop inlines, and the loop itself.
+DEPENDENCIES = (
+    "fast/loop.py",
+    "fast/layout.py",
+    "metrics.py",
+    "controller/law.py",
+    "controller/safety.py",
+    "robots/kernels.py",
+    "plants/sensors.py",
+    "simulation.py",
+)
+_LOOP_FILE = str(_PACKAGE / "fast" / "loop.py")
+
+
+def dependency_stamp() -> str:
+    """sha256 over the sources of :data:`DEPENDENCIES` (their content, not their times)."""
+    h = hashlib.sha256()
+    for rel in DEPENDENCIES:
+        h.update(rel.encode())
+        h.update((_PACKAGE / rel).read_bytes())
+    return h.hexdigest()
+
+
+def _install():
+    try:
+        from numba.core import caching
+    except ImportError:  # pragma: no cover - numba without the module
+        warnings.warn("numba.core.caching not found: the fast path's cache tracks fast/loop.py only",
+                      stacklevel=2)  # fmt: skip
+        return
+    stamp = dependency_stamp()
+
+    def stamped(base):
+        class Locator(base):
+            def get_source_stamp(self):
+                return (super().get_source_stamp(), stamp)
+
+            @classmethod
+            def from_function(cls, py_func, py_file):
+                if str(Path(py_file).resolve()) != _LOOP_FILE:
+                    return None
+                return super().from_function(py_func, py_file)
+
+        Locator.__name__ = Locator.__qualname__ = f"FastLoop{base.__name__}"
+        return Locator
+
+    try:
+        bases = [caching.UserProvidedCacheLocator, caching.InTreeCacheLocator,
+                 caching.UserWideCacheLocator]  # fmt: skip
+        classes = caching.CacheImpl._locator_classes
+    except AttributeError:  # pragma: no cover - numba's caching layout changed
+        warnings.warn("numba's cache locators changed: the fast path's cache tracks fast/loop.py only",
+                      stacklevel=2)  # fmt: skip
+        return
+    if any(c.__name__.startswith("FastLoop") for c in classes):
+        return
+    classes[:0] = [stamped(b) for b in bases]
+
+
+_install()

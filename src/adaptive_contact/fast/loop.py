@@ -1,0 +1,739 @@
+"""The compiled closed loop (numba): the sampled-data loop of ``simulation._simulate_sampled``
+with the analytic plant, sensors, actuators and defences, for one run or many in parallel.
+
+The controller's equations are not written here: the loop inlines the kernels of
+:mod:`..controller.law`, :mod:`..controller.safety`, :mod:`..robots.kernels`,
+:mod:`..plants.sensors` (sensor model, random draws, timing jitter) and
+:func:`..simulation.lyapunov_terms` (V, W), the very functions the readable path calls. What is
+written here is the plumbing the readable path does with objects: the contact model and its
+events, the reference trajectories, RK4, recording, the online metrics. Nothing in the period
+loop allocates: every buffer is carved once per run from one scratch array.
+
+Entry points (``cache=True``, on-disk cache, see :mod:`._cache`; ``nogil=True``, so runs go in
+parallel on Python threads): :func:`run_one` and :func:`controller_step` (one controller step,
+for a real loop driven from Python).
+"""
+
+from __future__ import annotations
+
+from collections import namedtuple
+
+import numpy as np
+from numba import njit
+from numba.extending import register_jitable
+
+from ..controller import law
+from ..controller import safety as sf
+from ..metrics import FORCE_BAND, TANGENTIAL_BAND
+from ..plants.sensors import JITTER_STREAM, N_SP, sensor_reading, uniform_draw
+from ..robots.kernels import cartesian_terms_into, planar2_terms_into
+from ..simulation import DIVERGENCE_SPEED, lyapunov_terms
+from . import _cache  # noqa: F401  (installs the dependency-aware cache locators before @njit)
+from . import layout as L
+
+Problem = namedtuple("Problem", (
+    "n", "m", "d", "robot", "robot_p", "crobot", "crobot_p", "same_robot",
+    "normal0", "point0", "radius", "k0", "mu_c", "events", "fref", "pref",
+    "gains", "D", "Gamma", "Gamma_n", "supervised", "cfg", "tau_ctrl", "theta_ref", "sup0",
+    "sensed", "sp", "bursts", "sensor_seed", "delay", "tau_act", "wrapped",
+    "q0", "qd0", "theta0", "nhat0", "dF0", "n0",
+    "dt", "jitter", "jitter_seed", "duration", "substeps", "window", "force_window"))  # fmt: skip
+
+Work = namedtuple("Work", (
+    "M", "C", "g", "p", "J", "Jdot",  # controller model terms
+    "Mt", "Ct", "gt", "pt", "Jt", "Jdt",  # true terms at the sample
+    "Ms", "Cs", "gs", "ps", "Js", "Jds",  # RK4 stage terms
+    "law", "u", "ua", "s", "th_dot", "n_dot", "q_use", "qd_use", "qm", "qdm",
+    "fref", "pd", "pd_dot", "pd_ddot", "n_s", "p_s", "n_st", "p_st", "R", "tmp", "theta_true",
+    "est", "x_st", "k", "rhs", "qdd", "row", "flags", "lu"))  # fmt: skip
+# k: (4, 2 n), the four RK4 stage derivatives
+# flags: [jac_measure of the last plain step, 1 if (Mt...) hold the true terms at (qm, qdm)]
+F_JM, F_TRUE_TERMS = 0, 1
+
+
+@register_jitable
+def _section(P, h, length):
+    o = int(P[h])
+    return P[o : o + length]
+
+
+@register_jitable
+def unpack(P):
+    """The problem vector's sections as named views (no copies). Called by the entry points,
+    which run with numba's runtime: views returned from a function need it."""
+    n, m, d = int(P[L.H_N]), int(P[L.H_M]), int(P[L.H_D])
+    n_ev, n_fr, n_pr, n_b = int(P[L.H_N_EVENTS]), int(P[L.H_N_FREF]), int(P[L.H_N_PREF]), int(P[L.H_N_BURSTS])
+    return Problem(
+        n, m, d, int(P[L.H_ROBOT]), _section(P, L.H_ROBOT_P, int(P[L.H_ROBOT_NP])), int(P[L.H_CROBOT]),
+        _section(P, L.H_CROBOT_P, int(P[L.H_CROBOT_NP])), P[L.H_SAME_ROBOT] > 0.0,
+        _section(P, L.H_NORMAL, d), _section(P, L.H_POINT, d), P[L.H_RADIUS], P[L.H_K0], P[L.H_MU_C],
+        _section(P, L.H_EVENTS, n_ev * L.EV_LEN).reshape((n_ev, L.EV_LEN)),
+        _section(P, L.H_FREF, n_fr * L.term_len(1)).reshape((n_fr, L.term_len(1))),
+        _section(P, L.H_PREF, n_pr * L.term_len(m)).reshape((n_pr, L.term_len(m))),
+        _section(P, L.H_GAINS, law.N_GAINS), _section(P, L.H_DMAT, n * n).reshape((n, n)),
+        _section(P, L.H_GAMMA, 2), _section(P, L.H_GAMMA_N, d), P[L.H_SUPERVISED] > 0.0,
+        _section(P, L.H_CFG, sf.N_CFG), _section(P, L.H_TAU_CTRL, n), _section(P, L.H_THETA_REF, 2),
+        _section(P, L.H_SUP0, sf.SUP_HEAD + 2 * n), P[L.H_SENSED] > 0.0, _section(P, L.H_SP, N_SP),
+        _section(P, L.H_BURSTS, 2 * n_b).reshape((n_b, 2)), int(P[L.H_SENSOR_SEED]), int(P[L.H_DELAY]),
+        _section(P, L.H_TAU_ACT, n), P[L.H_WRAPPED] > 0.0, _section(P, L.H_Q0, n),
+        _section(P, L.H_QD0, n), _section(P, L.H_THETA0, 2), _section(P, L.H_NHAT0, d), P[L.H_DF0],
+        _section(P, L.H_N0, d), P[L.H_DT], P[L.H_JITTER], int(P[L.H_JITTER_SEED]), P[L.H_DURATION],
+        int(P[L.H_SUBSTEPS]), int(P[L.H_WINDOW]), P[L.H_FORCE_WINDOW])  # fmt: skip
+
+
+@register_jitable
+def _cut(scr, o, k):
+    return scr[o : o + k], o + k
+
+
+@register_jitable
+def _cut2(scr, o, r, c):
+    return scr[o : o + r * c].reshape((r, c)), o + r * c
+
+
+@register_jitable
+def carve(scr, n, m, d):
+    """The scratch array cut into the named buffers of :data:`Work` (views, no copies); also
+    returns the length used (:func:`scratch_len`)."""
+    o = 0
+    M, o = _cut2(scr, o, n, n)
+    C, o = _cut2(scr, o, n, n)
+    g, o = _cut(scr, o, n)
+    p, o = _cut(scr, o, m)
+    J, o = _cut2(scr, o, m, n)
+    Jdot, o = _cut2(scr, o, m, n)
+    Mt, o = _cut2(scr, o, n, n)
+    Ct, o = _cut2(scr, o, n, n)
+    gt, o = _cut(scr, o, n)
+    pt, o = _cut(scr, o, m)
+    Jt, o = _cut2(scr, o, m, n)
+    Jdt, o = _cut2(scr, o, m, n)
+    Ms, o = _cut2(scr, o, n, n)
+    Cs, o = _cut2(scr, o, n, n)
+    gs, o = _cut(scr, o, n)
+    ps, o = _cut(scr, o, m)
+    Js, o = _cut2(scr, o, m, n)
+    Jds, o = _cut2(scr, o, m, n)
+    rows, cols = sf.step_work_shape(n, m)
+    law_w, o = _cut2(scr, o, rows, cols)
+    u, o = _cut(scr, o, n)
+    ua, o = _cut(scr, o, n)
+    s, o = _cut(scr, o, n)
+    th_dot, o = _cut(scr, o, 2)
+    n_dot, o = _cut(scr, o, d)
+    q_use, o = _cut(scr, o, n)
+    qd_use, o = _cut(scr, o, n)
+    qm, o = _cut(scr, o, n)
+    qdm, o = _cut(scr, o, n)
+    fref, o = _cut(scr, o, 3)
+    pd, o = _cut(scr, o, m)
+    pd_dot, o = _cut(scr, o, m)
+    pd_ddot, o = _cut(scr, o, m)
+    n_s, o = _cut(scr, o, d)
+    p_s, o = _cut(scr, o, d)
+    n_st, o = _cut(scr, o, d)
+    p_st, o = _cut(scr, o, d)
+    R, o = _cut2(scr, o, 3, 3)
+    tmp, o = _cut(scr, o, 9)
+    theta_true, o = _cut(scr, o, 2)
+    est, o = _cut(scr, o, 3 + d)
+    x_st, o = _cut(scr, o, 2 * n)
+    k, o = _cut2(scr, o, 4, 2 * n)
+    rhs, o = _cut(scr, o, n)
+    qdd, o = _cut(scr, o, n)
+    row, o = _cut(scr, o, L.columns(n, m, d)[-1])
+    flags, o = _cut(scr, o, 2)
+    lu, o = _cut2(scr, o, n, n)
+    return Work(M, C, g, p, J, Jdot, Mt, Ct, gt, pt, Jt, Jdt, Ms, Cs, gs, ps, Js, Jds, law_w, u,
+                ua, s, th_dot, n_dot, q_use, qd_use, qm, qdm, fref, pd, pd_dot, pd_ddot, n_s, p_s,
+                n_st, p_st, R, tmp, theta_true, est, x_st, k, rhs, qdd, row,
+                flags, lu), o  # fmt: skip
+
+
+@register_jitable
+def scratch_len(n, m, d):
+    """Length of the scratch array :func:`carve` cuts (an upper bound is fine)."""
+    fixed = 3 + 9 + 9 + 2 + 3 + 2
+    rows, cols = sf.step_work_shape(n, m)
+    return (2 * n * n + 4 * m * n) * 3 + n * n + 3 * (n + m) + rows * cols + 21 * n + 3 * m + 6 * d + fixed \
+        + L.columns(n, m, d)[-1]
+
+
+# --- The true environment: robot, contact, references ----------------------------------------
+@njit(inline="always")
+def robot_terms_into(kind, params, q, qd, M, C, g, p, J, Jdot):
+    if kind == L.ROBOT_PLANAR2:
+        planar2_terms_into(params, q, qd, M, C, g, p, J, Jdot)
+    else:
+        cartesian_terms_into(params, q, qd, M, C, g, p, J, Jdot)
+
+
+@njit(inline="always")
+def rotation_into(ev, angle, d, R):
+    """R of contact._rotation: planar rotation by angle, or Rodrigues about the event's axis."""
+    c, s = np.cos(angle), np.sin(angle)
+    if d == 2:
+        R[0, 0], R[0, 1], R[1, 0], R[1, 1] = c, -s, s, c
+        return
+    ax, ay, az = ev[L.E_AXIS], ev[L.E_AXIS + 1], ev[L.E_AXIS + 2]
+    norm = np.sqrt(ax * ax + ay * ay + az * az)
+    kx, ky, kz = ax / norm, ay / norm, az / norm
+    K = ((0.0, -kz, ky), (kz, 0.0, -kx), (-ky, kx, 0.0))
+    for i in range(3):
+        for j in range(3):
+            kk = 0.0
+            for k in range(3):
+                kk += ((1.0 - c) * K[i][k]) * K[k][j]
+            R[i, j] = ((1.0 if i == j else 0.0) + s * K[i][j]) + kk
+
+
+@njit(inline="always")
+def surface_at_into(pb, t, n_out, p_out, R, tmp):
+    """contact.ContactModel.surface_at: the true unit normal and surface point at time t.
+    tmp: (9,) scratch (pivot, new point, new normal)."""
+    d = pb.d
+    for i in range(d):
+        n_out[i] = pb.normal0[i]
+        p_out[i] = pb.point0[i]
+    changed = False
+    for e in range(pb.events.shape[0]):
+        ev = pb.events[e]
+        if ev[L.E_KIND] == L.EV_ROTATION and t > ev[L.E_START]:
+            angle = ev[L.E_VALUE] * (min(t, ev[L.E_START] + ev[L.E_DURATION]) - ev[L.E_START])
+            rotation_into(ev, angle, d, R)
+            for i in range(d):  # the pivot defaults to the (current) surface point
+                tmp[i] = ev[L.E_PIVOT + i] if ev[L.E_HAS_PIVOT] > 0.0 else p_out[i]
+            for i in range(d):  # n, p = R n, pivot + R (p - pivot)
+                rn, rp = 0.0, 0.0
+                for j in range(d):
+                    rn += R[i, j] * n_out[j]
+                    rp += R[i, j] * (p_out[j] - tmp[j])
+                tmp[6 + i] = rn
+                tmp[3 + i] = tmp[i] + rp
+            for i in range(d):
+                n_out[i] = tmp[6 + i]
+                p_out[i] = tmp[3 + i]
+            changed = True
+    for e in range(pb.events.shape[0]):
+        ev = pb.events[e]
+        if ev[L.E_KIND] == L.EV_SHIFT and ev[L.E_START] <= t < ev[L.E_START] + ev[L.E_DURATION]:
+            for i in range(d):
+                p_out[i] = p_out[i] + ev[L.E_VALUE] * n_out[i]
+            changed = True
+    if changed:  # a new FlatSurface normalises its normal
+        norm = np.sqrt(law.dot(n_out, n_out))
+        for i in range(d):
+            n_out[i] = n_out[i] / norm
+
+
+@njit(inline="always")
+def stiffness_at(pb, t):
+    k = pb.k0
+    for e in range(pb.events.shape[0]):
+        if pb.events[e, L.E_KIND] == L.EV_STIFFNESS and t >= pb.events[e, L.E_START]:
+            k = pb.events[e, L.E_VALUE]
+    return k
+
+
+@njit(inline="always")
+def deformation(radius, p, n_s, p_s):
+    """Eq (2): dx = r - n_s^T (p_s - p_t); n_s, p_s (d,)."""
+    acc = 0.0
+    for i in range(n_s.shape[0]):
+        acc += n_s[i] * (p_s[i] - p[i])
+    return radius - acc
+
+
+@njit(inline="always")
+def force_law(k_s, dx, mu):
+    """contact.force_of_deformation; dx**1.0 is dx exactly, so mu = 1 skips the pow."""
+    if dx <= 0:
+        return 0.0
+    return k_s * dx if mu == 1.0 else k_s * dx**mu
+
+
+@njit(inline="always")
+def potential(k_s, dx, mu):
+    """contact.potential; x**2.0 is x * x exactly, so mu = 1 skips the pow."""
+    dxp = max(dx, 0.0)
+    return k_s * (dxp * dxp) / 2.0 if mu == 1.0 else k_s * dxp ** (mu + 1) / (mu + 1)
+
+
+@njit(inline="always")
+def reference_at(terms, t, y, yd, ydd):
+    """trajectories.Constant / Sinusoid / MinimumJerk / Sum evaluated at t: the same formulas."""
+    k = y.shape[0]
+    for i in range(k):
+        y[i], yd[i], ydd[i] = 0.0, 0.0, 0.0
+    for r in range(terms.shape[0]):
+        kind = terms[r, L.R_KIND]
+        if kind == L.REF_CONSTANT:
+            for i in range(k):
+                y[i] += terms[r, L.R_A + i]
+        elif kind == L.REF_SINUSOID:
+            omega = terms[r, L.R_OMEGA]
+            for i in range(k):
+                a, off, ph = terms[r, L.R_A + k + i], terms[r, L.R_A + i], terms[r, L.R_A + 2 * k + i]
+                if a == 0.0:  # off + 0 sin(...) is off exactly: skip the sin and cos
+                    y[i] += off
+                    continue
+                arg = omega * t + ph
+                s, c = np.sin(arg), np.cos(arg)
+                y[i] += off + a * s
+                yd[i] += a * omega * c
+                ydd[i] += -a * omega**2.0 * s
+        else:
+            T, t0 = terms[r, L.R_T], terms[r, L.R_T0]
+            s = min(max((t - t0) / T, 0.0), 1.0)
+            inside = 1.0 if 0.0 < s < 1.0 else 0.0
+            for i in range(k):
+                start = terms[r, L.R_A + i]
+                dd = terms[r, L.R_A + k + i] - start
+                y[i] += start + dd * (10 * s**3.0 - 15 * s**4.0 + 6 * s**5.0)
+                yd[i] += dd * (30 * s**2.0 - 60 * s**3.0 + 30 * s**4.0) / T * inside
+                ydd[i] += dd * (60 * s - 180 * s**2.0 + 120 * s**3.0) / T**2.0 * inside
+
+
+# --- The controller step ---------------------------------------------------------------------
+@njit(inline="always")
+def nan_to_num_into(a, out):
+    big = 1.7976931348623157e308
+    for i in range(a.shape[0]):
+        v = a[i]
+        out[i] = 0.0 if np.isnan(v) else (big if v == np.inf else (-big if v == -np.inf else v))
+
+
+@njit(inline="always")
+def _same(a, b):
+    for i in range(a.shape[0]):
+        if a[i] != b[i]:
+            return False
+    return True
+
+
+@njit(inline="always")
+def _controller_terms(pb, w, q, qd):
+    """The controller model's terms at (q, qd) into (w.M...); copied from the true terms when the
+    model is the plant's robot and (q, qd) are the true joint state (same inputs, same values)."""
+    if w.flags[F_TRUE_TERMS] > 0.0 and pb.same_robot and _same(q, w.qm) and _same(qd, w.qdm):
+        for i in range(pb.n):
+            w.g[i] = w.gt[i]
+            for j in range(pb.n):
+                w.M[i, j] = w.Mt[i, j]
+                w.C[i, j] = w.Ct[i, j]
+        for i in range(pb.m):
+            w.p[i] = w.pt[i]
+            for j in range(pb.n):
+                w.J[i, j] = w.Jt[i, j]
+                w.Jdot[i, j] = w.Jdt[i, j]
+    else:
+        robot_terms_into(pb.crobot, pb.crobot_p, q, qd, w.M, w.C, w.g, w.p, w.J, w.Jdot)
+
+
+@njit(inline="always")
+def controller_update(pb, w, S, q, qd, f, t, u):
+    """One sampled-data controller step at time t on the measurement (q, qd, f): the torque into
+    u, the estimates in S advanced. Exactly ``AdaptiveController.step`` (plain) or
+    ``SupervisedController.step`` (with defences). Returns the status code, or -1 when the plain
+    controller meets a singular Jacobian (S untouched, the measure in w.flags[F_JM])."""
+    d = pb.d
+    theta, n_hat, sup = S[L.ST_THETA : L.ST_THETA + 2], S[L.ST_NHAT : L.ST_NHAT + d], S[3 + d :]
+    i_dF = 2 + d
+    fr = w.fref
+    reference_at(pb.fref, t, fr[0:1], fr[1:2], fr[2:3])
+    reference_at(pb.pref, t, w.pd, w.pd_dot, w.pd_ddot)
+    f_use, adapt, engage, approach, fault, held = f, 1.0, 1.0, False, False, False
+    if pb.supervised:
+        if sup[sf.S_INIT] == 0.0:
+            f0 = f if np.isfinite(f) else 0.0
+            nan_to_num_into(q, w.q_use)
+            nan_to_num_into(qd, w.qd_use)
+            sf.supervisor_init_into(sup, w.q_use, w.qd_use, f0)
+        f_use, adapt, engage, approach, fault, held = sf.screen_into(sup, pb.cfg, q, qd, f, pb.dt,
+                                                                     w.q_use, w.qd_use)  # fmt: skip
+    else:
+        for i in range(pb.n):
+            w.q_use[i] = q[i]
+            w.qd_use[i] = qd[i]
+    _controller_terms(pb, w, w.q_use, w.qd_use)
+    # One law call for both controllers: sf.supervised_step_into is approach_speed, the law,
+    # supervise_output and the Euler update; the plain step is the law and the update.
+    v_app = sf.approach_speed(sup, pb.cfg, w.p, n_hat, approach, pb.dt) if pb.supervised else 0.0
+    prd, prdd = w.law[sf.W_PRD, : pb.m], w.law[sf.W_PRDD, : pb.m]
+    dF_dot, jm = law.adaptive_law_into(
+        (u, w.th_dot, w.n_dot, w.s, prd, prdd), w.law, (w.M, w.C, w.g, w.p, w.J, w.Jdot), w.qd_use,
+        f_use, (fr[0], fr[1], fr[2], w.pd, w.pd_dot, w.pd_ddot), theta, n_hat, S[i_dF], pb.n0,
+        pb.gains, pb.D, pb.Gamma, pb.Gamma_n, adapt, engage, v_app)  # fmt: skip
+    w.flags[F_JM] = jm
+    status = 0
+    if pb.supervised:
+        status, dF_dot = sf.supervise_output(u, w.th_dot, w.n_dot, dF_dot, jm, w.g, pb.D, w.qd_use,
+                                             theta, pb.theta_ref, pb.cfg, pb.tau_ctrl,
+                                             (adapt, engage, approach, fault, held))  # fmt: skip
+    elif jm < law.SINGULARITY_TOL:
+        return -1
+    S[i_dF] = law.euler_update_into(theta, n_hat, S[i_dF], w.th_dot, w.n_dot, dF_dot, pb.dt, pb.n0,
+                                    pb.Gamma_n, pb.gains[law.EPSILON], theta, n_hat)  # fmt: skip
+    return status
+
+
+# --- The plant: eq (3) integrated by RK4 (plants.analytic.AnalyticPlant) ----------------------
+@njit(inline="always")
+def plant_accel(pb, w, stage, qd, u, t):
+    """qdd of eq (3), M qdd = u - C qd - g - J^T n f, into w.qdd, from the terms in the true
+    buffers (stage 0: at the sample, with the surface in w.n_s, w.p_s) or the stage buffers
+    (stage 1, surface in w.n_st, w.p_st)."""
+    n, d = pb.n, pb.d
+    M, C, g, p, J = (w.Mt, w.Ct, w.gt, w.pt, w.Jt) if stage == 0 else (w.Ms, w.Cs, w.gs, w.ps, w.Js)
+    n_s, p_s = (w.n_s, w.p_s) if stage == 0 else (w.n_st, w.p_st)
+    f = force_law(stiffness_at(pb, t), deformation(pb.radius, p, n_s, p_s), pb.mu_c)
+    for i in range(n):
+        cq = 0.0
+        for j in range(n):
+            cq += C[i, j] * qd[j]
+        jn = 0.0
+        for j in range(d):
+            jn += J[j, i] * n_s[j]
+        w.rhs[i] = u[i] - cq - g[i] - jn * f
+    law.solve_into(M, w.rhs, w.qdd, w.lu)
+
+
+@njit(inline="always")
+def plant_derivative(pb, w, x, u, t, out):
+    """AnalyticPlant.derivative: out = [qd, qdd] at state x and time t."""
+    n = pb.n
+    q, qd = x[:n], x[n:]
+    robot_terms_into(pb.robot, pb.robot_p, q, qd, w.Ms, w.Cs, w.gs, w.ps, w.Js, w.Jds)
+    surface_at_into(pb, t, w.n_st, w.p_st, w.R, w.tmp)
+    plant_accel(pb, w, 1, qd, u, t)
+    for i in range(n):
+        out[i] = qd[i]
+        out[n + i] = w.qdd[i]
+
+
+@njit(inline="always")
+def rk4_advance(pb, w, x, u, t, h):
+    """AnalyticPlant.advance: classic RK4 over h in ``substeps`` steps, u held. The first stage
+    of the first step reuses the true terms and surface at the sample (the same inputs)."""
+    n = pb.n
+    n2 = 2 * n
+    hs = h / pb.substeps
+    k = w.k
+    for step in range(pb.substeps):
+        ti = t + step * hs
+        for stage in range(4):
+            if stage == 0 and step == 0:
+                plant_accel(pb, w, 0, x[n:], u, t)
+                for i in range(n):
+                    k[0, i] = x[n + i]
+                    k[0, n + i] = w.qdd[i]
+                continue
+            if stage == 0:
+                for j in range(n2):
+                    w.x_st[j] = x[j]
+                ts = ti
+            else:  # x + 0.5 h k1, x + 0.5 h k2, x + h k3
+                c = hs if stage == 3 else 0.5 * hs
+                for j in range(n2):
+                    w.x_st[j] = x[j] + c * k[stage - 1, j]
+                ts = ti + hs if stage == 3 else ti + 0.5 * hs
+            plant_derivative(pb, w, w.x_st, u, ts, k[stage])
+        for j in range(n2):
+            x[j] = x[j] + (hs / 6.0) * (k[0, j] + 2.0 * k[1, j] + 2.0 * k[2, j] + k[3, j])
+
+
+# --- One recorded sample: the row of simulation._record, and the online metrics --------------
+@njit(inline="always")
+def tangential_error(p, pd, n_s):
+    """simulation._tangential_error: signed o^T dp (d = 2) or ||Q_s dp|| (d = 3)."""
+    d = n_s.shape[0]
+    if d == 2:
+        return -n_s[1] * (p[0] - pd[0]) + n_s[0] * (p[1] - pd[1])
+    ndp = 0.0
+    for i in range(d):
+        ndp += n_s[i] * (p[i] - pd[i])
+    acc = 0.0
+    for i in range(d):
+        e = (p[i] - pd[i]) - n_s[i] * ndp
+        acc += e * e
+    return np.sqrt(acc)
+
+
+@njit(inline="always")
+def fill_row(pb, w, x, t, f_true, f_meas, k_s, status):
+    """w.row = the recorded row at t (true state, pre-step estimates in w.est, V and W)."""
+    n, m, d = pb.n, pb.m, pb.d
+    c_t, c_q, c_qd, c_p, c_f, c_fd, c_pd, c_etan, c_th, c_nh, c_dF, c_u, c_V, c_W, c_ns, c_theta, \
+        c_status, c_fmeas, _ = L.columns(n, m, d)
+    r = w.row
+    r[c_t] = t
+    for i in range(n):
+        r[c_q + i] = x[i]
+        r[c_qd + i] = x[n + i]
+        r[c_u + i] = w.u[i]
+    for i in range(m):
+        r[c_p + i] = w.pt[i]
+        r[c_pd + i] = w.pd[i]
+    r[c_f] = f_true
+    r[c_fd] = w.fref[0]
+    r[c_etan] = tangential_error(w.pt, w.pd, w.n_s)
+    r[c_th], r[c_th + 1] = w.est[0], w.est[1]
+    for i in range(d):
+        r[c_nh + i] = w.est[2 + i]
+        r[c_ns + i] = w.n_s[i]
+    r[c_dF] = w.est[2 + d]
+    # V, W from the true parameters (simulation.lyapunov).
+    g = pb.gains
+    h, _, _ = law.force_shape(w.fref[0], w.fref[1], w.fref[2], g[law.MU])
+    w.theta_true[0] = k_s ** (-1.0 / pb.mu_c)
+    w.theta_true[1] = law.dot(w.n_s, w.p_s)
+    dx = deformation(pb.radius, w.pt, w.n_s, w.p_s)
+    dx_d = w.theta_true[0] * h
+    i_pot = potential(k_s, dx, pb.mu_c) - potential(k_s, dx_d, pb.mu_c) - w.fref[0] * (dx - dx_d)
+    V, W = lyapunov_terms(w.s, w.Mt, pb.D, pb.Gamma, pb.Gamma_n, w.n_s, w.est[2 : 2 + d],
+                          w.theta_true, w.est[0:2], w.est[2 + d], dx - dx_d,
+                          force_law(k_s, dx, pb.mu_c) - w.fref[0], i_pot, g[law.K_F] + 1.0,
+                          g[law.BETA], g[law.GAMMA], True)  # fmt: skip
+    r[c_V] = V
+    r[c_W] = W
+    r[c_theta], r[c_theta + 1] = w.theta_true[0], w.theta_true[1]
+    r[c_status] = status
+    r[c_fmeas] = f_meas
+
+
+@njit(inline="always")
+def metrics_init(met):
+    for i in range(met.shape[0]):
+        met[i] = 0.0
+    met[L.MT_MAX_DF] = -np.inf
+    met[L.MT_MIN_F] = np.inf
+    met[L.MT_MAX_DV] = -np.inf
+    met[L.MT_MAX_KHAT] = -np.inf
+    met[L.MT_FIRST_LOST_T] = np.nan
+
+
+@njit(inline="always")
+def _all_finite(a):
+    for i in range(a.shape[0]):
+        if not np.isfinite(a[i]):
+            return False
+    return True
+
+
+@njit(inline="always")
+def metrics_update(pb, met, ring, r):
+    """Fold one row into the metrics of compute_metrics (same formulas, same order)."""
+    n, m, d = pb.n, pb.m, pb.d
+    c_t, c_q, c_qd, c_p, c_f, c_fd, c_pd, c_etan, c_th, c_nh, c_dF, c_u, c_V, c_W, c_ns, c_theta, \
+        c_status, c_fmeas, _ = L.columns(n, m, d)
+    k = int(met[L.MT_SAMPLES])
+    t, f, fd, e_tan, V = r[c_t], r[c_f], r[c_fd], r[c_etan], r[c_V]
+    df = f - fd
+    # angle between n_hat and n_s (geometry.angle_between_deg)
+    ab, aa, bb = 0.0, 0.0, 0.0
+    for i in range(d):
+        a_i, b_i = r[c_nh + i], r[c_ns + i]
+        ab += a_i * b_i
+        aa += a_i * a_i
+        bb += b_i * b_i
+    ang = np.degrees(np.arccos(min(max(ab / (np.sqrt(aa) * np.sqrt(bb)), -1.0), 1.0)))
+    if k == 0:
+        met[L.MT_T_FIRST] = t
+        met[L.MT_ANG_FIRST] = ang
+        met[L.MT_V_FIRST] = V
+    else:
+        dV = V - met[L.MT_V_LAST]
+        if np.isnan(dV):
+            met[L.MT_DV_NAN] = 1.0
+        elif dV > met[L.MT_MAX_DV]:
+            met[L.MT_MAX_DV] = dV
+    met[L.MT_V_LAST] = V
+    if np.isnan(V):
+        met[L.MT_V_NAN] = 1.0
+    elif abs(V) > met[L.MT_MAX_ABS_V]:
+        met[L.MT_MAX_ABS_V] = abs(V)
+    met[L.MT_T_LAST] = t
+    if abs(df) >= FORCE_BAND * fd:
+        met[L.MT_FORCE_SETTLE] = t
+    if abs(e_tan) >= TANGENTIAL_BAND:
+        met[L.MT_TAN_SETTLE] = t
+    if ang >= 1.0:
+        met[L.MT_NORMAL_SETTLE] = t
+    met[L.MT_ANG_LAST] = ang
+    if df > met[L.MT_MAX_DF]:
+        met[L.MT_MAX_DF] = df
+    if t >= 0.5 and abs(df) > met[L.MT_MAX_ABS_DF_05]:
+        met[L.MT_MAX_ABS_DF_05] = abs(df)
+    met[L.MT_ETAN_LAST] = e_tan
+    if f <= 0.0:
+        if met[L.MT_CONTACT_LOST] == 0.0:
+            met[L.MT_FIRST_LOST_T] = t
+        met[L.MT_CONTACT_LOST] = 1.0
+    if f < met[L.MT_MIN_F]:
+        met[L.MT_MIN_F] = f
+    u = r[c_u : c_u + n]
+    if _all_finite(u):
+        for i in range(n):
+            if abs(u[i]) > met[L.MT_MAX_ABS_U]:
+                met[L.MT_MAX_ABS_U] = abs(u[i])
+    else:
+        met[L.MT_NONFINITE_U] += 1.0
+    th0 = r[c_th]
+    k_hat = abs(th0) ** (-pb.gains[law.MU]) if th0 > 0 else np.inf
+    if k_hat > met[L.MT_MAX_KHAT]:
+        met[L.MT_MAX_KHAT] = k_hat
+    met[L.MT_TH0_LAST] = th0
+    met[L.MT_TH1_LAST] = r[c_th + 1]
+    if pb.wrapped and not np.isfinite(r[c_fmeas]):
+        met[L.MT_NONFINITE_FMEAS] += 1.0
+    if not (np.isfinite(f) and np.isfinite(e_tan) and _all_finite(r[c_p : c_p + m])
+            and _all_finite(r[c_q : c_q + 2 * n]) and _all_finite(r[c_nh : c_nh + d])):  # fmt: skip
+        met[L.MT_NONFINITE_SERIES] += 1.0
+    code = int(r[c_status])
+    met[L.MT_STATUS + (code if 0 <= code < L.N_STATUS else L.N_STATUS)] += 1.0
+    j = k % ring.shape[0]
+    ring[j, 0], ring[j, 1], ring[j, 2] = t, df, fd
+    met[L.MT_SAMPLES] = k + 1
+
+
+@njit(inline="always")
+def metrics_finish(met, ring, force_window):
+    """The windowed metrics from the ring of the last samples: rms force error over the last
+    2 s, and the largest |f - f_d| / |f_d| over the last ``force_window`` s."""
+    k = int(met[L.MT_SAMPLES])
+    rows = min(k, ring.shape[0])
+    t_last = met[L.MT_T_LAST]
+    ss, cnt, rel = 0.0, 0, -np.inf
+    for j in range(rows):
+        t, df, fd = ring[j, 0], ring[j, 1], ring[j, 2]
+        if t >= t_last - L.RMS_WINDOW_S:
+            ss += df * df
+            cnt += 1
+        if t >= t_last - force_window:
+            v = abs(df) / abs(fd)
+            if v > rel or np.isnan(v):
+                rel = v
+    met[L.MT_RMS_LAST2] = np.sqrt(ss / cnt) if cnt > 0 else np.nan
+    met[L.MT_MAX_REL_WINDOW] = rel
+    met[L.MT_RING_ROWS] = rows
+
+
+# --- The closed loop -------------------------------------------------------------------------
+@register_jitable
+def prepare(P):
+    """One run's buffers (the only allocations of a run): (scr, S, x, delay_line, ring)."""
+    pb = unpack(P)
+    n, d = pb.n, pb.d
+    scr = np.zeros(scratch_len(n, pb.m, d))
+    S = np.empty(L.state_len(n, d))
+    S[L.ST_THETA : L.ST_THETA + 2] = pb.theta0
+    S[L.ST_NHAT : L.ST_NHAT + d] = pb.nhat0
+    S[2 + d] = pb.dF0
+    S[3 + d :] = pb.sup0
+    x = np.empty(2 * n)
+    x[:n] = pb.q0
+    x[n:] = pb.qd0
+    return scr, S, x, np.zeros(pb.delay + 1), np.empty((max(pb.window, 1), L.RING_COLS))
+
+
+@njit(cache=True, nogil=True, _nrt=False)
+def closed_loop(pb, w, S, x, delay_line, ring, rec, stride, met, info):
+    """simulation._simulate_sampled for the unpacked problem pb with the buffers w: every
+    ``stride``-th sample into a column of rec (ncols, rows) (stride 0: none), the online metrics
+    into met, how the run ended into info.
+
+    Compiled without numba's runtime (``_nrt=False``): nothing in here allocates or counts
+    references, and the kernels are inlined (no calls in the period loop), which is what makes a
+    period cost under a microsecond rather than ten. The caller makes pb and w (views need the
+    runtime); numba's IR inliner is kept out of functions that run with it."""
+    n, d = pb.n, pb.d
+    metrics_init(met)
+    for i in range(info.shape[0]):
+        info[i] = 0.0
+    dt, duration, jitter = pb.dt, pb.duration, pb.jitter
+    outcome = L.OUT_OK
+    t, k, rows = 0.0, 0, 0
+    while True:
+        q, qd = x[:n], x[n:]
+        # What the robot reports (plant.measure) and the truth (for the record).
+        robot_terms_into(pb.robot, pb.robot_p, q, qd, w.Mt, w.Ct, w.gt, w.pt, w.Jt, w.Jdt)
+        surface_at_into(pb, t, w.n_s, w.p_s, w.R, w.tmp)
+        k_s = stiffness_at(pb, t)
+        f_true = force_law(k_s, deformation(pb.radius, w.pt, w.n_s, w.p_s), pb.mu_c)
+        if pb.sensed:
+            f_meas = sensor_reading(f_true, q, qd, k, pb.sensor_seed, pb.sp, pb.bursts, delay_line,
+                                    w.qm, w.qdm)  # fmt: skip
+            w.flags[F_TRUE_TERMS] = 1.0 if (_same(w.qm, q) and _same(w.qdm, qd)) else 0.0
+        else:
+            f_meas = f_true
+            for i in range(n):
+                w.qm[i] = q[i]
+                w.qdm[i] = qd[i]
+            w.flags[F_TRUE_TERMS] = 1.0
+        for i in range(3 + d):
+            w.est[i] = S[i]
+        status = controller_update(pb, w, S, w.qm, w.qdm, f_meas, t, w.u)
+        if status < 0:
+            outcome = L.OUT_SINGULAR
+            info[L.I_JM] = w.flags[F_JM]
+            for i in range(n):
+                info[L.I_Q + i] = w.qm[i]
+            break
+        fill_row(pb, w, x, t, f_true, f_meas, k_s, status)
+        metrics_update(pb, met, ring, w.row)
+        if stride > 0 and k % stride == 0 and rows < rec.shape[1]:
+            for j in range(w.row.shape[0]):  # column-major: each series is a contiguous row
+                rec[j, rows] = w.row[j]
+            rows += 1
+        if t >= duration - 1e-9:
+            break
+        h = dt if jitter == 0 else dt * (1.0 + jitter * (
+            2.0 * uniform_draw(pb.jitter_seed, k, JITTER_STREAM) - 1.0))  # fmt: skip
+        h = min(h, duration - t) if duration - t > 1e-9 else h
+        for i in range(n):  # plants.sensors.Saturated
+            lim = pb.tau_act[i]
+            w.ua[i] = lim if w.u[i] > lim else (-lim if w.u[i] < -lim else w.u[i])
+        rk4_advance(pb, w, x, w.ua, t, h)
+        k += 1
+        t = k * dt if jitter == 0 else t + h
+        fast = False
+        for i in range(n):
+            if not abs(x[n + i]) < DIVERGENCE_SPEED:
+                fast = True
+        if not _all_finite(x) or fast:
+            outcome = L.OUT_DIVERGED
+            break
+    metrics_finish(met, ring, pb.force_window)
+    info[L.I_OUTCOME] = outcome
+    info[L.I_ROWS] = rows
+    info[L.I_SAMPLES] = met[L.MT_SAMPLES]
+    info[L.I_T_STOP] = t
+
+
+@njit(cache=True, nogil=True)
+def run_one(P, rec, stride, met, info):
+    """One run of the problem vector P (see :func:`closed_loop`)."""
+    scr, S, x, delay_line, ring = prepare(P)
+    pb = unpack(P)
+    w, _ = carve(scr, pb.n, pb.m, pb.d)
+    closed_loop(pb, w, S, x, delay_line, ring, rec, stride, met, info)
+
+
+@njit(nogil=True, _nrt=False)
+def _controller_core(pb, w, S, q, qd, f, t, u):
+    w.flags[F_TRUE_TERMS] = 0.0
+    return controller_update(pb, w, S, q, qd, f, t, u)
+
+
+@njit(cache=True, nogil=True)
+def controller_step(P, S, scr, q, qd, f, t, u):
+    """One controller step from Python: measurement (q, qd, f) at time t in, torque into u,
+    estimates advanced in S. Returns the status (-1: singular Jacobian, plain controller)."""
+    pb = unpack(P)
+    w, _ = carve(scr, pb.n, pb.m, pb.d)
+    return _controller_core(pb, w, S, q, qd, f, t, u)
+
+
+@njit(cache=True, nogil=True)
+def scratch_size(n, m, d):
+    return scratch_len(n, m, d)

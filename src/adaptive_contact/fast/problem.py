@@ -1,0 +1,265 @@
+"""From a built :class:`~adaptive_contact.scenarios.Setup` to the flat problem vector of
+:mod:`.layout` that the compiled loop reads.
+
+Supported: the analytic plant (:class:`~adaptive_contact.plants.AnalyticPlant`) of the planar
+two-link arm or the Cartesian robot, wrapped in any of :class:`~adaptive_contact.plants.sensors.Sensed`
+(once) and :class:`~adaptive_contact.plants.sensors.Saturated`; the contact events of
+:mod:`adaptive_contact.contact`; references built from Constant, Sinusoid, MinimumJerk and Sum;
+the plain :class:`~adaptive_contact.controller.AdaptiveController` or the
+:class:`~adaptive_contact.controller.safety.SupervisedController`; sampled-data mode with any
+rate, jitter and plant substeps. Anything else raises :class:`FastUnsupported`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .. import contact as contact_mod
+from .. import trajectories as traj
+from ..controller import AdaptiveController
+from ..controller.safety import N_CFG, SUP_HEAD, SupervisedController, SupervisedState
+from ..plants import AnalyticPlant
+from ..plants.sensors import N_SP, Saturated, Sensed, burst_samples, sensor_vector
+from ..robots import CartesianRobot, PlanarTwoLink
+from ..simulation import SampledData
+from . import layout as L
+
+
+class FastUnsupported(TypeError):
+    """The set-up uses something the compiled loop does not implement (the reference path
+    ``Setup.run`` still runs it)."""
+
+
+@dataclass(frozen=True, eq=False)
+class FastProblem:
+    """One run as the compiled loop sees it.
+
+    vector: the problem vector (:mod:`.layout`); n, m, d: joints, task and position dimensions;
+    max_samples: an upper bound on the recorded samples; sensed: a force reading is recorded
+    (``f_measured``, present when the plant has sensor or actuator wrappers); meta: the
+    SimulationResult's meta (scenario name, mu, stiffness-limit context); rate_hz, duration.
+    """
+
+    vector: np.ndarray
+    n: int
+    m: int
+    d: int
+    max_samples: int
+    sensed: bool
+    supervised: bool
+    rate_hz: float
+    duration: float
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def ncols(self) -> int:
+        return L.columns(self.n, self.m, self.d)[-1]
+
+
+class _Builder:
+    def __init__(self):
+        self.head = np.zeros(L.N_HEADER)
+        self.parts: list[np.ndarray] = []
+        self.size = L.N_HEADER
+
+    def put(self, h: int, values) -> None:
+        a = np.atleast_1d(np.asarray(values, dtype=float)).ravel()
+        self.head[h] = self.size
+        self.parts.append(a)
+        self.size += a.size
+
+    def vector(self) -> np.ndarray:
+        return np.concatenate([self.head, *self.parts])
+
+
+def _robot(robot) -> tuple[int, np.ndarray]:
+    if isinstance(robot, PlanarTwoLink):
+        return L.ROBOT_PLANAR2, np.asarray(robot.params, dtype=float)
+    if isinstance(robot, CartesianRobot):
+        return L.ROBOT_CARTESIAN, np.asarray(robot.params, dtype=float)
+    raise FastUnsupported(f"the fast path supports PlanarTwoLink and CartesianRobot, got "
+                          f"{type(robot).__name__}")  # fmt: skip
+
+
+def _terms(trajectory, k: int, what: str) -> list[np.ndarray]:
+    """The trajectory as a list of reference terms of dimension k (a Sum flattens)."""
+    if isinstance(trajectory, traj.Sum):
+        return [row for part in trajectory.parts for row in _terms(part, k, what)]
+
+    def vec(v):
+        return np.broadcast_to(np.asarray(v, dtype=float), (k,)).astype(float)
+
+    row = np.zeros(L.term_len(k))
+    a, b, c = slice(L.R_A, L.R_A + k), slice(L.R_A + k, L.R_A + 2 * k), slice(L.R_A + 2 * k, None)
+    if isinstance(trajectory, traj.Constant):
+        row[L.R_KIND] = L.REF_CONSTANT
+        row[a] = vec(trajectory.value)
+    elif isinstance(trajectory, traj.Sinusoid):
+        row[L.R_KIND], row[L.R_OMEGA] = L.REF_SINUSOID, trajectory.omega
+        row[a], row[b], row[c] = vec(trajectory.offset), vec(trajectory.amplitude), vec(trajectory.phase)
+    elif isinstance(trajectory, traj.MinimumJerk):
+        row[L.R_KIND], row[L.R_T], row[L.R_T0] = L.REF_MINJERK, trajectory.duration, trajectory.t0
+        row[a], row[b] = vec(trajectory.start), vec(trajectory.end)
+    else:
+        raise FastUnsupported(f"{what}: the fast path evaluates Constant, Sinusoid, MinimumJerk and "
+                              f"Sum references, got {type(trajectory).__name__}")  # fmt: skip
+    return [row]
+
+
+def _events(contact: contact_mod.ContactModel) -> np.ndarray:
+    rows = []
+    for ev in contact.events:
+        row = np.zeros(L.EV_LEN)
+        if isinstance(ev, contact_mod.SurfaceShift):
+            row[[L.E_KIND, L.E_START, L.E_DURATION, L.E_VALUE]] = (L.EV_SHIFT, ev.start, ev.duration,
+                                                                   ev.distance)  # fmt: skip
+        elif isinstance(ev, contact_mod.SurfaceRotation):
+            row[[L.E_KIND, L.E_START, L.E_DURATION, L.E_VALUE]] = (L.EV_ROTATION, ev.start,
+                                                                   ev.duration, ev.rate)  # fmt: skip
+            if ev.pivot is not None:
+                pv = np.asarray(ev.pivot, dtype=float)
+                row[L.E_HAS_PIVOT] = 1.0
+                row[L.E_PIVOT : L.E_PIVOT + pv.size] = pv
+            if ev.axis is not None:
+                row[L.E_AXIS : L.E_AXIS + 3] = np.asarray(ev.axis, dtype=float)
+        elif isinstance(ev, contact_mod.StiffnessChange):
+            row[[L.E_KIND, L.E_START, L.E_VALUE]] = (L.EV_STIFFNESS, ev.time, ev.stiffness)
+        else:
+            raise FastUnsupported(f"unknown contact event {type(ev).__name__}")
+        rows.append(row)
+    return np.array(rows, dtype=float).reshape(-1, L.EV_LEN)
+
+
+def _seed(seed, what: str) -> float:
+    s = int(seed)
+    if abs(s) >= 2**53:
+        raise FastUnsupported(f"{what} {s} does not fit the fast path's float encoding (|seed| < 2^53)")
+    return float(s)
+
+
+def sample_bound(duration: float, dt: float, jitter: float) -> int:
+    """An upper bound on the samples of a sampled run (the loop stops at t >= duration - 1e-9)."""
+    return int(math.ceil(duration / (dt * (1.0 - jitter)))) + 2
+
+
+def compile_setup(setup, mode=None, force_window_s: float = 1.0) -> FastProblem:
+    """The problem vector of ``setup`` run in ``mode`` (default: the setup's own mode, which must
+    be :class:`~adaptive_contact.SampledData`). ``force_window_s`` is the window of the
+    ``max_rel_force_error_window`` metric (batch.Criteria's force_window_s)."""
+    mode = setup.mode if mode is None else mode
+    if not isinstance(mode, SampledData):
+        raise FastUnsupported(f"the fast path runs sampled-data mode only, got {type(mode).__name__}; "
+                              "pass mode=SampledData(rate_hz)")  # fmt: skip
+    plant, sensed, sat = setup.plant, None, None
+    wrapped = False
+    while isinstance(plant, Sensed | Saturated):
+        wrapped = True
+        if isinstance(plant, Sensed):
+            if sensed is not None:
+                raise FastUnsupported("the fast path supports one Sensed wrapper")
+            sensed = plant
+        else:
+            lim = np.broadcast_to(np.asarray(plant.tau_max, dtype=float), (plant.n_joints,))
+            sat = lim.copy() if sat is None else np.minimum(sat, lim)
+        plant = plant.plant
+    if not isinstance(plant, AnalyticPlant):
+        raise FastUnsupported(f"the fast path integrates the analytic plant, got {type(plant).__name__}")
+    ctrl = setup.controller
+    supervised = isinstance(ctrl, SupervisedController)
+    base = ctrl.controller if supervised else ctrl
+    if not isinstance(base, AdaptiveController):
+        raise FastUnsupported(f"the fast path runs AdaptiveController, got {type(base).__name__}")
+    robot, contact = plant.robot, plant.contact
+    kind, params = _robot(robot)
+    ckind, cparams = _robot(base.model)
+    n, m, d = robot.n_joints, robot.task_dim, robot.position_dim
+    if (base.model.n_joints, base.model.task_dim, base.model.position_dim) != (n, m, d):
+        raise FastUnsupported("the controller's robot model and the plant's robot differ in dimensions")
+    if contact.dim != d:
+        raise FastUnsupported(f"the surface is {contact.dim}-D but the robot's positions are {d}-D")
+
+    b = _Builder()
+    b.head[[L.H_N, L.H_M, L.H_D]] = n, m, d
+    b.head[L.H_ROBOT], b.head[L.H_ROBOT_NP] = kind, params.size
+    b.put(L.H_ROBOT_P, params)
+    b.head[L.H_CROBOT], b.head[L.H_CROBOT_NP] = ckind, cparams.size
+    b.put(L.H_CROBOT_P, cparams)
+    b.head[L.H_SAME_ROBOT] = float(kind == ckind and np.array_equal(params, cparams))
+
+    b.put(L.H_NORMAL, contact.surface.normal)
+    b.put(L.H_POINT, contact.surface.point)
+    b.head[L.H_RADIUS], b.head[L.H_K0], b.head[L.H_MU_C] = (contact.radius, contact.stiffness,
+                                                            contact.exponent)  # fmt: skip
+    ev = _events(contact)
+    b.head[L.H_N_EVENTS] = ev.shape[0]
+    b.put(L.H_EVENTS, ev)
+    fref = _terms(setup.references.force, 1, "[reference.force]")
+    pref = _terms(setup.references.position, m, "[reference.position]")
+    b.head[L.H_N_FREF], b.head[L.H_N_PREF] = len(fref), len(pref)
+    b.put(L.H_FREF, np.array(fref))
+    b.put(L.H_PREF, np.array(pref))
+
+    g = base.gains
+    b.put(L.H_GAINS, base._gvec)
+    b.put(L.H_DMAT, g.D)
+    b.put(L.H_GAMMA, g.Gamma)
+    b.put(L.H_GAMMA_N, g.Gamma_n)
+
+    state = setup.initial.controller
+    inner = state.inner if isinstance(state, SupervisedState) else state
+    b.head[L.H_SUPERVISED] = float(supervised)
+    if supervised:
+        b.put(L.H_CFG, ctrl.config.vector())
+        b.put(L.H_TAU_CTRL, ctrl.config.tau_limits(n))
+        b.put(L.H_THETA_REF, state.theta_ref)
+        b.put(L.H_SUP0, state.sup)
+    else:
+        b.put(L.H_CFG, np.zeros(N_CFG))
+        b.put(L.H_TAU_CTRL, np.full(n, np.inf))
+        b.put(L.H_THETA_REF, inner.theta_hat)
+        b.put(L.H_SUP0, np.zeros(SUP_HEAD + 2 * n))
+
+    b.head[L.H_SENSED] = float(sensed is not None)
+    if sensed is not None:
+        b.put(L.H_SP, sensor_vector(sensed.force, sensed.encoder))
+        bursts = burst_samples(sensed.force, sensed.period)
+        b.head[L.H_SENSOR_SEED] = _seed(sensed.seed, "sensor seed")
+        b.head[L.H_DELAY] = sensed.force.delay_samples
+    else:
+        b.put(L.H_SP, np.zeros(N_SP))
+        bursts = np.zeros((0, 2))
+    b.head[L.H_N_BURSTS] = bursts.shape[0]
+    b.put(L.H_BURSTS, bursts)
+    b.put(L.H_TAU_ACT, np.full(n, np.inf) if sat is None else sat)
+    b.head[L.H_WRAPPED] = float(wrapped)
+
+    q0 = np.asarray(setup.initial.q, dtype=float)
+    qd0 = np.asarray(setup.initial.qd, dtype=float)
+    if q0.shape != (n,) or qd0.shape != (n,):
+        raise FastUnsupported(f"initial q, qd need {n} entries each")
+    b.put(L.H_Q0, q0)
+    b.put(L.H_QD0, qd0)
+    b.put(L.H_THETA0, inner.theta_hat)
+    b.put(L.H_NHAT0, inner.n_hat)
+    b.head[L.H_DF0] = inner.delta_F
+    b.put(L.H_N0, inner.n0)
+
+    dt, duration = mode.dt, float(setup.duration)
+    bound = sample_bound(duration, dt, mode.jitter)
+    window_s = max(L.RMS_WINDOW_S, float(force_window_s))
+    window = min(bound, int(math.floor(window_s / (dt * (1.0 - mode.jitter)))) + 3)
+    b.head[[L.H_DT, L.H_JITTER, L.H_DURATION, L.H_SUBSTEPS, L.H_MAX_SAMPLES, L.H_WINDOW,
+            L.H_FORCE_WINDOW]] = (dt, mode.jitter, duration, plant.substeps, bound, window,
+                                  force_window_s)  # fmt: skip
+    b.head[L.H_JITTER_SEED] = _seed(mode.seed, "jitter seed")
+
+    meta = {"scenario": setup.scenario.name, "mu": base.mu}
+    limit = getattr(ctrl, "stiffness_limit_at", lambda r: None)(mode.rate_hz)
+    if limit is not None:  # as simulation._simulate_sampled
+        ks = [contact.stiffness] + [getattr(e, "stiffness", 0.0) for e in contact.events]
+        meta.update(stiffness_limit=limit, true_stiffness_max=max(ks),
+                    stiffness_warn_fraction=ctrl.config.stiffness_warn_fraction)  # fmt: skip
+    return FastProblem(b.vector(), n, m, d, bound, wrapped, supervised, mode.rate_hz, duration, meta)
