@@ -333,3 +333,17 @@ def test_a_second_process_loads_the_compiled_loop_from_the_cache():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     hits, misses = map(int, out.stdout.split())
     assert hits == 1 and misses == 0
+
+
+def test_numba_campaign_engine_matches_the_reference_engine():
+    from adaptive_contact.batch import run_batch
+
+    variants = [{"simulation.mode": "sampled", "simulation.duration": 0.5, "contact.stiffness": k}
+                for k in (8e3, 1.2e4)]  # fmt: skip
+    ref = run_batch("paper", variants, engine="reference", workers=1).rows
+    fast = run_batch("paper", variants, engine="numba", workers=1).rows
+    for a, b in zip(ref, fast, strict=True):
+        assert a["status"] == b["status"]
+        assert a["force_settling_time_s"] == pytest.approx(b["force_settling_time_s"], abs=1e-9)
+        assert a["final_normal_angle_error_deg"] == pytest.approx(b["final_normal_angle_error_deg"],
+                                                                  rel=1e-7, abs=1e-9)

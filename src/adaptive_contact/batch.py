@@ -70,7 +70,15 @@ def reference_engine(setups: Sequence[Setup]) -> list[SimulationResult | BaseExc
     return out
 
 
-ENGINES: dict[str, Engine] = {"reference": reference_engine}
+def numba_engine(setups: Sequence[Setup]) -> list:
+    """The compiled closed loop (:func:`adaptive_contact.fast.fast_engine`); set-ups it does not
+    support fall back to the reference path."""
+    from .fast import fast_engine
+
+    return fast_engine(setups)
+
+
+ENGINES: dict[str, Engine] = {"reference": reference_engine, "numba": numba_engine}
 
 
 def get_engine(engine: str | Engine) -> Engine:
