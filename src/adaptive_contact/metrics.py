@@ -75,21 +75,27 @@ def compute_metrics(result: SimulationResult) -> dict:
     mu = float(result.meta.get("mu", 1.0))
     k_hat = np.where(theta0 > 0, np.abs(theta0) ** (-mu), np.inf)
     m["max_estimated_stiffness"] = float(np.max(k_hat))
-    limit = result.meta.get("stiffness_limit")
-    if limit is not None:
-        # The sampled loop's stability limit for its rate, against the controller's estimate and
-        # (known to the simulator only) the surface's true stiffness.
-        frac = float(result.meta.get("stiffness_warn_fraction", 0.8))
-        k_true = float(result.meta.get("true_stiffness_max", 0.0))
-        m["stiffness_limit"] = float(limit)
-        m["stiffness_margin"] = float(limit / m["max_estimated_stiffness"])
-        m["stiffness_near_limit"] = bool(m["max_estimated_stiffness"] >= frac * limit)
-        m["true_stiffness_max"] = k_true
-        m["true_stiffness_near_limit"] = bool(k_true >= frac * limit)
+    m.update(stiffness_report(m["max_estimated_stiffness"], result.meta))
     if result.f_measured is not None:
         fm = result.f_measured
         m["non_finite_force_readings"] = int(np.sum(~np.isfinite(fm)))
     return m
+
+
+def stiffness_report(max_estimated_stiffness: float, meta: dict) -> dict:
+    """The sampled loop's stability limit for its rate (``meta["stiffness_limit"]``, N/m) against
+    the controller's estimate and (known to the simulator only) the surface's true stiffness;
+    empty when the run has no limit."""
+    limit = meta.get("stiffness_limit")
+    if limit is None:
+        return {}
+    frac = float(meta.get("stiffness_warn_fraction", 0.8))
+    k_true = float(meta.get("true_stiffness_max", 0.0))
+    return {"stiffness_limit": float(limit),
+            "stiffness_margin": float(limit / max_estimated_stiffness),
+            "stiffness_near_limit": bool(max_estimated_stiffness >= frac * limit),
+            "true_stiffness_max": k_true,
+            "true_stiffness_near_limit": bool(k_true >= frac * limit)}  # fmt: skip
 
 
 # The paper's claims for its Section IV example (paper.md Section IV and ERRATA).

@@ -36,6 +36,7 @@ import numpy as np
 from ..controller.law import SINGULARITY_TOL
 from ..controller.safety import STATUS_NAMES
 from ..errors import SimulationError, SingularityError
+from ..metrics import stiffness_report
 from ..result import SimulationResult
 from ..simulation import DIVERGENCE_SPEED
 from . import layout as L
@@ -155,15 +156,7 @@ def _metrics(prob: FastProblem, met: np.ndarray, info: np.ndarray) -> dict:
                             for c in range(L.N_STATUS + 1) if counts[c] > 0}  # fmt: skip
     out["fault_samples"] = int(counts[5])
     out["max_estimated_stiffness"] = float(met[L.MT_MAX_KHAT])
-    limit = prob.meta.get("stiffness_limit")
-    if limit is not None:
-        frac = float(prob.meta.get("stiffness_warn_fraction", 0.8))
-        k_true = float(prob.meta.get("true_stiffness_max", 0.0))
-        out["stiffness_limit"] = float(limit)
-        out["stiffness_margin"] = float(limit / out["max_estimated_stiffness"])
-        out["stiffness_near_limit"] = bool(out["max_estimated_stiffness"] >= frac * limit)
-        out["true_stiffness_max"] = k_true
-        out["true_stiffness_near_limit"] = bool(k_true >= frac * limit)
+    out.update(stiffness_report(out["max_estimated_stiffness"], prob.meta))
     if prob.sensed:
         out["non_finite_force_readings"] = int(met[L.MT_NONFINITE_FMEAS])
     lost_t = float(met[L.MT_FIRST_LOST_T])
