@@ -20,7 +20,6 @@ _PACKAGE = Path(__file__).resolve().parent.parent
 DEPENDENCIES = (
     "fast/loop.py",
     "fast/layout.py",
-    "metrics.py",
     "controller/law.py",
     "controller/safety.py",
     "robots/kernels.py",

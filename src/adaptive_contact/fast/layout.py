@@ -24,8 +24,8 @@ from ..controller.safety import SUP_HEAD
  H_TAU_ACT, H_WRAPPED,
  H_Q0, H_QD0, H_THETA0, H_NHAT0, H_DF0, H_N0,
  H_DT, H_JITTER, H_JITTER_SEED, H_DURATION, H_SUBSTEPS, H_MAX_SAMPLES, H_WINDOW,
- H_FORCE_WINDOW) = range(52)  # fmt: skip
-N_HEADER = 52
+ H_FORCE_WINDOW, H_FORCE_BAND, H_TANGENTIAL_BAND, H_DIVERGENCE_SPEED) = range(55)  # fmt: skip
+N_HEADER = 55
 
 # Robot kinds (the kernels of robots/kernels.py).
 ROBOT_PLANAR2, ROBOT_CARTESIAN = 0, 1

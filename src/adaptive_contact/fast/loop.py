@@ -24,10 +24,9 @@ from numba.extending import register_jitable
 
 from ..controller import law
 from ..controller import safety as sf
-from ..metrics import FORCE_BAND, TANGENTIAL_BAND
 from ..plants.sensors import JITTER_STREAM, N_SP, sensor_reading, uniform_draw
 from ..robots.kernels import cartesian_terms_into, planar2_terms_into
-from ..simulation import DIVERGENCE_SPEED, lyapunov_terms
+from ..simulation import lyapunov_terms
 from . import _cache  # noqa: F401  (installs the dependency-aware cache locators before @njit)
 from . import layout as L
 
@@ -37,7 +36,8 @@ Problem = namedtuple("Problem", (
     "gains", "D", "Gamma", "Gamma_n", "supervised", "cfg", "tau_ctrl", "theta_ref", "sup0",
     "sensed", "sp", "bursts", "sensor_seed", "delay", "tau_act", "wrapped",
     "q0", "qd0", "theta0", "nhat0", "dF0", "n0",
-    "dt", "jitter", "jitter_seed", "duration", "substeps", "window", "force_window"))  # fmt: skip
+    "dt", "jitter", "jitter_seed", "duration", "substeps", "window", "force_window", "force_band",
+    "tangential_band", "divergence_speed"))  # fmt: skip
 
 Work = namedtuple("Work", (
     "M", "C", "g", "p", "J", "Jdot",  # controller model terms
@@ -78,7 +78,8 @@ def unpack(P):
         _section(P, L.H_TAU_ACT, n), P[L.H_WRAPPED] > 0.0, _section(P, L.H_Q0, n),
         _section(P, L.H_QD0, n), _section(P, L.H_THETA0, 2), _section(P, L.H_NHAT0, d), P[L.H_DF0],
         _section(P, L.H_N0, d), P[L.H_DT], P[L.H_JITTER], int(P[L.H_JITTER_SEED]), P[L.H_DURATION],
-        int(P[L.H_SUBSTEPS]), int(P[L.H_WINDOW]), P[L.H_FORCE_WINDOW])  # fmt: skip
+        int(P[L.H_SUBSTEPS]), int(P[L.H_WINDOW]), P[L.H_FORCE_WINDOW], P[L.H_FORCE_BAND],
+        P[L.H_TANGENTIAL_BAND], P[L.H_DIVERGENCE_SPEED])  # fmt: skip
 
 
 @register_jitable
@@ -553,9 +554,9 @@ def metrics_update(pb, met, ring, r):
     elif abs(V) > met[L.MT_MAX_ABS_V]:
         met[L.MT_MAX_ABS_V] = abs(V)
     met[L.MT_T_LAST] = t
-    if abs(df) >= FORCE_BAND * fd:
+    if abs(df) >= pb.force_band * fd:
         met[L.MT_FORCE_SETTLE] = t
-    if abs(e_tan) >= TANGENTIAL_BAND:
+    if abs(e_tan) >= pb.tangential_band:
         met[L.MT_TAN_SETTLE] = t
     if ang >= 1.0:
         met[L.MT_NORMAL_SETTLE] = t
@@ -698,7 +699,7 @@ def closed_loop(pb, w, S, x, delay_line, ring, rec, stride, met, info):
         t = k * dt if jitter == 0 else t + h
         fast = False
         for i in range(n):
-            if not abs(x[n + i]) < DIVERGENCE_SPEED:
+            if not abs(x[n + i]) < pb.divergence_speed:
                 fast = True
         if not _all_finite(x) or fast:
             outcome = L.OUT_DIVERGED

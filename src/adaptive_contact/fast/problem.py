@@ -18,13 +18,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .. import contact as contact_mod
+from .. import metrics
 from .. import trajectories as traj
 from ..controller import AdaptiveController
 from ..controller.safety import N_CFG, SUP_HEAD, SupervisedController, SupervisedState
 from ..plants import AnalyticPlant
 from ..plants.sensors import N_SP, Saturated, Sensed, burst_samples, sensor_vector
 from ..robots import CartesianRobot, PlanarTwoLink
-from ..simulation import SampledData
+from ..simulation import DIVERGENCE_SPEED, SampledData
 from . import layout as L
 
 
@@ -255,6 +256,10 @@ def compile_setup(setup, mode=None, force_window_s: float = 1.0) -> FastProblem:
             L.H_FORCE_WINDOW]] = (dt, mode.jitter, duration, plant.substeps, bound, window,
                                   force_window_s)  # fmt: skip
     b.head[L.H_JITTER_SEED] = _seed(mode.seed, "jitter seed")
+    # Constants of other modules travel as data, so that editing those modules (metrics.py, say)
+    # does not invalidate the compiled loop.
+    b.head[[L.H_FORCE_BAND, L.H_TANGENTIAL_BAND, L.H_DIVERGENCE_SPEED]] = (
+        metrics.FORCE_BAND, metrics.TANGENTIAL_BAND, DIVERGENCE_SPEED)  # fmt: skip
 
     meta = {"scenario": setup.scenario.name, "mu": base.mu}
     limit = getattr(ctrl, "stiffness_limit_at", lambda r: None)(mode.rate_hz)
