@@ -347,3 +347,15 @@ def test_numba_campaign_engine_matches_the_reference_engine():
         assert a["force_settling_time_s"] == pytest.approx(b["force_settling_time_s"], abs=1e-9)
         assert a["final_normal_angle_error_deg"] == pytest.approx(b["final_normal_angle_error_deg"],
                                                                   rel=1e-7, abs=1e-9)
+
+
+@pytest.mark.parametrize("dims", [(2, 2, 2), (3, 3, 3), (4, 4, 3)])
+def test_scratch_buffers_are_disjoint_and_fit(dims):
+    from adaptive_contact.fast import loop
+
+    scr = np.arange(2000.0)
+    work, used = loop.carve(scr, *dims)
+    cover = np.zeros(scr.size, int)
+    for buf in work:
+        cover[buf.ravel().astype(int)] += 1
+    assert cover.max() == 1 and cover.sum() == used <= loop.scratch_len(*dims)

@@ -51,104 +51,106 @@ Work = namedtuple("Work", (
 F_JM, F_TRUE_TERMS = 0, 1
 
 
-@register_jitable
-def _section(P, h, length):
-    o = int(P[h])
-    return P[o : o + length]
-
-
-@register_jitable
 def unpack(P):
-    """The problem vector's sections as named views (no copies). Called by the entry points,
-    which run with numba's runtime: views returned from a function need it."""
+    """The problem vector's sections as named views (no copies). Registered twice: as a function
+    for the entry points that run with numba's runtime, and inlined (:func:`unpack_inline`) where
+    the runtime is off (there a function may not return views)."""
     n, m, d = int(P[L.H_N]), int(P[L.H_M]), int(P[L.H_D])
     n_ev, n_fr, n_pr, n_b = int(P[L.H_N_EVENTS]), int(P[L.H_N_FREF]), int(P[L.H_N_PREF]), int(P[L.H_N_BURSTS])
+    rp, cp, nn, pp = int(P[L.H_ROBOT_P]), int(P[L.H_CROBOT_P]), int(P[L.H_NORMAL]), int(P[L.H_POINT])
+    ev, fr, pr, ga = int(P[L.H_EVENTS]), int(P[L.H_FREF]), int(P[L.H_PREF]), int(P[L.H_GAINS])
+    dm, gm, gn, cf = int(P[L.H_DMAT]), int(P[L.H_GAMMA]), int(P[L.H_GAMMA_N]), int(P[L.H_CFG])
+    tc, tr, s0, sp = int(P[L.H_TAU_CTRL]), int(P[L.H_THETA_REF]), int(P[L.H_SUP0]), int(P[L.H_SP])
+    bu, ta, q0, qd0 = int(P[L.H_BURSTS]), int(P[L.H_TAU_ACT]), int(P[L.H_Q0]), int(P[L.H_QD0])
+    th0, nh0, n0 = int(P[L.H_THETA0]), int(P[L.H_NHAT0]), int(P[L.H_N0])
+    tl1, tlm = L.term_len(1), L.term_len(m)
     return Problem(
-        n, m, d, int(P[L.H_ROBOT]), _section(P, L.H_ROBOT_P, int(P[L.H_ROBOT_NP])), int(P[L.H_CROBOT]),
-        _section(P, L.H_CROBOT_P, int(P[L.H_CROBOT_NP])), P[L.H_SAME_ROBOT] > 0.0,
-        _section(P, L.H_NORMAL, d), _section(P, L.H_POINT, d), P[L.H_RADIUS], P[L.H_K0], P[L.H_MU_C],
-        _section(P, L.H_EVENTS, n_ev * L.EV_LEN).reshape((n_ev, L.EV_LEN)),
-        _section(P, L.H_FREF, n_fr * L.term_len(1)).reshape((n_fr, L.term_len(1))),
-        _section(P, L.H_PREF, n_pr * L.term_len(m)).reshape((n_pr, L.term_len(m))),
-        _section(P, L.H_GAINS, law.N_GAINS), _section(P, L.H_DMAT, n * n).reshape((n, n)),
-        _section(P, L.H_GAMMA, 2), _section(P, L.H_GAMMA_N, d), P[L.H_SUPERVISED] > 0.0,
-        _section(P, L.H_CFG, sf.N_CFG), _section(P, L.H_TAU_CTRL, n), _section(P, L.H_THETA_REF, 2),
-        _section(P, L.H_SUP0, sf.SUP_HEAD + 2 * n), P[L.H_SENSED] > 0.0, _section(P, L.H_SP, N_SP),
-        _section(P, L.H_BURSTS, 2 * n_b).reshape((n_b, 2)), int(P[L.H_SENSOR_SEED]), int(P[L.H_DELAY]),
-        _section(P, L.H_TAU_ACT, n), P[L.H_WRAPPED] > 0.0, _section(P, L.H_Q0, n),
-        _section(P, L.H_QD0, n), _section(P, L.H_THETA0, 2), _section(P, L.H_NHAT0, d), P[L.H_DF0],
-        _section(P, L.H_N0, d), P[L.H_DT], P[L.H_JITTER], int(P[L.H_JITTER_SEED]), P[L.H_DURATION],
-        int(P[L.H_SUBSTEPS]), int(P[L.H_WINDOW]), P[L.H_FORCE_WINDOW], P[L.H_FORCE_BAND],
-        P[L.H_TANGENTIAL_BAND], P[L.H_DIVERGENCE_SPEED])  # fmt: skip
+        n, m, d, int(P[L.H_ROBOT]), P[rp : rp + int(P[L.H_ROBOT_NP])], int(P[L.H_CROBOT]),
+        P[cp : cp + int(P[L.H_CROBOT_NP])], P[L.H_SAME_ROBOT] > 0.0, P[nn : nn + d], P[pp : pp + d],
+        P[L.H_RADIUS], P[L.H_K0], P[L.H_MU_C], P[ev : ev + n_ev * L.EV_LEN].reshape((n_ev, L.EV_LEN)),
+        P[fr : fr + n_fr * tl1].reshape((n_fr, tl1)), P[pr : pr + n_pr * tlm].reshape((n_pr, tlm)),
+        P[ga : ga + law.N_GAINS], P[dm : dm + n * n].reshape((n, n)), P[gm : gm + 2], P[gn : gn + d],
+        P[L.H_SUPERVISED] > 0.0, P[cf : cf + sf.N_CFG], P[tc : tc + n], P[tr : tr + 2],
+        P[s0 : s0 + sf.SUP_HEAD + 2 * n], P[L.H_SENSED] > 0.0, P[sp : sp + N_SP],
+        P[bu : bu + 2 * n_b].reshape((n_b, 2)), int(P[L.H_SENSOR_SEED]), int(P[L.H_DELAY]),
+        P[ta : ta + n], P[L.H_WRAPPED] > 0.0, P[q0 : q0 + n], P[qd0 : qd0 + n], P[th0 : th0 + 2],
+        P[nh0 : nh0 + d], P[L.H_DF0], P[n0 : n0 + d], P[L.H_DT], P[L.H_JITTER],
+        int(P[L.H_JITTER_SEED]), P[L.H_DURATION], int(P[L.H_SUBSTEPS]), int(P[L.H_WINDOW]),
+        P[L.H_FORCE_WINDOW], P[L.H_FORCE_BAND], P[L.H_TANGENTIAL_BAND], P[L.H_DIVERGENCE_SPEED])  # fmt: skip
 
 
-@register_jitable
-def _cut(scr, o, k):
-    return scr[o : o + k], o + k
-
-
-@register_jitable
-def _cut2(scr, o, r, c):
-    return scr[o : o + r * c].reshape((r, c)), o + r * c
-
-
-@register_jitable
 def carve(scr, n, m, d):
     """The scratch array cut into the named buffers of :data:`Work` (views, no copies); also
-    returns the length used (:func:`scratch_len`)."""
-    o = 0
-    M, o = _cut2(scr, o, n, n)
-    C, o = _cut2(scr, o, n, n)
-    g, o = _cut(scr, o, n)
-    p, o = _cut(scr, o, m)
-    J, o = _cut2(scr, o, m, n)
-    Jdot, o = _cut2(scr, o, m, n)
-    Mt, o = _cut2(scr, o, n, n)
-    Ct, o = _cut2(scr, o, n, n)
-    gt, o = _cut(scr, o, n)
-    pt, o = _cut(scr, o, m)
-    Jt, o = _cut2(scr, o, m, n)
-    Jdt, o = _cut2(scr, o, m, n)
-    Ms, o = _cut2(scr, o, n, n)
-    Cs, o = _cut2(scr, o, n, n)
-    gs, o = _cut(scr, o, n)
-    ps, o = _cut(scr, o, m)
-    Js, o = _cut2(scr, o, m, n)
-    Jds, o = _cut2(scr, o, m, n)
+    returns the length used (:func:`scratch_len`). Registered twice, as :func:`unpack` is."""
+    nn, mn = n * n, m * n
     rows, cols = sf.step_work_shape(n, m)
-    law_w, o = _cut2(scr, o, rows, cols)
-    u, o = _cut(scr, o, n)
-    ua, o = _cut(scr, o, n)
-    s, o = _cut(scr, o, n)
-    th_dot, o = _cut(scr, o, 2)
-    n_dot, o = _cut(scr, o, d)
-    q_use, o = _cut(scr, o, n)
-    qd_use, o = _cut(scr, o, n)
-    qm, o = _cut(scr, o, n)
-    qdm, o = _cut(scr, o, n)
-    fref, o = _cut(scr, o, 3)
-    pd, o = _cut(scr, o, m)
-    pd_dot, o = _cut(scr, o, m)
-    pd_ddot, o = _cut(scr, o, m)
-    n_s, o = _cut(scr, o, d)
-    p_s, o = _cut(scr, o, d)
-    n_st, o = _cut(scr, o, d)
-    p_st, o = _cut(scr, o, d)
-    R, o = _cut2(scr, o, 3, 3)
-    tmp, o = _cut(scr, o, 9)
-    theta_true, o = _cut(scr, o, 2)
-    est, o = _cut(scr, o, 3 + d)
-    x_st, o = _cut(scr, o, 2 * n)
-    k, o = _cut2(scr, o, 4, 2 * n)
-    rhs, o = _cut(scr, o, n)
-    qdd, o = _cut(scr, o, n)
-    row, o = _cut(scr, o, L.columns(n, m, d)[-1])
-    flags, o = _cut(scr, o, 2)
-    lu, o = _cut2(scr, o, n, n)
+    ncols = L.columns(n, m, d)[-1]
+    o = 0
+    M = scr[o : o + nn].reshape((n, n))
+    C = scr[o + nn : o + 2 * nn].reshape((n, n))
+    g = scr[o + 2 * nn : o + 2 * nn + n]
+    o += 2 * nn + n
+    p = scr[o : o + m]
+    J = scr[o + m : o + m + mn].reshape((m, n))
+    Jdot = scr[o + m + mn : o + m + 2 * mn].reshape((m, n))
+    o += m + 2 * mn
+    Mt = scr[o : o + nn].reshape((n, n))
+    Ct = scr[o + nn : o + 2 * nn].reshape((n, n))
+    gt = scr[o + 2 * nn : o + 2 * nn + n]
+    o += 2 * nn + n
+    pt = scr[o : o + m]
+    Jt = scr[o + m : o + m + mn].reshape((m, n))
+    Jdt = scr[o + m + mn : o + m + 2 * mn].reshape((m, n))
+    o += m + 2 * mn
+    Ms = scr[o : o + nn].reshape((n, n))
+    Cs = scr[o + nn : o + 2 * nn].reshape((n, n))
+    gs = scr[o + 2 * nn : o + 2 * nn + n]
+    o += 2 * nn + n
+    ps = scr[o : o + m]
+    Js = scr[o + m : o + m + mn].reshape((m, n))
+    Jds = scr[o + m + mn : o + m + 2 * mn].reshape((m, n))
+    o += m + 2 * mn
+    law_w = scr[o : o + rows * cols].reshape((rows, cols))
+    o += rows * cols
+    u, ua, s = scr[o : o + n], scr[o + n : o + 2 * n], scr[o + 2 * n : o + 3 * n]
+    o += 3 * n
+    th_dot, n_dot = scr[o : o + 2], scr[o + 2 : o + 2 + d]
+    o += 2 + d
+    q_use, qd_use = scr[o : o + n], scr[o + n : o + 2 * n]
+    qm, qdm = scr[o + 2 * n : o + 3 * n], scr[o + 3 * n : o + 4 * n]
+    o += 4 * n
+    fref = scr[o : o + 3]
+    o += 3
+    pd, pd_dot, pd_ddot = scr[o : o + m], scr[o + m : o + 2 * m], scr[o + 2 * m : o + 3 * m]
+    o += 3 * m
+    n_s, p_s = scr[o : o + d], scr[o + d : o + 2 * d]
+    n_st, p_st = scr[o + 2 * d : o + 3 * d], scr[o + 3 * d : o + 4 * d]
+    o += 4 * d
+    R = scr[o : o + 9].reshape((3, 3))
+    tmp = scr[o + 9 : o + 18]
+    theta_true = scr[o + 18 : o + 20]
+    o += 20
+    est = scr[o : o + 3 + d]
+    o += 3 + d
+    x_st = scr[o : o + 2 * n]
+    k = scr[o + 2 * n : o + 10 * n].reshape((4, 2 * n))
+    o += 10 * n
+    rhs, qdd = scr[o : o + n], scr[o + n : o + 2 * n]
+    o += 2 * n
+    row = scr[o : o + ncols]
+    o += ncols
+    flags = scr[o : o + 2]
+    lu = scr[o + 2 : o + 2 + nn].reshape((n, n))
+    o += 2 + nn
     return Work(M, C, g, p, J, Jdot, Mt, Ct, gt, pt, Jt, Jdt, Ms, Cs, gs, ps, Js, Jds, law_w, u,
                 ua, s, th_dot, n_dot, q_use, qd_use, qm, qdm, fref, pd, pd_dot, pd_ddot, n_s, p_s,
-                n_st, p_st, R, tmp, theta_true, est, x_st, k, rhs, qdd, row,
-                flags, lu), o  # fmt: skip
+                n_st, p_st, R, tmp, theta_true, est, x_st, k, rhs, qdd, row, flags, lu), o  # fmt: skip
+
+
+unpack_inline = njit(inline="always")(unpack)
+carve_inline = njit(inline="always")(carve)
+unpack = register_jitable(unpack)
+carve = register_jitable(carve)
 
 
 @register_jitable
@@ -726,12 +728,12 @@ def _controller_core(pb, w, S, q, qd, f, t, u):
     return controller_update(pb, w, S, q, qd, f, t, u)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False)
 def controller_step(P, S, scr, q, qd, f, t, u):
     """One controller step from Python: measurement (q, qd, f) at time t in, torque into u,
     estimates advanced in S. Returns the status (-1: singular Jacobian, plain controller)."""
-    pb = unpack(P)
-    w, _ = carve(scr, pb.n, pb.m, pb.d)
+    pb = unpack_inline(P)
+    w, _ = carve_inline(scr, pb.n, pb.m, pb.d)
     return _controller_core(pb, w, S, q, qd, f, t, u)
 
 
