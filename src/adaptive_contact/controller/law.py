@@ -3,10 +3,11 @@
 This module is the single source of the controller's equations. The readable path
 (:class:`adaptive_contact.controller.AdaptiveController`) calls these functions as plain numpy;
 the compiled path (:mod:`adaptive_contact.fast`) inlines the very same functions through numba
-(``register_jitable``). The equations are written once, in the ``*_into`` kernels, as loops over
-the (small) dimensions that write into caller-owned arrays, so that the compiled loop allocates
-nothing per step; the functions without the suffix are thin allocating wrappers with the
-original signatures.
+(``register_jitable``; ``inline="always"`` inlines them in numba's IR, which the compiled loop
+relies on for speed and which changes nothing in plain Python). The equations are written once,
+in the ``*_into`` kernels, as loops over the (small) dimensions that write into caller-owned
+arrays, so that the compiled loop allocates nothing per step; the functions without the suffix
+are thin allocating wrappers with the original signatures.
 
 Symbols follow the paper; see docs/derivation.md for the mapping line by line.
 Dimensions: n joints, m task coordinates (p in R^m), d position coordinates (n_s in R^d, d <= m).

@@ -581,8 +581,11 @@ def metrics_update(pb, met, ring, r):
                 met[L.MT_MAX_ABS_U] = abs(u[i])
     else:
         met[L.MT_NONFINITE_U] += 1.0
-    th0 = r[c_th]
-    k_hat = abs(th0) ** (-pb.gains[law.MU]) if th0 > 0 else np.inf
+    th0, mu = r[c_th], pb.gains[law.MU]
+    if th0 > 0:  # numpy's power takes x ** -1.0 as 1 / x: so does this, for mu = 1
+        k_hat = 1.0 / abs(th0) if mu == 1.0 else abs(th0) ** (-mu)
+    else:
+        k_hat = np.inf
     if k_hat > met[L.MT_MAX_KHAT]:
         met[L.MT_MAX_KHAT] = k_hat
     met[L.MT_TH0_LAST] = th0
@@ -642,8 +645,8 @@ def prepare(P):
 @njit(cache=True, nogil=True, _nrt=False)
 def closed_loop(pb, w, S, x, delay_line, ring, rec, stride, met, info):
     """simulation._simulate_sampled for the unpacked problem pb with the buffers w: every
-    ``stride``-th sample into a column of rec (ncols, rows) (stride 0: none), the online metrics
-    into met, how the run ended into info.
+    ``stride``-th sample into a column of rec (ncols, rows), or with stride 0 nothing recorded
+    and the metrics accumulated on the fly into met; how the run ended into info.
 
     Compiled without numba's runtime (``_nrt=False``): nothing in here allocates or counts
     references, and the kernels are inlined (no calls in the period loop), which is what makes a
@@ -655,7 +658,7 @@ def closed_loop(pb, w, S, x, delay_line, ring, rec, stride, met, info):
         info[i] = 0.0
     dt, duration, jitter = pb.dt, pb.duration, pb.jitter
     outcome = L.OUT_OK
-    t, k, rows = 0.0, 0, 0
+    t, k, rows, samples = 0.0, 0, 0, 0
     while True:
         q, qd = x[:n], x[n:]
         # What the robot reports (plant.measure) and the truth (for the record).
@@ -682,9 +685,12 @@ def closed_loop(pb, w, S, x, delay_line, ring, rec, stride, met, info):
             for i in range(n):
                 info[L.I_Q + i] = w.qm[i]
             break
-        fill_row(pb, w, x, t, f_true, f_meas, k_s, status)
-        metrics_update(pb, met, ring, w.row)
-        if stride > 0 and k % stride == 0 and rows < rec.shape[1]:
+        samples += 1
+        if stride == 0:  # metrics on the fly, nothing recorded
+            fill_row(pb, w, x, t, f_true, f_meas, k_s, status)
+            metrics_update(pb, met, ring, w.row)
+        elif k % stride == 0 and rows < rec.shape[1]:  # recorded: metrics come from the result
+            fill_row(pb, w, x, t, f_true, f_meas, k_s, status)
             for j in range(w.row.shape[0]):  # column-major: each series is a contiguous row
                 rec[j, rows] = w.row[j]
             rows += 1
@@ -706,10 +712,11 @@ def closed_loop(pb, w, S, x, delay_line, ring, rec, stride, met, info):
         if not _all_finite(x) or fast:
             outcome = L.OUT_DIVERGED
             break
-    metrics_finish(met, ring, pb.force_window)
+    if stride == 0:
+        metrics_finish(met, ring, pb.force_window)
     info[L.I_OUTCOME] = outcome
     info[L.I_ROWS] = rows
-    info[L.I_SAMPLES] = met[L.MT_SAMPLES]
+    info[L.I_SAMPLES] = samples
     info[L.I_T_STOP] = t
 
 
