@@ -4,12 +4,13 @@ one process (``adaptive-contact bench --json results/bench.json``, ``make bench`
 Figures (keys of :func:`run_benchmarks`):
 
 * ``fast_vs_reference_speedup`` -- the paper's 10-s run at 1 kHz in sampled-data mode:
-  ``Setup.run(SampledData())`` (reference, once) over :func:`~adaptive_contact.fast.run_fast`
-  (best of several), both returning the full SimulationResult.
+  ``Setup.run(SampledData())`` (reference, best of two) over
+  :func:`~adaptive_contact.fast.run_fast` (best of five), both returning the full
+  SimulationResult.
 * ``batch_periods_per_s`` -- closed-loop control periods per second of
   :func:`~adaptive_contact.fast.run_fast_batch` over every core (metrics on the fly, no
-  trajectories): the paper arm at 1 kHz, the plant integrated as SampledData does (one RK4 step
-  per period).
+  trajectories; best of three batches): the paper arm at 1 kHz, the plant integrated as
+  SampledData does (one RK4 step per period).
 * ``controller_step_us`` -- one :meth:`~adaptive_contact.fast.FastController.step` called from
   Python, as inside a real 1 kHz loop (timeit over many calls; the reference controller's
   ``step`` is timed beside it).
@@ -64,8 +65,11 @@ def _first_result_s(cache_dir: str | None = None) -> float:
     return float(out.stdout.strip().splitlines()[-1]) - t0
 
 
-def run_benchmarks(batch_runs: int = 64, repeats: int = 5, cold: bool = True) -> dict:
-    """Measure the four figures side by side (see the module docstring) plus their context."""
+def run_benchmarks(batch_runs: int = 64, repeats: int = 5, cold: bool = True,
+                   reference_repeats: int = 2) -> dict:  # fmt: skip
+    """Measure the four figures side by side (see the module docstring) plus their context.
+    Each timing is the best of its repeats (``repeats`` fast runs, ``reference_repeats``
+    reference runs, three batches), which damps what other jobs on the machine do to it."""
     import numba
     import numpy as np
 
@@ -79,9 +83,12 @@ def run_benchmarks(batch_runs: int = 64, repeats: int = 5, cold: bool = True) ->
     run_fast(setup, mode)  # load the compiled loop (compiles it on the very first call)
     first_call_s = time.perf_counter() - t0
 
-    t0 = time.perf_counter()
-    ref = setup.run(mode)
-    reference_s = time.perf_counter() - t0
+    reference_times = []
+    for _ in range(reference_repeats):
+        t0 = time.perf_counter()
+        ref = setup.run(mode)
+        reference_times.append(time.perf_counter() - t0)
+    reference_s = min(reference_times)
     fast_times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
@@ -93,9 +100,12 @@ def run_benchmarks(batch_runs: int = 64, repeats: int = 5, cold: bool = True) ->
     setups = [setup] * batch_runs
     threads = default_threads()
     run_fast_batch(setups[: min(2, batch_runs)], mode=mode, threads=threads)
-    t0 = time.perf_counter()
-    rows = run_fast_batch(setups, mode=mode, threads=threads)
-    batch_s = time.perf_counter() - t0
+    batch_times = []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        rows = run_fast_batch(setups, mode=mode, threads=threads)
+        batch_times.append(time.perf_counter() - t0)
+    batch_s = min(batch_times)
     periods = sum(int(r["samples"]) for r in rows)
     t0 = time.perf_counter()
     rows1 = run_fast_batch(setups[: max(1, batch_runs // threads)], mode=mode, threads=1)
@@ -128,6 +138,7 @@ def run_benchmarks(batch_runs: int = 64, repeats: int = 5, cold: bool = True) ->
         "cold_first_result_s": cold_s,
         "reference_run_s": reference_s,
         "fast_run_s": fast_s,
+        "reference_runs_s": reference_times,
         "fast_us_per_period": fast_s / fast.t.size * 1e6,
         "reference_us_per_period": reference_s / ref.t.size * 1e6,
         "periods_per_run": int(fast.t.size),
