@@ -57,6 +57,8 @@ def compiled_loop(tmp_path_factory):
             warm_up()
         finally:
             fcntl.flock(lock, fcntl.LOCK_UN)
+
+
 SERIES = ("f", "n_hat", "theta_hat", "u", "V", "W", "q", "qd", "e_tan", "delta_F")
 
 
@@ -346,7 +348,7 @@ def test_numba_campaign_engine_matches_the_reference_engine():
         assert a["status"] == b["status"]
         assert a["force_settling_time_s"] == pytest.approx(b["force_settling_time_s"], abs=1e-9)
         assert a["final_normal_angle_error_deg"] == pytest.approx(b["final_normal_angle_error_deg"],
-                                                                  rel=1e-7, abs=1e-9)
+                                                                  rel=1e-7, abs=1e-9)  # fmt: skip
 
 
 @pytest.mark.parametrize("dims", [(2, 2, 2), (3, 3, 3), (4, 4, 3)])

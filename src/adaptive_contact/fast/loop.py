@@ -158,8 +158,8 @@ def scratch_len(n, m, d):
     """Length of the scratch array :func:`carve` cuts (an upper bound is fine)."""
     fixed = 3 + 9 + 9 + 2 + 3 + 2
     rows, cols = sf.step_work_shape(n, m)
-    return (2 * n * n + 4 * m * n) * 3 + n * n + 3 * (n + m) + rows * cols + 21 * n + 3 * m + 6 * d + fixed \
-        + L.columns(n, m, d)[-1]
+    vectors = 3 * (n + m) + 21 * n + 3 * m + 6 * d + fixed + L.columns(n, m, d)[-1]
+    return (2 * n * n + 4 * m * n) * 3 + n * n + rows * cols + vectors
 
 
 # --- The true environment: robot, contact, references ----------------------------------------
@@ -466,8 +466,8 @@ def tangential_error(p, pd, n_s):
 def fill_row(pb, w, x, t, f_true, f_meas, k_s, status):
     """w.row = the recorded row at t (true state, pre-step estimates in w.est, V and W)."""
     n, m, d = pb.n, pb.m, pb.d
-    c_t, c_q, c_qd, c_p, c_f, c_fd, c_pd, c_etan, c_th, c_nh, c_dF, c_u, c_V, c_W, c_ns, c_theta, \
-        c_status, c_fmeas, _ = L.columns(n, m, d)
+    (c_t, c_q, c_qd, c_p, c_f, c_fd, c_pd, c_etan, c_th, c_nh, c_dF, c_u, c_V, c_W, c_ns, c_theta,
+     c_status, c_fmeas, _) = L.columns(n, m, d)  # fmt: skip
     r = w.row
     r[c_t] = t
     for i in range(n):
@@ -527,8 +527,8 @@ def _all_finite(a):
 def metrics_update(pb, met, ring, r):
     """Fold one row into the metrics of compute_metrics (same formulas, same order)."""
     n, m, d = pb.n, pb.m, pb.d
-    c_t, c_q, c_qd, c_p, c_f, c_fd, c_pd, c_etan, c_th, c_nh, c_dF, c_u, c_V, c_W, c_ns, c_theta, \
-        c_status, c_fmeas, _ = L.columns(n, m, d)
+    (c_t, c_q, c_qd, c_p, c_f, c_fd, c_pd, c_etan, c_th, c_nh, c_dF, c_u, c_V, c_W, c_ns, c_theta,
+     c_status, c_fmeas, _) = L.columns(n, m, d)  # fmt: skip
     k = int(met[L.MT_SAMPLES])
     t, f, fd, e_tan, V = r[c_t], r[c_f], r[c_fd], r[c_etan], r[c_V]
     df = f - fd
