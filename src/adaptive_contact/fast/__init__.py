@@ -198,37 +198,78 @@ def default_threads() -> int:
 
 
 def run_fast_batch(setups: Sequence, record: int | None = None, mode=None, threads: int | None = None,
-                   force_window_s: float = 1.0) -> list:  # fmt: skip
-    """Run many set-ups in parallel over the cores: one compiled run per set-up, ``threads``
-    Python threads (default :func:`default_threads`), the compiled loop releasing the GIL.
+                   force_window_s: float = 1.0, vectorize: bool = True) -> list:  # fmt: skip
+    """Run many set-ups in parallel over the cores, ``threads`` Python threads (default
+    :func:`default_threads`), the compiled loops releasing the GIL.
 
     record=None: one metrics dict per set-up (the keys of compute_metrics, computed on the fly
     without keeping trajectories, plus samples, finite_series, contact_lost_at_s and
-    max_rel_force_error_window over the last ``force_window_s``). record=k: one
-    SimulationResult per set-up with every k-th sample. mode overrides every set-up's mode. A
-    set-up the loop cannot run (or a run that stops before its first sample) gives, in its slot,
-    the exception (results) or a dict with outcome "unsupported" or "error" (metrics); one bad
-    run never stops the batch.
+    max_rel_force_error_window over the last ``force_window_s``). Set-ups the vectorised loop
+    covers (:func:`.lanes.lane_support`) run there, LANES runs side by side in SIMD lanes,
+    unless ``vectorize=False``; the others run one by one in the per-run loop. record=k: one
+    SimulationResult per set-up with every k-th sample (per-run loop). mode overrides every
+    set-up's mode. A set-up the loops cannot run (or a run that stops before its first sample)
+    gives, in its slot, the exception (results) or a dict with outcome "unsupported" or
+    "error" (metrics); one bad run never stops the batch.
     """
     stride = 0 if record is None else int(record)
     if record is not None and stride < 1:
         raise ValueError(f"record must be None or a positive sample stride, got {record}")
 
-    def one(setup):
-        try:
-            return _run_prepared(compile_setup(setup, mode, force_window_s), stride)
-        except Exception as exc:  # a set-up's failure is its slot's, not the batch's
-            if stride:
-                return exc
-            kind = "unsupported" if isinstance(exc, FastUnsupported) else "error"
-            return {"outcome": kind, "reason": f"{type(exc).__name__}: {exc}"}
+    def failed(exc):
+        if stride:
+            return exc
+        kind = "unsupported" if isinstance(exc, FastUnsupported) else "error"
+        return {"outcome": kind, "reason": f"{type(exc).__name__}: {exc}"}
 
+    out: list = [None] * len(setups)
+    probs: dict[int, FastProblem] = {}
+    for i, setup in enumerate(setups):
+        try:
+            probs[i] = compile_setup(setup, mode, force_window_s)
+        except Exception as exc:  # a set-up's failure is its slot's, not the batch's
+            out[i] = failed(exc)
+    order = list(probs)
+    blocks: list[list[int]] = []
+    singles = order
+    if stride == 0 and vectorize and order:
+        from . import lanes
+
+        local_blocks, local_rest = lanes.plan([probs[i] for i in order])
+        blocks = [[order[j] for j in blk] for blk in local_blocks]
+        singles = [order[j] for j in local_rest]
+
+    def one(i):
+        try:
+            out[i] = _run_prepared(probs[i], stride)
+        except Exception as exc:
+            out[i] = failed(exc)
+
+    def block(idx):
+        from . import lanes
+
+        try:
+            for i, (met, info) in zip(idx, lanes.run_lanes([probs[i] for i in idx]), strict=True):
+                out[i] = _metrics(probs[i], met, info)
+        except Exception as exc:
+            for i in idx:
+                out[i] = failed(exc)
+
+    tasks = [(block, idx) for idx in blocks] + [(one, i) for i in singles]
     n_threads = default_threads() if threads is None else max(1, int(threads))
-    if n_threads == 1 or len(setups) <= 1:
-        return [one(s) for s in setups]
-    _entry("run_one")  # load (or compile) once, before the threads race for it
-    with ThreadPoolExecutor(max_workers=min(n_threads, len(setups))) as pool:
-        return list(pool.map(one, setups))
+    if n_threads == 1 or len(tasks) <= 1:
+        for fn, arg in tasks:
+            fn(arg)
+        return out
+    if singles:
+        _entry("run_one")  # load (or compile) once, before the threads race for it
+    if blocks:
+        from . import lanes
+
+        lanes.warm_up()
+    with ThreadPoolExecutor(max_workers=min(n_threads, len(tasks))) as pool:
+        list(pool.map(lambda task: task[0](task[1]), tasks))
+    return out
 
 
 def fast_engine(setups: Sequence) -> list:
@@ -301,3 +342,6 @@ def warm_up() -> None:
                                                 "simulation.duration": 0.002}))  # fmt: skip
     run_fast(setup)
     FastController(setup).step(setup.initial.q, setup.initial.qd, 4.0, 0.0)
+    from . import lanes
+
+    lanes.warm_up()

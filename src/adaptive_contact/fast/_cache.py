@@ -4,7 +4,7 @@ numba stamps a cached function with a hash of the file that defines it, and only
 compiled loop inlines kernels from other modules (``register_jitable``: the controller law, the
 defences, the robot terms, the sensor model, V and W), so an edit there would leave a stale
 loop in the cache. The locators below add a hash of every such file to the stamp. They apply to
-the functions of :mod:`adaptive_contact.fast.loop` only; every other cached function keeps
+the functions of :mod:`adaptive_contact.fast.loop` and :mod:`.lanes` only; every other cached function keeps
 numba's own locators. If numba's (private) caching layout changes, the fast path still works,
 with numba's default stamp (a warning says so).
 """
@@ -19,6 +19,7 @@ _PACKAGE = Path(__file__).resolve().parent.parent
 # Every module whose register_jitable kernels the compiled loop inlines, and the loop itself.
 DEPENDENCIES = (
     "fast/loop.py",
+    "fast/lanes.py",
     "fast/layout.py",
     "controller/law.py",
     "controller/safety.py",
@@ -26,7 +27,7 @@ DEPENDENCIES = (
     "plants/sensors.py",
     "simulation.py",
 )
-_LOOP_FILE = str(_PACKAGE / "fast" / "loop.py")
+_LOOP_FILES = {str(_PACKAGE / "fast" / "loop.py"), str(_PACKAGE / "fast" / "lanes.py")}
 
 
 def dependency_stamp() -> str:
@@ -54,7 +55,7 @@ def _install():
 
             @classmethod
             def from_function(cls, py_func, py_file):
-                if str(Path(py_file).resolve()) != _LOOP_FILE:
+                if str(Path(py_file).resolve()) not in _LOOP_FILES:
                     return None
                 return super().from_function(py_func, py_file)
 

@@ -29,41 +29,35 @@ def planar2_terms(params, q, qd):
 
 
 @register_jitable(inline="always")
+def planar2_terms_cs(l1, l2, m1, m2, lc1, lc2, I1, I2, g0, base_x, base_y, c1, s1, c2, s2, qd1, qd2):
+    """The arm's terms from the sines and cosines of the joint angles, as scalars: the one place
+    the formulas live. Returns (M00, M01, M11, C00, C01, C10, g1, g2, px, py, J00, J01, J10,
+    J11, Jd00, Jd01, Jd10, Jd11); M10 = M01 and C11 = 0. The per-run loop passes np.sin/np.cos,
+    the vectorised batch loop (fast/lanes.py) its own vectorisable sin/cos."""
+    c12, s12 = c1 * c2 - s1 * s2, s1 * c2 + c1 * s2  # cos, sin of q1 + q2 (angle sum)
+    w12 = qd1 + qd2
+    M00 = m1 * lc1 * lc1 + I1 + m2 * (l1 * l1 + lc2 * lc2 + 2.0 * l1 * lc2 * c2) + I2
+    M01 = m2 * (lc2 * lc2 + l1 * lc2 * c2) + I2
+    M11 = m2 * lc2 * lc2 + I2
+    h = -m2 * l1 * lc2 * s2
+    gc12 = m2 * lc2 * g0 * c12
+    return (M00, M01, M11, h * qd2, h * w12, -h * qd1, (m1 * lc1 + m2 * l1) * g0 * c1 + gc12, gc12,
+            base_x + l1 * c1 + l2 * c12, base_y + l1 * s1 + l2 * s12,
+            -l1 * s1 - l2 * s12, -l2 * s12, l1 * c1 + l2 * c12, l2 * c12,
+            -l1 * c1 * qd1 - l2 * c12 * w12, -l2 * c12 * w12, -l1 * s1 * qd1 - l2 * s12 * w12,
+            -l2 * s12 * w12)  # fmt: skip
+
+
+@register_jitable(inline="always")
 def planar2_terms_into(params, q, qd, M, C, g, p, J, Jdot):
     """:func:`planar2_terms` written into given arrays (the compiled loop's buffers, no allocation)."""
-    l1, l2, m1, m2 = params[0], params[1], params[2], params[3]
-    lc1, lc2, I1, I2, g0 = params[4], params[5], params[6], params[7], params[8]
-    c1, s1 = np.cos(q[0]), np.sin(q[0])
-    c2, s2 = np.cos(q[1]), np.sin(q[1])
-    c12, s12 = c1 * c2 - s1 * s2, s1 * c2 + c1 * s2  # cos, sin of q1 + q2 (angle sum)
-    w12 = qd[0] + qd[1]
-
-    M[0, 0] = m1 * lc1 * lc1 + I1 + m2 * (l1 * l1 + lc2 * lc2 + 2.0 * l1 * lc2 * c2) + I2
-    M[0, 1] = m2 * (lc2 * lc2 + l1 * lc2 * c2) + I2
+    (M[0, 0], M[0, 1], M[1, 1], C[0, 0], C[0, 1], C[1, 0], g[0], g[1], p[0], p[1], J[0, 0], J[0, 1],
+     J[1, 0], J[1, 1], Jdot[0, 0], Jdot[0, 1], Jdot[1, 0], Jdot[1, 1]) = planar2_terms_cs(
+        params[0], params[1], params[2], params[3], params[4], params[5], params[6], params[7],
+        params[8], params[9], params[10], np.cos(q[0]), np.sin(q[0]), np.cos(q[1]), np.sin(q[1]),
+        qd[0], qd[1])  # fmt: skip
     M[1, 0] = M[0, 1]
-    M[1, 1] = m2 * lc2 * lc2 + I2
-
-    h = -m2 * l1 * lc2 * s2
-    C[0, 0] = h * qd[1]
-    C[0, 1] = h * w12
-    C[1, 0] = -h * qd[0]
     C[1, 1] = 0.0
-
-    g[0] = (m1 * lc1 + m2 * l1) * g0 * c1 + m2 * lc2 * g0 * c12
-    g[1] = m2 * lc2 * g0 * c12
-
-    p[0] = params[9] + l1 * c1 + l2 * c12
-    p[1] = params[10] + l1 * s1 + l2 * s12
-
-    J[0, 0] = -l1 * s1 - l2 * s12
-    J[0, 1] = -l2 * s12
-    J[1, 0] = l1 * c1 + l2 * c12
-    J[1, 1] = l2 * c12
-
-    Jdot[0, 0] = -l1 * c1 * qd[0] - l2 * c12 * w12
-    Jdot[0, 1] = -l2 * c12 * w12
-    Jdot[1, 0] = -l1 * s1 * qd[0] - l2 * s12 * w12
-    Jdot[1, 1] = -l2 * s12 * w12
 
 
 @register_jitable

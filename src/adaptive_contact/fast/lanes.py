@@ -1,0 +1,628 @@
+"""The closed loop vectorised across runs: SIMD lanes over the batch dimension.
+
+:mod:`.loop` runs one scenario at a time, about 0.7 us per control period. Here a *block* of
+:data:`LANES` runs of the same shape (same rate, duration and plant substeps) advances one
+period at a time, the runs side by side: every quantity of one run is a scalar, every period
+is one loop over the block's lanes, and that loop holds no call, only arithmetic and selects,
+so LLVM compiles it to vector instructions (AVX-512 or AVX2 lanes). Two things make that
+possible: sine and cosine are computed by :func:`sincos`, a polynomial (the library's sin and
+cos are calls, which keep a loop scalar), and all state lives in one flat array indexed
+``Z[row * LANES + lane]``, which LLVM can prove free of overlaps between rows.
+
+Scope (the common campaign case): the planar two-link arm (plant and controller model the
+same arm), a flat surface without events, contact exponent mu = 1, references made of Constant
+and Sinusoid terms (two per signal at most), the plain :class:`AdaptiveController`, an actuator
+limit, no sensor models, no timing jitter. :func:`lane_support` says why a problem is outside
+it; :func:`adaptive_contact.fast.run_fast_batch` sends those runs to the per-run loop.
+
+The controller's equations here are a second copy of ``controller/law.py``'s
+``adaptive_law_into`` (n = m = d = 2, unrolled, same operation order), the robot terms are the
+shared :func:`~adaptive_contact.robots.kernels.planar2_terms_cs`, and the metrics those of
+:func:`.loop.metrics_update`. ``tests/test_lanes.py`` pins this loop to the per-run loop and to
+the readable path (1e-9 relative on the series' metrics, the same outcome and stop).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from ..controller import law
+from ..robots.kernels import planar2_terms_cs
+from . import _cache  # noqa: F401  (the dependency-aware cache locators, before @njit)
+from . import layout as L
+from .loop import metrics_finish
+
+LANES = 32  # runs per block: a multiple of the vector width (8 doubles with AVX-512)
+
+# --- sin and cos as vectorisable arithmetic --------------------------------------------------
+# x = k pi/2 + r, |r| <= pi/4: pi/2 in three parts (Cody-Waite). _P1 keeps 33 bits, so k * _P1
+# is exact for |k| < 2^20; _P3 is the rounding error of the double pi/2 (sin(pi_double) / 2).
+_HALF_PI = math.pi / 2.0
+_m, _e = math.frexp(_HALF_PI)
+_P1 = math.ldexp(math.floor(_m * 2.0**33) / 2.0**33, _e)
+_P2 = _HALF_PI - _P1
+_P3 = math.sin(math.pi) / 2.0
+_TWO_OVER_PI = 2.0 / math.pi
+# Taylor coefficients: on |r| <= pi/4 the first omitted terms are below 1e-16 (r^17/17!, r^18/18!).
+_S1, _S2, _S3, _S4, _S5, _S6, _S7 = [(-1.0) ** k / math.factorial(2 * k + 1) for k in range(1, 8)]
+_C1, _C2, _C3, _C4, _C5, _C6, _C7, _C8 = [(-1.0) ** k / math.factorial(2 * k) for k in range(1, 9)]
+
+
+@njit(inline="always", error_model="numpy")
+def sincos(x):
+    """(sin x, cos x) within about 1 ulp for |x| up to about 1e5, as arithmetic and selects only."""
+    k = np.floor(x * _TWO_OVER_PI + 0.5)
+    r = ((x - k * _P1) - k * _P2) - k * _P3
+    z = r * r
+    s = r + r * z * (_S1 + z * (_S2 + z * (_S3 + z * (_S4 + z * (_S5 + z * (_S6 + z * _S7))))))
+    c = 1.0 + z * (_C1 + z * (_C2 + z * (_C3 + z * (_C4 + z * (_C5 + z * (_C6 + z * (_C7 + z * _C8)))))))
+    quadrant = k - 4.0 * np.floor(k * 0.25)
+    odd = quadrant == 1.0 or quadrant == 3.0
+    sx = c if odd else s
+    cx = s if odd else c
+    if quadrant >= 2.0:
+        sx = -sx
+    if quadrant == 1.0 or quadrant == 2.0:
+        cx = -cx
+    return sx, cx
+
+
+# --- The block's one array Z[row * LANES + lane]: parameters, state, metrics, ring ------------
+# One array, so that LLVM sees a single object whose rows it can prove apart (separate arrays
+# would need run-time overlap checks, more than it will emit). The parameter rows first:
+(P_L1, P_L2, P_M1, P_M2, P_LC1, P_LC2, P_I1, P_I2, P_G0, P_BX, P_BY,
+ P_NS0, P_NS1, P_PS0, P_PS1, P_RADIUS, P_K, P_THT0, P_THT1,
+ P_ALPHA, P_BETA, P_GAMMA, P_KF, P_EPS, P_R,
+ P_D00, P_D01, P_D10, P_D11, P_G_0, P_G_1, P_GN0, P_GN1, P_N00, P_N01,
+ P_TAU0, P_TAU1, P_FBAND, P_TBAND, P_VMAX, P_WRAPPED) = range(41)  # fmt: skip
+# Reference terms: channel 0 is f_d, 1 and 2 are p_d; two terms per channel; per term
+# (sinusoid flag, offset, a, a omega, -a omega^2, omega, phase). A Constant is (0, value, 0...).
+N_REF_TERMS = 2
+TERM_LEN = 7
+P_REF = 41
+(T_SIN, T_OFF, T_A, T_AW, T_AW2, T_W, T_PH) = range(TERM_LEN)
+N_PARAMS = P_REF + 3 * N_REF_TERMS * TERM_LEN
+
+# --- Rows of the state, after the parameters in the same array --------------------------------
+(Z_Q1, Z_Q2, Z_QD1, Z_QD2, Z_TH0, Z_TH1, Z_NH0, Z_NH1, Z_DF,
+ Z_ALIVE, Z_OUTCOME, Z_TSTOP, Z_JM, Z_QS1, Z_QS2, Z_UA1, Z_UA2,
+ Z_RT, Z_RDF, Z_RFD, Z_REC) = range(N_PARAMS, N_PARAMS + 21)  # fmt: skip
+# Z_RT, Z_RDF, Z_RFD, Z_REC: the sample's (t, f - f_d, f_d) for the ring, and whether it counts.
+Z_TERMS = N_PARAMS + 21  # the 14 robot terms at the sample (M00 ... J11), reused by the first RK4 stage
+Z_MET = Z_TERMS + 14  # then the metrics vector of layout.MT_* (angles as cosines until the end)
+N_ROWS = Z_MET + L.N_METRICS  # then the ring: window * RING_COLS rows
+
+
+@njit(inline="always", error_model="numpy")
+def _reference(Z, b, channel, t):
+    """One channel of the references at t: trajectories.Sum of Constant / Sinusoid terms, the
+    sums in loop.reference_at's order."""
+    y, yd, ydd = 0.0, 0.0, 0.0
+    for j in range(N_REF_TERMS):
+        o = (P_REF + (channel * N_REF_TERMS + j) * TERM_LEN) * LANES + b
+        is_sin = Z[o + T_SIN * LANES] > 0.0
+        s, c = sincos(Z[o + T_W * LANES] * t + Z[o + T_PH * LANES])
+        off = Z[o + T_OFF * LANES]
+        y += (off + Z[o + T_A * LANES] * s) if is_sin else off
+        yd += Z[o + T_AW * LANES] * c if is_sin else 0.0
+        ydd += Z[o + T_AW2 * LANES] * s if is_sin else 0.0
+    return y, yd, ydd
+
+
+@njit(inline="always", error_model="numpy")
+def _terms(Z, b, q1, q2, qd1, qd2):
+    s1, c1 = sincos(q1)
+    s2, c2 = sincos(q2)
+    return planar2_terms_cs(
+        Z[P_L1 * LANES + b], Z[P_L2 * LANES + b], Z[P_M1 * LANES + b], Z[P_M2 * LANES + b],
+        Z[P_LC1 * LANES + b], Z[P_LC2 * LANES + b], Z[P_I1 * LANES + b], Z[P_I2 * LANES + b],
+        Z[P_G0 * LANES + b], Z[P_BX * LANES + b], Z[P_BY * LANES + b], c1, s1, c2, s2, qd1, qd2)
+
+
+@njit(inline="always", error_model="numpy")
+def _accel(Z, b, terms, qd1, qd2, u1, u2):
+    """qdd of eq (3), M qdd = u - C qd - g - J^T n f (loop.plant_accel, n = 2)."""
+    (M00, M01, M11, C00, C01, C10, g1, g2, px, py, J00, J01, J10, J11) = terms[:14]
+    ns0, ns1 = Z[P_NS0 * LANES + b], Z[P_NS1 * LANES + b]
+    dx = Z[P_RADIUS * LANES + b] - (0.0 + ns0 * (Z[P_PS0 * LANES + b] - px)
+                                     + ns1 * (Z[P_PS1 * LANES + b] - py))  # fmt: skip
+    f = Z[P_K * LANES + b] * dx if dx > 0.0 else 0.0
+    r0 = u1 - (0.0 + C00 * qd1 + C01 * qd2) - g1 - (0.0 + J00 * ns0 + J10 * ns1) * f
+    r1 = u2 - (0.0 + C10 * qd1 + 0.0 * qd2) - g2 - (0.0 + J01 * ns0 + J11 * ns1) * f
+    det = M00 * M11 - M01 * M01
+    return (M11 * r0 - M01 * r1) / det, (M00 * r1 - M01 * r0) / det
+
+
+@njit(inline="always")
+def _finite(v):
+    return (v - v) == 0.0
+
+
+@njit(inline="always", error_model="numpy")
+def _control(Z, b, t, dt, cos1, last):
+    """The sample at time t of lane b: measure, control, fold the row into the metrics, leave
+    the limited torque and the terms at the sample for :func:`_plant_step`. The arithmetic of
+    loop.closed_loop for the problems of lane_support; a stopped lane (Z_ALIVE = 0) keeps its
+    state (every store is a select)."""
+    alive = Z[Z_ALIVE * LANES + b] > 0.0
+    q1, q2 = Z[Z_Q1 * LANES + b], Z[Z_Q2 * LANES + b]
+    qd1, qd2 = Z[Z_QD1 * LANES + b], Z[Z_QD2 * LANES + b]
+    th0, th1 = Z[Z_TH0 * LANES + b], Z[Z_TH1 * LANES + b]
+    nh0, nh1, dF = Z[Z_NH0 * LANES + b], Z[Z_NH1 * LANES + b], Z[Z_DF * LANES + b]
+
+    # The truth at the sample (the controller's model is the same arm, the measurement exact).
+    T = _terms(Z, b, q1, q2, qd1, qd2)
+    (M00, M01, M11, C00, C01, C10, g1, g2, px, py, J00, J01, J10, J11, Jd00, Jd01, Jd10, Jd11) = T
+    ns0, ns1 = Z[P_NS0 * LANES + b], Z[P_NS1 * LANES + b]
+    ps0, ps1 = Z[P_PS0 * LANES + b], Z[P_PS1 * LANES + b]
+    k_s = Z[P_K * LANES + b]
+    dx_true = Z[P_RADIUS * LANES + b] - (0.0 + ns0 * (ps0 - px) + ns1 * (ps1 - py))
+    f = k_s * dx_true if dx_true > 0.0 else 0.0
+
+    # References.
+    fd, fd_dot, fd_ddot = _reference(Z, b, 0, t)
+    pd0, pdd0, pddd0 = _reference(Z, b, 1, t)
+    pd1, pdd1, pddd1 = _reference(Z, b, 2, t)
+
+    # The adaptive law (law.adaptive_law_into with adapt = engage = 1, mu = 1: h = f_d).
+    alpha, beta, gamma = Z[P_ALPHA * LANES + b], Z[P_BETA * LANES + b], Z[P_GAMMA * LANES + b]
+    k_f, eps, r = Z[P_KF * LANES + b], Z[P_EPS * LANES + b], Z[P_R * LANES + b]
+    kp = k_f + 1.0
+    nn = 0.0 + nh0 * nh0 + nh1 * nh1
+    no0, no1 = nh0 / nn, nh1 / nn
+    pdot0 = 0.0 + J00 * qd1 + J01 * qd2
+    pdot1 = 0.0 + J10 * qd1 + J11 * qd2
+    df = f - fd
+    dx_hat = r - th1 + (0.0 + nh0 * px + nh1 * py)
+    dxd_hat = th0 * fd
+    dxd_rate_hat = th0 * fd_dot
+    ddx_hat = dx_hat - dxd_hat
+    bracket = dxd_rate_hat - beta * ddx_hat - gamma * dF
+    vt0 = pdd0 - alpha * (px - pd0)
+    vt1 = pdd1 - alpha * (py - pd1)
+    cq = (0.0 + nh0 * vt0 + nh1 * vt1) / nn
+    prd0 = vt0 - nh0 * cq + no0 * bracket
+    prd1 = vt1 - nh1 * cq + no1 * bracket
+    scale = 1.0 * np.sqrt(0.0 + J00 * J00 + J10 * J10) * np.sqrt(0.0 + J01 * J01 + J11 * J11)
+    detJ = J00 * J11 - J01 * J10
+    jm = abs(detJ) / scale if scale != 0.0 else 0.0
+    singular = jm < law.SINGULARITY_TOL
+    qrd0 = (J11 * prd0 - J01 * prd1) / detJ
+    qrd1 = (J00 * prd1 - J10 * prd0) / detJ
+    s0, s1 = qd1 - qrd0, qd2 - qrd1
+    zeta0 = fd_dot + beta * fd
+    G0, G1 = Z[P_G_0 * LANES + b], Z[P_G_1 * LANES + b]
+    Gn0, Gn1 = Z[P_GN0 * LANES + b], Z[P_GN1 * LANES + b]
+    thd0 = -G0 * zeta0 * kp * df * 1.0
+    thd1 = -G1 * beta * kp * df * 1.0
+    nd0 = -Gn0 * (f * (pdot0 - prd0) - kp * df * (pdot0 + beta * px))
+    nd1 = -Gn1 * (f * (pdot1 - prd1) - kp * df * (pdot1 + beta * py))
+    n00, n01 = Z[P_N00 * LANES + b], Z[P_N01 * LANES + b]
+    a_s = 0.0 + n00 * nh0 + n01 * nh1
+    b_s = 0.0 + n00 * nd0 + n01 * nd1
+    n0Gn0 = 0.0 + n00 * (Gn0 * n00) + n01 * (Gn1 * n01)
+    if (a_s <= eps) & (b_s < 0.0):  # project_rate_into
+        c_p = b_s / n0Gn0
+        nd0 = nd0 - (Gn0 * n00) * c_p
+        nd1 = nd1 - (Gn1 * n01) * c_p
+    dF_dot = df * 1.0
+    nnd = 0.0 + nh0 * nd0 + nh1 * nd1
+    c2 = 2.0 * nnd / (nn * nn)
+    nv = 0.0 + nh0 * vt0 + nh1 * vt1
+    ndv = 0.0 + nd0 * vt0 + nd1 * vt1
+    d_dxd_rate_hat = thd0 * fd_dot + th0 * fd_ddot
+    d_dx_hat = -thd1 + (0.0 + nd0 * px + nd1 * py) + (0.0 + nh0 * pdot0 + nh1 * pdot1)
+    d_dxd_hat = thd0 * fd + th0 * fd_dot
+    d_bracket = 1.0 * (d_dxd_rate_hat - beta * (d_dx_hat - d_dxd_hat) - gamma * dF_dot)
+    ac0 = pddd0 - alpha * (pdot0 - pdd0)
+    ac1 = pddd1 - alpha * (pdot1 - pdd1)
+    ca = (0.0 + nh0 * ac0 + nh1 * ac1) / nn
+    prdd0 = ac0 - nh0 * ca
+    prdd1 = ac1 - nh1 * ca
+    prdd0 += (c2 * nh0 * nv - (nd0 * nv + nh0 * ndv) / nn) + (nd0 / nn - nh0 * c2) * bracket \
+        + no0 * d_bracket
+    prdd1 += (c2 * nh1 * nv - (nd1 * nv + nh1 * ndv) / nn) + (nd1 / nn - nh1 * c2) * bracket \
+        + no1 * d_bracket
+    rh0 = prdd0 - (0.0 + Jd00 * qrd0 + Jd01 * qrd1)
+    rh1 = prdd1 - (0.0 + Jd10 * qrd0 + Jd11 * qrd1)
+    qrdd0 = (J11 * rh0 - J01 * rh1) / detJ
+    qrdd1 = (J00 * rh1 - J10 * rh0) / detJ
+    f_term = 1.0 * (fd - k_f * df)
+    D00, D01 = Z[P_D00 * LANES + b], Z[P_D01 * LANES + b]
+    D10, D11 = Z[P_D10 * LANES + b], Z[P_D11 * LANES + b]
+    u1 = g1 + (M00 * qrdd0 + C00 * qrd0 - D00 * s0) + (M01 * qrdd1 + C01 * qrd1 - D01 * s1)
+    u1 = u1 + J00 * nh0 * f_term + J10 * nh1 * f_term
+    u2 = g2 + (M01 * qrdd0 + C10 * qrd0 - D10 * s0) + (M11 * qrdd1 + 0.0 * qrd1 - D11 * s1)
+    u2 = u2 + J01 * nh0 * f_term + J11 * nh1 * f_term
+
+    # Euler update of the estimates and the projection back onto S (law.euler_update_into).
+    th0_n = th0 + dt * thd0
+    th1_n = th1 + dt * thd1
+    nh0_n = nh0 + dt * nd0
+    nh1_n = nh1 + dt * nd1
+    a_e = 0.0 + n00 * nh0_n + n01 * nh1_n
+    if a_e < eps:
+        c_e = (eps - a_e) / n0Gn0
+        nh0_n = nh0_n + (Gn0 * n00) * c_e
+        nh1_n = nh1_n + (Gn1 * n01) * c_e
+    dF_n = dF + dt * dF_dot
+
+    # The recorded row's V, W (loop.fill_row) and the metrics (loop.metrics_update).
+    e_tan = -ns1 * (px - pd0) + ns0 * (py - pd1)
+    tht0, tht1 = Z[P_THT0 * LANES + b], Z[P_THT1 * LANES + b]
+    dx_d = tht0 * fd
+    dxp, dxdp = max(dx_true, 0.0), max(dx_d, 0.0)
+    i_pot = k_s * (dxp * dxp) / 2.0 - k_s * (dxdp * dxdp) / 2.0 - fd * (dx_true - dx_d)
+    W = beta * kp * (dx_true - dx_d) * df + (
+        (0.0 + s0 * D00 + s1 * D10) * s0 + (0.0 + s0 * D01 + s1 * D11) * s1 + 0.0)
+    e0, e1 = ns0 - nh0, ns1 - nh1
+    n_term = 0.0 + e0 * e0 / Gn0 + e1 * e1 / Gn1
+    e0, e1 = tht0 - th0, tht1 - th1
+    th_term = 0.0 + e0 * e0 / G0 + e1 * e1 / G1
+    sMs = 0.0 + (0.0 + s0 * M00 + s1 * M01) * s0 + (0.0 + s0 * M01 + s1 * M11) * s1
+    V = 0.5 * sMs + kp * i_pot + 0.5 * kp * gamma * dF * dF + 0.5 * n_term + 0.5 * th_term
+    ab = 0.0 + nh0 * ns0 + nh1 * ns1
+    aa = 0.0 + nh0 * nh0 + nh1 * nh1
+    bb = 0.0 + ns0 * ns0 + ns1 * ns1
+    cang = min(max(ab / (np.sqrt(aa) * np.sqrt(bb)), -1.0), 1.0)
+
+    # Every condition below is computed with & and |, every old value loaded up front, every
+    # store unconditional: a branch around a load or store keeps LLVM from vectorising the loop.
+    record = alive & (not singular)
+    mz = Z_MET * LANES + b
+    first = Z[mz + L.MT_SAMPLES * LANES] == 0.0
+    dV = V - Z[mz + L.MT_V_LAST * LANES]
+    _set(Z, mz + L.MT_T_FIRST * LANES, t, record & first)
+    _set(Z, mz + L.MT_ANG_FIRST * LANES, cang, record & first)
+    _set(Z, mz + L.MT_V_FIRST * LANES, V, record & first)
+    later = record & (not first)
+    _set(Z, mz + L.MT_DV_NAN * LANES, 1.0, later & (dV != dV))
+    _max(Z, mz + L.MT_MAX_DV * LANES, dV, later)
+    _set(Z, mz + L.MT_V_LAST * LANES, V, record)
+    _set(Z, mz + L.MT_V_NAN * LANES, 1.0, record & (V != V))
+    _max(Z, mz + L.MT_MAX_ABS_V * LANES, abs(V), record)
+    _set(Z, mz + L.MT_T_LAST * LANES, t, record)
+    _set(Z, mz + L.MT_FORCE_SETTLE * LANES, t, record & (abs(df) >= Z[P_FBAND * LANES + b] * fd))
+    _set(Z, mz + L.MT_TAN_SETTLE * LANES, t, record & (abs(e_tan) >= Z[P_TBAND * LANES + b]))
+    _set(Z, mz + L.MT_NORMAL_SETTLE * LANES, t, record & (cang <= cos1))
+    _set(Z, mz + L.MT_ANG_LAST * LANES, cang, record)
+    _max(Z, mz + L.MT_MAX_DF * LANES, df, record)
+    _max(Z, mz + L.MT_MAX_ABS_DF_05 * LANES, abs(df), record & (t >= 0.5))
+    _set(Z, mz + L.MT_ETAN_LAST * LANES, e_tan, record)
+    lost = record & (f <= 0.0)
+    _set(Z, mz + L.MT_FIRST_LOST_T * LANES, t, lost & (Z[mz + L.MT_CONTACT_LOST * LANES] == 0.0))
+    _set(Z, mz + L.MT_CONTACT_LOST * LANES, 1.0, lost)
+    old = Z[mz + L.MT_MIN_F * LANES]
+    Z[mz + L.MT_MIN_F * LANES] = f if record & (f < old) else old
+    u_finite = _finite(u1) & _finite(u2)
+    _max(Z, mz + L.MT_MAX_ABS_U * LANES, abs(u1), record & u_finite)  # |u_1| first, as the loop
+    _max(Z, mz + L.MT_MAX_ABS_U * LANES, abs(u2), record & u_finite)
+    _add(Z, mz + L.MT_NONFINITE_U * LANES, record & (not u_finite))
+    k_hat = 1.0 / abs(th0) if th0 > 0.0 else np.inf
+    _max(Z, mz + L.MT_MAX_KHAT * LANES, k_hat, record)
+    _set(Z, mz + L.MT_TH0_LAST * LANES, th0, record)
+    _set(Z, mz + L.MT_TH1_LAST * LANES, th1, record)
+    _add(Z, mz + L.MT_NONFINITE_FMEAS * LANES, record & (Z[P_WRAPPED * LANES + b] > 0.0) & (not _finite(f)))
+    finite = (_finite(f) & _finite(e_tan) & _finite(px) & _finite(py) & _finite(q1) & _finite(q2)
+              & _finite(qd1) & _finite(qd2) & _finite(nh0) & _finite(nh1))  # fmt: skip
+    _add(Z, mz + L.MT_NONFINITE_SERIES * LANES, record & (not finite))
+    _add(Z, mz + L.MT_STATUS * LANES, record)  # the plain controller's status 0
+    Z[Z_RT * LANES + b], Z[Z_RDF * LANES + b], Z[Z_RFD * LANES + b] = t, df, fd  # see _ring
+    Z[Z_REC * LANES + b] = 1.0 if record else 0.0
+    _add(Z, mz + L.MT_SAMPLES * LANES, record)
+    # A singular Jacobian stops the plain controller before the sample counts (loop.closed_loop).
+    stop = alive & singular
+    _set(Z, Z_OUTCOME * LANES + b, float(L.OUT_SINGULAR), stop)
+    _set(Z, Z_JM * LANES + b, jm, stop)
+    _set(Z, Z_QS1 * LANES + b, q1, stop)
+    _set(Z, Z_QS2 * LANES + b, q2, stop)
+    _set(Z, Z_TSTOP * LANES + b, t, stop)
+    _set(Z, Z_TSTOP * LANES + b, t, record & last)
+    _set(Z, Z_ALIVE * LANES + b, 0.0, stop)
+    _set(Z, Z_TH0 * LANES + b, th0_n, record)  # (written out: a loop over a tuple is a switch,
+    _set(Z, Z_TH1 * LANES + b, th1_n, record)  # which keeps LLVM from vectorising the lane loop)
+    _set(Z, Z_NH0 * LANES + b, nh0_n, record)
+    _set(Z, Z_NH1 * LANES + b, nh1_n, record)
+    _set(Z, Z_DF * LANES + b, dF_n, record)
+    # The torque the plant gets (plants.sensors.Saturated) and the terms its first stage reuses.
+    tau0, tau1 = Z[P_TAU0 * LANES + b], Z[P_TAU1 * LANES + b]
+    Z[Z_UA1 * LANES + b] = tau0 if u1 > tau0 else (-tau0 if u1 < -tau0 else u1)
+    Z[Z_UA2 * LANES + b] = tau1 if u2 > tau1 else (-tau1 if u2 < -tau1 else u2)
+    Z[(Z_TERMS + 0) * LANES + b], Z[(Z_TERMS + 1) * LANES + b] = M00, M01
+    Z[(Z_TERMS + 2) * LANES + b], Z[(Z_TERMS + 3) * LANES + b] = M11, C00
+    Z[(Z_TERMS + 4) * LANES + b], Z[(Z_TERMS + 5) * LANES + b] = C01, C10
+    Z[(Z_TERMS + 6) * LANES + b], Z[(Z_TERMS + 7) * LANES + b] = g1, g2
+    Z[(Z_TERMS + 8) * LANES + b], Z[(Z_TERMS + 9) * LANES + b] = px, py
+    Z[(Z_TERMS + 10) * LANES + b], Z[(Z_TERMS + 11) * LANES + b] = J00, J01
+    Z[(Z_TERMS + 12) * LANES + b], Z[(Z_TERMS + 13) * LANES + b] = J10, J11
+
+
+@njit(inline="always", error_model="numpy")
+def _plant_step(Z, b, hs, first, final, t_next):
+    """One RK4 step of eq (3) over hs for lane b, the torque held (AnalyticPlant.advance); the
+    first stage of the first step reuses the terms at the sample. After the ``final`` step, a
+    non-finite or too fast joint state stops the lane as diverged at t_next."""
+    go = Z[Z_ALIVE * LANES + b] > 0.0
+    x0, x1 = Z[Z_Q1 * LANES + b], Z[Z_Q2 * LANES + b]
+    x2, x3 = Z[Z_QD1 * LANES + b], Z[Z_QD2 * LANES + b]
+    ua1, ua2 = Z[Z_UA1 * LANES + b], Z[Z_UA2 * LANES + b]
+    if first:
+        T = (Z[(Z_TERMS + 0) * LANES + b], Z[(Z_TERMS + 1) * LANES + b], Z[(Z_TERMS + 2) * LANES + b],
+             Z[(Z_TERMS + 3) * LANES + b], Z[(Z_TERMS + 4) * LANES + b], Z[(Z_TERMS + 5) * LANES + b],
+             Z[(Z_TERMS + 6) * LANES + b], Z[(Z_TERMS + 7) * LANES + b], Z[(Z_TERMS + 8) * LANES + b],
+             Z[(Z_TERMS + 9) * LANES + b], Z[(Z_TERMS + 10) * LANES + b], Z[(Z_TERMS + 11) * LANES + b],
+             Z[(Z_TERMS + 12) * LANES + b], Z[(Z_TERMS + 13) * LANES + b])  # fmt: skip
+        a0, a1 = _accel(Z, b, T, x2, x3, ua1, ua2)
+    else:
+        a0, a1 = _accel(Z, b, _terms(Z, b, x0, x1, x2, x3), x2, x3, ua1, ua2)
+    k10, k11, k12, k13 = x2, x3, a0, a1
+    y0, y1, y2, y3 = x0 + 0.5 * hs * k10, x1 + 0.5 * hs * k11, x2 + 0.5 * hs * k12, x3 + 0.5 * hs * k13
+    a0, a1 = _accel(Z, b, _terms(Z, b, y0, y1, y2, y3), y2, y3, ua1, ua2)
+    k20, k21, k22, k23 = y2, y3, a0, a1
+    y0, y1, y2, y3 = x0 + 0.5 * hs * k20, x1 + 0.5 * hs * k21, x2 + 0.5 * hs * k22, x3 + 0.5 * hs * k23
+    a0, a1 = _accel(Z, b, _terms(Z, b, y0, y1, y2, y3), y2, y3, ua1, ua2)
+    k30, k31, k32, k33 = y2, y3, a0, a1
+    y0, y1, y2, y3 = x0 + hs * k30, x1 + hs * k31, x2 + hs * k32, x3 + hs * k33
+    a0, a1 = _accel(Z, b, _terms(Z, b, y0, y1, y2, y3), y2, y3, ua1, ua2)
+    w6 = hs / 6.0
+    x0 = x0 + w6 * (k10 + 2.0 * k20 + 2.0 * k30 + y2)
+    x1 = x1 + w6 * (k11 + 2.0 * k21 + 2.0 * k31 + y3)
+    x2 = x2 + w6 * (k12 + 2.0 * k22 + 2.0 * k32 + a0)
+    x3 = x3 + w6 * (k13 + 2.0 * k23 + 2.0 * k33 + a1)
+    _set(Z, Z_Q1 * LANES + b, x0, go)
+    _set(Z, Z_Q2 * LANES + b, x1, go)
+    _set(Z, Z_QD1 * LANES + b, x2, go)
+    _set(Z, Z_QD2 * LANES + b, x3, go)
+    vmax = Z[P_VMAX * LANES + b]
+    ok = (_finite(x0) & _finite(x1) & _finite(x2) & _finite(x3) & (abs(x2) < vmax)
+          & (abs(x3) < vmax))  # fmt: skip
+    diverged = go & final & (not ok)
+    _set(Z, Z_OUTCOME * LANES + b, float(L.OUT_DIVERGED), diverged)
+    _set(Z, Z_TSTOP * LANES + b, t_next, diverged)
+    _set(Z, Z_ALIVE * LANES + b, 0.0, diverged)
+
+
+@njit(inline="always")
+def _ring(Z, b, ring0):
+    """The sample's (t, f - f_d, f_d) into its ring row at ring0 (a loop of its own: an offset
+    known only at run time makes LLVM check overlaps, too many in the big loop)."""
+    rec = Z[Z_REC * LANES + b] > 0.0
+    i = np.uint64(ring0 + b)  # unsigned: no negative-index wraparound
+    _set(Z, i, Z[Z_RT * LANES + b], rec)
+    _set(Z, i + np.uint64(LANES), Z[Z_RDF * LANES + b], rec)
+    _set(Z, i + np.uint64(2 * LANES), Z[Z_RFD * LANES + b], rec)
+
+
+@njit(inline="always")
+def _set(A, i, v, cond):
+    """A[i] = v where cond: the old value loaded first, the store a select (no branch)."""
+    old = A[i]
+    A[i] = v if cond else old
+
+
+@njit(inline="always")
+def _max(A, i, v, cond):
+    """A[i] = v where cond and v > A[i] (NaN never wins, as the loop's ``if v > A[i]``)."""
+    old = A[i]
+    A[i] = v if cond & (v > old) else old
+
+
+@njit(inline="always")
+def _add(A, i, cond):
+    """A[i] += 1 where cond."""
+    A[i] = A[i] + (1.0 if cond else 0.0)
+
+
+@njit(cache=True, nogil=True, error_model="numpy", _nrt=False)
+def run_block(Z, dt, duration, substeps, window, cos1):
+    """Advance a block of LANES runs from their initial state to the end (or their stop). Z:
+    ((N_ROWS + window * RING_COLS) * LANES,), the rows of parameters, state and metrics, then
+    the ring of the windowed metrics (:func:`pack` fills it). Returns the periods run."""
+    k = 0
+    t = 0.0
+    while True:
+        last = t >= duration - 1e-9
+        h = min(dt, duration - t) if duration - t > 1e-9 else dt
+        for b in range(LANES):
+            _control(Z, b, t, dt, cos1, last)
+        ring0 = (N_ROWS + (k % window) * L.RING_COLS) * LANES
+        for b in range(LANES):
+            _ring(Z, b, ring0)
+        if last:
+            break
+        hs = h / substeps
+        for step in range(substeps):
+            for b in range(LANES):
+                _plant_step(Z, b, hs, step == 0, step == substeps - 1, (k + 1) * dt)
+        k += 1
+        t = k * dt
+        if k % 64 == 0:  # every lane stopped early: nothing left to run
+            alive = 0.0
+            for b in range(LANES):
+                alive += Z[Z_ALIVE * LANES + b]
+            if alive == 0.0:
+                break
+    return k + 1
+
+
+@njit(cache=True, nogil=True)
+def finish_block(Z, window, force_window, met, info):
+    """Per lane: the metrics vector met (N_METRICS, LANES) with the angles in degrees and the
+    windowed metrics, and the info vector info (info_len(2), LANES) of loop.closed_loop."""
+    ring = np.empty((window, L.RING_COLS))
+    m = np.empty(L.N_METRICS)
+    for b in range(LANES):
+        for i in range(L.N_METRICS):
+            m[i] = Z[(Z_MET + i) * LANES + b]
+        for i in (L.MT_ANG_FIRST, L.MT_ANG_LAST):
+            m[i] = np.degrees(np.arccos(m[i]))
+        for j in range(window):
+            for c in range(L.RING_COLS):
+                ring[j, c] = Z[(N_ROWS + j * L.RING_COLS + c) * LANES + b]
+        metrics_finish(m, ring, force_window)
+        for i in range(L.N_METRICS):
+            met[i, b] = m[i]
+        info[L.I_OUTCOME, b] = Z[Z_OUTCOME * LANES + b]
+        info[L.I_ROWS, b] = 0.0
+        info[L.I_SAMPLES, b] = Z[(Z_MET + L.MT_SAMPLES) * LANES + b]
+        info[L.I_T_STOP, b] = Z[Z_TSTOP * LANES + b]
+        info[L.I_JM, b] = Z[Z_JM * LANES + b]
+        info[L.I_Q, b] = Z[Z_QS1 * LANES + b]
+        info[L.I_Q + 1, b] = Z[Z_QS2 * LANES + b]
+
+
+@njit(cache=True)
+def angle_deg(c):
+    """degrees(arccos(c)) as loop.metrics_update computes it."""
+    return np.degrees(np.arccos(c))
+
+
+def settle_cosine() -> float:
+    """The largest cosine c with angle_deg(c) >= 1: ``angle >= 1 deg`` is ``c <= settle_cosine()``
+    (arccos decreases), so the period loop never calls arccos."""
+    c = math.cos(math.radians(1.0))
+    while angle_deg(c) < 1.0:
+        c = np.nextafter(c, -np.inf)
+    while angle_deg(np.nextafter(c, np.inf)) >= 1.0:
+        c = np.nextafter(c, np.inf)
+    return float(c)
+
+
+# --- Python side: which problems a block runs, and how a block is filled ---------------------
+def lane_support(prob) -> str | None:
+    """None when the problem (a :class:`~.problem.FastProblem`) runs in a block, else why not."""
+    from .loop import unpack
+
+    pb = unpack(prob.vector)
+    checks = (
+        (pb.robot == L.ROBOT_PLANAR2 and pb.crobot == L.ROBOT_PLANAR2, "a robot other than the planar arm"),
+        (bool(pb.same_robot), "a controller model that differs from the plant's arm"),
+        (pb.events.shape[0] == 0, "contact events"),
+        (pb.mu_c == 1.0 and pb.gains[law.MU] == 1.0, "a contact exponent mu != 1"),
+        (not pb.supervised, "the supervised controller"),
+        (not pb.sensed, "sensor models"),
+        (pb.jitter == 0.0, "timing jitter"),
+    )  # fmt: skip
+    for ok, what in checks:
+        if not ok:
+            return f"the vectorised loop does not cover {what}"
+    for name, terms in (("force", pb.fref), ("position", pb.pref)):
+        if terms.shape[0] > N_REF_TERMS:
+            return f"the vectorised loop takes {N_REF_TERMS} {name} reference terms at most"
+        if any(row[L.R_KIND] not in (L.REF_CONSTANT, L.REF_SINUSOID) for row in terms):
+            return f"the vectorised loop evaluates Constant and Sinusoid {name} references only"
+    return None
+
+
+def block_key(prob) -> tuple:
+    """Problems with equal keys can share a block (the period loop is the block's)."""
+    v = prob.vector
+    return (v[L.H_DT], v[L.H_DURATION], int(v[L.H_SUBSTEPS]), int(v[L.H_WINDOW]), v[L.H_FORCE_WINDOW])
+
+
+def _ref_rows(terms, k):
+    """Per channel of a reference (k components), N_REF_TERMS rows of TERM_LEN values."""
+    out = np.zeros((k, N_REF_TERMS, TERM_LEN))
+    for j, row in enumerate(terms):
+        for i in range(k):
+            off = row[L.R_A + i]
+            if row[L.R_KIND] == L.REF_CONSTANT:
+                out[i, j, T_OFF] = off
+                continue
+            a, ph, w = row[L.R_A + k + i], row[L.R_A + 2 * k + i], row[L.R_OMEGA]
+            # a == 0: offset + 0 sin(...) is the offset exactly (loop.reference_at skips it too)
+            out[i, j] = (float(a != 0.0), off, a, a * w, -a * w**2.0, w, ph)
+    return out
+
+
+def pack(prob, Z, b) -> None:
+    """Lane b of a block: the problem's parameters and initial state into the block's array Z."""
+    from .loop import unpack
+
+    pb = unpack(prob.vector)
+    P = S = Z[: N_ROWS * LANES].reshape(N_ROWS, LANES)
+    S[:, b] = 0.0
+    g = pb.gains
+    ns, ps = pb.normal0, pb.point0
+    P[P_L1 : P_L1 + 11, b] = pb.robot_p
+    P[[P_NS0, P_NS1, P_PS0, P_PS1], b] = ns[0], ns[1], ps[0], ps[1]
+    P[P_RADIUS, b], P[P_K, b] = pb.radius, pb.k0
+    P[P_THT0, b] = pb.k0 ** (-1.0 / pb.mu_c)  # contact.theta, as loop.fill_row computes it
+    P[P_THT1, b] = 0.0 + ns[0] * ps[0] + ns[1] * ps[1]
+    P[[P_ALPHA, P_BETA, P_GAMMA, P_KF, P_EPS, P_R], b] = (g[law.ALPHA], g[law.BETA], g[law.GAMMA],
+                                                          g[law.K_F], g[law.EPSILON], g[law.RADIUS])  # fmt: skip
+    P[P_D00 : P_D11 + 1, b] = pb.D.ravel()
+    P[[P_G_0, P_G_1, P_GN0, P_GN1], b] = pb.Gamma[0], pb.Gamma[1], pb.Gamma_n[0], pb.Gamma_n[1]
+    P[[P_N00, P_N01], b] = pb.n0
+    P[[P_TAU0, P_TAU1], b] = pb.tau_act
+    P[[P_FBAND, P_TBAND, P_VMAX, P_WRAPPED], b] = (pb.force_band, pb.tangential_band,
+                                                  pb.divergence_speed, float(pb.wrapped))  # fmt: skip
+    refs = np.concatenate([_ref_rows(pb.fref, 1), _ref_rows(pb.pref, 2)])  # (3, terms, TERM_LEN)
+    P[P_REF:N_PARAMS, b] = refs.ravel()
+    S[[Z_Q1, Z_Q2, Z_QD1, Z_QD2], b] = np.concatenate([pb.q0, pb.qd0])
+    S[[Z_TH0, Z_TH1, Z_NH0, Z_NH1, Z_DF], b] = pb.theta0[0], pb.theta0[1], pb.nhat0[0], pb.nhat0[1], pb.dF0
+    S[Z_ALIVE, b] = 1.0
+    S[Z_OUTCOME, b] = float(L.OUT_OK)
+    met = S[Z_MET:]
+    met[L.MT_MAX_DF, b] = met[L.MT_MAX_DV, b] = met[L.MT_MAX_KHAT, b] = -np.inf
+    met[L.MT_MIN_F, b] = np.inf
+    met[L.MT_FIRST_LOST_T, b] = np.nan
+
+
+_COS1: list[float] = []
+
+
+def plan(problems) -> tuple[list[list[int]], list[int]]:
+    """Split problems into blocks (lists of indices, at most LANES each, of one block_key, every
+    problem covered by lane_support) and the rest (indices) for the per-run loop. A leftover of
+    fewer than LANES // 4 problems of a key goes to the per-run loop too: a padded block costs
+    about as much as LANES // 4 single runs."""
+    groups: dict[tuple, list[int]] = {}
+    rest = []
+    for i, prob in enumerate(problems):
+        if lane_support(prob) is None:
+            groups.setdefault(block_key(prob), []).append(i)
+        else:
+            rest.append(i)
+    blocks = []
+    for idx in groups.values():
+        for start in range(0, len(idx), LANES):
+            chunk = idx[start : start + LANES]
+            if len(chunk) >= max(1, LANES // 4):
+                blocks.append(chunk)
+            else:
+                rest.extend(chunk)
+    return blocks, sorted(rest)
+
+
+def run_lanes(problems) -> list[tuple[np.ndarray, np.ndarray]]:
+    """One block: up to LANES problems of one :func:`block_key`, each passing
+    :func:`lane_support`, padded to LANES with copies of the last. Returns (metrics vector,
+    info vector) per problem, as loop.run_one fills them with stride 0 (releases the GIL)."""
+    if not 1 <= len(problems) <= LANES:
+        raise ValueError(f"a block takes 1 to {LANES} problems, got {len(problems)}")
+    if not _COS1:
+        _COS1.append(settle_cosine())
+    dt, duration, substeps, window, force_window = block_key(problems[0])
+    Z = np.zeros((N_ROWS + window * L.RING_COLS) * LANES)
+    for b in range(LANES):
+        pack(problems[min(b, len(problems) - 1)], Z, b)
+    run_block(Z, dt, duration, substeps, window, _COS1[0])
+    met, info = np.empty((L.N_METRICS, LANES)), np.empty((L.info_len(2), LANES))
+    finish_block(Z, window, force_window, met, info)
+    return [(met[:, b].copy(), info[:, b].copy()) for b in range(len(problems))]
+
+
+def warm_up() -> None:
+    """Load (or compile) the block's compiled functions before threads race for them."""
+    if not _COS1:
+        _COS1.append(settle_cosine())
+    for fn in (run_block, finish_block):
+        if not fn.signatures:
+            Z = np.zeros((N_ROWS + 3) * LANES)
+            run_block(Z, 1.0, 0.0, 1, 1, 0.0)
+            finish_block(Z, 1, 1.0, np.empty((L.N_METRICS, LANES)), np.empty((L.info_len(2), LANES)))
+            return

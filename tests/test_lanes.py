@@ -1,0 +1,174 @@
+"""The vectorised batch loop (adaptive_contact.fast.lanes) against the per-run compiled loop and
+the readable reference path.
+
+The lanes loop writes the paper arm's controller out as scalars so that LLVM can run many runs
+side by side in SIMD lanes; these tests pin that second copy to the per-run loop (which inlines
+controller/law.py) metric by metric: 1e-9 relative, with an absolute floor at each quantity's
+natural scale for the ones that sit near zero (an angle of 0.0005 deg comes out of arccos near 1,
+which turns round-off into a relative 1e-6). Outcomes, stop times and settling times must be
+equal. Short runs keep the per-run and reference paths cheap.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import adaptive_contact as ac
+from adaptive_contact.fast import compile_setup, lanes, run_fast_batch
+
+# Absolute floors (quantity scale x 1e-9, or the arccos conditioning for angles).
+FLOORS = {"_N": 1e-8, "_m": 1e-10, "_deg": 1e-6, "V_": 1e-9, "max_V_increase": 1e-9,
+          "max_rel_force_error_window": 1e-9, "final_theta": 1e-15}  # fmt: skip
+EXACT = ("outcome", "reason", "samples", "contact_lost", "contact_lost_at_s", "finite_series",
+         "status_counts", "duration_s", "force_settling_time_s", "tangential_settling_time_s",
+         "normal_settling_time_1deg_s", "non_finite_torques", "V_non_increasing")  # fmt: skip
+
+
+def _floor(key: str) -> float:
+    return max((v for k, v in FLOORS.items() if k in key), default=0.0)
+
+
+def assert_same_metrics(got: dict, want: dict) -> None:
+    assert set(got) == set(want)
+    for key, w in want.items():
+        g = got[key]
+        if key in EXACT or not isinstance(w, float):
+            assert g == w, f"{key}: {g!r} != {w!r}"
+        elif math.isnan(w) or math.isinf(w):
+            assert g == w or (math.isnan(g) and math.isnan(w)), f"{key}: {g!r} != {w!r}"
+        else:
+            assert abs(g - w) <= max(1e-9 * abs(w), _floor(key)), f"{key}: {g!r} != {w!r}"
+
+
+def paper(overrides=None, duration=2.0):
+    return ac.build(ac.load_scenario("paper", {"simulation.mode": "sampled",
+                                               "simulation.duration": duration, **(overrides or {})}))  # fmt: skip
+
+
+def both(setups, **kw):
+    vec = run_fast_batch(setups, **kw)
+    per_run = run_fast_batch(setups, vectorize=False, **kw)
+    return vec, per_run
+
+
+def test_block_equals_per_run_loop_on_a_campaign_like_batch():
+    variants = [{"surface.angle_deg": a, "estimates.normal_angle_deg": a - 15.0 + e}
+                for a in (80.0, 105.0, 130.0) for e in (-20.0, 0.0, 25.0)]  # fmt: skip
+    variants += [{"contact.stiffness": 3e3}, {"contact.stiffness": 3e4}, {"controller.alpha": 6.0},
+                 {"controller.Gamma_n": [5.0, 0.5]}, {"actuators.tau_max": 6.0},
+                 {"estimates.stiffness": 2e4, "estimates.delta_F": 0.0}]  # fmt: skip
+    setups = [paper(v) for v in variants]
+    probs = [compile_setup(s) for s in setups]
+    blocks, rest = lanes.plan(probs)
+    assert rest == [] and sorted(i for b in blocks for i in b) == list(range(len(setups)))
+    vec, per_run = both(setups)
+    assert any(m["status_counts"] for m in vec)
+    for got, want in zip(vec, per_run, strict=True):
+        assert_same_metrics(got, want)
+    saturated = vec[variants.index({"actuators.tau_max": 6.0})]
+    assert saturated["max_abs_torque_Nm"] > 6.0  # the controller asks for more than the limit
+
+
+def test_paper_run_equals_the_reference_path():
+    setup = paper(duration=10.0)
+    got = run_fast_batch([setup] * 9)  # one padded block of nine copies
+    want = ac.compute_metrics(setup.run())
+    for m in got:
+        for key in ("force_settling_time_s", "tangential_settling_time_s", "normal_settling_time_1deg_s",
+                    "contact_lost", "duration_s"):  # fmt: skip
+            assert m[key] == want[key]
+        for key in ("rms_force_error_last_2s_N", "final_normal_angle_error_deg", "V_initial",
+                    "V_final", "max_abs_torque_Nm", "final_theta0_hat", "final_theta1_hat",
+                    "max_force_overshoot_N", "min_force_N"):  # fmt: skip
+            assert abs(m[key] - want[key]) <= max(1e-9 * abs(want[key]), _floor(key)), key
+    assert got[0] == got[-1]  # the padding lanes are copies and leave the others alone
+
+
+def test_rates_substeps_and_odd_durations_make_their_own_blocks():
+    setups = [paper({"simulation.rate_hz": 500.0}), paper({"simulation.plant_substeps": 3}),
+              paper(duration=1.0005)] * 8  # fmt: skip
+    probs = [compile_setup(s) for s in setups]
+    blocks, rest = lanes.plan(probs)
+    assert len(blocks) == 3 and rest == []
+    assert all(len({lanes.block_key(probs[i]) for i in b}) == 1 for b in blocks)
+    vec, per_run = both(setups)
+    for got, want in zip(vec, per_run, strict=True):
+        assert_same_metrics(got, want)
+
+
+def test_diverging_and_contact_losing_lanes_stop_as_the_per_run_loop_does():
+    # k_s = 1e8 is far beyond the 1 kHz loop's stability limit (about 1e5 N/m). An unstable run
+    # amplifies round-off, so two implementations agree on it only while it is still small: at
+    # 1e8 it blows up fast enough that the stop is the same sample; its metrics are not compared.
+    setups = [paper({"contact.stiffness": 1e8}, duration=1.0),
+              paper({"surface.angle_deg": 75.0, "estimates.normal_angle_deg": 90.0}, duration=1.0),
+              paper(duration=1.0)] * 3  # fmt: skip
+    vec, per_run = both(setups)
+    assert vec[0]["outcome"] == "diverged" and vec[0]["duration_s"] < 1.0
+    assert vec[1]["contact_lost"] and vec[1]["outcome"] == "ok"
+    assert vec[2]["outcome"] == "ok"
+    for got, want in zip(vec, per_run, strict=True):
+        if want["outcome"] == "diverged":
+            assert (got["outcome"], got["reason"], got["duration_s"], got["samples"]) == (
+                want["outcome"], want["reason"], want["duration_s"], want["samples"])
+        else:
+            assert_same_metrics(got, want)
+
+
+def test_a_singular_jacobian_stops_the_lane_with_the_per_run_loops_reason():
+    base = paper(duration=1.0)
+    stretched = replace(base, initial=replace(base.initial, q=np.array([0.7, 0.0])))
+    setups = [stretched] * 4 + [base] * 4
+    vec, per_run = both(setups)
+    assert vec[0]["outcome"] == "singular" and "stretched or folded" in vec[0]["reason"]
+    assert vec[4]["outcome"] == "ok"
+    for got, want in zip(vec, per_run, strict=True):
+        assert_same_metrics(got, want)
+
+
+def test_problems_outside_the_lanes_run_per_run_and_are_told_why():
+    setups = [ac.build(ac.load_scenario(name, {"simulation.duration": 0.5, "simulation.mode": "sampled"}))
+              for name in ("noisy-sensor", "contact-break", "cartesian3d")]  # fmt: skip
+    setups.append(paper({"contact.exponent": 1.5, "controller.mu": 1.5}, duration=0.5))
+    reasons = [lanes.lane_support(compile_setup(s)) for s in setups]
+    assert all(r and r.startswith("the vectorised loop does not cover") for r in reasons), reasons
+    mixed = setups + [paper(duration=0.5)] * 8
+    vec, per_run = both(mixed)
+    for got, want in zip(vec, per_run, strict=True):
+        assert_same_metrics(got, want)
+
+
+def test_a_small_leftover_goes_to_the_per_run_loop():
+    probs = [compile_setup(paper(duration=0.1))] * (lanes.LANES + 2)
+    blocks, rest = lanes.plan(probs)
+    assert [len(b) for b in blocks] == [lanes.LANES] and rest == [lanes.LANES, lanes.LANES + 1]
+
+
+def test_run_lanes_rejects_an_empty_or_oversized_block():
+    with pytest.raises(ValueError, match="a block takes 1 to"):
+        lanes.run_lanes([])
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.floats(min_value=-1e4, max_value=1e4, allow_nan=False))
+def test_sincos_matches_the_library_to_round_off(x):
+    s, c = lanes.sincos(x)
+    assert abs(s - math.sin(x)) <= 4e-16 and abs(c - math.cos(x)) <= 4e-16
+
+
+def test_sincos_at_the_quadrant_boundaries():
+    for k in range(-8, 9):
+        for x in (k * math.pi / 2, np.nextafter(k * math.pi / 4, np.inf), k * math.pi / 4):
+            s, c = lanes.sincos(x)
+            assert abs(s - math.sin(x)) <= 4e-16 and abs(c - math.cos(x)) <= 4e-16
+
+
+def test_settle_cosine_is_the_one_degree_threshold_of_the_angle():
+    c = lanes.settle_cosine()
+    assert lanes.angle_deg(c) >= 1.0 > lanes.angle_deg(np.nextafter(c, np.inf))
