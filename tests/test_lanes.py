@@ -47,8 +47,8 @@ def assert_same_metrics(got: dict, want: dict) -> None:
 
 
 def paper(overrides=None, duration=2.0):
-    return ac.build(ac.load_scenario("paper", {"simulation.mode": "sampled",
-                                               "simulation.duration": duration, **(overrides or {})}))  # fmt: skip
+    raw = {"simulation.mode": "sampled", "simulation.duration": duration, **(overrides or {})}
+    return ac.build(ac.load_scenario("paper", raw))
 
 
 def both(setups, **kw):

@@ -78,7 +78,18 @@ def numba_engine(setups: Sequence[Setup]) -> list:
     return fast_engine(setups)
 
 
-ENGINES: dict[str, Engine] = {"reference": reference_engine, "numba": numba_engine}
+def lanes_engine(setups: Sequence[Setup], criteria: Criteria | None = None) -> list:
+    """Metrics computed on the fly by the vectorised compiled loop
+    (:func:`adaptive_contact.fast.lanes_engine`); keeps no trajectories."""
+    from .fast import lanes_engine as run
+
+    return run(setups, criteria=criteria)
+
+
+lanes_engine.batch_size = 128
+lanes_engine.keeps_trajectories = False
+
+ENGINES: dict[str, Engine] = {"reference": reference_engine, "numba": numba_engine, "lanes": lanes_engine}
 
 
 def get_engine(engine: str | Engine) -> Engine:

@@ -177,7 +177,8 @@ def sweep(
     workers: Annotated[int | None, typer.Option(help="local processes (default: all cores)")] = None,
     scheduler: Annotated[str | None, typer.Option(help="dask.distributed scheduler tcp://HOST:PORT")] = None,
     engine: Annotated[str, typer.Option(
-        help="'reference', 'numba' (compiled) or package.module:function")] = "reference",
+        help="'reference', 'numba' (compiled), 'lanes' (compiled, vectorised across runs, metrics "
+             "only) or package.module:function")] = "reference",
     chunk_size: Annotated[int | None, typer.Option(help="runs per batch (one Parquet part each)")] = None,
     progress: Annotated[bool, typer.Option(help="show a progress bar with an ETA")] = True,
     dry_run: Annotated[bool, typer.Option("--dry-run", help="count the runs, run nothing")] = False,

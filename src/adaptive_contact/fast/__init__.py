@@ -17,6 +17,8 @@ same :class:`~adaptive_contact.SimulationResult`::
   :func:`~adaptive_contact.compute_metrics`), or the (decimated) results.
 * :func:`fast_engine` -- the batch engine of :mod:`adaptive_contact.batch` (``Engine``): full
   results, the reference path for set-ups the compiled loop does not support.
+* :func:`lanes_engine` -- the metrics-only batch engine (campaign engine ``lanes``): the
+  vectorised loop of :mod:`.lanes`, many runs side by side in SIMD lanes.
 * :class:`FastController` -- one compiled controller step called from Python, for a real loop.
 
 Compiled code is cached on disk (numba ``cache=True``; the cache also tracks the kernel modules
@@ -43,7 +45,7 @@ from . import layout as L
 from .problem import FastProblem, FastUnsupported, compile_setup
 
 __all__ = ["FastController", "FastProblem", "FastUnsupported", "compile_setup", "default_threads",
-           "fast_engine", "run_fast", "run_fast_batch", "warm_up"]  # fmt: skip
+           "fast_engine", "lanes_engine", "run_fast", "run_fast_batch", "warm_up"]  # fmt: skip
 
 # Set-ups per call that fast_engine suggests to the batch layer (batch.default_chunk_size).
 ENGINE_BATCH = 32
@@ -287,6 +289,26 @@ def fast_engine(setups: Sequence) -> list:
 
 
 fast_engine.batch_size = ENGINE_BATCH
+
+
+def lanes_engine(setups: Sequence, criteria=None) -> list:
+    """A metrics :data:`adaptive_contact.batch.Engine` (the campaign engine ``lanes``): one
+    metrics dict per set-up from :func:`run_fast_batch` (the vectorised loop where it covers
+    the set-up, else the per-run loop), with ``max_rel_force_error_window`` over the criteria's
+    ``force_window_s``; set-ups neither compiled loop runs (continuous mode, MuJoCo) run on the
+    reference path. Keeps no trajectories. Never raises for one run."""
+    window = 1.0 if criteria is None else float(criteria.force_window_s)
+    out = run_fast_batch(setups, force_window_s=window)
+    for i, r in enumerate(out):
+        if isinstance(r, dict) and r.get("outcome") in ("unsupported", "error"):
+            try:
+                out[i] = setups[i].run()
+            except Exception as exc:
+                out[i] = exc
+    return out
+
+
+lanes_engine.batch_size = 4 * 32  # four blocks of lanes.LANES per call
 
 
 class FastController:

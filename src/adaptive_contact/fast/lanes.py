@@ -250,14 +250,12 @@ def _control(Z, b, t, dt, cos1, last):
         nh1_n = nh1_n + (Gn1 * n01) * c_e
     dF_n = dF + dt * dF_dot
 
-    # The recorded row's V, W (loop.fill_row) and the metrics (loop.metrics_update).
+    # The recorded row's V (loop.fill_row; W enters no metric) and the metrics (loop.metrics_update).
     e_tan = -ns1 * (px - pd0) + ns0 * (py - pd1)
     tht0, tht1 = Z[P_THT0 * LANES + b], Z[P_THT1 * LANES + b]
     dx_d = tht0 * fd
     dxp, dxdp = max(dx_true, 0.0), max(dx_d, 0.0)
     i_pot = k_s * (dxp * dxp) / 2.0 - k_s * (dxdp * dxdp) / 2.0 - fd * (dx_true - dx_d)
-    W = beta * kp * (dx_true - dx_d) * df + (
-        (0.0 + s0 * D00 + s1 * D10) * s0 + (0.0 + s0 * D01 + s1 * D11) * s1 + 0.0)
     e0, e1 = ns0 - nh0, ns1 - nh1
     n_term = 0.0 + e0 * e0 / Gn0 + e1 * e1 / Gn1
     e0, e1 = tht0 - th0, tht1 - th1
@@ -552,8 +550,9 @@ def pack(prob, Z, b) -> None:
     P[P_RADIUS, b], P[P_K, b] = pb.radius, pb.k0
     P[P_THT0, b] = pb.k0 ** (-1.0 / pb.mu_c)  # contact.theta, as loop.fill_row computes it
     P[P_THT1, b] = 0.0 + ns[0] * ps[0] + ns[1] * ps[1]
-    P[[P_ALPHA, P_BETA, P_GAMMA, P_KF, P_EPS, P_R], b] = (g[law.ALPHA], g[law.BETA], g[law.GAMMA],
-                                                          g[law.K_F], g[law.EPSILON], g[law.RADIUS])  # fmt: skip
+    for row, i in ((P_ALPHA, law.ALPHA), (P_BETA, law.BETA), (P_GAMMA, law.GAMMA), (P_KF, law.K_F),
+                   (P_EPS, law.EPSILON), (P_R, law.RADIUS)):  # fmt: skip
+        P[row, b] = g[i]
     P[P_D00 : P_D11 + 1, b] = pb.D.ravel()
     P[[P_G_0, P_G_1, P_GN0, P_GN1], b] = pb.Gamma[0], pb.Gamma[1], pb.Gamma_n[0], pb.Gamma_n[1]
     P[[P_N00, P_N01], b] = pb.n0
