@@ -172,3 +172,37 @@ def test_sincos_at_the_quadrant_boundaries():
 def test_settle_cosine_is_the_one_degree_threshold_of_the_angle():
     c = lanes.settle_cosine()
     assert lanes.angle_deg(c) >= 1.0 > lanes.angle_deg(np.nextafter(c, np.inf))
+
+
+def test_lanes_campaign_engine_gives_the_numba_engines_rows():
+    from adaptive_contact.batch import Criteria, run_batch
+
+    variants = [{"simulation.mode": "sampled", "simulation.duration": 6.0, "surface.angle_deg": a,
+                 "estimates.normal_angle_deg": a - 15.0 + e, "contact.stiffness": k}
+                for a in (75.0, 105.0) for e in (0.0, 30.0) for k in (9e3, 1e4, 1.1e4)]  # fmt: skip
+    variants.append({"simulation.duration": 0.3})  # continuous mode: the reference path
+    criteria = Criteria(force_window_s=0.5)
+    fast = run_batch("paper", variants, engine="numba", workers=1, criteria=criteria).rows
+    vec = run_batch("paper", variants, engine="lanes", workers=1, criteria=criteria).rows
+    assert {r["status"] for r in vec} >= {"converged", "contact_lost"}
+    for a, b in zip(fast, vec, strict=True):
+        assert (a["run_id"], a["status"]) == (b["run_id"], b["status"])
+        for key in ("force_settling_time_s", "contact_lost_at_s", "duration_s"):
+            assert a[key] == b[key], key
+        for key in ("final_normal_angle_error_deg", "max_rel_force_error_window",
+                    "rms_force_error_last_2s_N"):  # fmt: skip
+            if a[key] is None or b[key] is None:  # not computed for this row (e.g. contact lost)
+                assert a[key] is b[key], key
+            else:
+                assert abs(a[key] - b[key]) <= max(1e-9 * abs(a[key]), _floor(key)), key
+
+
+def test_a_lanes_campaign_with_trajectories_is_refused(tmp_path):
+    from adaptive_contact import campaign
+
+    path = tmp_path / "c.toml"
+    path.write_text('base = "paper"\ntrajectory_stride = 10\n[[grid]]\nfield = "contact.stiffness"\n'
+                    "values = [1e4]\n")  # fmt: skip
+    with pytest.raises(campaign.CampaignError, match="keeps no trajectories"):
+        campaign.run_campaign(path, tmp_path / "out", workers=1, engine="lanes")
+    assert not (tmp_path / "out").exists()

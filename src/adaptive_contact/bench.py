@@ -10,7 +10,9 @@ Figures (keys of :func:`run_benchmarks`):
 * ``batch_periods_per_s`` -- closed-loop control periods per second of
   :func:`~adaptive_contact.fast.run_fast_batch` over every core (metrics on the fly, no
   trajectories; best of three batches): the paper arm at 1 kHz, the plant integrated as
-  SampledData does (one RK4 step per period).
+  SampledData does (one RK4 step per period). The batch runs in the vectorised loop
+  (:mod:`adaptive_contact.fast.lanes`); ``batch_periods_per_s_per_run_loop`` is the same batch
+  through the per-run loop (``vectorize=False``), timed beside it.
 * ``controller_step_us`` -- one :meth:`~adaptive_contact.fast.FastController.step` called from
   Python, as inside a real 1 kHz loop (timeit over many calls; the reference controller's
   ``step`` is timed beside it).
@@ -65,7 +67,7 @@ def _first_result_s(cache_dir: str | None = None) -> float:
     return float(out.stdout.strip().splitlines()[-1]) - t0
 
 
-def run_benchmarks(batch_runs: int = 64, repeats: int = 5, cold: bool = True,
+def run_benchmarks(batch_runs: int = 256, repeats: int = 5, cold: bool = True,
                    reference_repeats: int = 2) -> dict:  # fmt: skip
     """Measure the four figures side by side (see the module docstring) plus their context.
     Each timing is the best of its repeats (``repeats`` fast runs, ``reference_repeats``
@@ -111,6 +113,16 @@ def run_benchmarks(batch_runs: int = 64, repeats: int = 5, cold: bool = True,
     rows1 = run_fast_batch(setups[: max(1, batch_runs // threads)], mode=mode, threads=1)
     one_thread_s = time.perf_counter() - t0
     periods1 = sum(int(r["samples"]) for r in rows1)
+    per_run_setups = setups[: min(batch_runs, 64)]
+    per_run_times = []
+    for _ in range(2):
+        t0 = time.perf_counter()
+        rows_pr = run_fast_batch(per_run_setups, mode=mode, threads=threads, vectorize=False)
+        per_run_times.append(time.perf_counter() - t0)
+    per_run_rate = sum(int(r["samples"]) for r in rows_pr) / min(per_run_times)
+    lanes_agreement = max(abs(rows[0][k] - rows_pr[0][k]) / abs(rows_pr[0][k])
+                          for k in ("rms_force_error_last_2s_N", "V_final", "max_abs_torque_Nm",
+                                    "final_theta0_hat", "final_theta1_hat"))  # fmt: skip
 
     ctrl = FastController(setup, mode)
     x = setup.plant.reset(setup.initial.q, setup.initial.qd)
@@ -148,6 +160,9 @@ def run_benchmarks(batch_runs: int = 64, repeats: int = 5, cold: bool = True,
         "batch_s": batch_s,
         "batch_threads": threads,
         "batch_periods_per_s_1thread": periods1 / one_thread_s,
+        "batch_periods_per_s_per_run_loop": per_run_rate,
+        "lanes_vs_per_run_batch_speedup": (periods / batch_s) / per_run_rate,
+        "lanes_vs_per_run_max_rel_diff": lanes_agreement,
         "reference_controller_step_us": ref_step_us,
         "first_call_in_process_s": first_call_s,
         "cpu_count": os.cpu_count(),

@@ -617,8 +617,9 @@ def run_campaign(campaign: Campaign | str | Path, out: str | Path, *, workers: i
     _pa()  # fail before any work if pyarrow is missing
     camp = campaign if isinstance(campaign, Campaign) else load_campaign(campaign)
     if camp.spec.trajectory_stride and getattr(batch.get_engine(engine), "keeps_trajectories", True) is False:
-        raise CampaignError(f"the engine {batch.engine_name(engine)!r} computes metrics on the fly and "
-                            "keeps no trajectories; set trajectory_stride = 0 or use --engine numba")  # fmt: skip
+        raise CampaignError(f"the engine {batch.engine_name(engine)!r} computes metrics on the fly "
+                            "and keeps no trajectories; set trajectory_stride = 0 or use --engine "
+                            "numba")  # fmt: skip
     out = Path(out)
     parts_dir, traj_dir = out / "parts", out / "trajectories"
     parts_dir.mkdir(parents=True, exist_ok=True)

@@ -254,7 +254,7 @@ def animate(
 @app.command()
 def bench(
     json_path: Annotated[Path | None, typer.Option("--json", help="write the figures as JSON here")] = None,
-    batch_runs: Annotated[int, typer.Option(help="10-s paper runs in the batch benchmark")] = 64,
+    batch_runs: Annotated[int, typer.Option(help="10-s paper runs in the batch benchmark")] = 256,
     cold: Annotated[bool, typer.Option(help="also time a first run with an empty numba cache "
                                             "(compiles everything, about a minute)")] = True,
 ):
@@ -275,6 +275,9 @@ def bench(
                   f"run; {r['batch_threads']} threads, {r['cpu_count']} cores, numba {r['numba_version']}, "
                   f"load average {r['load_average_before'][0]:.2f}; cold first result "
                   f"{_fmt(r['cold_first_result_s'])} s")  # fmt: skip
+    console.print(f"batch: vectorised loop {r['batch_periods_per_s']:.3g} periods/s, per-run loop "
+                  f"{r['batch_periods_per_s_per_run_loop']:.3g} "
+                  f"({r['lanes_vs_per_run_batch_speedup']:.1f}x)")  # fmt: skip
     if json_path is not None:
         write_benchmarks(results, json_path)
         console.print(f"wrote {json_path}")
