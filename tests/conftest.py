@@ -56,3 +56,21 @@ def paper_continuous(paper_setup, tmp_path_factory) -> ac.SimulationResult:
 def paper_sampled(paper_setup, tmp_path_factory) -> ac.SimulationResult:
     """The paper's 10 s run with the controller sampled at 1 kHz (ZOH torque, Euler updates)."""
     return _shared(tmp_path_factory, "paper_sampled", lambda: paper_setup.run(ac.SampledData(1000.0)))
+
+
+@pytest.fixture(scope="module")
+def compiled_loop(tmp_path_factory):
+    """Load the compiled loops from numba's cache before a module's tests; when the cache is
+    cold, one xdist worker compiles them (about two minutes) while the others wait for its
+    cache files."""
+    from adaptive_contact.fast import warm_up
+
+    if fcntl is None:
+        warm_up()
+        return
+    with open(tmp_path_factory.getbasetemp().parent / "fast-compile.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            warm_up()
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)

@@ -34,29 +34,10 @@ from adaptive_contact.fast import (
 from adaptive_contact.metrics import compute_metrics
 from adaptive_contact.plants.sensors import normal_draw, uniform_draw
 
-try:
-    import fcntl
-except ImportError:  # pragma: no cover - non-POSIX: each worker loads (or compiles) on its own
-    fcntl = None
-
 TOL = 1e-9
 
 
-@pytest.fixture(scope="module", autouse=True)
-def compiled_loop(tmp_path_factory):
-    """Load the compiled loop from numba's cache before the tests; when the cache is cold, one
-    xdist worker compiles it (about a minute) while the others wait for its cache files."""
-    from adaptive_contact.fast import warm_up
-
-    if fcntl is None:
-        warm_up()
-        return
-    with open(tmp_path_factory.getbasetemp().parent / "fast-compile.lock", "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
-        try:
-            warm_up()
-        finally:
-            fcntl.flock(lock, fcntl.LOCK_UN)
+pytestmark = pytest.mark.usefixtures("compiled_loop")
 
 
 SERIES = ("f", "n_hat", "theta_hat", "u", "V", "W", "q", "qd", "e_tan", "delta_F")
@@ -303,12 +284,13 @@ def test_lu_path_of_the_law_kernels_matches_numpy(n):
     assert law.jacobian_measure(A) == pytest.approx(abs(np.linalg.det(A)) / cols, rel=1e-12)
 
 
-def test_cache_tracks_every_module_the_loop_inlines():
-    """Each project module the compiled loop imports must be in the cache's stamp, else an edit
+@pytest.mark.parametrize("loop_file", ["loop.py", "lanes.py"])
+def test_cache_tracks_every_module_the_loop_inlines(loop_file):
+    """Each project module a compiled loop imports must be in the cache's stamp, else an edit
     there would leave a stale compiled loop in the cache."""
-    src = Path(_cache.__file__).with_name("loop.py")
+    src = Path(_cache.__file__).with_name(loop_file)
     pkg = src.parent.parent
-    imported = set()
+    imported = {f"fast/{loop_file}"}
     for node in ast.walk(ast.parse(src.read_text())):
         if isinstance(node, ast.ImportFrom) and node.level:
             base = src.parent if node.level == 1 else pkg

@@ -22,6 +22,8 @@ from hypothesis import strategies as st
 import adaptive_contact as ac
 from adaptive_contact.fast import compile_setup, lanes, run_fast_batch
 
+pytestmark = pytest.mark.usefixtures("compiled_loop")
+
 # Absolute floors (quantity scale x 1e-9, or the arccos conditioning for angles).
 FLOORS = {"_N": 1e-8, "_m": 1e-10, "_deg": 1e-6, "V_": 1e-9, "max_V_increase": 1e-9,
           "max_rel_force_error_window": 1e-9, "final_theta": 1e-15}  # fmt: skip
