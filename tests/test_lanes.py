@@ -65,6 +65,10 @@ def test_block_equals_per_run_loop_on_a_campaign_like_batch():
     variants += [{"contact.stiffness": 3e3}, {"contact.stiffness": 3e4}, {"controller.alpha": 6.0},
                  {"controller.Gamma_n": [5.0, 0.5]}, {"actuators.tau_max": 6.0},
                  {"estimates.stiffness": 2e4, "estimates.delta_F": 0.0}]  # fmt: skip
+    # mu != 1: a block of its own (the loop with pow); the last two with a wrong model exponent
+    variants += [{"contact.exponent": 1.5, "controller.mu": 1.5, "contact.stiffness": k,
+                  "estimates.stiffness": 0.95 * k} for k in (3e3, 1e4, 3e4, 1e5, 2e5, 3e5)]  # fmt: skip
+    variants += [{"contact.exponent": 1.5, "controller.mu": 1.0}, {"controller.mu": 1.5}]
     setups = [paper(v) for v in variants]
     probs = [compile_setup(s) for s in setups]
     blocks, rest = lanes.plan(probs)
@@ -137,7 +141,8 @@ def test_a_singular_jacobian_stops_the_lane_with_the_per_run_loops_reason():
 def test_problems_outside_the_lanes_run_per_run_and_are_told_why():
     setups = [ac.build(ac.load_scenario(name, {"simulation.duration": 0.5, "simulation.mode": "sampled"}))
               for name in ("noisy-sensor", "contact-break", "cartesian3d")]  # fmt: skip
-    setups.append(paper({"contact.exponent": 1.5, "controller.mu": 1.5}, duration=0.5))
+    setups.append(paper({"surface.events": [{"type": "stiffness", "time": 0.2, "stiffness": 2e4}]},
+                        duration=0.5))  # fmt: skip
     reasons = [lanes.lane_support(compile_setup(s)) for s in setups]
     assert all(r and r.startswith("the vectorised loop does not cover") for r in reasons), reasons
     mixed = setups + [paper(duration=0.5)] * 8

@@ -10,9 +10,10 @@ cos are calls, which keep a loop scalar), and all state lives in one flat array 
 ``Z[row * LANES + lane]``, which LLVM can prove free of overlaps between rows.
 
 Scope (the common campaign case): the planar two-link arm (plant and controller model the
-same arm), a flat surface without events, contact exponent mu = 1, references made of Constant
-and Sinusoid terms (two per signal at most), the plain :class:`AdaptiveController`, an actuator
-limit, no sensor models, no timing jitter. :func:`lane_support` says why a problem is outside
+same arm), a flat surface without events, any force-law exponent mu (mu = 1 is the fast case:
+mu != 1 calls pow, which LLVM runs lane by lane), references made of Constant and Sinusoid terms
+(two per signal at most), the plain :class:`AdaptiveController`, an actuator limit, no sensor
+models, no timing jitter. :func:`lane_support` says why a problem is outside
 it; :func:`adaptive_contact.fast.run_fast_batch` sends those runs to the per-run loop.
 
 The controller's equations here are a second copy of ``controller/law.py``'s
@@ -33,7 +34,7 @@ from ..controller import law
 from ..robots.kernels import planar2_terms_cs
 from . import _cache  # noqa: F401  (the dependency-aware cache locators, before @njit)
 from . import layout as L
-from .loop import metrics_finish
+from .loop import force_law, metrics_finish, potential
 
 LANES = 32  # runs per block: a multiple of the vector width (8 doubles with AVX-512)
 
@@ -77,12 +78,13 @@ def sincos(x):
  P_NS0, P_NS1, P_PS0, P_PS1, P_RADIUS, P_K, P_THT0, P_THT1,
  P_ALPHA, P_BETA, P_GAMMA, P_KF, P_EPS, P_R,
  P_D00, P_D01, P_D10, P_D11, P_G_0, P_G_1, P_GN0, P_GN1, P_N00, P_N01,
- P_TAU0, P_TAU1, P_FBAND, P_TBAND, P_VMAX, P_WRAPPED) = range(41)  # fmt: skip
+ P_TAU0, P_TAU1, P_FBAND, P_TBAND, P_VMAX, P_WRAPPED, P_MU, P_MUC) = range(43)  # fmt: skip
+# P_MU: the controller's force-law exponent (gains[MU]), P_MUC: the contact's.
 # Reference terms: channel 0 is f_d, 1 and 2 are p_d; two terms per channel; per term
 # (sinusoid flag, offset, a, a omega, -a omega^2, omega, phase). A Constant is (0, value, 0...).
 N_REF_TERMS = 2
 TERM_LEN = 7
-P_REF = 41
+P_REF = 43
 (T_SIN, T_OFF, T_A, T_AW, T_AW2, T_W, T_PH) = range(TERM_LEN)
 N_PARAMS = P_REF + 3 * N_REF_TERMS * TERM_LEN
 
@@ -123,13 +125,13 @@ def _terms(Z, b, q1, q2, qd1, qd2):
 
 
 @njit(inline="always", error_model="numpy")
-def _accel(Z, b, terms, qd1, qd2, u1, u2):
+def _accel(Z, b, terms, qd1, qd2, u1, u2, power):
     """qdd of eq (3), M qdd = u - C qd - g - J^T n f (loop.plant_accel, n = 2)."""
     (M00, M01, M11, C00, C01, C10, g1, g2, px, py, J00, J01, J10, J11) = terms[:14]
     ns0, ns1 = Z[P_NS0 * LANES + b], Z[P_NS1 * LANES + b]
     dx = Z[P_RADIUS * LANES + b] - (0.0 + ns0 * (Z[P_PS0 * LANES + b] - px)
                                      + ns1 * (Z[P_PS1 * LANES + b] - py))  # fmt: skip
-    f = Z[P_K * LANES + b] * dx if dx > 0.0 else 0.0
+    f = force_law(Z[P_K * LANES + b], dx, Z[P_MUC * LANES + b] if power else 1.0)
     r0 = u1 - (0.0 + C00 * qd1 + C01 * qd2) - g1 - (0.0 + J00 * ns0 + J10 * ns1) * f
     r1 = u2 - (0.0 + C10 * qd1 + 0.0 * qd2) - g2 - (0.0 + J01 * ns0 + J11 * ns1) * f
     det = M00 * M11 - M01 * M01
@@ -142,7 +144,7 @@ def _finite(v):
 
 
 @njit(inline="always", error_model="numpy")
-def _control(Z, b, t, dt, cos1, last):
+def _control(Z, b, t, dt, cos1, last, power):
     """The sample at time t of lane b: measure, control, fold the row into the metrics, leave
     the limited torque and the terms at the sample for :func:`_plant_step`. The arithmetic of
     loop.closed_loop for the problems of lane_support; a stopped lane (Z_ALIVE = 0) keeps its
@@ -160,14 +162,17 @@ def _control(Z, b, t, dt, cos1, last):
     ps0, ps1 = Z[P_PS0 * LANES + b], Z[P_PS1 * LANES + b]
     k_s = Z[P_K * LANES + b]
     dx_true = Z[P_RADIUS * LANES + b] - (0.0 + ns0 * (ps0 - px) + ns1 * (ps1 - py))
-    f = k_s * dx_true if dx_true > 0.0 else 0.0
+    mu_c = Z[P_MUC * LANES + b] if power else 1.0  # a constant 1 folds every pow away
+    f = force_law(k_s, dx_true, mu_c)
 
     # References.
     fd, fd_dot, fd_ddot = _reference(Z, b, 0, t)
     pd0, pdd0, pddd0 = _reference(Z, b, 1, t)
     pd1, pdd1, pddd1 = _reference(Z, b, 2, t)
 
-    # The adaptive law (law.adaptive_law_into with adapt = engage = 1, mu = 1: h = f_d).
+    # The adaptive law (law.adaptive_law_into with adapt = engage = 1); h = f_d^(1/mu).
+    mu = Z[P_MU * LANES + b] if power else 1.0
+    h, h_dot, h_ddot = law.force_shape(fd, fd_dot, fd_ddot, mu)
     alpha, beta, gamma = Z[P_ALPHA * LANES + b], Z[P_BETA * LANES + b], Z[P_GAMMA * LANES + b]
     k_f, eps, r = Z[P_KF * LANES + b], Z[P_EPS * LANES + b], Z[P_R * LANES + b]
     kp = k_f + 1.0
@@ -177,8 +182,8 @@ def _control(Z, b, t, dt, cos1, last):
     pdot1 = 0.0 + J10 * qd1 + J11 * qd2
     df = f - fd
     dx_hat = r - th1 + (0.0 + nh0 * px + nh1 * py)
-    dxd_hat = th0 * fd
-    dxd_rate_hat = th0 * fd_dot
+    dxd_hat = th0 * h
+    dxd_rate_hat = th0 * h_dot
     ddx_hat = dx_hat - dxd_hat
     bracket = dxd_rate_hat - beta * ddx_hat - gamma * dF
     vt0 = pdd0 - alpha * (px - pd0)
@@ -193,7 +198,7 @@ def _control(Z, b, t, dt, cos1, last):
     qrd0 = (J11 * prd0 - J01 * prd1) / detJ
     qrd1 = (J00 * prd1 - J10 * prd0) / detJ
     s0, s1 = qd1 - qrd0, qd2 - qrd1
-    zeta0 = fd_dot + beta * fd
+    zeta0 = h_dot + beta * h
     G0, G1 = Z[P_G_0 * LANES + b], Z[P_G_1 * LANES + b]
     Gn0, Gn1 = Z[P_GN0 * LANES + b], Z[P_GN1 * LANES + b]
     thd0 = -G0 * zeta0 * kp * df * 1.0
@@ -213,9 +218,9 @@ def _control(Z, b, t, dt, cos1, last):
     c2 = 2.0 * nnd / (nn * nn)
     nv = 0.0 + nh0 * vt0 + nh1 * vt1
     ndv = 0.0 + nd0 * vt0 + nd1 * vt1
-    d_dxd_rate_hat = thd0 * fd_dot + th0 * fd_ddot
+    d_dxd_rate_hat = thd0 * h_dot + th0 * h_ddot
     d_dx_hat = -thd1 + (0.0 + nd0 * px + nd1 * py) + (0.0 + nh0 * pdot0 + nh1 * pdot1)
-    d_dxd_hat = thd0 * fd + th0 * fd_dot
+    d_dxd_hat = thd0 * h + th0 * h_dot
     d_bracket = 1.0 * (d_dxd_rate_hat - beta * (d_dx_hat - d_dxd_hat) - gamma * dF_dot)
     ac0 = pddd0 - alpha * (pdot0 - pdd0)
     ac1 = pddd1 - alpha * (pdot1 - pdd1)
@@ -253,9 +258,8 @@ def _control(Z, b, t, dt, cos1, last):
     # The recorded row's V (loop.fill_row; W enters no metric) and the metrics (loop.metrics_update).
     e_tan = -ns1 * (px - pd0) + ns0 * (py - pd1)
     tht0, tht1 = Z[P_THT0 * LANES + b], Z[P_THT1 * LANES + b]
-    dx_d = tht0 * fd
-    dxp, dxdp = max(dx_true, 0.0), max(dx_d, 0.0)
-    i_pot = k_s * (dxp * dxp) / 2.0 - k_s * (dxdp * dxdp) / 2.0 - fd * (dx_true - dx_d)
+    dx_d = tht0 * h
+    i_pot = potential(k_s, dx_true, mu_c) - potential(k_s, dx_d, mu_c) - fd * (dx_true - dx_d)
     e0, e1 = ns0 - nh0, ns1 - nh1
     n_term = 0.0 + e0 * e0 / Gn0 + e1 * e1 / Gn1
     e0, e1 = tht0 - th0, tht1 - th1
@@ -299,7 +303,8 @@ def _control(Z, b, t, dt, cos1, last):
     _max(Z, mz + L.MT_MAX_ABS_U * LANES, abs(u1), record & u_finite)  # |u_1| first, as the loop
     _max(Z, mz + L.MT_MAX_ABS_U * LANES, abs(u2), record & u_finite)
     _add(Z, mz + L.MT_NONFINITE_U * LANES, record & (not u_finite))
-    k_hat = 1.0 / abs(th0) if th0 > 0.0 else np.inf
+    # numpy's power takes x ** -1.0 as 1 / x: so does loop.metrics_update, for mu = 1
+    k_hat = (1.0 / abs(th0) if mu == 1.0 else abs(th0) ** (-mu)) if th0 > 0.0 else np.inf
     _max(Z, mz + L.MT_MAX_KHAT * LANES, k_hat, record)
     _set(Z, mz + L.MT_TH0_LAST * LANES, th0, record)
     _set(Z, mz + L.MT_TH1_LAST * LANES, th1, record)
@@ -339,7 +344,7 @@ def _control(Z, b, t, dt, cos1, last):
 
 
 @njit(inline="always", error_model="numpy")
-def _plant_step(Z, b, hs, first, final, t_next):
+def _plant_step(Z, b, hs, first, final, t_next, power):
     """One RK4 step of eq (3) over hs for lane b, the torque held (AnalyticPlant.advance); the
     first stage of the first step reuses the terms at the sample. After the ``final`` step, a
     non-finite or too fast joint state stops the lane as diverged at t_next."""
@@ -353,18 +358,18 @@ def _plant_step(Z, b, hs, first, final, t_next):
              Z[(Z_TERMS + 6) * LANES + b], Z[(Z_TERMS + 7) * LANES + b], Z[(Z_TERMS + 8) * LANES + b],
              Z[(Z_TERMS + 9) * LANES + b], Z[(Z_TERMS + 10) * LANES + b], Z[(Z_TERMS + 11) * LANES + b],
              Z[(Z_TERMS + 12) * LANES + b], Z[(Z_TERMS + 13) * LANES + b])  # fmt: skip
-        a0, a1 = _accel(Z, b, T, x2, x3, ua1, ua2)
+        a0, a1 = _accel(Z, b, T, x2, x3, ua1, ua2, power)
     else:
-        a0, a1 = _accel(Z, b, _terms(Z, b, x0, x1, x2, x3), x2, x3, ua1, ua2)
+        a0, a1 = _accel(Z, b, _terms(Z, b, x0, x1, x2, x3), x2, x3, ua1, ua2, power)
     k10, k11, k12, k13 = x2, x3, a0, a1
     y0, y1, y2, y3 = x0 + 0.5 * hs * k10, x1 + 0.5 * hs * k11, x2 + 0.5 * hs * k12, x3 + 0.5 * hs * k13
-    a0, a1 = _accel(Z, b, _terms(Z, b, y0, y1, y2, y3), y2, y3, ua1, ua2)
+    a0, a1 = _accel(Z, b, _terms(Z, b, y0, y1, y2, y3), y2, y3, ua1, ua2, power)
     k20, k21, k22, k23 = y2, y3, a0, a1
     y0, y1, y2, y3 = x0 + 0.5 * hs * k20, x1 + 0.5 * hs * k21, x2 + 0.5 * hs * k22, x3 + 0.5 * hs * k23
-    a0, a1 = _accel(Z, b, _terms(Z, b, y0, y1, y2, y3), y2, y3, ua1, ua2)
+    a0, a1 = _accel(Z, b, _terms(Z, b, y0, y1, y2, y3), y2, y3, ua1, ua2, power)
     k30, k31, k32, k33 = y2, y3, a0, a1
     y0, y1, y2, y3 = x0 + hs * k30, x1 + hs * k31, x2 + hs * k32, x3 + hs * k33
-    a0, a1 = _accel(Z, b, _terms(Z, b, y0, y1, y2, y3), y2, y3, ua1, ua2)
+    a0, a1 = _accel(Z, b, _terms(Z, b, y0, y1, y2, y3), y2, y3, ua1, ua2, power)
     w6 = hs / 6.0
     x0 = x0 + w6 * (k10 + 2.0 * k20 + 2.0 * k30 + y2)
     x1 = x1 + w6 * (k11 + 2.0 * k21 + 2.0 * k31 + y3)
@@ -415,17 +420,23 @@ def _add(A, i, cond):
 
 
 @njit(cache=True, nogil=True, error_model="numpy", _nrt=False)
-def run_block(Z, dt, duration, substeps, window, cos1):
+def run_block(Z, dt, duration, substeps, window, cos1, power):
     """Advance a block of LANES runs from their initial state to the end (or their stop). Z:
     ((N_ROWS + window * RING_COLS) * LANES,), the rows of parameters, state and metrics, then
-    the ring of the windowed metrics (:func:`pack` fills it). Returns the periods run."""
+    the ring of the windowed metrics (:func:`pack` fills it). ``power``: some lane has a force-law
+    exponent mu != 1 (its loops call pow; without it, mu = 1 is folded in and the loops have no
+    call). Returns the periods run."""
     k = 0
     t = 0.0
     while True:
         last = t >= duration - 1e-9
         h = min(dt, duration - t) if duration - t > 1e-9 else dt
-        for b in range(LANES):
-            _control(Z, b, t, dt, cos1, last)
+        if power:
+            for b in range(LANES):
+                _control(Z, b, t, dt, cos1, last, True)
+        else:
+            for b in range(LANES):
+                _control(Z, b, t, dt, cos1, last, False)
         ring0 = (N_ROWS + (k % window) * L.RING_COLS) * LANES
         for b in range(LANES):
             _ring(Z, b, ring0)
@@ -433,8 +444,12 @@ def run_block(Z, dt, duration, substeps, window, cos1):
             break
         hs = h / substeps
         for step in range(substeps):
-            for b in range(LANES):
-                _plant_step(Z, b, hs, step == 0, step == substeps - 1, (k + 1) * dt)
+            if power:
+                for b in range(LANES):
+                    _plant_step(Z, b, hs, step == 0, step == substeps - 1, (k + 1) * dt, True)
+            else:
+                for b in range(LANES):
+                    _plant_step(Z, b, hs, step == 0, step == substeps - 1, (k + 1) * dt, False)
         k += 1
         t = k * dt
         if k % 64 == 0:  # every lane stopped early: nothing left to run
@@ -499,7 +514,6 @@ def lane_support(prob) -> str | None:
         (pb.robot == L.ROBOT_PLANAR2 and pb.crobot == L.ROBOT_PLANAR2, "a robot other than the planar arm"),
         (bool(pb.same_robot), "a controller model that differs from the plant's arm"),
         (pb.events.shape[0] == 0, "contact events"),
-        (pb.mu_c == 1.0 and pb.gains[law.MU] == 1.0, "a contact exponent mu != 1"),
         (not pb.supervised, "the supervised controller"),
         (not pb.sensed, "sensor models"),
         (pb.jitter == 0.0, "timing jitter"),
@@ -517,8 +531,11 @@ def lane_support(prob) -> str | None:
 
 def block_key(prob) -> tuple:
     """Problems with equal keys can share a block (the period loop is the block's)."""
-    v = prob.vector
-    return (v[L.H_DT], v[L.H_DURATION], int(v[L.H_SUBSTEPS]), int(v[L.H_WINDOW]), v[L.H_FORCE_WINDOW])
+    from .loop import unpack
+
+    pb = unpack(prob.vector)
+    power = pb.mu_c != 1.0 or pb.gains[law.MU] != 1.0
+    return (pb.dt, pb.duration, pb.substeps, pb.window, pb.force_window, power)
 
 
 def _ref_rows(terms, k):
@@ -559,6 +576,7 @@ def pack(prob, Z, b) -> None:
     P[[P_TAU0, P_TAU1], b] = pb.tau_act
     P[[P_FBAND, P_TBAND, P_VMAX, P_WRAPPED], b] = (pb.force_band, pb.tangential_band,
                                                   pb.divergence_speed, float(pb.wrapped))  # fmt: skip
+    P[P_MU, b], P[P_MUC, b] = g[law.MU], pb.mu_c
     refs = np.concatenate([_ref_rows(pb.fref, 1), _ref_rows(pb.pref, 2)])  # (3, terms, TERM_LEN)
     P[P_REF:N_PARAMS, b] = refs.ravel()
     S[[Z_Q1, Z_Q2, Z_QD1, Z_QD2], b] = np.concatenate([pb.q0, pb.qd0])
@@ -605,11 +623,11 @@ def run_lanes(problems) -> list[tuple[np.ndarray, np.ndarray]]:
         raise ValueError(f"a block takes 1 to {LANES} problems, got {len(problems)}")
     if not _COS1:
         _COS1.append(settle_cosine())
-    dt, duration, substeps, window, force_window = block_key(problems[0])
+    dt, duration, substeps, window, force_window, power = block_key(problems[0])
     Z = np.zeros((N_ROWS + window * L.RING_COLS) * LANES)
     for b in range(LANES):
         pack(problems[min(b, len(problems) - 1)], Z, b)
-    run_block(Z, dt, duration, substeps, window, _COS1[0])
+    run_block(Z, dt, duration, substeps, window, _COS1[0], power)
     met, info = np.empty((L.N_METRICS, LANES)), np.empty((L.info_len(2), LANES))
     finish_block(Z, window, force_window, met, info)
     return [(met[:, b].copy(), info[:, b].copy()) for b in range(len(problems))]
@@ -622,6 +640,6 @@ def warm_up() -> None:
     for fn in (run_block, finish_block):
         if not fn.signatures:
             Z = np.zeros((N_ROWS + 3) * LANES)
-            run_block(Z, 1.0, 0.0, 1, 1, 0.0)
+            run_block(Z, 1.0, 0.0, 1, 1, 0.0, False)
             finish_block(Z, 1, 1.0, np.empty((L.N_METRICS, LANES)), np.empty((L.info_len(2), LANES)))
             return
