@@ -20,7 +20,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import adaptive_contact as ac
+from adaptive_contact import trajectories as tr
 from adaptive_contact.fast import compile_setup, lanes, run_fast_batch
+from adaptive_contact.geometry import normal_from_angle
+from adaptive_contact.robots import PlanarTwoLink
 
 pytestmark = pytest.mark.usefixtures("compiled_loop")
 
@@ -96,12 +99,54 @@ def test_paper_run_equals_the_reference_path():
     assert got[0] == got[-1]  # the padding lanes are copies and leave the others alone
 
 
+def test_a_block_of_odd_set_ups_equals_the_per_run_loop():
+    """Every per-lane input in one block: per-joint torque limits, a non-symmetric D, Sums of
+    Sinusoid and Constant references, a set S (n0) apart from n_hat(0), other masses and radius."""
+    base = paper()
+    R, g = base.references, base.controller.gains
+    force2 = tr.Sum((tr.Sinusoid(9.0, 3.0, 1.0, np.pi / 2), tr.Sinusoid(0.0, 0.7, 7.0, 0.3)))
+    pos2 = tr.Sum((tr.Constant(np.array([0.3915, 0.2001])),
+                   tr.Sinusoid(0.0, np.array([0.02, 0.1]), 2.0, np.array([0.1, 0.0]))))  # fmt: skip
+    state0 = replace(base.initial.controller, n0=normal_from_angle(np.radians(100.0)))
+    skew_D = replace(g, D=np.array([[7.5, 0.8], [-0.4, 0.9]]))
+    setups = [
+        paper({"actuators.tau_max": [9.0, 3.0]}),
+        replace(base, controller=replace(base.controller, gains=skew_D)),
+        replace(base, references=tr.References(force2, pos2)),
+        replace(base, references=tr.References(tr.Sum((R.force, tr.Constant(0.5))), R.position)),
+        replace(base, initial=replace(base.initial, controller=state0)),
+        paper({"reference.force": {"type": "constant", "value": 6.0}, "fingertip.radius": 0.041}),
+        paper({"robot.masses": [1.0, 0.5], "contact.stiffness": 3e4}),
+        paper({"controller.alpha": 6.0, "actuators.tau_max": 8.0}),
+    ]  # fmt: skip
+    blocks, rest = lanes.plan([compile_setup(s) for s in setups])
+    assert blocks == [list(range(len(setups)))] and rest == []
+    vec, per_run = both(setups)
+    for got, want in zip(vec, per_run, strict=True):
+        assert_same_metrics(got, want)
+
+
+def test_a_run_that_fails_leaves_its_block_mates_alone():
+    """f_d(1.8 s) = 0 exactly: the force-window metric divides by it and that run errors; the
+    other runs of its block still get their metrics (the block falls back to the per-run loop)."""
+    base = paper(duration=2.0003)
+    zero = replace(base, references=tr.References(tr.Sinusoid(3.0, 3.0, 1.0, 1.5 * np.pi - 1.8),
+                                                  base.references.position))  # fmt: skip
+    vec, per_run = both([zero] + [base] * 7)
+    assert vec[0]["outcome"] == per_run[0]["outcome"] == "error"
+    assert "ZeroDivisionError" in vec[0]["reason"]
+    for got, want in zip(vec[1:], per_run[1:], strict=True):
+        assert got["outcome"] == "ok"
+        assert_same_metrics(got, want)
+
+
 def test_rates_substeps_and_odd_durations_make_their_own_blocks():
+    power = {"simulation.plant_substeps": 2, "contact.exponent": 1.5, "controller.mu": 1.5}
     setups = [paper({"simulation.rate_hz": 500.0}), paper({"simulation.plant_substeps": 3}),
-              paper(duration=1.0005)] * 8  # fmt: skip
+              paper(duration=1.0005), paper(power)] * 8  # fmt: skip
     probs = [compile_setup(s) for s in setups]
     blocks, rest = lanes.plan(probs)
-    assert len(blocks) == 3 and rest == []
+    assert len(blocks) == 4 and rest == []
     assert all(len({lanes.block_key(probs[i]) for i in b}) == 1 for b in blocks)
     vec, per_run = both(setups)
     for got, want in zip(vec, per_run, strict=True):
@@ -141,10 +186,26 @@ def test_a_singular_jacobian_stops_the_lane_with_the_per_run_loops_reason():
 def test_problems_outside_the_lanes_run_per_run_and_are_told_why():
     setups = [ac.build(ac.load_scenario(name, {"simulation.duration": 0.5, "simulation.mode": "sampled"}))
               for name in ("noisy-sensor", "contact-break", "cartesian3d")]  # fmt: skip
-    setups.append(paper({"surface.events": [{"type": "stiffness", "time": 0.2, "stiffness": 2e4}]},
-                        duration=0.5))  # fmt: skip
+    short = paper(duration=0.5)
+    model = replace(short.controller, model=PlanarTwoLink(masses=(0.9, 0.6)))
+    outside = {
+        "contact events": paper({"surface.events": [{"type": "stiffness", "time": 0.2, "stiffness": 2e4}]},
+                                duration=0.5),
+        "sensor models": paper({"sensors.force.noise_std": 0.1}, duration=0.5),
+        "timing jitter": paper({"simulation.jitter": 0.1}, duration=0.5),
+        "a controller model that differs": replace(short, controller=model),
+        "Constant and Sinusoid": paper({"reference.force": {"type": "min_jerk", "start": 4.0, "end": 9.0,
+                                                            "duration": 0.3}}, duration=0.5),
+        "reference terms at most": replace(short, references=tr.References(
+            tr.Sum((short.references.force, tr.Constant(0.1), tr.Constant(0.2))), short.references.position)),
+        "exact to |x|": paper({"reference.force.phase_deg": 1e9}, duration=0.5),
+    }  # fmt: skip
+    for what, setup in outside.items():
+        reason = lanes.lane_support(compile_setup(setup))
+        assert reason is not None and what in reason, (what, reason)
+    setups += list(outside.values())
     reasons = [lanes.lane_support(compile_setup(s)) for s in setups]
-    assert all(r and r.startswith("the vectorised loop does not cover") for r in reasons), reasons
+    assert all(r and r.startswith("the vectorised loop") for r in reasons), reasons
     mixed = setups + [paper(duration=0.5)] * 8
     vec, per_run = both(mixed)
     for got, want in zip(vec, per_run, strict=True):
@@ -163,7 +224,7 @@ def test_run_lanes_rejects_an_empty_or_oversized_block():
 
 
 @settings(max_examples=300, deadline=None)
-@given(st.floats(min_value=-1e4, max_value=1e4, allow_nan=False))
+@given(st.floats(min_value=-lanes.SINCOS_MAX_ARG, max_value=lanes.SINCOS_MAX_ARG, allow_nan=False))
 def test_sincos_matches_the_library_to_round_off(x):
     s, c = lanes.sincos(x)
     assert abs(s - math.sin(x)) <= 4e-16 and abs(c - math.cos(x)) <= 4e-16

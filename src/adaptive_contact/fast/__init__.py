@@ -251,11 +251,14 @@ def run_fast_batch(setups: Sequence, record: int | None = None, mode=None, threa
         from . import lanes
 
         try:
-            for i, (met, info) in zip(idx, lanes.run_lanes([probs[i] for i in idx]), strict=True):
-                out[i] = _metrics(probs[i], met, info)
-        except Exception as exc:
-            for i in idx:
-                out[i] = failed(exc)
+            ran = lanes.run_lanes([probs[i] for i in idx])
+            done = [_metrics(probs[i], met, info) for i, (met, info) in zip(idx, ran, strict=True)]
+        except Exception:  # one run's error (e.g. f_d = 0 in the force window) is that run's only:
+            for i in idx:  # the block's runs go through the per-run loop, which isolates it
+                one(i)
+            return
+        for i, m in zip(idx, done, strict=True):
+            out[i] = m
 
     tasks = [(block, idx) for idx in blocks] + [(one, i) for i in singles]
     n_threads = default_threads() if threads is None else max(1, int(threads))

@@ -52,6 +52,11 @@ _S1, _S2, _S3, _S4, _S5, _S6, _S7 = [(-1.0) ** k / math.factorial(2 * k + 1) for
 _C1, _C2, _C3, _C4, _C5, _C6, _C7, _C8 = [(-1.0) ** k / math.factorial(2 * k) for k in range(1, 9)]
 
 
+# Beyond about 3e6 rad the reduction's error grows (9e-10 at 1e7): references whose argument
+# omega t + phi can pass this bound run in the per-run loop (joint angles stay far below it).
+SINCOS_MAX_ARG = 1e5
+
+
 @njit(inline="always", error_model="numpy")
 def sincos(x):
     """(sin x, cos x) within about 1 ulp for |x| up to about 1e5, as arithmetic and selects only."""
@@ -521,11 +526,17 @@ def lane_support(prob) -> str | None:
     for ok, what in checks:
         if not ok:
             return f"the vectorised loop does not cover {what}"
-    for name, terms in (("force", pb.fref), ("position", pb.pref)):
+    for name, terms, k in (("force", pb.fref, 1), ("position", pb.pref, 2)):
         if terms.shape[0] > N_REF_TERMS:
             return f"the vectorised loop takes {N_REF_TERMS} {name} reference terms at most"
         if any(row[L.R_KIND] not in (L.REF_CONSTANT, L.REF_SINUSOID) for row in terms):
             return f"the vectorised loop evaluates Constant and Sinusoid {name} references only"
+        for row in terms:
+            if row[L.R_KIND] == L.REF_SINUSOID:
+                phase = np.abs(row[L.R_A + 2 * k : L.R_A + 3 * k]).max()
+                if abs(row[L.R_OMEGA]) * pb.duration + phase > SINCOS_MAX_ARG:
+                    return (f"the vectorised loop's sin/cos is exact to |x| <= {SINCOS_MAX_ARG:g} rad; the "
+                            f"{name} reference's phase omega t + phi goes beyond it")  # fmt: skip
     return None
 
 
