@@ -72,3 +72,24 @@ def test_dask_table_equals_local_table(tmp_path, cluster):
     assert os.getpid() not in pids
     assert local["counts"] == {"converged": 0, "not_converged": 4, "contact_lost": 0, "diverged": 0,
                                "invalid": 4}  # fmt: skip
+
+
+@pytest.mark.usefixtures("compiled_loop")  # the cluster's workers then load it from the cache
+def test_lanes_engine_on_the_cluster_equals_local_whatever_the_batching(tmp_path, cluster):
+    """The vectorised engine on the cluster in batches of 3 and locally in one batch: the same
+    table bit for bit (a run's lanes never mix with its block-mates')."""
+    path = tmp_path / "c.toml"
+    path.write_text(textwrap.dedent(CAMPAIGN.replace('"simulation.duration" = 0.3',
+                                                     '"simulation.duration" = 0.5')))  # fmt: skip
+    args = ["sweep", str(path), "--out", str(tmp_path / "dask"), "--scheduler", cluster.scheduler_address,
+            "--chunk-size", "3", "--engine", "lanes", "--no-progress"]  # fmt: skip
+    res = CliRunner().invoke(app, args)
+    assert res.exit_code == 0, res.output
+    campaign.run_campaign(campaign.load_campaign(path), tmp_path / "local", workers=1, engine="lanes")
+    a = campaign.read_results(tmp_path / "dask")
+    b = campaign.read_results(tmp_path / "local")
+    assert a.num_rows == 8 and a.column_names == b.column_names
+    for name in a.column_names:
+        for x, y in zip(a.column(name).to_pylist(), b.column(name).to_pylist(), strict=True):
+            assert x == y or (isinstance(x, float) and math.isnan(x) and math.isnan(y)), name
+    assert len(campaign.read_log(tmp_path / "dask")) == 3

@@ -212,10 +212,18 @@ def test_problems_outside_the_lanes_run_per_run_and_are_told_why():
         assert_same_metrics(got, want)
 
 
-def test_a_small_leftover_goes_to_the_per_run_loop():
-    probs = [compile_setup(paper(duration=0.1))] * (lanes.LANES + 2)
+def test_a_runs_result_does_not_depend_on_its_block_mates():
+    """Lanes never mix: a run alone (padded block), among others, or in a second, partial block
+    gives the same metrics bit for bit, so batching (or resuming) never changes a table."""
+    target = paper({"surface.angle_deg": 95.0}, duration=1.0)
+    others = [paper({"surface.angle_deg": a}, duration=1.0) for a in np.linspace(80.0, 130.0, lanes.LANES)]
+    probs = [compile_setup(s) for s in [target] + others]
     blocks, rest = lanes.plan(probs)
-    assert [len(b) for b in blocks] == [lanes.LANES] and rest == [lanes.LANES, lanes.LANES + 1]
+    assert [len(b) for b in blocks] == [lanes.LANES, 1] and rest == []
+    alone = run_fast_batch([target])[0]
+    first = run_fast_batch([target] + others)[0]
+    last = run_fast_batch(others + [target])[-1]
+    assert alone == first == last
 
 
 def test_run_lanes_rejects_an_empty_or_oversized_block():

@@ -605,9 +605,11 @@ _COS1: list[float] = []
 
 def plan(problems) -> tuple[list[list[int]], list[int]]:
     """Split problems into blocks (lists of indices, at most LANES each, of one block_key, every
-    problem covered by lane_support) and the rest (indices) for the per-run loop. A leftover of
-    fewer than LANES // 4 problems of a key goes to the per-run loop too: a padded block costs
-    about as much as LANES // 4 single runs."""
+    problem covered by lane_support) and the rest (indices) for the per-run loop.
+
+    Every covered problem goes into a block, a short last block padded with copies: the lanes
+    never mix, so a run's result is the same bit for bit whatever runs share its block, and a
+    campaign's table does not depend on how its runs were batched (or resumed)."""
     groups: dict[tuple, list[int]] = {}
     rest = []
     for i, prob in enumerate(problems):
@@ -615,15 +617,8 @@ def plan(problems) -> tuple[list[list[int]], list[int]]:
             groups.setdefault(block_key(prob), []).append(i)
         else:
             rest.append(i)
-    blocks = []
-    for idx in groups.values():
-        for start in range(0, len(idx), LANES):
-            chunk = idx[start : start + LANES]
-            if len(chunk) >= max(1, LANES // 4):
-                blocks.append(chunk)
-            else:
-                rest.extend(chunk)
-    return blocks, sorted(rest)
+    blocks = [idx[start : start + LANES] for idx in groups.values() for start in range(0, len(idx), LANES)]
+    return blocks, rest
 
 
 def run_lanes(problems) -> list[tuple[np.ndarray, np.ndarray]]:
