@@ -183,7 +183,8 @@ def test_batch_results_equal_single_runs():
 def test_batch_metrics_equal_compute_metrics_of_the_run():
     setups = [_short("paper"), _short("noisy-sensor"), _short("nan-burst", **{"sensors.force.nan_bursts":
                                                                              [[0.1, 60]]})]  # fmt: skip
-    rows = run_fast_batch(setups, threads=2)
+    # the per-run loop's online metrics (tests/test_lanes.py pins the vectorised loop's to these)
+    rows = run_fast_batch(setups, threads=2, vectorize=False)
     for setup, row in zip(setups, rows, strict=True):
         expected = compute_metrics(run_fast(setup))
         for key, value in expected.items():
