@@ -60,17 +60,24 @@ def paper_sampled(paper_setup, tmp_path_factory) -> ac.SimulationResult:
 
 @pytest.fixture(scope="module")
 def compiled_loop(tmp_path_factory):
-    """Load the compiled loops from numba's cache before a module's tests; when the cache is
-    cold, one xdist worker compiles them (about two minutes) while the others wait for its
-    cache files."""
-    from adaptive_contact.fast import warm_up
+    """Load the compiled loops from numba's cache before a module's tests. When the cache is
+    cold they compile (about four minutes of one core in all): each part under its own lock,
+    the xdist workers starting from opposite ends of the list, so that two workers compile
+    different parts at once and then load the other's from the cache."""
+    from adaptive_contact.fast import WARM_UP_PARTS, warm_up
 
     if fcntl is None:
         warm_up()
         return
-    with open(tmp_path_factory.getbasetemp().parent / "fast-compile.lock", "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
-        try:
-            warm_up()
-        finally:
-            fcntl.flock(lock, fcntl.LOCK_UN)
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")
+    parts = list(WARM_UP_PARTS)  # run_one is about as long to compile as the other three
+    if int(worker.lstrip("gw") or 0) % 2:
+        parts.reverse()
+    root = tmp_path_factory.getbasetemp().parent
+    for part in parts:
+        with open(root / f"fast-compile-{part}.lock", "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            try:
+                warm_up((part,))
+            finally:
+                fcntl.flock(lock, fcntl.LOCK_UN)

@@ -44,8 +44,9 @@ from ..simulation import DIVERGENCE_SPEED
 from . import layout as L
 from .problem import FastProblem, FastUnsupported, compile_setup
 
-__all__ = ["FastController", "FastProblem", "FastUnsupported", "compile_setup", "default_threads",
-           "fast_engine", "lanes_engine", "run_fast", "run_fast_batch", "warm_up"]  # fmt: skip
+__all__ = ["FastController", "FastProblem", "FastUnsupported", "WARM_UP_PARTS", "compile_setup",
+           "default_threads", "fast_engine", "lanes_engine", "run_fast", "run_fast_batch",
+           "warm_up"]  # fmt: skip
 
 # Set-ups per call that fast_engine suggests to the batch layer (batch.default_chunk_size).
 ENGINE_BATCH = 32
@@ -271,7 +272,8 @@ def run_fast_batch(setups: Sequence, record: int | None = None, mode=None, threa
     if blocks:
         from . import lanes
 
-        lanes.warm_up()
+        powers = {lanes.block_key(probs[b[0]])[-1] for b in blocks}
+        lanes.warm_up(plain=False in powers, power=True in powers)
     with ThreadPoolExecutor(max_workers=min(n_threads, len(tasks))) as pool:
         list(pool.map(lambda task: task[0](task[1]), tasks))
     return out
@@ -359,14 +361,22 @@ class FastController:
         return self._u.copy()
 
 
-def warm_up() -> None:
-    """Load (or, the first time ever, compile) every compiled entry point."""
-    import adaptive_contact as ac
+WARM_UP_PARTS = ("run_one", "controller_step", "lanes", "lanes_pow")
 
-    setup = ac.build(ac.load_scenario("paper", {"simulation.mode": "sampled",
-                                                "simulation.duration": 0.002}))  # fmt: skip
-    run_fast(setup)
-    FastController(setup).step(setup.initial.q, setup.initial.qd, 4.0, 0.0)
+
+def warm_up(parts=WARM_UP_PARTS) -> None:
+    """Load (or, the first time ever, compile) the compiled entry points: of the per-run loop
+    (``run_one``), the controller step (``controller_step``), the vectorised loop for mu = 1
+    (``lanes``) and for mu != 1 (``lanes_pow``); all of them by default."""
+    unknown = set(parts) - set(WARM_UP_PARTS)
+    if unknown:
+        raise ValueError(f"unknown warm-up parts {sorted(unknown)}; known: {', '.join(WARM_UP_PARTS)}")
     from . import lanes
 
-    lanes.warm_up()
+    if "run_one" in parts:
+        _entry("run_one")
+    if "controller_step" in parts:
+        _entry("controller_step")
+        _entry("scratch_size")
+    if "lanes" in parts or "lanes_pow" in parts:
+        lanes.warm_up(plain="lanes" in parts, power="lanes_pow" in parts)

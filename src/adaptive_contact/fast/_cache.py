@@ -27,13 +27,19 @@ DEPENDENCIES = (
     "plants/sensors.py",
     "simulation.py",
 )
-_LOOP_FILES = {str(_PACKAGE / "fast" / "loop.py"), str(_PACKAGE / "fast" / "lanes.py")}
+# The compiled files and what each one's stamp covers: the per-run loop does not use lanes.py,
+# so an edit there leaves the per-run loop's cache valid.
+_LOOP_FILES = {
+    str(_PACKAGE / "fast" / "loop.py"): tuple(d for d in DEPENDENCIES if d != "fast/lanes.py"),
+    str(_PACKAGE / "fast" / "lanes.py"): DEPENDENCIES,
+}
 
 
-def dependency_stamp() -> str:
-    """sha256 over the sources of :data:`DEPENDENCIES` (their content, not their times)."""
+def dependency_stamp(files=DEPENDENCIES) -> str:
+    """sha256 over the sources of ``files`` (default :data:`DEPENDENCIES`; their content, not
+    their times)."""
     h = hashlib.sha256()
-    for rel in DEPENDENCIES:
+    for rel in files:
         h.update(rel.encode())
         h.update((_PACKAGE / rel).read_bytes())
     return h.hexdigest()
@@ -46,18 +52,22 @@ def _install():
         warnings.warn("numba.core.caching not found: the fast path's cache tracks fast/loop.py only",
                       stacklevel=2)  # fmt: skip
         return
-    stamp = dependency_stamp()
+    stamps = {path: dependency_stamp(files) for path, files in _LOOP_FILES.items()}
 
     def stamped(base):
         class Locator(base):
             def get_source_stamp(self):
-                return (super().get_source_stamp(), stamp)
+                return (super().get_source_stamp(), stamps[self._adaptive_contact_file])
 
             @classmethod
             def from_function(cls, py_func, py_file):
-                if str(Path(py_file).resolve()) not in _LOOP_FILES:
+                path = str(Path(py_file).resolve())
+                if path not in _LOOP_FILES:
                     return None
-                return super().from_function(py_func, py_file)
+                locator = super().from_function(py_func, py_file)
+                if locator is not None:
+                    locator._adaptive_contact_file = path
+                return locator
 
         Locator.__name__ = Locator.__qualname__ = f"FastLoop{base.__name__}"
         return Locator

@@ -424,24 +424,20 @@ def _add(A, i, cond):
     A[i] = A[i] + (1.0 if cond else 0.0)
 
 
-@njit(cache=True, nogil=True, error_model="numpy", _nrt=False)
-def run_block(Z, dt, duration, substeps, window, cos1, power):
+@njit(inline="always", error_model="numpy")
+def _run(Z, dt, duration, substeps, window, cos1, power):
     """Advance a block of LANES runs from their initial state to the end (or their stop). Z:
     ((N_ROWS + window * RING_COLS) * LANES,), the rows of parameters, state and metrics, then
-    the ring of the windowed metrics (:func:`pack` fills it). ``power``: some lane has a force-law
-    exponent mu != 1 (its loops call pow; without it, mu = 1 is folded in and the loops have no
-    call). Returns the periods run."""
+    the ring of the windowed metrics (:func:`pack` fills it). ``power`` (a constant in each
+    caller): some lane has a force-law exponent mu != 1, so the loops call pow; without it mu = 1
+    is folded in and the loops hold no call. Returns the periods run."""
     k = 0
     t = 0.0
     while True:
         last = t >= duration - 1e-9
         h = min(dt, duration - t) if duration - t > 1e-9 else dt
-        if power:
-            for b in range(LANES):
-                _control(Z, b, t, dt, cos1, last, True)
-        else:
-            for b in range(LANES):
-                _control(Z, b, t, dt, cos1, last, False)
+        for b in range(LANES):
+            _control(Z, b, t, dt, cos1, last, power)
         ring0 = (N_ROWS + (k % window) * L.RING_COLS) * LANES
         for b in range(LANES):
             _ring(Z, b, ring0)
@@ -449,12 +445,8 @@ def run_block(Z, dt, duration, substeps, window, cos1, power):
             break
         hs = h / substeps
         for step in range(substeps):
-            if power:
-                for b in range(LANES):
-                    _plant_step(Z, b, hs, step == 0, step == substeps - 1, (k + 1) * dt, True)
-            else:
-                for b in range(LANES):
-                    _plant_step(Z, b, hs, step == 0, step == substeps - 1, (k + 1) * dt, False)
+            for b in range(LANES):
+                _plant_step(Z, b, hs, step == 0, step == substeps - 1, (k + 1) * dt, power)
         k += 1
         t = k * dt
         if k % 64 == 0:  # every lane stopped early: nothing left to run
@@ -464,6 +456,18 @@ def run_block(Z, dt, duration, substeps, window, cos1, power):
             if alive == 0.0:
                 break
     return k + 1
+
+
+@njit(cache=True, nogil=True, error_model="numpy", _nrt=False)
+def run_block(Z, dt, duration, substeps, window, cos1):
+    """:func:`_run` for blocks whose lanes all have mu = 1: the loop without a call."""
+    return _run(Z, dt, duration, substeps, window, cos1, False)
+
+
+@njit(cache=True, nogil=True, error_model="numpy", _nrt=False)
+def run_block_pow(Z, dt, duration, substeps, window, cos1):
+    """:func:`_run` for blocks with a force-law exponent mu != 1 (compiled on first use)."""
+    return _run(Z, dt, duration, substeps, window, cos1, True)
 
 
 @njit(cache=True, nogil=True)
@@ -633,19 +637,20 @@ def run_lanes(problems) -> list[tuple[np.ndarray, np.ndarray]]:
     Z = np.zeros((N_ROWS + window * L.RING_COLS) * LANES)
     for b in range(LANES):
         pack(problems[min(b, len(problems) - 1)], Z, b)
-    run_block(Z, dt, duration, substeps, window, _COS1[0], power)
+    (run_block_pow if power else run_block)(Z, dt, duration, substeps, window, _COS1[0])
     met, info = np.empty((L.N_METRICS, LANES)), np.empty((L.info_len(2), LANES))
     finish_block(Z, window, force_window, met, info)
     return [(met[:, b].copy(), info[:, b].copy()) for b in range(len(problems))]
 
 
-def warm_up() -> None:
-    """Load (or compile) the block's compiled functions before threads race for them."""
+def warm_up(plain: bool = True, power: bool = False) -> None:
+    """Load (or compile) the block's compiled functions before threads race for them: the
+    mu = 1 loop (``plain``) and the mu != 1 loop (``power``)."""
     if not _COS1:
         _COS1.append(settle_cosine())
-    for fn in (run_block, finish_block):
-        if not fn.signatures:
-            Z = np.zeros((N_ROWS + 3) * LANES)
-            run_block(Z, 1.0, 0.0, 1, 1, 0.0, False)
-            finish_block(Z, 1, 1.0, np.empty((L.N_METRICS, LANES)), np.empty((L.info_len(2), LANES)))
-            return
+    Z = np.zeros((N_ROWS + 3) * LANES)
+    for fn, wanted in ((run_block, plain), (run_block_pow, power)):
+        if wanted and not fn.signatures:
+            fn(Z, 1.0, 0.0, 1, 1, 0.0)
+    if not finish_block.signatures:
+        finish_block(Z, 1, 1.0, np.empty((L.N_METRICS, LANES)), np.empty((L.info_len(2), LANES)))
