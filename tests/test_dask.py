@@ -38,6 +38,16 @@ CAMPAIGN = """
 """
 
 
+def assert_same_table(out_a, out_b, rows):
+    """The two campaign tables have the same columns and every cell equal (NaN equals NaN)."""
+    a, b = campaign.read_results(out_a), campaign.read_results(out_b)
+    assert a.num_rows == rows and a.column_names == b.column_names
+    for name in a.column_names:
+        for x, y in zip(a.column(name).to_pylist(), b.column(name).to_pylist(), strict=True):
+            assert x == y or (isinstance(x, float) and math.isnan(x) and math.isnan(y)), name
+    return a
+
+
 @pytest.fixture(scope="module")
 def cluster():
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
@@ -54,12 +64,7 @@ def test_dask_table_equals_local_table(tmp_path, cluster):
     assert res.exit_code == 0, res.output
     local = campaign.run_campaign(campaign.load_campaign(path), tmp_path / "local", workers=1)
 
-    a = campaign.read_results(tmp_path / "dask")
-    b = campaign.read_results(tmp_path / "local")
-    assert a.num_rows == 8 and a.column_names == b.column_names
-    for name in a.column_names:
-        for x, y in zip(a.column(name).to_pylist(), b.column(name).to_pylist(), strict=True):
-            assert x == y or (isinstance(x, float) and math.isnan(x) and math.isnan(y)), name
+    a = assert_same_table(tmp_path / "dask", tmp_path / "local", rows=8)
     assert sorted(set(a.column("status").to_pylist())) == ["invalid", "not_converged"]
     assert campaign.read_results(tmp_path / "dask").column("run_id").to_pylist() == [
         v.run_id for v in campaign.expand(campaign.load_campaign(path))]  # fmt: skip
@@ -86,10 +91,5 @@ def test_lanes_engine_on_the_cluster_equals_local_whatever_the_batching(tmp_path
     res = CliRunner().invoke(app, args)
     assert res.exit_code == 0, res.output
     campaign.run_campaign(campaign.load_campaign(path), tmp_path / "local", workers=1, engine="lanes")
-    a = campaign.read_results(tmp_path / "dask")
-    b = campaign.read_results(tmp_path / "local")
-    assert a.num_rows == 8 and a.column_names == b.column_names
-    for name in a.column_names:
-        for x, y in zip(a.column(name).to_pylist(), b.column(name).to_pylist(), strict=True):
-            assert x == y or (isinstance(x, float) and math.isnan(x) and math.isnan(y)), name
+    assert_same_table(tmp_path / "dask", tmp_path / "local", rows=8)
     assert len(campaign.read_log(tmp_path / "dask")) == 3
