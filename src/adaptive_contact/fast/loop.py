@@ -79,37 +79,32 @@ def unpack(P):
         P[L.H_FORCE_WINDOW], P[L.H_FORCE_BAND], P[L.H_TANGENTIAL_BAND], P[L.H_DIVERGENCE_SPEED])  # fmt: skip
 
 
+@register_jitable
+def terms_len(n, m):
+    """Length of one set of robot terms (M, C, g, p, J, Jdot) in the scratch array."""
+    return 2 * n * n + n + m + 2 * m * n
+
+
+@register_jitable(inline="always")
+def _term_views(scr, o, n, m):
+    """(M, C, g, p, J, Jdot) as views of scr from offset o (:func:`L_TERMS` entries)."""
+    nn, mn = n * n, m * n
+    return (scr[o : o + nn].reshape((n, n)), scr[o + nn : o + 2 * nn].reshape((n, n)),
+            scr[o + 2 * nn : o + 2 * nn + n], scr[o + 2 * nn + n : o + 2 * nn + n + m],
+            scr[o + 2 * nn + n + m : o + 2 * nn + n + m + mn].reshape((m, n)),
+            scr[o + 2 * nn + n + m + mn : o + 2 * nn + n + m + 2 * mn].reshape((m, n)))  # fmt: skip
+
+
 def carve(scr, n, m, d):
     """The scratch array cut into the named buffers of :data:`Work` (views, no copies); also
     returns the length used (:func:`scratch_len`). Registered twice, as :func:`unpack` is."""
-    nn, mn = n * n, m * n
+    nn = n * n
     rows, cols = sf.step_work_shape(n, m)
     ncols = L.columns(n, m, d)[-1]
-    o = 0
-    M = scr[o : o + nn].reshape((n, n))
-    C = scr[o + nn : o + 2 * nn].reshape((n, n))
-    g = scr[o + 2 * nn : o + 2 * nn + n]
-    o += 2 * nn + n
-    p = scr[o : o + m]
-    J = scr[o + m : o + m + mn].reshape((m, n))
-    Jdot = scr[o + m + mn : o + m + 2 * mn].reshape((m, n))
-    o += m + 2 * mn
-    Mt = scr[o : o + nn].reshape((n, n))
-    Ct = scr[o + nn : o + 2 * nn].reshape((n, n))
-    gt = scr[o + 2 * nn : o + 2 * nn + n]
-    o += 2 * nn + n
-    pt = scr[o : o + m]
-    Jt = scr[o + m : o + m + mn].reshape((m, n))
-    Jdt = scr[o + m + mn : o + m + 2 * mn].reshape((m, n))
-    o += m + 2 * mn
-    Ms = scr[o : o + nn].reshape((n, n))
-    Cs = scr[o + nn : o + 2 * nn].reshape((n, n))
-    gs = scr[o + 2 * nn : o + 2 * nn + n]
-    o += 2 * nn + n
-    ps = scr[o : o + m]
-    Js = scr[o + m : o + m + mn].reshape((m, n))
-    Jds = scr[o + m + mn : o + m + 2 * mn].reshape((m, n))
-    o += m + 2 * mn
+    M, C, g, p, J, Jdot = _term_views(scr, 0, n, m)  # the controller model's terms
+    Mt, Ct, gt, pt, Jt, Jdt = _term_views(scr, terms_len(n, m), n, m)  # the true terms at the sample
+    Ms, Cs, gs, ps, Js, Jds = _term_views(scr, 2 * terms_len(n, m), n, m)  # an RK4 stage's terms
+    o = 3 * terms_len(n, m)
     law_w = scr[o : o + rows * cols].reshape((rows, cols))
     o += rows * cols
     u, ua, s = scr[o : o + n], scr[o + n : o + 2 * n], scr[o + 2 * n : o + 3 * n]
@@ -516,14 +511,6 @@ def metrics_init(met):
 
 
 @njit(inline="always")
-def _all_finite(a):
-    for i in range(a.shape[0]):
-        if not np.isfinite(a[i]):
-            return False
-    return True
-
-
-@njit(inline="always")
 def metrics_update(pb, met, ring, r):
     """Fold one row into the metrics of compute_metrics (same formulas, same order)."""
     n, m, d = pb.n, pb.m, pb.d
@@ -575,7 +562,7 @@ def metrics_update(pb, met, ring, r):
     if f < met[L.MT_MIN_F]:
         met[L.MT_MIN_F] = f
     u = r[c_u : c_u + n]
-    if _all_finite(u):
+    if sf.all_finite(u):
         for i in range(n):
             if abs(u[i]) > met[L.MT_MAX_ABS_U]:
                 met[L.MT_MAX_ABS_U] = abs(u[i])
@@ -592,8 +579,8 @@ def metrics_update(pb, met, ring, r):
     met[L.MT_TH1_LAST] = r[c_th + 1]
     if pb.wrapped and not np.isfinite(r[c_fmeas]):
         met[L.MT_NONFINITE_FMEAS] += 1.0
-    if not (np.isfinite(f) and np.isfinite(e_tan) and _all_finite(r[c_p : c_p + m])
-            and _all_finite(r[c_q : c_q + 2 * n]) and _all_finite(r[c_nh : c_nh + d])):  # fmt: skip
+    if not (np.isfinite(f) and np.isfinite(e_tan) and sf.all_finite(r[c_p : c_p + m])
+            and sf.all_finite(r[c_q : c_q + 2 * n]) and sf.all_finite(r[c_nh : c_nh + d])):  # fmt: skip
         met[L.MT_NONFINITE_SERIES] += 1.0
     code = int(r[c_status])
     met[L.MT_STATUS + (code if 0 <= code < L.N_STATUS else L.N_STATUS)] += 1.0
@@ -709,7 +696,7 @@ def closed_loop(pb, w, S, x, delay_line, ring, rec, stride, met, info):
         for i in range(n):
             if not abs(x[n + i]) < pb.divergence_speed:
                 fast = True
-        if not _all_finite(x) or fast:
+        if not sf.all_finite(x) or fast:
             outcome = L.OUT_DIVERGED
             break
     if stride == 0:
