@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from .errors import ScenarioError
+from .fast import lanes_engine
 from .metrics import compute_metrics, normal_angle_error_deg
 from .result import SimulationResult
 from .scenarios import Setup, build, set_field, validate
@@ -78,17 +79,8 @@ def numba_engine(setups: Sequence[Setup]) -> list:
     return fast_engine(setups)
 
 
-def lanes_engine(setups: Sequence[Setup], criteria: Criteria | None = None) -> list:
-    """Metrics computed on the fly by the vectorised compiled loop
-    (:func:`adaptive_contact.fast.lanes_engine`); keeps no trajectories."""
-    from .fast import lanes_engine as run
-
-    return run(setups, criteria=criteria)
-
-
-lanes_engine.batch_size = 128
-lanes_engine.keeps_trajectories = False
-
+# "lanes": metrics computed on the fly by the vectorised compiled loop, no trajectories
+# (adaptive_contact.fast.lanes_engine, which carries its batch_size and keeps_trajectories).
 ENGINES: dict[str, Engine] = {"reference": reference_engine, "numba": numba_engine, "lanes": lanes_engine}
 
 

@@ -248,9 +248,7 @@ def run_fast_batch(setups: Sequence, record: int | None = None, mode=None, threa
         except Exception as exc:
             out[i] = failed(exc)
 
-    def block(idx):
-        from . import lanes
-
+    def block(idx):  # lanes is imported above whenever there are blocks
         try:
             ran = lanes.run_lanes([probs[i] for i in idx])
             done = [_metrics(probs[i], met, info) for i, (met, info) in zip(idx, ran, strict=True)]
@@ -270,8 +268,6 @@ def run_fast_batch(setups: Sequence, record: int | None = None, mode=None, threa
     if singles:
         _entry("run_one")  # load (or compile) once, before the threads race for it
     if blocks:
-        from . import lanes
-
         powers = {lanes.block_key(probs[b[0]])[-1] for b in blocks}
         lanes.warm_up(plain=False in powers, power=True in powers)
     with ThreadPoolExecutor(max_workers=min(n_threads, len(tasks))) as pool:
@@ -314,6 +310,7 @@ def lanes_engine(setups: Sequence, criteria=None) -> list:
 
 
 lanes_engine.batch_size = 4 * 32  # four blocks of lanes.LANES per call
+lanes_engine.keeps_trajectories = False  # campaign refuses it when trajectories are asked for
 
 
 class FastController:
