@@ -25,6 +25,7 @@ the readable path (1e-9 relative on the series' metrics, the same outcome and st
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -502,9 +503,10 @@ def angle_deg(c):
     return np.degrees(np.arccos(c))
 
 
+@functools.cache
 def settle_cosine() -> float:
     """The largest cosine c with angle_deg(c) >= 1: ``angle >= 1 deg`` is ``c <= settle_cosine()``
-    (arccos decreases), so the period loop never calls arccos."""
+    (arccos decreases), so the period loop never calls arccos. Computed once per process."""
     c = math.cos(math.radians(1.0))
     while angle_deg(c) < 1.0:
         c = np.nextafter(c, -np.inf)
@@ -604,9 +606,6 @@ def pack(prob, Z, b) -> None:
     met[L.MT_FIRST_LOST_T, b] = np.nan
 
 
-_COS1: list[float] = []
-
-
 def plan(problems) -> tuple[list[list[int]], list[int]]:
     """Split problems into blocks (lists of indices, at most LANES each, of one block_key, every
     problem covered by lane_support) and the rest (indices) for the per-run loop.
@@ -631,13 +630,11 @@ def run_lanes(problems) -> list[tuple[np.ndarray, np.ndarray]]:
     info vector) per problem, as loop.run_one fills them with stride 0 (releases the GIL)."""
     if not 1 <= len(problems) <= LANES:
         raise ValueError(f"a block takes 1 to {LANES} problems, got {len(problems)}")
-    if not _COS1:
-        _COS1.append(settle_cosine())
     dt, duration, substeps, window, force_window, power = block_key(problems[0])
     Z = np.zeros((N_ROWS + window * L.RING_COLS) * LANES)
     for b in range(LANES):
         pack(problems[min(b, len(problems) - 1)], Z, b)
-    (run_block_pow if power else run_block)(Z, dt, duration, substeps, window, _COS1[0])
+    (run_block_pow if power else run_block)(Z, dt, duration, substeps, window, settle_cosine())
     met, info = np.empty((L.N_METRICS, LANES)), np.empty((L.info_len(2), LANES))
     finish_block(Z, window, force_window, met, info)
     return [(met[:, b].copy(), info[:, b].copy()) for b in range(len(problems))]
@@ -646,8 +643,7 @@ def run_lanes(problems) -> list[tuple[np.ndarray, np.ndarray]]:
 def warm_up(plain: bool = True, power: bool = False) -> None:
     """Load (or compile) the block's compiled functions before threads race for them: the
     mu = 1 loop (``plain``) and the mu != 1 loop (``power``)."""
-    if not _COS1:
-        _COS1.append(settle_cosine())
+    settle_cosine()  # compiles angle_deg on the first call
     Z = np.zeros((N_ROWS + 3) * LANES)
     for fn, wanted in ((run_block, plain), (run_block_pow, power)):
         if wanted and not fn.signatures:
