@@ -83,7 +83,9 @@ def test_grid_product_with_relative_field(tmp_path):
 
 
 def test_ranges_linear_log_and_multiply(tmp_path):
-    camp = load_text(tmp_path, """
+    camp = load_text(
+        tmp_path,
+        """
         base = "paper"
         [[grid]]
         field = "contact.stiffness"
@@ -101,7 +103,8 @@ def test_ranges_linear_log_and_multiply(tmp_path):
         start = 10
         stop = 12
         num = 3
-    """)
+    """,
+    )
     vs = campaign.expand(camp)
     ks = sorted({v.params["contact.stiffness"] for v in vs})
     np.testing.assert_allclose(ks, [1e3, 1e4, 1e5], rtol=1e-12)
@@ -161,12 +164,15 @@ def test_random_draws_are_seeded_and_in_range(tmp_path):
 
 
 def test_unquoted_nested_overrides_are_fields(tmp_path):
-    camp = load_text(tmp_path, """
+    camp = load_text(
+        tmp_path,
+        """
         base = "paper"
         [overrides]
         simulation.duration = 2.0
         "reference.force" = {type = "constant", value = 5.0}
-    """)
+    """,
+    )
     (v,) = campaign.expand(camp)
     assert v.overrides["simulation.duration"] == 2.0  # set, not the whole [simulation] replaced
     assert v.overrides["reference.force"] == {"type": "constant", "value": 5.0}
@@ -175,55 +181,96 @@ def test_unquoted_nested_overrides_are_fields(tmp_path):
     assert setup.scenario.reference.force.value == 5.0
 
 
-@pytest.mark.parametrize("text, message", [
-    ('base = "paper"\nseeed = 1', r"unknown key 'seeed' in top level \(did you mean 'seed'\?\)"),
-    ('base = "paper"\n[[grid]]\nfeild = "a"\nvalues = [1]',
-     r"unknown key 'feild' in \[\[grid\]\] #1 \(did you mean 'field'\?\)"),
-    ('base = "paper"\n[[grid]]\nfield = "surface.angle_dg"\nvalues = [1.0]',
-     r"unknown field 'surface.angle_dg' .*did you mean 'surface.angle_deg'"),
-    ('base = "paper"\n[overrides]\n"controler.alpha" = 1.0', r"did you mean 'controller'"),
-    ('base = "paper"\n[[grid]]\nfield = "controller.alpha.x"\nvalues = [1.0]', r"has no sub-field 'x'"),
-    ('base = "paper"\n[[grid]]\nfield = "controller.alpha"\nvalues = [1.0, 1.0]', r"duplicate values \[1.0"),
-    ('base = "paper"\n[[grid]]\nfield = "controller.alpha"\nvalues = [1.0]\nstart = 1.0',
-     r"give either values = \[...\] or start, stop and num"),
-    ('base = "paper"\n[[grid]]\nfield = "controller.alpha"\nstart = 1.0\nnum = 3',
-     r"a range needs all of start, stop and num"),
-    ('base = "paper"\n[[grid]]\nfield = "controller.alpha"\nstart = 0.0\nstop = 1.0\nnum = 3\n'
-     'spacing = "log"',
-     r"log spacing needs start and stop > 0"),
-    ('base = "paper"\n[[random]]\nfield = "controller.alpha"\ndistribution = "uniform"\nlow = 1.0\n'
-     'mean = 2.0\nn = 3',
-     r"\(uniform\) needs high and does not take mean; it takes low, high"),
-    ('base = "paper"\n[[random]]\nfield = "controller.alpha"\ndistribution = "gauss"\nn = 3',
-     r"\[\[random\]\] #1 distribution: Input should be 'uniform', 'normal', 'loguniform' or 'choice'"),
-    ('base = "paper"\n[[random]]\nfield = "controller.alpha"\ndistribution = "loguniform"\nlow = 0.0\n'
-     'high = 1.0\nn = 3', r"low must be > 0"),
-    ('base = "paper"\n[[random]]\nfield = "controller.alpha"\ndistribution = "uniform"\nlow = 1.0\n'
-     'high = 2.0\nn = 3\n[[random]]\nfield = "controller.beta"\ndistribution = "uniform"\nlow = 0.1\n'
-     'high = 0.2\nn = 4', r"need the same n, got \[3, 4\]"),
-    ('base = "paper"\n[overrides]\n"controller.alpha" = 1.0\n[[grid]]\nfield = "controller.alpha"\n'
-     'values = [2.0]', r"'controller.alpha' is both fixed in \[overrides\] and swept by an axis"),
-    ('base = "paper"\n[[grid]]\nfield = "controller.alpha"\nname = "status"\nvalues = [2.0]',
-     r"axis column name 'status' is reserved"),
-    ('base = "papr"', r"no shipped scenario named 'papr' \(did you mean 'paper'\?\).*base of campaign"),
-    ('base = "cartesian3d"\n[[grid]]\nfield = "estimates.normal_angle_deg"\n'
-     'relative_to = "surface.angle_deg"\nvalues = [1.0]',
-     r"relative to 'surface.angle_deg', which has no value in the base scenario"),
-    ('base = "paper"\n[plots]\nheatmap = ["surface.angle", "x"]\n[[grid]]\nfield = "surface.angle_deg"\n'
-     'values = [1.0]', r"heatmap column 'surface.angle' is not a \[\[grid\]\] axis \(did you mean "
-                       r"'surface.angle_deg'\?\)"),
-    ('base = "paper"\nseed = ', r"is not valid TOML"),
-    ('base = "paper"\n[[grid]]\nfield = "initial.elbow"\nvalues = ["up", 1.0]',
-     r"grid 'initial.elbow': values mix number and string; give one kind per axis"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ('base = "paper"\nseeed = 1', r"unknown key 'seeed' in top level \(did you mean 'seed'\?\)"),
+        (
+            'base = "paper"\n[[grid]]\nfeild = "a"\nvalues = [1]',
+            r"unknown key 'feild' in \[\[grid\]\] #1 \(did you mean 'field'\?\)",
+        ),
+        (
+            'base = "paper"\n[[grid]]\nfield = "surface.angle_dg"\nvalues = [1.0]',
+            r"unknown field 'surface.angle_dg' .*did you mean 'surface.angle_deg'",
+        ),
+        ('base = "paper"\n[overrides]\n"controler.alpha" = 1.0', r"did you mean 'controller'"),
+        ('base = "paper"\n[[grid]]\nfield = "controller.alpha.x"\nvalues = [1.0]', r"has no sub-field 'x'"),
+        (
+            'base = "paper"\n[[grid]]\nfield = "controller.alpha"\nvalues = [1.0, 1.0]',
+            r"duplicate values \[1.0",
+        ),
+        (
+            'base = "paper"\n[[grid]]\nfield = "controller.alpha"\nvalues = [1.0]\nstart = 1.0',
+            r"give either values = \[...\] or start, stop and num",
+        ),
+        (
+            'base = "paper"\n[[grid]]\nfield = "controller.alpha"\nstart = 1.0\nnum = 3',
+            r"a range needs all of start, stop and num",
+        ),
+        (
+            'base = "paper"\n[[grid]]\nfield = "controller.alpha"\nstart = 0.0\nstop = 1.0\nnum = 3\n'
+            'spacing = "log"',
+            r"log spacing needs start and stop > 0",
+        ),
+        (
+            'base = "paper"\n[[random]]\nfield = "controller.alpha"\ndistribution = "uniform"\nlow = 1.0\n'
+            "mean = 2.0\nn = 3",
+            r"\(uniform\) needs high and does not take mean; it takes low, high",
+        ),
+        (
+            'base = "paper"\n[[random]]\nfield = "controller.alpha"\ndistribution = "gauss"\nn = 3',
+            r"\[\[random\]\] #1 distribution: Input should be 'uniform', 'normal', 'loguniform' or 'choice'",
+        ),
+        (
+            'base = "paper"\n[[random]]\nfield = "controller.alpha"\ndistribution = "loguniform"\nlow = 0.0\n'
+            "high = 1.0\nn = 3",
+            r"low must be > 0",
+        ),
+        (
+            'base = "paper"\n[[random]]\nfield = "controller.alpha"\ndistribution = "uniform"\nlow = 1.0\n'
+            'high = 2.0\nn = 3\n[[random]]\nfield = "controller.beta"\ndistribution = "uniform"\nlow = 0.1\n'
+            "high = 0.2\nn = 4",
+            r"need the same n, got \[3, 4\]",
+        ),
+        (
+            'base = "paper"\n[overrides]\n"controller.alpha" = 1.0\n[[grid]]\nfield = "controller.alpha"\n'
+            "values = [2.0]",
+            r"'controller.alpha' is both fixed in \[overrides\] and swept by an axis",
+        ),
+        (
+            'base = "paper"\n[[grid]]\nfield = "controller.alpha"\nname = "status"\nvalues = [2.0]',
+            r"axis column name 'status' is reserved",
+        ),
+        ('base = "papr"', r"no shipped scenario named 'papr' \(did you mean 'paper'\?\).*base of campaign"),
+        (
+            'base = "cartesian3d"\n[[grid]]\nfield = "estimates.normal_angle_deg"\n'
+            'relative_to = "surface.angle_deg"\nvalues = [1.0]',
+            r"relative to 'surface.angle_deg', which has no value in the base scenario",
+        ),
+        (
+            'base = "paper"\n[plots]\nheatmap = ["surface.angle", "x"]\n'
+            '[[grid]]\nfield = "surface.angle_deg"\nvalues = [1.0]',
+            r"heatmap column 'surface.angle' is not a \[\[grid\]\] axis \(did you mean "
+            r"'surface.angle_deg'\?\)",
+        ),
+        ('base = "paper"\nseed = ', r"is not valid TOML"),
+        (
+            'base = "paper"\n[[grid]]\nfield = "initial.elbow"\nvalues = ["up", 1.0]',
+            r"grid 'initial.elbow': values mix number and string; give one kind per axis",
+        ),
+    ],
+)
 def test_campaign_errors_say_what_to_change(tmp_path, text, message):
     with pytest.raises(ScenarioError, match=message):
         campaign.expand(load_text(tmp_path, text))
 
 
 def test_unknown_shipped_campaign_suggests_a_name():
-    with pytest.raises(ScenarioError, match=r"no shipped campaign named 'paper_angle' \(did you mean "
-                                            r"'paper_angles'"):  # fmt: skip
+    with pytest.raises(
+        ScenarioError,
+        match=r"no shipped campaign named 'paper_angle' \(did you mean "
+        r"'paper_angles'",
+    ):
         campaign.load_campaign("paper_angle")
 
 
@@ -253,22 +300,44 @@ def synthetic(t_end=3.0, f_scale=1.001, n_err_deg=0.1, e_tan=1e-4, outcome="ok",
     psi = phi + np.radians(n_err_deg)
     n_hat = np.tile([np.sin(psi), -np.cos(psi)], (T, 1))
     z2 = np.zeros((T, 2))
-    return SimulationResult(t=t, q=z2, qd=z2, p=z2, f=f, f_d=f_d, p_d=z2, e_tan=np.full(T, e_tan),
-                            theta_hat=np.ones((T, 2)), n_hat=n_hat, delta_F=np.zeros(T), u=z2,
-                            V=np.zeros(T), W=np.zeros(T), n_s=n_s, theta=np.ones((T, 2)),
-                            status=np.zeros(T), mode="sampled", rate_hz=100.0, duration=t_end,
-                            outcome=outcome, reason="" if outcome == "ok" else "went away")  # fmt: skip
+    return SimulationResult(
+        t=t,
+        q=z2,
+        qd=z2,
+        p=z2,
+        f=f,
+        f_d=f_d,
+        p_d=z2,
+        e_tan=np.full(T, e_tan),
+        theta_hat=np.ones((T, 2)),
+        n_hat=n_hat,
+        delta_F=np.zeros(T),
+        u=z2,
+        V=np.zeros(T),
+        W=np.zeros(T),
+        n_s=n_s,
+        theta=np.ones((T, 2)),
+        status=np.zeros(T),
+        mode="sampled",
+        rate_hz=100.0,
+        duration=t_end,
+        outcome=outcome,
+        reason="" if outcome == "ok" else "went away",
+    )
 
 
-@pytest.mark.parametrize("kw, status, reason", [
-    ({}, "converged", ""),
-    ({"f_scale": 1.03}, "not_converged", r"^force error 3 % >= 2 % over the last 1 s$"),
-    ({"n_err_deg": 2.5}, "not_converged", r"^normal-angle error 2.5 deg >= 1 deg at the end$"),
-    ({"e_tan": 2e-3}, "not_converged", r"^tangential error 2 mm >= 1 mm at the end$"),
-    ({"f_scale": 0.9, "e_tan": -5e-3}, "not_converged", r"force error 10 % .*; tangential error 5 mm"),
-    ({"f_floor": -0.5}, "contact_lost", r"force reached -0.5 N at t = 1.0000 s"),
-    ({"outcome": "diverged"}, "diverged", r"^diverged: went away$"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "kw, status, reason",
+    [
+        ({}, "converged", ""),
+        ({"f_scale": 1.03}, "not_converged", r"^force error 3 % >= 2 % over the last 1 s$"),
+        ({"n_err_deg": 2.5}, "not_converged", r"^normal-angle error 2.5 deg >= 1 deg at the end$"),
+        ({"e_tan": 2e-3}, "not_converged", r"^tangential error 2 mm >= 1 mm at the end$"),
+        ({"f_scale": 0.9, "e_tan": -5e-3}, "not_converged", r"force error 10 % .*; tangential error 5 mm"),
+        ({"f_floor": -0.5}, "contact_lost", r"force reached -0.5 N at t = 1.0000 s"),
+        ({"outcome": "diverged"}, "diverged", r"^diverged: went away$"),
+    ],
+)
 def test_classify_criteria(kw, status, reason):
     res = synthetic(**kw)
     got, why, extra = batch.classify(res, batch.scalar_metrics(compute_metrics(res)))
@@ -311,15 +380,25 @@ def test_a_bad_run_is_a_row_not_a_crash():
     assert status[0][0] == "not_converged"  # retried alone after the batch failed
     assert status[1] == ("diverged", "ValueError: this engine cannot do alpha = 13")
     assert status[2][0] == "invalid" and status[2][1].startswith("[contact] stiffness must be > 0")
-    assert out.table().column_names[:5] == ["run_id", "index", "simulation.mode", "simulation.duration",
-                                            "controller.alpha"]  # fmt: skip
+    assert out.table().column_names[:5] == [
+        "run_id",
+        "index",
+        "simulation.mode",
+        "simulation.duration",
+        "controller.alpha",
+    ]
 
 
 def test_a_metrics_only_engine_gives_the_same_rows():
     """An engine may return metrics dicts instead of results (a compiled engine that keeps no
     trajectories); given the criteria, its rows equal those classified from the results."""
-    cases = [synthetic(), synthetic(f_scale=1.03), synthetic(n_err_deg=2.5), synthetic(f_floor=-0.5),
-             synthetic(outcome="diverged")]  # fmt: skip
+    cases = [
+        synthetic(),
+        synthetic(f_scale=1.03),
+        synthetic(n_err_deg=2.5),
+        synthetic(f_floor=-0.5),
+        synthetic(outcome="diverged"),
+    ]
 
     def results_engine(setups):
         return cases[: len(setups)]
@@ -339,8 +418,13 @@ def test_a_metrics_only_engine_gives_the_same_rows():
     criteria = batch.Criteria(force_window_s=0.5)
     a = batch.run_batch("paper", overrides, engine=results_engine, workers=1, chunk_size=5, criteria=criteria)
     b = batch.run_batch("paper", overrides, engine=metrics_engine, workers=1, chunk_size=5, criteria=criteria)
-    assert [r["status"] for r in a.rows] == ["converged", "not_converged", "not_converged", "contact_lost",
-                                             "diverged"]  # fmt: skip
+    assert [r["status"] for r in a.rows] == [
+        "converged",
+        "not_converged",
+        "not_converged",
+        "contact_lost",
+        "diverged",
+    ]
     assert a.rows == b.rows
 
 
@@ -354,7 +438,9 @@ def test_engine_names_and_import_paths():
 
 
 def test_trajectories_are_decimated(tmp_path):
-    camp = load_text(tmp_path, """
+    camp = load_text(
+        tmp_path,
+        """
         base = "paper"
         trajectory_stride = 100
         [overrides]
@@ -362,7 +448,8 @@ def test_trajectories_are_decimated(tmp_path):
         [[grid]]
         field = "surface.angle_deg"
         values = [100.0, 105.0]
-    """)
+    """,
+    )
     campaign.run_campaign(camp, tmp_path / "out", workers=1)
     import pyarrow.parquet as pq
 
@@ -386,21 +473,39 @@ def test_run_campaign_writes_table_summary_and_plots(tmp_path):
     assert cols["status"] == ["not_converged", "invalid", "not_converged", "invalid"]  # 70 deg is outside S
     assert "does not contain the true normal" in cols["reason"][1]
     assert cols["force_settling_time_s"][1] is None and cols["force_settling_time_s"][0] >= 0.0
-    assert table.column_names[:6] == ["run_id", "index", "surface.angle_deg", "normal_error_deg", "status",
-                                      "reason"]  # fmt: skip
+    assert table.column_names[:6] == [
+        "run_id",
+        "index",
+        "surface.angle_deg",
+        "normal_error_deg",
+        "status",
+        "reason",
+    ]
     rest = table.column_names[6:]
     assert rest == sorted(rest)
     assert summary == json.loads((out / "summary.json").read_text())
-    assert summary["counts"] == {"converged": 0, "not_converged": 2, "contact_lost": 0, "diverged": 0,
-                                 "invalid": 2}  # fmt: skip
+    assert summary["counts"] == {
+        "converged": 0,
+        "not_converged": 2,
+        "contact_lost": 0,
+        "diverged": 0,
+        "invalid": 2,
+    }
     assert summary["success_rate"] == 0.0
     p = summary["percentiles"]["force_settling_time_s"]
     assert p["n"] == 2 and p["p5"] <= p["p50"] <= p["p95"]
-    assert summary["by_parameter"]["normal_error_deg"][1] == {"value": 70.0, "runs": 2, "converged": 0,
-                                                              "success_rate": 0.0}  # fmt: skip
+    assert summary["by_parameter"]["normal_error_deg"][1] == {
+        "value": 70.0,
+        "runs": 2,
+        "converged": 0,
+        "success_rate": 0.0,
+    }
     assert summary["reasons"]["invalid"]
-    assert set(summary["plots"]) == {"histograms.png", "heatmap_success.png",
-                                     "heatmap_final_normal_angle_error_deg.png"}  # fmt: skip
+    assert set(summary["plots"]) == {
+        "histograms.png",
+        "heatmap_success.png",
+        "heatmap_final_normal_angle_error_deg.png",
+    }
     for name in summary["plots"]:
         assert (out / name).read_bytes()[:4] == b"\x89PNG"
 
@@ -418,7 +523,9 @@ def test_rerun_of_a_finished_campaign_computes_nothing(tmp_path):
 
 
 def test_same_seed_same_table(tmp_path):
-    text = GRID2.replace("values = [-10.0, 70.0]", "values = [5.0]") + """
+    text = (
+        GRID2.replace("values = [-10.0, 70.0]", "values = [5.0]")
+        + """
     [[random]]
     field = "contact.stiffness"
     distribution = "loguniform"
@@ -426,6 +533,7 @@ def test_same_seed_same_table(tmp_path):
     high = 2e4
     n = 2
     """
+    )
     a = campaign.run_campaign(load_text(tmp_path, text), tmp_path / "a", workers=1)
     b = campaign.run_campaign(load_text(tmp_path, text), tmp_path / "b", workers=1, chunk_size=3)
     assert_tables_equal(campaign.read_results(tmp_path / "a"), campaign.read_results(tmp_path / "b"))
@@ -440,8 +548,12 @@ def test_output_of_another_campaign_is_refused(tmp_path):
         campaign.run_campaign(load_text(tmp_path, invalid.format("-1.0, -3.0")), out, workers=1)
     match = r"computed with engine = 'reference', this sweep has 'adaptive_contact.batch:reference_engine'"
     with pytest.raises(campaign.CampaignError, match=match):
-        campaign.run_campaign(load_text(tmp_path, invalid.format("-1.0, -2.0")), out, workers=1,
-                              engine="adaptive_contact.batch:reference_engine")  # fmt: skip
+        campaign.run_campaign(
+            load_text(tmp_path, invalid.format("-1.0, -2.0")),
+            out,
+            workers=1,
+            engine="adaptive_contact.batch:reference_engine",
+        )
     # a campaign grown by more values reuses what is done
     summary = campaign.run_campaign(load_text(tmp_path, invalid.format("-1.0, -2.0, -4.0")), out, workers=1)
     assert summary["counts"]["invalid"] == 3
@@ -466,8 +578,20 @@ KILL_CAMPAIGN = """
 
 
 def _sweep(path: Path, out: Path):
-    cmd = [sys.executable, "-m", "adaptive_contact.cli", "sweep", str(path), "--out", str(out),
-           "--workers", "2", "--chunk-size", "1", "--no-progress"]  # fmt: skip
+    cmd = [
+        sys.executable,
+        "-m",
+        "adaptive_contact.cli",
+        "sweep",
+        str(path),
+        "--out",
+        str(out),
+        "--workers",
+        "2",
+        "--chunk-size",
+        "1",
+        "--no-progress",
+    ]
     return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
 
 

@@ -191,8 +191,9 @@ def test_minimum_jerk_rejects_non_positive_duration():
 
 
 def test_references_evaluates_both():
-    refs = References(Sinusoid(9.0, 3.0, 1.0, np.pi / 2), Sinusoid(np.array([0.3915, 0.2001]),
-                                                                    np.array([0.0, 0.1])))  # fmt: skip
+    refs = References(
+        Sinusoid(9.0, 3.0, 1.0, np.pi / 2), Sinusoid(np.array([0.3915, 0.2001]), np.array([0.0, 0.1]))
+    )
     r = refs.at(0.5)
     assert r.fd == pytest.approx(9 + 3 * np.cos(0.5))
     np.testing.assert_allclose(r.pd, [0.3915, 0.2001 + 0.1 * np.sin(0.5)])

@@ -63,9 +63,11 @@ def test_project_rate_never_points_out_of_S_on_the_boundary(case):
         assert abs(n0 @ r) <= 1e-12 * scale  # outward part removed: tangent to the boundary
         # the correction is along Gamma_n n0 (the Gamma_n^-1-metric projection)
         corr = r - tau
-        np.testing.assert_allclose(np.cross(corr, Gn * n0) if n0.size == 3 else
-                                   corr[0] * Gn[1] * n0[1] - corr[1] * Gn[0] * n0[0], 0.0,
-                                   atol=1e-9 * scale * (1 + np.max(Gn)))  # fmt: skip
+        np.testing.assert_allclose(
+            np.cross(corr, Gn * n0) if n0.size == 3 else corr[0] * Gn[1] * n0[1] - corr[1] * Gn[0] * n0[0],
+            0.0,
+            atol=1e-9 * scale * (1 + np.max(Gn)),
+        )
 
 
 @settings(max_examples=200, deadline=None)
@@ -179,9 +181,13 @@ def lyapunov_V_W(setup, z, t):
     dx_d = theta[0] * h
     P = lambda x: ks * max(x, 0.0) ** (mu + 1.0) / (mu + 1.0)
     I_pot = P(dx) - P(dx_d) - ref.fd * (dx - dx_d)
-    V = (0.5 * s @ M @ s + kp * I_pot + 0.5 * kp * g.gamma * dF**2
-         + 0.5 * np.sum((n_s - n_hat_s) ** 2 / g.Gamma_n)
-         + 0.5 * np.sum((theta - th_hat) ** 2 / g.Gamma))  # fmt: skip
+    V = (
+        0.5 * s @ M @ s
+        + kp * I_pot
+        + 0.5 * kp * g.gamma * dF**2
+        + 0.5 * np.sum((n_s - n_hat_s) ** 2 / g.Gamma_n)
+        + 0.5 * np.sum((theta - th_hat) ** 2 / g.Gamma)
+    )
     df = f - ref.fd
     W = g.beta * kp * (dx - dx_d) * df + s @ g.D @ s
     p_dot = J @ qd
@@ -201,10 +207,30 @@ def closed_loop_rate(setup, z, t, Gamma=None, Gamma_n=None):
     _, f = true_force(setup, p)
     ref = setup.references.at(t)
     u, th_dot, n_dot, dF_dot, *_ = law.adaptive_law(
-        M, C, grav, p, J, Jdot, qd, f, ref.fd, ref.fd_dot, ref.fd_ddot, ref.pd, ref.pd_dot,
-        ref.pd_ddot, th_hat, n_hat_s, dF, setup.initial.controller.n0, gains_vector(ctrl), g.D,
-        Gamma, Gamma_n, 1.0,
-    )  # fmt: skip
+        M,
+        C,
+        grav,
+        p,
+        J,
+        Jdot,
+        qd,
+        f,
+        ref.fd,
+        ref.fd_dot,
+        ref.fd_ddot,
+        ref.pd,
+        ref.pd_dot,
+        ref.pd_ddot,
+        th_hat,
+        n_hat_s,
+        dF,
+        setup.initial.controller.n0,
+        gains_vector(ctrl),
+        g.D,
+        Gamma,
+        Gamma_n,
+        1.0,
+    )
     n = np.zeros(p.size)
     n[: n_hat_s.size] = setup.contact.surface.normal
     qdd = np.linalg.solve(M, u - C @ qd - grav - J.T @ n * f)
@@ -214,8 +240,10 @@ def closed_loop_rate(setup, z, t, Gamma=None, Gamma_n=None):
 def dV_dt(setup, z, t, z_dot, h=1e-5):
     """d/dt V along (z', 1): central differences of tiny Euler steps forwards and backwards,
     Richardson-extrapolated (error O(h^4))."""
-    D = lambda k: (lyapunov_V_W(setup, z + k * z_dot, t + k)[0]
-                   - lyapunov_V_W(setup, z - k * z_dot, t - k)[0]) / (2 * k)  # fmt: skip
+    D = lambda k: (
+        (lyapunov_V_W(setup, z + k * z_dot, t + k)[0] - lyapunov_V_W(setup, z - k * z_dot, t - k)[0])
+        / (2 * k)
+    )
     return (4.0 * D(h / 2) - D(h)) / 3.0
 
 
@@ -473,8 +501,16 @@ def test_simulation_stopped_by_a_singular_pose_says_why(paper_setup):
 
 
 def gains(**kw):
-    base = dict(alpha=12.0, beta=0.3, gamma=0.6, k_f=1.1, D=[7.5, 0.9], Gamma=[2e-5, 8e-3],
-                Gamma_n=[2.5, 0.25], epsilon=0.5)  # fmt: skip
+    base = dict(
+        alpha=12.0,
+        beta=0.3,
+        gamma=0.6,
+        k_f=1.1,
+        D=[7.5, 0.9],
+        Gamma=[2e-5, 8e-3],
+        Gamma_n=[2.5, 0.25],
+        epsilon=0.5,
+    )
     return Gains(**{**base, **kw})
 
 

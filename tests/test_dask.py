@@ -50,16 +50,26 @@ def assert_same_table(out_a, out_b, rows):
 
 @pytest.fixture(scope="module")
 def cluster():
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                  dashboard_address=None) as c:  # fmt: skip
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
+    ) as c:
         yield c
 
 
 def test_dask_table_equals_local_table(tmp_path, cluster):
     path = tmp_path / "c.toml"
     path.write_text(textwrap.dedent(CAMPAIGN))
-    args = ["sweep", str(path), "--out", str(tmp_path / "dask"), "--scheduler", cluster.scheduler_address,
-            "--chunk-size", "2", "--no-progress"]  # fmt: skip
+    args = [
+        "sweep",
+        str(path),
+        "--out",
+        str(tmp_path / "dask"),
+        "--scheduler",
+        cluster.scheduler_address,
+        "--chunk-size",
+        "2",
+        "--no-progress",
+    ]
     res = CliRunner().invoke(app, args)
     assert res.exit_code == 0, res.output
     local = campaign.run_campaign(campaign.load_campaign(path), tmp_path / "local", workers=1)
@@ -67,7 +77,8 @@ def test_dask_table_equals_local_table(tmp_path, cluster):
     a = assert_same_table(tmp_path / "dask", tmp_path / "local", rows=8)
     assert sorted(set(a.column("status").to_pylist())) == ["invalid", "not_converged"]
     assert campaign.read_results(tmp_path / "dask").column("run_id").to_pylist() == [
-        v.run_id for v in campaign.expand(campaign.load_campaign(path))]  # fmt: skip
+        v.run_id for v in campaign.expand(campaign.load_campaign(path))
+    ]
     # the batches were computed by the cluster's worker processes, not by this one
     logs = campaign.read_log(tmp_path / "dask")
     assert sum(len(e["run_ids"]) for e in logs) == 8 and len(logs) == 4
@@ -75,8 +86,13 @@ def test_dask_table_equals_local_table(tmp_path, cluster):
         pids = set(client.run(os.getpid).values())
     assert {int(e["worker"].rsplit(":", 1)[1]) for e in logs} <= pids
     assert os.getpid() not in pids
-    assert local["counts"] == {"converged": 0, "not_converged": 4, "contact_lost": 0, "diverged": 0,
-                               "invalid": 4}  # fmt: skip
+    assert local["counts"] == {
+        "converged": 0,
+        "not_converged": 4,
+        "contact_lost": 0,
+        "diverged": 0,
+        "invalid": 4,
+    }
 
 
 @pytest.mark.usefixtures("compiled_loop")  # the cluster's workers then load it from the cache
@@ -84,10 +100,22 @@ def test_lanes_engine_on_the_cluster_equals_local_whatever_the_batching(tmp_path
     """The vectorised engine on the cluster in batches of 3 and locally in one batch: the same
     table bit for bit (a run's lanes never mix with its block-mates')."""
     path = tmp_path / "c.toml"
-    path.write_text(textwrap.dedent(CAMPAIGN.replace('"simulation.duration" = 0.3',
-                                                     '"simulation.duration" = 0.5')))  # fmt: skip
-    args = ["sweep", str(path), "--out", str(tmp_path / "dask"), "--scheduler", cluster.scheduler_address,
-            "--chunk-size", "3", "--engine", "lanes", "--no-progress"]  # fmt: skip
+    path.write_text(
+        textwrap.dedent(CAMPAIGN.replace('"simulation.duration" = 0.3', '"simulation.duration" = 0.5'))
+    )
+    args = [
+        "sweep",
+        str(path),
+        "--out",
+        str(tmp_path / "dask"),
+        "--scheduler",
+        cluster.scheduler_address,
+        "--chunk-size",
+        "3",
+        "--engine",
+        "lanes",
+        "--no-progress",
+    ]
     res = CliRunner().invoke(app, args)
     assert res.exit_code == 0, res.output
     campaign.run_campaign(campaign.load_campaign(path), tmp_path / "local", workers=1, engine="lanes")

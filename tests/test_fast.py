@@ -84,12 +84,23 @@ def test_noisy_seeded_run_agrees():
 
 
 def test_every_sensor_effect_with_jitter_agrees():
-    sensors = {"seed": 3, "force": {"noise_std": 0.1, "bias": 0.05, "resolution": 0.05,
-                                    "delay_samples": 2, "dropout_prob": 0.02, "spike_prob": 0.02,
-                                    "spike_magnitude": 3.0},
-               "encoder": {"resolution": 1e-4, "velocity_noise_std": 0.01}}  # fmt: skip
-    setup, ref, fast = both("noisy-sensor", {"sensors": sensors, "simulation.jitter": 0.2,
-                                             "simulation.seed": 5, "simulation.duration": 1.0})  # fmt: skip
+    sensors = {
+        "seed": 3,
+        "force": {
+            "noise_std": 0.1,
+            "bias": 0.05,
+            "resolution": 0.05,
+            "delay_samples": 2,
+            "dropout_prob": 0.02,
+            "spike_prob": 0.02,
+            "spike_magnitude": 3.0,
+        },
+        "encoder": {"resolution": 1e-4, "velocity_noise_std": 0.01},
+    }
+    setup, ref, fast = both(
+        "noisy-sensor",
+        {"sensors": sensors, "simulation.jitter": 0.2, "simulation.seed": 5, "simulation.duration": 1.0},
+    )
     assert_agree(ref, fast)
     assert np.isnan(ref.f_measured).sum() > 5  # dropouts happened
     assert np.ptp(np.diff(ref.t)) > 1e-4  # the period jittered
@@ -111,19 +122,30 @@ def test_contact_break_supervisor_agrees():
 
 
 def test_torque_saturation_agrees():
-    ov = {"actuators": {"tau_max": [9.0, 2.2]}, "safety": {"tau_max": [9.5, 2.4], "leakage": 0.5},
-          "simulation.duration": 1.0}  # fmt: skip
+    ov = {
+        "actuators": {"tau_max": [9.0, 2.2]},
+        "safety": {"tau_max": [9.5, 2.4], "leakage": 0.5},
+        "simulation.duration": 1.0,
+    }
     setup, ref, fast = both("paper", ov)
     assert_agree(ref, fast)
     assert np.sum(ref.status == SATURATED) > 0
 
 
 def test_surface_events_substeps_and_mu_agree():
-    events = [{"type": "rotation", "start": 0.2, "duration": 0.5, "rate_deg_s": 5.0},
-              {"type": "shift", "start": 0.6, "duration": 0.2, "distance": 0.0005},
-              {"type": "stiffness", "time": 0.5, "stiffness": 2.0e4}]  # fmt: skip
-    ov = {"surface.events": events, "simulation.plant_substeps": 2, "contact.exponent": 1.5,
-          "estimates.stiffness": 9.5e3, "simulation.duration": 1.0, "safety": {}}  # fmt: skip
+    events = [
+        {"type": "rotation", "start": 0.2, "duration": 0.5, "rate_deg_s": 5.0},
+        {"type": "shift", "start": 0.6, "duration": 0.2, "distance": 0.0005},
+        {"type": "stiffness", "time": 0.5, "stiffness": 2.0e4},
+    ]
+    ov = {
+        "surface.events": events,
+        "simulation.plant_substeps": 2,
+        "contact.exponent": 1.5,
+        "estimates.stiffness": 9.5e3,
+        "simulation.duration": 1.0,
+        "safety": {},
+    }
     setup, ref, fast = both("paper", ov)
     assert_agree(ref, fast)
     assert len(set(map(tuple, np.round(ref.n_s, 9)))) > 10  # the surface turned
@@ -156,8 +178,9 @@ def test_jitter_changes_only_with_its_seed():
 
 def test_same_seed_same_result_different_seed_different_noise():
     def run(seed):
-        return run_fast(ac.build(ac.load_scenario("noisy-sensor", {"sensors.seed": seed,
-                                                                   "simulation.duration": 0.3})))  # fmt: skip
+        return run_fast(
+            ac.build(ac.load_scenario("noisy-sensor", {"sensors.seed": seed, "simulation.duration": 0.3}))
+        )
 
     a, b, c = run(7), run(7), run(8)
     for name in ("f", "f_measured", "u", "V", "n_hat"):
@@ -181,8 +204,11 @@ def test_batch_results_equal_single_runs():
 
 
 def test_batch_metrics_equal_compute_metrics_of_the_run():
-    setups = [_short("paper"), _short("noisy-sensor"), _short("nan-burst", **{"sensors.force.nan_bursts":
-                                                                             [[0.1, 60]]})]  # fmt: skip
+    setups = [
+        _short("paper"),
+        _short("noisy-sensor"),
+        _short("nan-burst", **{"sensors.force.nan_bursts": [[0.1, 60]]}),
+    ]
     # the per-run loop's online metrics (tests/test_lanes.py pins the vectorised loop's to these)
     rows = run_fast_batch(setups, threads=2, vectorize=False)
     for setup, row in zip(setups, rows, strict=True):
@@ -217,8 +243,12 @@ def test_unsupported_setups_say_why_and_the_engine_falls_back():
 
 
 def test_diverging_run_stops_like_the_reference():
-    ov = {"controller.k_f": 60.0, "contact.stiffness": 4e5, "estimates.stiffness": 4e5,
-          "simulation.duration": 1.0}  # fmt: skip
+    ov = {
+        "controller.k_f": 60.0,
+        "contact.stiffness": 4e5,
+        "estimates.stiffness": 4e5,
+        "simulation.duration": 1.0,
+    }
     setup, ref, fast = both("paper", ov)
     assert ref.outcome == "diverged"
     assert fast.outcome == ref.outcome and fast.reason == ref.reason
@@ -310,11 +340,13 @@ def test_a_second_process_loads_the_compiled_loop_from_the_cache():
     run_fast(_short("paper"))  # compiled (or loaded) here, so the cache is written
     cache_dir = Path(loop.run_one.stats.cache_path)
     assert list(cache_dir.glob("loop.run_one-*.nbi")) and list(cache_dir.glob("loop.run_one-*.nbc"))
-    code = ("import adaptive_contact as ac\nfrom adaptive_contact.fast import run_fast, loop\n"
-            "run_fast(ac.build(ac.load_scenario('paper', {'simulation.mode': 'sampled', "
-            "'simulation.duration': 0.01})))\n"
-            "st = loop.run_one.stats\n"
-            "print(sum(st.cache_hits.values()), sum(st.cache_misses.values()))")  # fmt: skip
+    code = (
+        "import adaptive_contact as ac\nfrom adaptive_contact.fast import run_fast, loop\n"
+        "run_fast(ac.build(ac.load_scenario('paper', {'simulation.mode': 'sampled', "
+        "'simulation.duration': 0.01})))\n"
+        "st = loop.run_one.stats\n"
+        "print(sum(st.cache_hits.values()), sum(st.cache_misses.values()))"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     hits, misses = map(int, out.stdout.split())
     assert hits == 1 and misses == 0
@@ -323,15 +355,18 @@ def test_a_second_process_loads_the_compiled_loop_from_the_cache():
 def test_numba_campaign_engine_matches_the_reference_engine():
     from adaptive_contact.batch import run_batch
 
-    variants = [{"simulation.mode": "sampled", "simulation.duration": 0.5, "contact.stiffness": k}
-                for k in (8e3, 1.2e4)]  # fmt: skip
+    variants = [
+        {"simulation.mode": "sampled", "simulation.duration": 0.5, "contact.stiffness": k}
+        for k in (8e3, 1.2e4)
+    ]
     ref = run_batch("paper", variants, engine="reference", workers=1).rows
     fast = run_batch("paper", variants, engine="numba", workers=1).rows
     for a, b in zip(ref, fast, strict=True):
         assert a["status"] == b["status"]
         assert a["force_settling_time_s"] == pytest.approx(b["force_settling_time_s"], abs=1e-9)
-        assert a["final_normal_angle_error_deg"] == pytest.approx(b["final_normal_angle_error_deg"],
-                                                                  rel=1e-7, abs=1e-9)  # fmt: skip
+        assert a["final_normal_angle_error_deg"] == pytest.approx(
+            b["final_normal_angle_error_deg"], rel=1e-7, abs=1e-9
+        )
 
 
 @pytest.mark.parametrize("dims", [(2, 2, 2), (3, 3, 3), (4, 4, 3)])

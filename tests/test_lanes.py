@@ -28,11 +28,30 @@ from adaptive_contact.robots import PlanarTwoLink
 pytestmark = pytest.mark.usefixtures("compiled_loop")
 
 # Absolute floors (quantity scale x 1e-9, or the arccos conditioning for angles).
-FLOORS = {"_N": 1e-8, "_m": 1e-10, "_deg": 1e-6, "V_": 1e-9, "max_V_increase": 1e-9,
-          "max_rel_force_error_window": 1e-9, "final_theta": 1e-15}  # fmt: skip
-EXACT = ("outcome", "reason", "samples", "contact_lost", "contact_lost_at_s", "finite_series",
-         "status_counts", "duration_s", "force_settling_time_s", "tangential_settling_time_s",
-         "normal_settling_time_1deg_s", "non_finite_torques", "V_non_increasing")  # fmt: skip
+FLOORS = {
+    "_N": 1e-8,
+    "_m": 1e-10,
+    "_deg": 1e-6,
+    "V_": 1e-9,
+    "max_V_increase": 1e-9,
+    "max_rel_force_error_window": 1e-9,
+    "final_theta": 1e-15,
+}
+EXACT = (
+    "outcome",
+    "reason",
+    "samples",
+    "contact_lost",
+    "contact_lost_at_s",
+    "finite_series",
+    "status_counts",
+    "duration_s",
+    "force_settling_time_s",
+    "tangential_settling_time_s",
+    "normal_settling_time_1deg_s",
+    "non_finite_torques",
+    "V_non_increasing",
+)
 
 
 def _floor(key: str) -> float:
@@ -63,14 +82,29 @@ def both(setups, **kw):
 
 
 def test_block_equals_per_run_loop_on_a_campaign_like_batch():
-    variants = [{"surface.angle_deg": a, "estimates.normal_angle_deg": a - 15.0 + e}
-                for a in (80.0, 105.0, 130.0) for e in (-20.0, 0.0, 25.0)]  # fmt: skip
-    variants += [{"contact.stiffness": 3e3}, {"contact.stiffness": 3e4}, {"controller.alpha": 6.0},
-                 {"controller.Gamma_n": [5.0, 0.5]}, {"actuators.tau_max": 6.0},
-                 {"estimates.stiffness": 2e4, "estimates.delta_F": 0.0}]  # fmt: skip
+    variants = [
+        {"surface.angle_deg": a, "estimates.normal_angle_deg": a - 15.0 + e}
+        for a in (80.0, 105.0, 130.0)
+        for e in (-20.0, 0.0, 25.0)
+    ]
+    variants += [
+        {"contact.stiffness": 3e3},
+        {"contact.stiffness": 3e4},
+        {"controller.alpha": 6.0},
+        {"controller.Gamma_n": [5.0, 0.5]},
+        {"actuators.tau_max": 6.0},
+        {"estimates.stiffness": 2e4, "estimates.delta_F": 0.0},
+    ]
     # mu != 1: a block of its own (the loop with pow); the last two with a wrong model exponent
-    variants += [{"contact.exponent": 1.5, "controller.mu": 1.5, "contact.stiffness": k,
-                  "estimates.stiffness": 0.95 * k} for k in (3e3, 1e4, 3e4, 1e5, 2e5, 3e5)]  # fmt: skip
+    variants += [
+        {
+            "contact.exponent": 1.5,
+            "controller.mu": 1.5,
+            "contact.stiffness": k,
+            "estimates.stiffness": 0.95 * k,
+        }
+        for k in (3e3, 1e4, 3e4, 1e5, 2e5, 3e5)
+    ]
     variants += [{"contact.exponent": 1.5, "controller.mu": 1.0}, {"controller.mu": 1.5}]
     setups = [paper(v) for v in variants]
     probs = [compile_setup(s) for s in setups]
@@ -89,12 +123,25 @@ def test_paper_run_equals_the_reference_path():
     got = run_fast_batch([setup] * 9)  # one padded block of nine copies
     want = ac.compute_metrics(setup.run())
     for m in got:
-        for key in ("force_settling_time_s", "tangential_settling_time_s", "normal_settling_time_1deg_s",
-                    "contact_lost", "duration_s"):  # fmt: skip
+        for key in (
+            "force_settling_time_s",
+            "tangential_settling_time_s",
+            "normal_settling_time_1deg_s",
+            "contact_lost",
+            "duration_s",
+        ):
             assert m[key] == want[key]
-        for key in ("rms_force_error_last_2s_N", "final_normal_angle_error_deg", "V_initial",
-                    "V_final", "max_abs_torque_Nm", "final_theta0_hat", "final_theta1_hat",
-                    "max_force_overshoot_N", "min_force_N"):  # fmt: skip
+        for key in (
+            "rms_force_error_last_2s_N",
+            "final_normal_angle_error_deg",
+            "V_initial",
+            "V_final",
+            "max_abs_torque_Nm",
+            "final_theta0_hat",
+            "final_theta1_hat",
+            "max_force_overshoot_N",
+            "min_force_N",
+        ):
             assert abs(m[key] - want[key]) <= max(1e-9 * abs(want[key]), _floor(key)), key
     assert got[0] == got[-1]  # the padding lanes are copies and leave the others alone
 
@@ -105,8 +152,12 @@ def test_a_block_of_odd_set_ups_equals_the_per_run_loop():
     base = paper()
     R, g = base.references, base.controller.gains
     force2 = tr.Sum((tr.Sinusoid(9.0, 3.0, 1.0, np.pi / 2), tr.Sinusoid(0.0, 0.7, 7.0, 0.3)))
-    pos2 = tr.Sum((tr.Constant(np.array([0.3915, 0.2001])),
-                   tr.Sinusoid(0.0, np.array([0.02, 0.1]), 2.0, np.array([0.1, 0.0]))))  # fmt: skip
+    pos2 = tr.Sum(
+        (
+            tr.Constant(np.array([0.3915, 0.2001])),
+            tr.Sinusoid(0.0, np.array([0.02, 0.1]), 2.0, np.array([0.1, 0.0])),
+        )
+    )
     state0 = replace(base.initial.controller, n0=normal_from_angle(np.radians(100.0)))
     skew_D = replace(g, D=np.array([[7.5, 0.8], [-0.4, 0.9]]))
     setups = [
@@ -118,7 +169,7 @@ def test_a_block_of_odd_set_ups_equals_the_per_run_loop():
         paper({"reference.force": {"type": "constant", "value": 6.0}, "fingertip.radius": 0.041}),
         paper({"robot.masses": [1.0, 0.5], "contact.stiffness": 3e4}),
         paper({"controller.alpha": 6.0, "actuators.tau_max": 8.0}),
-    ]  # fmt: skip
+    ]
     blocks, rest = lanes.plan([compile_setup(s) for s in setups])
     assert blocks == [list(range(len(setups)))] and rest == []
     vec, per_run = both(setups)
@@ -130,8 +181,10 @@ def test_a_run_that_fails_leaves_its_block_mates_alone():
     """f_d(1.8 s) = 0 exactly: the force-window metric divides by it and that run errors; the
     other runs of its block still get their metrics (the block falls back to the per-run loop)."""
     base = paper(duration=2.0003)
-    zero = replace(base, references=tr.References(tr.Sinusoid(3.0, 3.0, 1.0, 1.5 * np.pi - 1.8),
-                                                  base.references.position))  # fmt: skip
+    zero = replace(
+        base,
+        references=tr.References(tr.Sinusoid(3.0, 3.0, 1.0, 1.5 * np.pi - 1.8), base.references.position),
+    )
     vec, per_run = both([zero] + [base] * 7)
     assert vec[0]["outcome"] == per_run[0]["outcome"] == "error"
     assert "ZeroDivisionError" in vec[0]["reason"]
@@ -142,8 +195,12 @@ def test_a_run_that_fails_leaves_its_block_mates_alone():
 
 def test_rates_substeps_and_odd_durations_make_their_own_blocks():
     power = {"simulation.plant_substeps": 2, "contact.exponent": 1.5, "controller.mu": 1.5}
-    setups = [paper({"simulation.rate_hz": 500.0}), paper({"simulation.plant_substeps": 3}),
-              paper(duration=1.0005), paper(power)] * 8  # fmt: skip
+    setups = [
+        paper({"simulation.rate_hz": 500.0}),
+        paper({"simulation.plant_substeps": 3}),
+        paper(duration=1.0005),
+        paper(power),
+    ] * 8
     probs = [compile_setup(s) for s in setups]
     blocks, rest = lanes.plan(probs)
     assert len(blocks) == 4 and rest == []
@@ -157,9 +214,11 @@ def test_diverging_and_contact_losing_lanes_stop_as_the_per_run_loop_does():
     # k_s = 1e8 is far beyond the 1 kHz loop's stability limit (about 1e5 N/m). An unstable run
     # amplifies round-off, so two implementations agree on it only while it is still small: at
     # 1e8 it blows up fast enough that the stop is the same sample; its metrics are not compared.
-    setups = [paper({"contact.stiffness": 1e8}, duration=1.0),
-              paper({"surface.angle_deg": 75.0, "estimates.normal_angle_deg": 90.0}, duration=1.0),
-              paper(duration=1.0)] * 3  # fmt: skip
+    setups = [
+        paper({"contact.stiffness": 1e8}, duration=1.0),
+        paper({"surface.angle_deg": 75.0, "estimates.normal_angle_deg": 90.0}, duration=1.0),
+        paper(duration=1.0),
+    ] * 3
     vec, per_run = both(setups)
     assert vec[0]["outcome"] == "diverged" and vec[0]["duration_s"] < 1.0
     assert vec[1]["contact_lost"] and vec[1]["outcome"] == "ok"
@@ -167,7 +226,11 @@ def test_diverging_and_contact_losing_lanes_stop_as_the_per_run_loop_does():
     for got, want in zip(vec, per_run, strict=True):
         if want["outcome"] == "diverged":
             assert (got["outcome"], got["reason"], got["duration_s"], got["samples"]) == (
-                want["outcome"], want["reason"], want["duration_s"], want["samples"])
+                want["outcome"],
+                want["reason"],
+                want["duration_s"],
+                want["samples"],
+            )
         else:
             assert_same_metrics(got, want)
 
@@ -184,22 +247,31 @@ def test_a_singular_jacobian_stops_the_lane_with_the_per_run_loops_reason():
 
 
 def test_problems_outside_the_lanes_run_per_run_and_are_told_why():
-    setups = [ac.build(ac.load_scenario(name, {"simulation.duration": 0.5, "simulation.mode": "sampled"}))
-              for name in ("noisy-sensor", "contact-break", "cartesian3d")]  # fmt: skip
+    setups = [
+        ac.build(ac.load_scenario(name, {"simulation.duration": 0.5, "simulation.mode": "sampled"}))
+        for name in ("noisy-sensor", "contact-break", "cartesian3d")
+    ]
     short = paper(duration=0.5)
     model = replace(short.controller, model=PlanarTwoLink(masses=(0.9, 0.6)))
     outside = {
-        "contact events": paper({"surface.events": [{"type": "stiffness", "time": 0.2, "stiffness": 2e4}]},
-                                duration=0.5),
+        "contact events": paper(
+            {"surface.events": [{"type": "stiffness", "time": 0.2, "stiffness": 2e4}]}, duration=0.5
+        ),
         "sensor models": paper({"sensors.force.noise_std": 0.1}, duration=0.5),
         "timing jitter": paper({"simulation.jitter": 0.1}, duration=0.5),
         "a controller model that differs": replace(short, controller=model),
-        "Constant and Sinusoid": paper({"reference.force": {"type": "min_jerk", "start": 4.0, "end": 9.0,
-                                                            "duration": 0.3}}, duration=0.5),
-        "reference terms at most": replace(short, references=tr.References(
-            tr.Sum((short.references.force, tr.Constant(0.1), tr.Constant(0.2))), short.references.position)),
+        "Constant and Sinusoid": paper(
+            {"reference.force": {"type": "min_jerk", "start": 4.0, "end": 9.0, "duration": 0.3}}, duration=0.5
+        ),
+        "reference terms at most": replace(
+            short,
+            references=tr.References(
+                tr.Sum((short.references.force, tr.Constant(0.1), tr.Constant(0.2))),
+                short.references.position,
+            ),
+        ),
         "exact to |x|": paper({"reference.force.phase_deg": 1e9}, duration=0.5),
-    }  # fmt: skip
+    }
     for what, setup in outside.items():
         reason = lanes.lane_support(compile_setup(setup))
         assert reason is not None and what in reason, (what, reason)
@@ -253,9 +325,18 @@ def test_settle_cosine_is_the_one_degree_threshold_of_the_angle():
 def test_lanes_campaign_engine_gives_the_numba_engines_rows():
     from adaptive_contact.batch import Criteria, run_batch
 
-    variants = [{"simulation.mode": "sampled", "simulation.duration": 6.0, "surface.angle_deg": a,
-                 "estimates.normal_angle_deg": a - 15.0 + e, "contact.stiffness": k}
-                for a in (75.0, 105.0) for e in (0.0, 30.0) for k in (9e3, 1e4, 1.1e4)]  # fmt: skip
+    variants = [
+        {
+            "simulation.mode": "sampled",
+            "simulation.duration": 6.0,
+            "surface.angle_deg": a,
+            "estimates.normal_angle_deg": a - 15.0 + e,
+            "contact.stiffness": k,
+        }
+        for a in (75.0, 105.0)
+        for e in (0.0, 30.0)
+        for k in (9e3, 1e4, 1.1e4)
+    ]
     variants.append({"simulation.duration": 0.3})  # continuous mode: the reference path
     criteria = Criteria(force_window_s=0.5)
     fast = run_batch("paper", variants, engine="numba", workers=1, criteria=criteria).rows
@@ -265,8 +346,11 @@ def test_lanes_campaign_engine_gives_the_numba_engines_rows():
         assert (a["run_id"], a["status"]) == (b["run_id"], b["status"])
         for key in ("force_settling_time_s", "contact_lost_at_s", "duration_s"):
             assert a[key] == b[key], key
-        for key in ("final_normal_angle_error_deg", "max_rel_force_error_window",
-                    "rms_force_error_last_2s_N"):  # fmt: skip
+        for key in (
+            "final_normal_angle_error_deg",
+            "max_rel_force_error_window",
+            "rms_force_error_last_2s_N",
+        ):
             if a[key] is None or b[key] is None:  # not computed for this row (e.g. contact lost)
                 assert a[key] is b[key], key
             else:
@@ -277,8 +361,9 @@ def test_a_lanes_campaign_with_trajectories_is_refused(tmp_path):
     from adaptive_contact import campaign
 
     path = tmp_path / "c.toml"
-    path.write_text('base = "paper"\ntrajectory_stride = 10\n[[grid]]\nfield = "contact.stiffness"\n'
-                    "values = [1e4]\n")  # fmt: skip
+    path.write_text(
+        'base = "paper"\ntrajectory_stride = 10\n[[grid]]\nfield = "contact.stiffness"\nvalues = [1e4]\n'
+    )
     with pytest.raises(campaign.CampaignError, match="keeps no trajectories"):
         campaign.run_campaign(path, tmp_path / "out", workers=1, engine="lanes")
     assert not (tmp_path / "out").exists()

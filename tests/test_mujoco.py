@@ -142,8 +142,11 @@ def test_equilibrium_force_is_exact(paper):
 
 
 def test_nonlinear_force_law_by_secant_stiffness():
-    setup = build(load_scenario("paper", {"contact.exponent": 1.5, "contact.stiffness": 3e5,
-                                          "estimates.stiffness": 2.8e5}))  # fmt: skip
+    setup = build(
+        load_scenario(
+            "paper", {"contact.exponent": 1.5, "contact.stiffness": 3e5, "estimates.stiffness": 2.8e5}
+        )
+    )
     plant = MujocoPlant.from_setup(setup)
     for dx in (4e-4, 1e-3, 2.5e-3):
         f = plant.static_force(_probe_configuration(setup, dx))
@@ -239,10 +242,12 @@ def test_friction_keeps_contact_and_converges(paper):
 
 @pytest.mark.parametrize(
     ("event", "max_df"),
-    [({"type": "stiffness", "time": 1.0, "stiffness": 3e3}, 0.04),
-     ({"type": "shift", "start": 1.0, "duration": 0.5, "distance": 0.002}, 0.15),
-     ({"type": "rotation", "start": 0.5, "duration": 1.0, "rate_deg_s": 5.0}, 0.04)],
-)  # fmt: skip
+    [
+        ({"type": "stiffness", "time": 1.0, "stiffness": 3e3}, 0.04),
+        ({"type": "shift", "start": 1.0, "duration": 0.5, "distance": 0.002}, 0.15),
+        ({"type": "rotation", "start": 0.5, "duration": 1.0, "rate_deg_s": 5.0}, 0.04),
+    ],
+)
 def test_time_varying_surface_runs_on_mujoco(event, max_df):
     """Robustness events (measured max |df|: 0.017, 0.071, 0.017 N over 2 s)."""
     setup = build(load_scenario("paper", {"surface.events": [event], "simulation.duration": 2.0}))

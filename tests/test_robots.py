@@ -87,8 +87,12 @@ def test_planar_mass_matrix_is_the_links_kinetic_energy(robot):
     _, _, m1, m2, _, _, I1, I2 = robot.params[:8]
     w1, w2 = np.array([1.0, 0.0]), np.array([1.0, 1.0])
     for q, _ in random_states(robot, n=10):
-        Jc = [np.column_stack([central(lambda x, i=i: planar_com_positions(robot, x)[i], q, e)
-                               for e in np.eye(2)]) for i in range(2)]  # fmt: skip
+        Jc = [
+            np.column_stack(
+                [central(lambda x, i=i: planar_com_positions(robot, x)[i], q, e) for e in np.eye(2)]
+            )
+            for i in range(2)
+        ]
         M = m1 * Jc[0].T @ Jc[0] + I1 * np.outer(w1, w1) + m2 * Jc[1].T @ Jc[1] + I2 * np.outer(w2, w2)
         np.testing.assert_allclose(robot.mass_matrix(q), M, atol=1e-9)
 
@@ -181,8 +185,15 @@ def test_unforced_undamped_arm_conserves_energy(robot_and_potential, seed):
         M, C, g, *_ = robot.terms(q, qd)
         return np.concatenate([qd, np.linalg.solve(M, -C @ qd - g)])
 
-    sol = solve_ivp(rhs, (0.0, 2.0), np.concatenate([q0, qd0]), method="DOP853", rtol=1e-12,
-                    atol=1e-12, dense_output=False)  # fmt: skip
+    sol = solve_ivp(
+        rhs,
+        (0.0, 2.0),
+        np.concatenate([q0, qd0]),
+        method="DOP853",
+        rtol=1e-12,
+        atol=1e-12,
+        dense_output=False,
+    )
     assert sol.success
     E = np.array([robot.kinetic_energy(x[:n], x[n:]) + potential(robot, x[:n]) for x in sol.y.T])
     swing = np.ptp([potential(robot, x[:n]) for x in sol.y.T])

@@ -16,8 +16,14 @@ from adaptive_contact.controller.safety import APPROACH, FAULT, HOLD, SATURATED
 from adaptive_contact.metrics import compute_metrics, normal_angle_error_deg
 from adaptive_contact.scenarios import build, load_scenario
 
-ROBUSTNESS = ["noisy-sensor", "contact-break", "stiffness-jump", "stiffness-rise", "rotating-surface",
-              "nan-burst"]  # fmt: skip
+ROBUSTNESS = [
+    "noisy-sensor",
+    "contact-break",
+    "stiffness-jump",
+    "stiffness-rise",
+    "rotating-surface",
+    "nan-burst",
+]
 
 _CACHE: dict = {}
 
@@ -85,8 +91,7 @@ def test_nan_burst_holds_the_last_reading_without_a_fault():
 
 
 def test_a_long_nan_burst_declares_a_fault_then_recovers():
-    ov = {"sensors.force.nan_bursts": [[3.0, 200]], "safety.max_invalid": 50,
-          "simulation.duration": 6.0}  # fmt: skip
+    ov = {"sensors.force.nan_bursts": [[3.0, 200]], "safety.max_invalid": 50, "simulation.duration": 6.0}
     r, m = run("nan-burst", ov)
     assert m["fault_samples"] == 200 - 50 + 1 + 9  # from the 50th NaN until 10 valid samples
     assert m["non_finite_torques"] == 0
@@ -117,8 +122,10 @@ def test_stiffness_limit_is_reported_near_the_sampled_loop_limit():
     _, m = run("stiffness-rise")
     assert m["stiffness_limit"] == pytest.approx(1.05e5)
     assert not m["true_stiffness_near_limit"]
-    ov = {"surface.events": [{"type": "stiffness", "time": 1.0, "stiffness": 9.0e4}],
-          "simulation.duration": 1.5}  # fmt: skip
+    ov = {
+        "surface.events": [{"type": "stiffness", "time": 1.0, "stiffness": 9.0e4}],
+        "simulation.duration": 1.5,
+    }
     _, m = run("stiffness-rise", ov)
     assert m["true_stiffness_near_limit"]
     _, m = run("stiffness-rise", {"estimates.stiffness": 9.0e4, "simulation.duration": 0.2})
@@ -135,8 +142,12 @@ def test_rotating_surface_is_tracked():
 
 
 def test_torque_saturation_with_anti_windup():
-    ov = {"simulation.mode": "sampled", "simulation.duration": 2.0, "safety": {"tau_max": 4.0},
-          "actuators": {"tau_max": 4.0}}  # fmt: skip
+    ov = {
+        "simulation.mode": "sampled",
+        "simulation.duration": 2.0,
+        "safety": {"tau_max": 4.0},
+        "actuators": {"tau_max": 4.0},
+    }
     r, m = run("paper", ov)
     assert np.max(np.abs(r.u)) <= 4.0 + 1e-12
     assert np.any(r.status == SATURATED)
@@ -155,12 +166,23 @@ def test_leakage_keeps_theta_near_its_initial_value():
 def test_dropouts_spikes_delay_quantisation_and_jitter_stay_finite():
     # One sample of delay: two samples bring this loop close to its stability limit at
     # k_s = 1e4 (measured: 0.23 N RMS force error alone, about 4 N with the other effects).
-    ov = {"sensors": {"seed": 3, "force": {"noise_std": 0.1, "resolution": 0.05, "delay_samples": 1,
-                                           "dropout_prob": 0.02, "spike_prob": 0.01,
-                                           "spike_magnitude": 5.0},
-                      "encoder": {"resolution": 1e-5, "velocity_noise_std": 1e-3}},
-          "simulation.jitter": 0.2, "simulation.duration": 5.0,
-          "safety.force_filter_hz": 30.0}  # fmt: skip
+    ov = {
+        "sensors": {
+            "seed": 3,
+            "force": {
+                "noise_std": 0.1,
+                "resolution": 0.05,
+                "delay_samples": 1,
+                "dropout_prob": 0.02,
+                "spike_prob": 0.01,
+                "spike_magnitude": 5.0,
+            },
+            "encoder": {"resolution": 1e-5, "velocity_noise_std": 1e-3},
+        },
+        "simulation.jitter": 0.2,
+        "simulation.duration": 5.0,
+        "safety.force_filter_hz": 30.0,
+    }
     r, m = run("nan-burst", ov)
     assert r.outcome == "ok"
     assert m["non_finite_torques"] == 0
@@ -181,8 +203,11 @@ def test_force_sensor_bias_offsets_the_true_force_by_the_bias():
 
 
 def test_diverging_run_stops_with_reason_and_keeps_partial_results():
-    r = build(load_scenario("paper", {"controller.D": [7.5, 100.0], "simulation.mode": "sampled",
-                                      "simulation.duration": 1.0})).run()  # fmt: skip
+    r = build(
+        load_scenario(
+            "paper", {"controller.D": [7.5, 100.0], "simulation.mode": "sampled", "simulation.duration": 1.0}
+        )
+    ).run()
     assert r.outcome == "diverged"
     assert "faster than" in r.reason and "t = " in r.reason
     assert 0 < r.t.size < 1001 and r.t[-1] < 1.0
@@ -195,8 +220,9 @@ def test_cli_writes_partial_results_of_a_diverging_run(tmp_path):
     from adaptive_contact.cli import app
 
     scen = tmp_path / "bad.toml"
-    scen.write_text('extends = "paper"\n[controller]\nD = [7.5, 100.0]\n[simulation]\nmode = "sampled"\n'
-                    "duration = 0.5\n")  # fmt: skip
+    scen.write_text(
+        'extends = "paper"\n[controller]\nD = [7.5, 100.0]\n[simulation]\nmode = "sampled"\nduration = 0.5\n'
+    )
     res = CliRunner().invoke(app, ["run", str(scen), "--out", str(tmp_path / "out"), "--no-figures"])
     assert res.exit_code == 1
     assert "diverged" in res.output
@@ -222,16 +248,27 @@ def test_different_sensor_seed_changes_the_noise():
 
 # Property-based: any admissible set-up either converges or says why, never with a traceback.
 @settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(angle=st.floats(80.0, 130.0), err=st.floats(-55.0, 55.0),
-       k_s=st.floats(2.0, 6.0).map(lambda e: 10.0**e), alpha=st.floats(2.0, 30.0),
-       gamma=st.floats(0.0, 2.0))  # fmt: skip
+@given(
+    angle=st.floats(80.0, 130.0),
+    err=st.floats(-55.0, 55.0),
+    k_s=st.floats(2.0, 6.0).map(lambda e: 10.0**e),
+    alpha=st.floats(2.0, 30.0),
+    gamma=st.floats(0.0, 2.0),
+)
 def test_any_admissible_setup_converges_or_reports_why(angle, err, k_s, alpha, gamma):
     from adaptive_contact.batch import classify
 
-    ov = {"surface.angle_deg": angle, "estimates.normal_angle_deg": angle - 15.0 + err,
-          "contact.stiffness": k_s, "estimates.stiffness": 0.95 * k_s, "controller.alpha": alpha,
-          "controller.gamma": gamma, "simulation.mode": "sampled", "simulation.duration": 0.4,
-          "safety": {}}  # fmt: skip
+    ov = {
+        "surface.angle_deg": angle,
+        "estimates.normal_angle_deg": angle - 15.0 + err,
+        "contact.stiffness": k_s,
+        "estimates.stiffness": 0.95 * k_s,
+        "controller.alpha": alpha,
+        "controller.gamma": gamma,
+        "simulation.mode": "sampled",
+        "simulation.duration": 0.4,
+        "safety": {},
+    }
     try:
         setup = build(load_scenario("paper", ov))
     except ScenarioError as exc:

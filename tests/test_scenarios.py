@@ -73,8 +73,12 @@ def test_paper_scenario_builds_the_section_iv_set_up():
 
 
 def test_overrides_reach_the_built_objects():
-    overrides = {"controller.alpha": 5.0, "controller.D.1": 2.0, "simulation.mode": "sampled",
-                 "simulation.rate_hz": 500.0}  # fmt: skip
+    overrides = {
+        "controller.alpha": 5.0,
+        "controller.D.1": 2.0,
+        "simulation.mode": "sampled",
+        "simulation.rate_hz": 500.0,
+    }
     s = build(load_scenario("paper", overrides))
     assert s.controller.gains.alpha == 5.0
     np.testing.assert_array_equal(s.controller.gains.D, np.diag([7.5, 2.0]))

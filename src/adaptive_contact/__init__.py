@@ -18,8 +18,22 @@ from .simulation import ContinuousTime, Initial, SampledData, simulate
 __version__ = "0.1.0"
 
 __all__ = [
-    "AdaptiveController", "ControllerState", "ContinuousTime", "Gains", "Initial", "Measurement",
-    "SampledData", "Scenario", "ScenarioError", "Setup", "SimulationError", "SimulationResult",
-    "SingularityError", "build", "compute_metrics", "load_scenario", "shipped_scenarios",
+    "AdaptiveController",
+    "ControllerState",
+    "ContinuousTime",
+    "Gains",
+    "Initial",
+    "Measurement",
+    "SampledData",
+    "Scenario",
+    "ScenarioError",
+    "Setup",
+    "SimulationError",
+    "SimulationResult",
+    "SingularityError",
+    "build",
+    "compute_metrics",
+    "load_scenario",
+    "shipped_scenarios",
     "simulate",
-]  # fmt: skip
+]

@@ -160,8 +160,15 @@ class _MatplotlibPlanar:
         self.arrow = FancyArrowPatch((0, 0), (0, 0), arrowstyle="-|>", mutation_scale=14, color="C3", lw=2)
         ax.add_patch(self.arrow)
         ax.legend(loc="upper left", fontsize=8)
-        self.artists = [self.material, self.true_line, self.est_line, self.trace, self.arm, self.tip,
-                        self.arrow]  # fmt: skip
+        self.artists = [
+            self.material,
+            self.true_line,
+            self.est_line,
+            self.trace,
+            self.arm,
+            self.tip,
+            self.arrow,
+        ]
 
     def draw(self, k: int):
         r = self.r
@@ -267,8 +274,14 @@ class _MujocoView:
         if scene.ngeom >= scene.maxgeom:
             return None
         g = scene.geoms[scene.ngeom]
-        self.mujoco.mjv_initGeom(g, kind, np.asarray(size, float), np.asarray(pos, float),
-                                 np.asarray(mat, float).ravel(), np.asarray(rgba, np.float32))  # fmt: skip
+        self.mujoco.mjv_initGeom(
+            g,
+            kind,
+            np.asarray(size, float),
+            np.asarray(pos, float),
+            np.asarray(mat, float).ravel(),
+            np.asarray(rgba, np.float32),
+        )
         scene.ngeom += 1
         return g
 
@@ -293,16 +306,27 @@ class _MujocoView:
         quat = frame_quat(-plant.to_world(nh / np.linalg.norm(nh)))
         mat = np.zeros(9)
         mj.mju_quat2Mat(mat, quat)
-        self._add_geom(mj.mjtGeom.mjGEOM_BOX, [SURFACE_HALF_LENGTH, 0.16 if d == 3 else 0.001, 0.0015],
-                       centre, mat, [0.1, 0.65, 0.2, 0.8 if d == 2 else 0.45])  # fmt: skip
+        self._add_geom(
+            mj.mjtGeom.mjGEOM_BOX,
+            [SURFACE_HALF_LENGTH, 0.16 if d == 3 else 0.001, 0.0015],
+            centre,
+            mat,
+            [0.1, 0.65, 0.2, 0.8 if d == 2 else 0.45],
+        )
         # Force arrow ending at the contact point, along n_s, length f * FORCE_SCALE.
         contact = p + self.radius * ns
         tail = contact - FORCE_SCALE * max(r.f[k], 0.0) * ns
-        g = self._add_geom(mj.mjtGeom.mjGEOM_ARROW, [0.0, 0.0, 0.0], [0, 0, 0], np.eye(3),
-                           [0.85, 0.15, 0.1, 1.0])  # fmt: skip
+        g = self._add_geom(
+            mj.mjtGeom.mjGEOM_ARROW, [0.0, 0.0, 0.0], [0, 0, 0], np.eye(3), [0.85, 0.15, 0.1, 1.0]
+        )
         if g is not None and r.f[k] > 0:
-            mj.mjv_connector(g, mj.mjtGeom.mjGEOM_ARROW, 0.005, plant.to_world(tail) + front,
-                             plant.to_world(contact) + front)  # fmt: skip
+            mj.mjv_connector(
+                g,
+                mj.mjtGeom.mjGEOM_ARROW,
+                0.005,
+                plant.to_world(tail) + front,
+                plant.to_world(contact) + front,
+            )
         self.pixels = self.renderer.render()
 
     def close(self):
@@ -326,22 +350,28 @@ def open_mujoco_renderer(model, height: int, width: int):
     backend = os.environ.get("MUJOCO_GL", "") or "unset"
     cls = getattr(mujoco, "GLContext", None)
     kind = getattr(cls, "__module__", "none")
-    hint = ("Headless rendering needs EGL (libEGL, e.g. apt install libegl1) with MUJOCO_GL=egl, or "
-            "OSMesa (libOSMesa, apt install libosmesa6) with MUJOCO_GL=osmesa, set before mujoco is "
-            "first imported; or use renderer='matplotlib'.")  # fmt: skip
+    hint = (
+        "Headless rendering needs EGL (libEGL, e.g. apt install libegl1) with MUJOCO_GL=egl, or "
+        "OSMesa (libOSMesa, apt install libosmesa6) with MUJOCO_GL=osmesa, set before mujoco is "
+        "first imported; or use renderer='matplotlib'."
+    )
     if _RENDERER_FAILURE:
         raise RendererUnavailable(_RENDERER_FAILURE[0])
     headless = not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
     if kind.endswith("glfw") and headless:
-        msg = (f"MuJoCo's OpenGL backend is GLFW (MUJOCO_GL={backend}), which needs a display, and "
-               f"there is none (DISPLAY is not set). {hint}")  # fmt: skip
+        msg = (
+            f"MuJoCo's OpenGL backend is GLFW (MUJOCO_GL={backend}), which needs a display, and "
+            f"there is none (DISPLAY is not set). {hint}"
+        )
         _RENDERER_FAILURE.append(msg)
         raise RendererUnavailable(msg)
     try:
         return mujoco.Renderer(model, height, width)
     except Exception as exc:  # any failure to get a GL context: ImportError, RuntimeError, FatalError
-        msg = (f"MuJoCo's offscreen renderer could not get an OpenGL context (MUJOCO_GL={backend}, "
-               f"backend {kind}): {type(exc).__name__}: {exc}. {hint}")  # fmt: skip
+        msg = (
+            f"MuJoCo's offscreen renderer could not get an OpenGL context (MUJOCO_GL={backend}, "
+            f"backend {kind}): {type(exc).__name__}: {exc}. {hint}"
+        )
         _RENDERER_FAILURE.append(msg)
         raise RendererUnavailable(msg) from exc
 
@@ -359,8 +389,14 @@ class _GifWriter:
     def close(self):
         if not self.frames:
             raise ValueError("no frames to write")
-        self.frames[0].save(self.path, save_all=True, append_images=self.frames[1:],
-                            duration=int(round(1000.0 / self.fps)), loop=0, disposal=1)  # fmt: skip
+        self.frames[0].save(
+            self.path,
+            save_all=True,
+            append_images=self.frames[1:],
+            duration=int(round(1000.0 / self.fps)),
+            loop=0,
+            disposal=1,
+        )
 
 
 class _Mp4Writer:
@@ -373,8 +409,9 @@ class _Mp4Writer:
                 f"writing {path.name} needs imageio with the ffmpeg plugin ({exc.name} is missing): "
                 "pip install imageio imageio-ffmpeg, or write a .gif instead"
             ) from None
-        self.writer = imageio.get_writer(path, fps=fps, codec="libx264", quality=7,
-                                         macro_block_size=16, pixelformat="yuv420p")  # fmt: skip
+        self.writer = imageio.get_writer(
+            path, fps=fps, codec="libx264", quality=7, macro_block_size=16, pixelformat="yuv420p"
+        )
 
     def add(self, rgb: np.ndarray):
         self.writer.append_data(rgb)
@@ -393,9 +430,16 @@ def _writer(path: Path, fps: float):
 
 
 # --- the entry point -------------------------------------------------------------------------------
-def animate(result: SimulationResult, robot, path: str | Path, fps: float = 20.0, speed: float = 1.0,
-            renderer: str = "auto", radius: float | None = None,
-            title: str | None = None) -> Path:  # fmt: skip
+def animate(
+    result: SimulationResult,
+    robot,
+    path: str | Path,
+    fps: float = 20.0,
+    speed: float = 1.0,
+    renderer: str = "auto",
+    radius: float | None = None,
+    title: str | None = None,
+) -> Path:
     """Write an animation of ``result`` to ``path`` (.gif, or .mp4 with imageio-ffmpeg).
 
     ``robot``: the robot model the run used (for the links). ``fps``: video frames per second;
@@ -453,8 +497,10 @@ def animate(result: SimulationResult, robot, path: str | Path, fps: float = 20.0
             view.draw(int(k))
             cursor.set_xdata([result.t[k], result.t[k]])
             dot.set_data([result.t[k]], [result.f[k]])
-            heading.set_text(f"{label}  t = {result.t[k]:5.2f} s   f = {result.f[k]:5.2f} N   "
-                             f"f_d = {result.f_d[k]:5.2f} N   normal error {ang[k]:5.2f} deg")  # fmt: skip
+            heading.set_text(
+                f"{label}  t = {result.t[k]:5.2f} s   f = {result.f[k]:5.2f} N   "
+                f"f_d = {result.f_d[k]:5.2f} N   normal error {ang[k]:5.2f} deg"
+            )
             if background is None:
                 fig.canvas.draw()
             else:
@@ -474,8 +520,12 @@ def animate(result: SimulationResult, robot, path: str | Path, fps: float = 20.0
 
 
 # --- analytic vs MuJoCo -----------------------------------------------------------------------------
-def overlay_figure(result_analytic: SimulationResult, result_mujoco: SimulationResult,
-                   path: str | Path | None = None, title: str = "analytic plant vs MuJoCo"):  # fmt: skip
+def overlay_figure(
+    result_analytic: SimulationResult,
+    result_mujoco: SimulationResult,
+    path: str | Path | None = None,
+    title: str = "analytic plant vs MuJoCo",
+):
     """Figure overlaying two runs: force (with f_d), force difference, along-surface error and the
     normal-estimate angle error. Saved to ``path`` (PNG) when given; returns the figure."""
     a, m = result_analytic, result_mujoco
@@ -491,8 +541,9 @@ def overlay_figure(result_analytic: SimulationResult, result_mujoco: SimulationR
     ax[1, 0].plot(m.t, 1e3 * m.e_tan, "--", color="C3", label="MuJoCo")
     ax[1, 0].set_ylabel("along-surface error (mm)")
     ax[1, 1].semilogy(a.t, np.maximum(angle_between_deg(a.n_hat, a.n_s), 1e-6), color="C0", label="analytic")
-    ax[1, 1].semilogy(m.t, np.maximum(angle_between_deg(m.n_hat, m.n_s), 1e-6), "--", color="C3",
-                      label="MuJoCo")  # fmt: skip
+    ax[1, 1].semilogy(
+        m.t, np.maximum(angle_between_deg(m.n_hat, m.n_s), 1e-6), "--", color="C3", label="MuJoCo"
+    )
     ax[1, 1].set_ylabel(r"angle($\hat n$, $n_s$) (deg)")
     for axis in ax.flat:
         axis.grid(True, alpha=0.3)

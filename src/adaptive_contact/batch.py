@@ -101,8 +101,10 @@ def get_engine(engine: str | Engine) -> Engine:
         if not callable(fn):
             raise ScenarioError(f"engine {engine!r} is not callable")
         return fn
-    raise ScenarioError(f"unknown engine {engine!r}; known: {', '.join(ENGINES)}, "
-                        "or give an import path 'package.module:function'")  # fmt: skip
+    raise ScenarioError(
+        f"unknown engine {engine!r}; known: {', '.join(ENGINES)}, "
+        "or give an import path 'package.module:function'"
+    )
 
 
 def engine_name(engine: str | Engine) -> str:
@@ -153,19 +155,23 @@ def variant_id(base_raw: dict, overrides: dict, sample: int | None = None) -> st
     return hashlib.sha256(_canonical(key).encode()).hexdigest()[:16]
 
 
-def make_variants(base_raw: dict, overrides: Sequence[dict],
-                  params: Sequence[dict] | None = None) -> list[Variant]:  # fmt: skip
+def make_variants(
+    base_raw: dict, overrides: Sequence[dict], params: Sequence[dict] | None = None
+) -> list[Variant]:
     """Variants from a list of override dicts; the parameter columns default to the overrides."""
     params = overrides if params is None else params
     if len(params) != len(overrides):
         raise ValueError(f"{len(overrides)} override sets but {len(params)} parameter sets")
-    out = [Variant(variant_id(base_raw, dict(o)), dict(o), dict(p), i)
-           for i, (o, p) in enumerate(zip(overrides, params, strict=True))]  # fmt: skip
+    out = [
+        Variant(variant_id(base_raw, dict(o)), dict(o), dict(p), i)
+        for i, (o, p) in enumerate(zip(overrides, params, strict=True))
+    ]
     seen: dict[str, int] = {}
     for v in out:
         if v.run_id in seen:
-            raise ValueError(f"variants {seen[v.run_id]} and {v.index} are the same run "
-                             f"(overrides {v.overrides})")  # fmt: skip
+            raise ValueError(
+                f"variants {seen[v.run_id]} and {v.index} are the same run (overrides {v.overrides})"
+            )
         seen[v.run_id] = v.index
     return out
 
@@ -196,9 +202,14 @@ class BatchOutput:
         return rows_to_table(self.rows, self.param_names)
 
 
-def evaluate_batch(base_raw: dict, variants: Sequence[Variant], engine: str | Engine = "reference",
-                   criteria: Criteria | None = None, label: str = "<base>",
-                   trajectory_stride: int | None = None) -> BatchOutput:  # fmt: skip
+def evaluate_batch(
+    base_raw: dict,
+    variants: Sequence[Variant],
+    engine: str | Engine = "reference",
+    criteria: Criteria | None = None,
+    label: str = "<base>",
+    trajectory_stride: int | None = None,
+) -> BatchOutput:
     """Build every variant, run the buildable ones through ``engine`` in one call, and return one
     row per variant. Never raises for a run: failures are statuses. If the engine raises for the
     whole batch, each setup is retried alone so one bad run cannot take its neighbours down."""
@@ -234,10 +245,10 @@ def evaluate_batch(base_raw: dict, variants: Sequence[Variant], engine: str | En
             continue
         rows[i] = _row(v, status, reason, {**metrics, **extra})
         if trajectories is not None:
-            trajectories[v.run_id] = {k: np.asarray(c)[::trajectory_stride]
-                                      for k, c in res.columns().items()}  # fmt: skip
-    return BatchOutput([r for r in rows if r is not None], trajectories,
-                       worker=f"{socket.gethostname()}:{os.getpid()}")  # fmt: skip
+            trajectories[v.run_id] = {k: np.asarray(c)[::trajectory_stride] for k, c in res.columns().items()}
+    return BatchOutput(
+        [r for r in rows if r is not None], trajectories, worker=f"{socket.gethostname()}:{os.getpid()}"
+    )
 
 
 def _takes_criteria(run) -> bool:
@@ -297,8 +308,9 @@ def classify(result: SimulationResult, metrics: dict, criteria: Criteria | None 
         ang_end = float(normal_angle_error_deg(result)[-1])
         tan_end = float(abs(result.e_tan[-1]))
     span = min(criteria.force_window_s, float(t[-1] - t[0])) if t.size else criteria.force_window_s
-    return _decide(result.outcome, result.reason, finite, lost_at, lost_f, rel_max, ang_end, tan_end, span,
-                   criteria)  # fmt: skip
+    return _decide(
+        result.outcome, result.reason, finite, lost_at, lost_f, rel_max, ang_end, tan_end, span, criteria
+    )
 
 
 def classify_metrics(metrics: dict, criteria: Criteria | None = None):
@@ -310,19 +322,35 @@ def classify_metrics(metrics: dict, criteria: Criteria | None = None):
     criteria = criteria or Criteria()
     m = metrics
     reason = m.get("outcome_reason", m.get("reason", ""))
-    vals = [m.get("max_rel_force_error_window"), m.get("final_normal_angle_error_deg"),
-            m.get("final_abs_tangential_error_m")]  # fmt: skip
+    vals = [
+        m.get("max_rel_force_error_window"),
+        m.get("final_normal_angle_error_deg"),
+        m.get("final_abs_tangential_error_m"),
+    ]
     finite = not m.get("non_finite_torques", 0) and all(v is not None and math.isfinite(v) for v in vals)
     lost = bool(m.get("contact_lost"))
     span = min(criteria.force_window_s, float(m.get("duration_s", criteria.force_window_s)))
-    return _decide(m.get("outcome", "ok"), reason, finite, m.get("contact_lost_at_s") if lost else None,
-                   m.get("min_force_N") if lost else None, *vals, span, criteria,
-                   lost=lost)  # fmt: skip
+    return _decide(
+        m.get("outcome", "ok"),
+        reason,
+        finite,
+        m.get("contact_lost_at_s") if lost else None,
+        m.get("min_force_N") if lost else None,
+        *vals,
+        span,
+        criteria,
+        lost=lost,
+    )
 
 
 def _decide(outcome, why, finite, lost_at, lost_f, rel_max, ang_end, tan_end, span, criteria, lost=None):
-    extra: dict[str, Any] = {"contact_lost_at_s": lost_at, "max_rel_force_error_window": None,
-                             "ok_force": None, "ok_normal": None, "ok_tangential": None}  # fmt: skip
+    extra: dict[str, Any] = {
+        "contact_lost_at_s": lost_at,
+        "max_rel_force_error_window": None,
+        "ok_force": None,
+        "ok_normal": None,
+        "ok_tangential": None,
+    }
     if outcome != "ok":
         return "diverged", f"{outcome}: {why}", extra
     if not finite:
@@ -334,17 +362,23 @@ def _decide(outcome, why, finite, lost_at, lost_f, rel_max, ang_end, tan_end, sp
     ok_f = rel_max < criteria.force_band
     ok_n = ang_end < criteria.normal_deg
     ok_t = tan_end < criteria.tangential_m
-    extra.update(max_rel_force_error_window=rel_max, ok_force=bool(ok_f), ok_normal=bool(ok_n),
-                 ok_tangential=bool(ok_t))  # fmt: skip
+    extra.update(
+        max_rel_force_error_window=rel_max,
+        ok_force=bool(ok_f),
+        ok_normal=bool(ok_n),
+        ok_tangential=bool(ok_t),
+    )
     failed = []
     if not ok_f:
-        failed.append(f"force error {100 * rel_max:.3g} % >= {100 * criteria.force_band:g} % "
-                      f"over the last {span:g} s")  # fmt: skip
+        failed.append(
+            f"force error {100 * rel_max:.3g} % >= {100 * criteria.force_band:g} % over the last {span:g} s"
+        )
     if not ok_n:
         failed.append(f"normal-angle error {ang_end:.3g} deg >= {criteria.normal_deg:g} deg at the end")
     if not ok_t:
-        failed.append(f"tangential error {tan_end * 1e3:.3g} mm >= {criteria.tangential_m * 1e3:g} mm "
-                      "at the end")  # fmt: skip
+        failed.append(
+            f"tangential error {tan_end * 1e3:.3g} mm >= {criteria.tangential_m * 1e3:g} mm at the end"
+        )
     if failed:
         return "not_converged", "; ".join(failed), extra
     return "converged", "", extra
@@ -409,8 +443,9 @@ class _Processes:
 
     def __init__(self, workers: int):
         ctx = multiprocessing.get_context("spawn")
-        self._pool = cf.ProcessPoolExecutor(workers, mp_context=ctx, initializer=_exit_with_parent,
-                                            initargs=(os.getpid(),))  # fmt: skip
+        self._pool = cf.ProcessPoolExecutor(
+            workers, mp_context=ctx, initializer=_exit_with_parent, initargs=(os.getpid(),)
+        )
 
     def submit(self, fn, *args):
         return self._pool.submit(fn, *args)
@@ -429,8 +464,9 @@ class _Dask:
         try:
             import distributed
         except ImportError:
-            raise ScenarioError("--scheduler needs dask.distributed: pip install "
-                                "'adaptive-contact[campaign]'") from None  # fmt: skip
+            raise ScenarioError(
+                "--scheduler needs dask.distributed: pip install 'adaptive-contact[campaign]'"
+            ) from None
         self._dist = distributed
         self._own = not isinstance(scheduler, distributed.Client)
         self._client = distributed.Client(scheduler) if self._own else scheduler
@@ -480,11 +516,17 @@ def default_chunk_size(n_runs: int, workers: int, engine: str | Engine = "refere
     return max(1, min(16, math.ceil(n_runs / (8 * max(1, workers)))))
 
 
-def iter_batches(base_raw: dict, batches: Sequence[Sequence[Variant]], *,
-                 engine: str | Engine = "reference", criteria: Criteria | None = None,
-                 label: str = "<base>", trajectory_stride: int | None = None,
-                 workers: int | None = None, scheduler=None,
-                 ) -> Iterator[tuple[list[Variant], BatchOutput | BaseException]]:  # fmt: skip
+def iter_batches(
+    base_raw: dict,
+    batches: Sequence[Sequence[Variant]],
+    *,
+    engine: str | Engine = "reference",
+    criteria: Criteria | None = None,
+    label: str = "<base>",
+    trajectory_stride: int | None = None,
+    workers: int | None = None,
+    scheduler=None,
+) -> Iterator[tuple[list[Variant], BatchOutput | BaseException]]:
     """Evaluate ``batches`` in parallel; yield ``(batch, output)`` as each one finishes, where
     ``output`` is the exception if the batch itself failed (a lost worker, not a bad run)."""
     get_engine(engine)  # fail here, not in every worker
@@ -501,10 +543,17 @@ def iter_batches(base_raw: dict, batches: Sequence[Sequence[Variant]], *,
             yield futures[fut], out
 
 
-def run_batch(base: str | dict, variants: Sequence[Variant | dict], *,
-              engine: str | Engine = "reference", criteria: Criteria | None = None,
-              workers: int | None = None, scheduler=None, chunk_size: int | None = None,
-              trajectory_stride: int | None = None) -> BatchOutput:  # fmt: skip
+def run_batch(
+    base: str | dict,
+    variants: Sequence[Variant | dict],
+    *,
+    engine: str | Engine = "reference",
+    criteria: Criteria | None = None,
+    workers: int | None = None,
+    scheduler=None,
+    chunk_size: int | None = None,
+    trajectory_stride: int | None = None,
+) -> BatchOutput:
     """Run many variants of ``base`` (a shipped scenario name, a path, or a raw dict) and return
     one row per variant, ordered by ``index``; ``trajectory_stride=k`` also returns every k-th
     sample of each run. ``variants`` are :class:`Variant` or plain override dicts.
@@ -521,9 +570,16 @@ def run_batch(base: str | dict, variants: Sequence[Variant | dict], *,
     size = chunk_size or default_chunk_size(len(variants), n_workers, engine)
     rows: list[dict] = []
     traj: dict | None = {} if trajectory_stride else None
-    for batch, out in iter_batches(base_raw, chunked(variants, size), engine=engine, criteria=criteria,
-                                   label=label, trajectory_stride=trajectory_stride, workers=workers,
-                                   scheduler=scheduler):  # fmt: skip
+    for batch, out in iter_batches(
+        base_raw,
+        chunked(variants, size),
+        engine=engine,
+        criteria=criteria,
+        label=label,
+        trajectory_stride=trajectory_stride,
+        workers=workers,
+        scheduler=scheduler,
+    ):
         if isinstance(out, BaseException):
             raise RuntimeError(f"a batch of {len(batch)} runs failed: {type(out).__name__}: {out}") from out
         rows.extend(out.rows)

@@ -36,8 +36,12 @@ import time
 import timeit
 from pathlib import Path
 
-TARGETS = {"fast_vs_reference_speedup": (">=", 300.0), "batch_periods_per_s": (">=", 10e6),
-           "controller_step_us": ("<=", 5.0), "warm_first_result_s": ("<=", 1.0)}  # fmt: skip
+TARGETS = {
+    "fast_vs_reference_speedup": (">=", 300.0),
+    "batch_periods_per_s": (">=", 10e6),
+    "controller_step_us": ("<=", 5.0),
+    "warm_first_result_s": ("<=", 1.0),
+}
 
 _FIRST_RUN = (
     "import adaptive_contact as ac\n"
@@ -62,13 +66,15 @@ def _first_result_s(cache_dir: str | None = None) -> float:
     if cache_dir is not None:
         env["NUMBA_CACHE_DIR"] = cache_dir
     t0 = time.time()
-    out = subprocess.run([sys.executable, "-c", _FIRST_RUN], check=True, env=env, capture_output=True,
-                         text=True)  # fmt: skip
+    out = subprocess.run(
+        [sys.executable, "-c", _FIRST_RUN], check=True, env=env, capture_output=True, text=True
+    )
     return float(out.stdout.strip().splitlines()[-1]) - t0
 
 
-def run_benchmarks(batch_runs: int = 256, repeats: int = 5, cold: bool = True,
-                   reference_repeats: int = 2) -> dict:  # fmt: skip
+def run_benchmarks(
+    batch_runs: int = 256, repeats: int = 5, cold: bool = True, reference_repeats: int = 2
+) -> dict:
     """Measure the four figures side by side (see the module docstring) plus their context.
     Each timing is the best of its repeats (``repeats`` fast runs, ``reference_repeats``
     reference runs, three batches), which damps what other jobs on the machine do to it."""
@@ -120,9 +126,16 @@ def run_benchmarks(batch_runs: int = 256, repeats: int = 5, cold: bool = True,
         rows_pr = run_fast_batch(per_run_setups, mode=mode, threads=threads, vectorize=False)
         per_run_times.append(time.perf_counter() - t0)
     per_run_rate = sum(int(r["samples"]) for r in rows_pr) / min(per_run_times)
-    lanes_agreement = max(abs(rows[0][k] - rows_pr[0][k]) / abs(rows_pr[0][k])
-                          for k in ("rms_force_error_last_2s_N", "V_final", "max_abs_torque_Nm",
-                                    "final_theta0_hat", "final_theta1_hat"))  # fmt: skip
+    lanes_agreement = max(
+        abs(rows[0][k] - rows_pr[0][k]) / abs(rows_pr[0][k])
+        for k in (
+            "rms_force_error_last_2s_N",
+            "V_final",
+            "max_abs_torque_Nm",
+            "final_theta0_hat",
+            "final_theta1_hat",
+        )
+    )
 
     ctrl = FastController(setup, mode)
     x = setup.plant.reset(setup.initial.q, setup.initial.qd)
@@ -133,8 +146,15 @@ def run_benchmarks(batch_runs: int = 256, repeats: int = 5, cold: bool = True,
     ref_ref = setup.references.at(0.5)
     state0 = setup.initial.controller
     n_ref = 2000
-    ref_step_us = min(timeit.repeat(lambda: setup.controller.step(state0, meas, ref_ref, mode.dt),
-                                    number=n_ref, repeat=3)) / n_ref * 1e6  # fmt: skip
+    ref_step_us = (
+        min(
+            timeit.repeat(
+                lambda: setup.controller.step(state0, meas, ref_ref, mode.dt), number=n_ref, repeat=3
+            )
+        )
+        / n_ref
+        * 1e6
+    )
 
     warm = min(_first_result_s() for _ in range(3))
     cold_s = None
@@ -175,8 +195,9 @@ def run_benchmarks(batch_runs: int = 256, repeats: int = 5, cold: bool = True,
         "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "targets": {k: f"{op} {v:g}" for k, (op, v) in TARGETS.items()},
     }
-    out["targets_met"] = {k: bool(out[k] >= v if op == ">=" else out[k] <= v)
-                          for k, (op, v) in TARGETS.items()}  # fmt: skip
+    out["targets_met"] = {
+        k: bool(out[k] >= v if op == ">=" else out[k] <= v) for k, (op, v) in TARGETS.items()
+    }
     return out
 
 

@@ -94,8 +94,9 @@ class GridAxis(Axis):
         if self.values is not None and self.spacing != "linear":
             raise ValueError(f"grid {self.field!r}: spacing applies to start/stop/num, not to values")
         if self.spacing == "log" and not (self.start > 0 and self.stop > 0):
-            raise ValueError(f"grid {self.field!r}: log spacing needs start and stop > 0, "
-                             f"got {self.start} and {self.stop}")  # fmt: skip
+            raise ValueError(
+                f"grid {self.field!r}: log spacing needs start and stop > 0, got {self.start} and {self.stop}"
+            )
         if self.values is not None:
             _one_kind(self.values, f"grid {self.field!r}")
             keys = [batch._canonical(v) for v in self.values]
@@ -113,8 +114,12 @@ class GridAxis(Axis):
         return [float(v) for v in fn(self.start, self.stop, self.num)]
 
 
-_DIST_PARAMS = {"uniform": ("low", "high"), "loguniform": ("low", "high"), "normal": ("mean", "std"),
-                "choice": ("values",)}  # fmt: skip
+_DIST_PARAMS = {
+    "uniform": ("low", "high"),
+    "loguniform": ("low", "high"),
+    "normal": ("mean", "std"),
+    "choice": ("values",),
+}
 
 
 class RandomAxis(Axis):
@@ -138,7 +143,8 @@ class RandomAxis(Axis):
         what = f"random {self.field!r} ({self.distribution})"
         if missing or extra:
             parts = ([f"needs {', '.join(missing)}"] if missing else []) + (
-                [f"does not take {', '.join(extra)}"] if extra else [])  # fmt: skip
+                [f"does not take {', '.join(extra)}"] if extra else []
+            )
             raise ValueError(f"{what} {' and '.join(parts)}; it takes {', '.join(need)}")
         if self.low is not None and not self.low < self.high:
             raise ValueError(f"{what}: low must be < high, got {self.low} and {self.high}")
@@ -176,9 +182,14 @@ class PlotsSpec(Strict):
 
     heatmap: Annotated[list[str], Field(min_length=2, max_length=2)] | None = None
     heatmap_metric: str = "final_normal_angle_error_deg"
-    histograms: list[str] = ["force_settling_time_s", "tangential_settling_time_s",
-                             "normal_settling_time_1deg_s", "final_normal_angle_error_deg",
-                             "max_force_overshoot_N", "final_abs_tangential_error_m"]  # fmt: skip
+    histograms: list[str] = [
+        "force_settling_time_s",
+        "tangential_settling_time_s",
+        "normal_settling_time_1deg_s",
+        "final_normal_angle_error_deg",
+        "max_force_overshoot_N",
+        "final_abs_tangential_error_m",
+    ]
 
 
 class CampaignSpec(Strict):
@@ -208,8 +219,10 @@ class CampaignSpec(Strict):
         derived = {a.field for a in axes if a.relative_to is not None}
         for a in axes:
             if a.relative_to in derived:
-                raise ValueError(f"{a.field!r} is relative to {a.relative_to!r}, which is itself relative; "
-                                 "make it relative to a plain field")  # fmt: skip
+                raise ValueError(
+                    f"{a.field!r} is relative to {a.relative_to!r}, which is itself relative; "
+                    "make it relative to a plain field"
+                )
         ns = sorted({a.n for a in self.random})
         if len(ns) > 1:
             raise ValueError(f"all [[random]] axes are drawn together and need the same n, got {ns}")
@@ -219,8 +232,10 @@ class CampaignSpec(Strict):
                 if h not in names:
                     hint = difflib.get_close_matches(h, names, n=1)
                     did = f" (did you mean {hint[0]!r}?)" if hint else ""
-                    raise ValueError(f"[plots] heatmap column {h!r} is not a [[grid]] axis{did}; "
-                                     f"grid axes: {', '.join(names) or 'none'}")  # fmt: skip
+                    raise ValueError(
+                        f"[plots] heatmap column {h!r} is not a [[grid]] axis{did}; "
+                        f"grid axes: {', '.join(names) or 'none'}"
+                    )
         return self
 
     @property
@@ -297,8 +312,10 @@ def load_campaign(name_or_path: str | Path, overrides: dict | None = None) -> Ca
         if str(name_or_path) not in names:
             hint = difflib.get_close_matches(str(name_or_path), names, n=1)
             did = f" (did you mean {hint[0]!r}?)" if hint else ""
-            raise ScenarioError(f"no shipped campaign named {str(name_or_path)!r}{did}; shipped: "
-                                f"{', '.join(names)}; or give a path to a .toml file")  # fmt: skip
+            raise ScenarioError(
+                f"no shipped campaign named {str(name_or_path)!r}{did}; shipped: "
+                f"{', '.join(names)}; or give a path to a .toml file"
+            )
         text, label, here = (_SHIPPED / f"{name_or_path}.toml").read_text(), f"{name_or_path}.toml", None
     try:
         raw = tomllib.loads(text)
@@ -307,8 +324,9 @@ def load_campaign(name_or_path: str | Path, overrides: dict | None = None) -> Ca
     return campaign_from_dict(raw, label, here, overrides)
 
 
-def campaign_from_dict(raw: dict, label: str = "<campaign>", here: Path | None = None,
-                       overrides: dict | None = None) -> Campaign:  # fmt: skip
+def campaign_from_dict(
+    raw: dict, label: str = "<campaign>", here: Path | None = None, overrides: dict | None = None
+) -> Campaign:
     """Validate a parsed campaign; ``here`` is the folder a relative ``base`` path starts from."""
     try:
         spec = CampaignSpec.model_validate(raw)
@@ -323,8 +341,11 @@ def campaign_from_dict(raw: dict, label: str = "<campaign>", here: Path | None =
     except ScenarioError as exc:
         raise ScenarioError(f"{exc} (base of campaign {label})") from None
 
-    fixed = {} if any(k == "simulation.mode" for k in _flatten(spec.overrides)) else {
-        "simulation.mode": "sampled"}  # fmt: skip
+    fixed = (
+        {}
+        if any(k == "simulation.mode" for k in _flatten(spec.overrides))
+        else {"simulation.mode": "sampled"}
+    )
     fixed.update(_flatten(spec.overrides))
     fixed.update(_flatten(overrides or {}))
     where = f"campaign {label}"
@@ -333,8 +354,9 @@ def campaign_from_dict(raw: dict, label: str = "<campaign>", here: Path | None =
     swept = {a.field for a in spec.axes}
     both = sorted(swept & set(fixed))
     if both:
-        raise ScenarioError(f"{both[0]!r} is both fixed in [overrides] and swept by an axis; "
-                            f"remove one ({where})")  # fmt: skip
+        raise ScenarioError(
+            f"{both[0]!r} is both fixed in [overrides] and swept by an axis; remove one ({where})"
+        )
     for i, a in enumerate(spec.axes):
         kind = "grid" if i < len(spec.grid) else "random"
         check_field(a.field, f"[[{kind}]] {a.column!r} of {where}")
@@ -362,17 +384,25 @@ def check_field(dotted: str, where: str) -> None:
     for part in dotted.split("."):
         nxt = loader._child(model, part) if part else None
         if nxt is None or nxt is loader._TAG:
-            names = [n for m in loader._members(model) if isinstance(m, type) and hasattr(m, "model_fields")
-                     for n in m.model_fields]  # fmt: skip
+            names = [
+                n
+                for m in loader._members(model)
+                if isinstance(m, type) and hasattr(m, "model_fields")
+                for n in m.model_fields
+            ]
             names = list(dict.fromkeys(names))
             parent = f"[{'.'.join(done)}]" if done else "the top level"
             if not names:
-                raise ScenarioError(f"unknown field {dotted!r} in {where}: {parent} has no sub-field "
-                                    f"{part!r} (it is a value, or a list that takes an index)")  # fmt: skip
+                raise ScenarioError(
+                    f"unknown field {dotted!r} in {where}: {parent} has no sub-field "
+                    f"{part!r} (it is a value, or a list that takes an index)"
+                )
             hint = difflib.get_close_matches(part, names, n=1)
             did = f" (did you mean {'.'.join([*done, hint[0]])!r}?)" if hint else ""
-            raise ScenarioError(f"unknown field {dotted!r} in {where}: no key {part!r} in {parent}{did}; "
-                                f"allowed: {', '.join(names)}")  # fmt: skip
+            raise ScenarioError(
+                f"unknown field {dotted!r} in {where}: no key {part!r} in {parent}{did}; "
+                f"allowed: {', '.join(names)}"
+            )
         done.append(part)
         model = nxt
 
@@ -477,11 +507,14 @@ def _derive(raw: dict, axis: Axis, value, label: str):
     try:
         ref = get_field(raw, axis.relative_to)
     except (KeyError, IndexError, TypeError):
-        raise ScenarioError(f"{axis.field!r} is relative to {axis.relative_to!r}, which has no value in "
-                            f"the base scenario (campaign {label})") from None  # fmt: skip
+        raise ScenarioError(
+            f"{axis.field!r} is relative to {axis.relative_to!r}, which has no value in "
+            f"the base scenario (campaign {label})"
+        ) from None
     if not _is_number(ref):
-        raise ScenarioError(f"{axis.field!r} is relative to {axis.relative_to!r} = {ref!r}, not a number "
-                            f"(campaign {label})")  # fmt: skip
+        raise ScenarioError(
+            f"{axis.field!r} is relative to {axis.relative_to!r} = {ref!r}, not a number (campaign {label})"
+        )
     return ref + value if axis.op == "add" else ref * value
 
 
@@ -534,8 +567,9 @@ class _Lock:
             pass
         except BlockingIOError:
             self.fh.close()
-            raise CampaignError(f"another sweep is writing {self.path.parent}; wait for it or use "
-                                "another --out") from None  # fmt: skip
+            raise CampaignError(
+                f"another sweep is writing {self.path.parent}; wait for it or use another --out"
+            ) from None
         return self
 
     def __exit__(self, *exc):
@@ -543,8 +577,12 @@ class _Lock:
 
 
 def _manifest(campaign: Campaign, engine) -> dict:
-    return {"format": FORMAT, "engine": batch.engine_name(engine), "criteria": asdict(campaign.criteria),
-            "trajectory_stride": campaign.spec.trajectory_stride}  # fmt: skip
+    return {
+        "format": FORMAT,
+        "engine": batch.engine_name(engine),
+        "criteria": asdict(campaign.criteria),
+        "trajectory_stride": campaign.spec.trajectory_stride,
+    }
 
 
 def _check_manifest(out: Path, manifest: dict) -> None:
@@ -554,8 +592,10 @@ def _check_manifest(out: Path, manifest: dict) -> None:
         diff = [k for k in manifest if old.get(k) != manifest[k]]
         if diff:
             k = diff[0]
-            raise CampaignError(f"{out} was computed with {k} = {old.get(k)!r}, this sweep has "
-                                f"{manifest[k]!r}; resume with the same settings, or use another --out")
+            raise CampaignError(
+                f"{out} was computed with {k} = {old.get(k)!r}, this sweep has "
+                f"{manifest[k]!r}; resume with the same settings, or use another --out"
+            )
     else:
         _atomic_write_bytes(path, json.dumps(manifest, indent=2).encode())
 
@@ -573,8 +613,10 @@ def done_run_ids(out: str | Path) -> dict[str, str]:
     for part in sorted((Path(out) / "parts").glob("part-*.parquet")):
         for rid in pq.read_table(part, columns=["run_id"]).column("run_id").to_pylist():
             if rid in done:
-                raise CampaignError(f"run {rid} is in both {done[rid]} and {part.name}; the parts under "
-                                    f"{part.parent} were not written by one sweep")  # fmt: skip
+                raise CampaignError(
+                    f"run {rid} is in both {done[rid]} and {part.name}; the parts under "
+                    f"{part.parent} were not written by one sweep"
+                )
             done[rid] = part.name
     return done
 
@@ -604,9 +646,16 @@ def _trajectory_table(out: batch.BatchOutput, variants: list[batch.Variant]):
 ProgressFn = Callable[[int, int, dict], None]
 
 
-def run_campaign(campaign: Campaign | str | Path, out: str | Path, *, workers: int | None = None,
-                 scheduler=None, engine: str | batch.Engine = "reference", chunk_size: int | None = None,
-                 progress: bool | ProgressFn = False) -> dict:  # fmt: skip
+def run_campaign(
+    campaign: Campaign | str | Path,
+    out: str | Path,
+    *,
+    workers: int | None = None,
+    scheduler=None,
+    engine: str | batch.Engine = "reference",
+    chunk_size: int | None = None,
+    progress: bool | ProgressFn = False,
+) -> dict:
     """Run (or resume) a campaign into ``out`` and return its summary.
 
     Finished batches are saved as they arrive; runs already saved under ``out/parts`` are not
@@ -617,9 +666,11 @@ def run_campaign(campaign: Campaign | str | Path, out: str | Path, *, workers: i
     _pa()  # fail before any work if pyarrow is missing
     camp = campaign if isinstance(campaign, Campaign) else load_campaign(campaign)
     if camp.spec.trajectory_stride and getattr(batch.get_engine(engine), "keeps_trajectories", True) is False:
-        raise CampaignError(f"the engine {batch.engine_name(engine)!r} computes metrics on the fly "
-                            "and keeps no trajectories; set trajectory_stride = 0 or use --engine "
-                            "numba")  # fmt: skip
+        raise CampaignError(
+            f"the engine {batch.engine_name(engine)!r} computes metrics on the fly "
+            "and keeps no trajectories; set trajectory_stride = 0 or use --engine "
+            "numba"
+        )
     out = Path(out)
     parts_dir, traj_dir = out / "parts", out / "trajectories"
     parts_dir.mkdir(parents=True, exist_ok=True)
@@ -634,9 +685,11 @@ def run_campaign(campaign: Campaign | str | Path, out: str | Path, *, workers: i
         done = done_run_ids(out)
         stray = [r for r in done if r not in wanted]
         if stray:
-            raise CampaignError(f"{parts_dir} holds {len(stray)} runs that are not in campaign {camp.label} "
-                                "(another or an edited campaign); use another --out, or delete the "
-                                "folder to start again")  # fmt: skip
+            raise CampaignError(
+                f"{parts_dir} holds {len(stray)} runs that are not in campaign {camp.label} "
+                "(another or an edited campaign); use another --out, or delete the "
+                "folder to start again"
+            )
         if stride:  # trajectories of a batch whose results part never landed
             for p in traj_dir.glob("part-*.parquet"):
                 if not (parts_dir / p.name).exists():
@@ -652,9 +705,16 @@ def run_campaign(campaign: Campaign | str | Path, out: str | Path, *, workers: i
         report = _progress(progress, len(variants), len(done))
         try:
             if batches:
-                finished = batch.iter_batches(camp.base_raw, batches, engine=engine, criteria=camp.criteria,
-                                              label=camp.base_label, trajectory_stride=stride,
-                                              workers=local_workers, scheduler=scheduler)  # fmt: skip
+                finished = batch.iter_batches(
+                    camp.base_raw,
+                    batches,
+                    engine=engine,
+                    criteria=camp.criteria,
+                    label=camp.base_label,
+                    trajectory_stride=stride,
+                    workers=local_workers,
+                    scheduler=scheduler,
+                )
                 for b, res in finished:
                     if isinstance(res, BaseException):
                         failures.append((len(b), res))
@@ -672,9 +732,11 @@ def run_campaign(campaign: Campaign | str | Path, out: str | Path, *, workers: i
         if failures:
             n_lost = sum(n for n, _ in failures)
             first = failures[0][1]
-            raise CampaignError(f"{n_lost} runs in {len(failures)} batches were not computed "
-                                f"({type(first).__name__}: {first}); the finished runs are saved in "
-                                f"{parts_dir}: run the same command again to compute the rest")  # fmt: skip
+            raise CampaignError(
+                f"{n_lost} runs in {len(failures)} batches were not computed "
+                f"({type(first).__name__}: {first}); the finished runs are saved in "
+                f"{parts_dir}: run the same command again to compute the rest"
+            )
         table = combine(out, camp, variants)
         summary = summarize(table, camp)
         from .campaign_plots import write_plots
@@ -692,8 +754,16 @@ def _json_default(v):
 
 
 def _log(out: Path, session: str, name: str, variants: list[batch.Variant], worker: str) -> None:
-    line = json.dumps({"session": session, "pid": os.getpid(), "worker": worker, "part": name,
-                       "time": time.time(), "run_ids": [v.run_id for v in variants]})  # fmt: skip
+    line = json.dumps(
+        {
+            "session": session,
+            "pid": os.getpid(),
+            "worker": worker,
+            "part": name,
+            "time": time.time(),
+            "run_ids": [v.run_id for v in variants],
+        }
+    )
     with open(out / "computed.jsonl", "a") as fh:
         fh.write(line + "\n")
 
@@ -727,9 +797,16 @@ def _progress(progress, total: int, done: int):
     from rich import progress as rp
     from rich.console import Console
 
-    bar = rp.Progress(rp.TextColumn("[bold]sweep"), rp.BarColumn(), rp.MofNCompleteColumn(),
-                      rp.TextColumn("{task.fields[c]}"), rp.TimeElapsedColumn(), rp.TextColumn("ETA"),
-                      rp.TimeRemainingColumn(), console=Console(stderr=True))  # fmt: skip
+    bar = rp.Progress(
+        rp.TextColumn("[bold]sweep"),
+        rp.BarColumn(),
+        rp.MofNCompleteColumn(),
+        rp.TextColumn("{task.fields[c]}"),
+        rp.TimeElapsedColumn(),
+        rp.TextColumn("ETA"),
+        rp.TimeRemainingColumn(),
+        console=Console(stderr=True),
+    )
     bar.start()
     task = bar.add_task("sweep", total=total, completed=done, c="" if not done else f"({done} saved before)")
 
@@ -779,9 +856,15 @@ def read_results(out: str | Path):
     return pq.read_table(Path(out) / "results.parquet")
 
 
-SUMMARY_METRICS = ("force_settling_time_s", "tangential_settling_time_s", "normal_settling_time_1deg_s",
-                   "final_normal_angle_error_deg", "max_force_overshoot_N", "final_abs_tangential_error_m",
-                   "max_rel_force_error_window")  # fmt: skip
+SUMMARY_METRICS = (
+    "force_settling_time_s",
+    "tangential_settling_time_s",
+    "normal_settling_time_1deg_s",
+    "final_normal_angle_error_deg",
+    "max_force_overshoot_N",
+    "final_abs_tangential_error_m",
+    "max_rel_force_error_window",
+)
 
 
 def _finite(values) -> np.ndarray:
@@ -801,12 +884,23 @@ def summarize(table, campaign: Campaign) -> dict:
     pct = {}
     for m in SUMMARY_METRICS:
         a = _finite(v for v, ok in zip(cols.get(m, [None] * n), completed, strict=True) if ok)
-        pct[m] = ({"p5": float(np.percentile(a, 5)), "p50": float(np.percentile(a, 50)),
-                   "p95": float(np.percentile(a, 95)), "n": int(a.size)} if a.size else {"n": 0})  # fmt: skip
+        pct[m] = (
+            {
+                "p5": float(np.percentile(a, 5)),
+                "p50": float(np.percentile(a, 50)),
+                "p95": float(np.percentile(a, 95)),
+                "n": int(a.size),
+            }
+            if a.size
+            else {"n": 0}
+        )
     failed = {}
     for crit in ("force", "normal", "tangential"):
-        failed[crit] = sum(1 for v, s in zip(cols.get(f"ok_{crit}", [None] * n), status, strict=True)
-                           if v is False and s == "not_converged")  # fmt: skip
+        failed[crit] = sum(
+            1
+            for v, s in zip(cols.get(f"ok_{crit}", [None] * n), status, strict=True)
+            if v is False and s == "not_converged"
+        )
     by_param = {}
     for name, points in campaign.grid_points().items():
         if len(points) < 2:
@@ -814,11 +908,16 @@ def summarize(table, campaign: Campaign) -> dict:
         rows = []
         for p in points:
             key = batch._canonical(p)
-            sel = [s for v, s in zip(cols[name], status, strict=True)
-                   if batch._canonical(_uncell(v)) == key]  # fmt: skip
+            sel = [s for v, s in zip(cols[name], status, strict=True) if batch._canonical(_uncell(v)) == key]
             conv = sum(s == "converged" for s in sel)
-            rows.append({"value": p, "runs": len(sel), "converged": conv,
-                         "success_rate": conv / len(sel) if sel else None})  # fmt: skip
+            rows.append(
+                {
+                    "value": p,
+                    "runs": len(sel),
+                    "converged": conv,
+                    "success_rate": conv / len(sel) if sel else None,
+                }
+            )
         by_param[name] = rows
     reasons = {}
     for s in ("invalid", "diverged", "contact_lost"):

@@ -14,8 +14,13 @@ from matplotlib.figure import Figure
 from .batch import _canonical
 from .campaign import _uncell
 
-STATUS_COLOURS = {"converged": "#2ca02c", "not_converged": "#ff7f0e", "contact_lost": "#9467bd",
-                  "diverged": "#d62728", "invalid": "#7f7f7f"}  # fmt: skip
+STATUS_COLOURS = {
+    "converged": "#2ca02c",
+    "not_converged": "#ff7f0e",
+    "contact_lost": "#9467bd",
+    "diverged": "#d62728",
+    "invalid": "#7f7f7f",
+}
 STATUS_CODES = {"converged": "C", "not_converged": "N", "contact_lost": "L", "diverged": "D", "invalid": "I"}
 
 
@@ -64,8 +69,9 @@ def histograms(cols: dict, metrics: list[str]) -> Figure:
     for ax, m in zip(axs, metrics, strict=False):
         data, labels, colours = [], [], []
         for s, c in STATUS_COLOURS.items():
-            a = np.asarray([v for v, st in zip(cols[m], status, strict=True) if st == s and v is not None],
-                           dtype=float)  # fmt: skip
+            a = np.asarray(
+                [v for v, st in zip(cols[m], status, strict=True) if st == s and v is not None], dtype=float
+            )
             a = a[np.isfinite(a)]
             if a.size:
                 data.append(a)
@@ -100,12 +106,17 @@ def _cells(cols: dict, x: str, xs: list, y: str, ys: list):
 
 
 def _frame(fig: Figure, ax, x, xs, y, ys, image, label, cmap=None, clim=None):
-    im = ax.imshow(np.ma.masked_invalid(image), origin="lower", aspect="auto", interpolation="nearest",
-                   cmap=cmap)  # fmt: skip
+    im = ax.imshow(
+        np.ma.masked_invalid(image), origin="lower", aspect="auto", interpolation="nearest", cmap=cmap
+    )
     if clim is not None:
         im.set_clim(*clim)
-    ax.set_xticks(range(len(xs)), [f"{v:g}" if isinstance(v, float) else str(v) for v in xs],
-                  rotation=45 if len(xs) > 8 else 0, fontsize=7)  # fmt: skip
+    ax.set_xticks(
+        range(len(xs)),
+        [f"{v:g}" if isinstance(v, float) else str(v) for v in xs],
+        rotation=45 if len(xs) > 8 else 0,
+        fontsize=7,
+    )
     ax.set_yticks(range(len(ys)), [f"{v:g}" if isinstance(v, float) else str(v) for v in ys], fontsize=7)
     ax.set_xlabel(x)
     ax.set_ylabel(y)
@@ -130,8 +141,10 @@ def heatmap_success(cols: dict, x: str, xs: list, y: str, ys: list) -> Figure:
     _frame(fig, ax, x, xs, y, ys, img, "converged / valid runs", cmap=cmap, clim=(0, 1))
     for (j, i), t in text.items():
         ax.text(i, j, t, ha="center", va="center", fontsize=7)
-    ax.set_title("commonest status: C converged, N not converged,\nL contact lost, D diverged, "
-                 "I invalid (grey)", fontsize=8)  # fmt: skip
+    ax.set_title(
+        "commonest status: C converged, N not converged,\nL contact lost, D diverged, I invalid (grey)",
+        fontsize=8,
+    )
     return fig
 
 

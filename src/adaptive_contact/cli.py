@@ -13,9 +13,12 @@ from rich.table import Table
 
 from .errors import ScenarioError, SimulationError
 
-app = typer.Typer(add_completion=False, no_args_is_help=True,
-                  help="Adaptive force/position control in compliant contact with unknown "
-                       "surfaces (Karayiannidis & Doulgeri).")  # fmt: skip
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    help="Adaptive force/position control in compliant contact with unknown "
+    "surfaces (Karayiannidis & Doulgeri).",
+)
 console = Console()
 err_console = Console(stderr=True)
 
@@ -67,16 +70,31 @@ def _print_metrics(metrics: dict):
             table.add_column(col)
         for r in rows:
             unit = f" {r['unit']}" if r["unit"] else ""
-            table.add_row(r["claim"], _fmt(r["paper"]) + unit, _fmt(r["measured"]) + unit,
-                          "[green]yes[/]" if r["holds"] else "[red]NO[/]")  # fmt: skip
+            table.add_row(
+                r["claim"],
+                _fmt(r["paper"]) + unit,
+                _fmt(r["measured"]) + unit,
+                "[green]yes[/]" if r["holds"] else "[red]NO[/]",
+            )
         console.print(table)
     table = Table(title="Headline metrics")
     table.add_column("metric")
     table.add_column("value", justify="right")
-    for key in ("outcome", "force_settling_time_s", "tangential_settling_time_s",
-                "final_normal_angle_error_deg", "max_force_overshoot_N", "contact_lost",
-                "V_non_increasing", "max_abs_torque_Nm", "non_finite_torques", "fault_samples",
-                "rms_force_error_last_2s_N", "lyapunov_identity_max_error", "stiffness_margin"):  # fmt: skip
+    for key in (
+        "outcome",
+        "force_settling_time_s",
+        "tangential_settling_time_s",
+        "final_normal_angle_error_deg",
+        "max_force_overshoot_N",
+        "contact_lost",
+        "V_non_increasing",
+        "max_abs_torque_Nm",
+        "non_finite_torques",
+        "fault_samples",
+        "rms_force_error_last_2s_N",
+        "lyapunov_identity_max_error",
+        "stiffness_margin",
+    ):
         if key in metrics:
             table.add_row(key, _fmt(metrics[key]))
     counts = metrics.get("status_counts", {})
@@ -84,13 +102,17 @@ def _print_metrics(metrics: dict):
         table.add_row("status_counts", ", ".join(f"{k}: {v}" for k, v in counts.items()))
     console.print(table)
     if metrics.get("stiffness_near_limit") or metrics.get("true_stiffness_near_limit"):
-        which = ("the estimated" if metrics.get("stiffness_near_limit") else "the surface's true")
-        k = metrics["max_estimated_stiffness" if metrics.get("stiffness_near_limit") else
-                    "true_stiffness_max"]  # fmt: skip
+        which = "the estimated" if metrics.get("stiffness_near_limit") else "the surface's true"
+        k = metrics[
+            "max_estimated_stiffness" if metrics.get("stiffness_near_limit") else "true_stiffness_max"
+        ]
         err_console.print(
             f"[bold yellow]warning:[/] {which} contact stiffness {k:.3g} N/m is near the sampled "
             f"loop's stability limit {metrics['stiffness_limit']:.3g} N/m at {metrics['rate_hz']:g} Hz; "
-            "raise the rate or lower the force gains", highlight=False, soft_wrap=True)
+            "raise the rate or lower the force gains",
+            highlight=False,
+            soft_wrap=True,
+        )
 
 
 @app.command()
@@ -101,11 +123,16 @@ def run(
     rate: Annotated[float | None, typer.Option(help="controller rate (Hz), sampled mode")] = None,
     duration: Annotated[float | None, typer.Option(help="override duration (s)")] = None,
     figures: Annotated[bool, typer.Option(help="write the PNG figures")] = True,
-    plant: Annotated[PlantKind, typer.Option(
-        help="the analytic model, or MuJoCo as the real robot (sampled data; also runs the "
-             "analytic plant and writes analytic_vs_mujoco.png/.json)")] = PlantKind.analytic,
-    friction: Annotated[float, typer.Option(help="fingertip-surface friction coefficient "
-                                                 "(MuJoCo plant)")] = 0.0,
+    plant: Annotated[
+        PlantKind,
+        typer.Option(
+            help="the analytic model, or MuJoCo as the real robot (sampled data; also runs the "
+            "analytic plant and writes analytic_vs_mujoco.png/.json)"
+        ),
+    ] = PlantKind.analytic,
+    friction: Annotated[
+        float, typer.Option(help="fingertip-surface friction coefficient (MuJoCo plant)")
+    ] = 0.0,
 ):
     """Simulate a scenario and write timeseries.csv, metrics.json and figures to OUT."""
     from .report import write_run
@@ -127,7 +154,8 @@ def run(
     except ScenarioError as exc:
         _fail(str(exc))
     label = f"{plant.value} plant, {setup.mode.name}" + (
-        f" at {setup.mode.rate_hz:g} Hz" if setup.mode.name == "sampled" else "")  # fmt: skip
+        f" at {setup.mode.rate_hz:g} Hz" if setup.mode.name == "sampled" else ""
+    )
     console.print(f"running [bold]{escape(sc.name)}[/] ({label}, {setup.duration:g} s) ...")
     comparison = None
     try:
@@ -147,10 +175,12 @@ def run(
 
         overlay_figure(analytic, result, out / "analytic_vs_mujoco.png")
         (out / "analytic_vs_mujoco.json").write_text(json.dumps(comparison, indent=2))
-        console.print(f"MuJoCo vs analytic: max |df| = {comparison['max_abs_force_diff_N']:.3g} N, "
-                      f"max |de_tan| = {1e3 * comparison['max_abs_e_tan_diff_m']:.3g} mm, "
-                      f"normal angle {comparison['max_normal_angle_diff_deg']:.3g} deg; "
-                      f"cost {comparison['cost_ratio']:.2f}x the analytic plant (CPU)")  # fmt: skip
+        console.print(
+            f"MuJoCo vs analytic: max |df| = {comparison['max_abs_force_diff_N']:.3g} N, "
+            f"max |de_tan| = {1e3 * comparison['max_abs_e_tan_diff_m']:.3g} mm, "
+            f"normal angle {comparison['max_normal_angle_diff_deg']:.3g} deg; "
+            f"cost {comparison['cost_ratio']:.2f}x the analytic plant (CPU)"
+        )
     _print_metrics(metrics)
     console.print(f"wrote {out}/ (timeseries.csv, metrics.json{', figures' if figures else ''})")
     if result.outcome != "ok":
@@ -176,9 +206,13 @@ def sweep(
     out: Annotated[Path, typer.Option("--out", help="output directory; a rerun resumes it")],
     workers: Annotated[int | None, typer.Option(help="local processes (default: all cores)")] = None,
     scheduler: Annotated[str | None, typer.Option(help="dask.distributed scheduler tcp://HOST:PORT")] = None,
-    engine: Annotated[str, typer.Option(
-        help="'reference', 'numba' (compiled), 'lanes' (compiled, vectorised across runs, metrics "
-             "only) or package.module:function")] = "reference",
+    engine: Annotated[
+        str,
+        typer.Option(
+            help="'reference', 'numba' (compiled), 'lanes' (compiled, vectorised across runs, metrics "
+            "only) or package.module:function"
+        ),
+    ] = "reference",
     chunk_size: Annotated[int | None, typer.Option(help="runs per batch (one Parquet part each)")] = None,
     progress: Annotated[bool, typer.Option(help="show a progress bar with an ETA")] = True,
     dry_run: Annotated[bool, typer.Option("--dry-run", help="count the runs, run nothing")] = False,
@@ -196,8 +230,15 @@ def sweep(
     if dry_run:
         return
     try:
-        summary = run_campaign(camp, out, workers=workers, scheduler=scheduler, engine=engine,
-                               chunk_size=chunk_size, progress=progress)  # fmt: skip
+        summary = run_campaign(
+            camp,
+            out,
+            workers=workers,
+            scheduler=scheduler,
+            engine=engine,
+            chunk_size=chunk_size,
+            progress=progress,
+        )
     except (ScenarioError, CampaignError) as exc:
         _fail(str(exc), 1)
     table = Table(title=f"{camp.name}: {summary['runs']} runs")
@@ -206,19 +247,24 @@ def sweep(
     for status, count in summary["counts"].items():
         table.add_row(status, str(count))
     console.print(table)
-    console.print(f"success rate {summary['success_rate']:.1%}; wrote {out}/ (results.parquet, summary.json, "
-                  f"{', '.join(summary['plots'])})")  # fmt: skip
+    console.print(
+        f"success rate {summary['success_rate']:.1%}; wrote {out}/ (results.parquet, summary.json, "
+        f"{', '.join(summary['plots'])})"
+    )
 
 
 @app.command()
 def animate(
     scenario: Annotated[str, typer.Argument(help="shipped scenario name or path to a .toml")],
     out: Annotated[Path, typer.Option("--out", help="output file, .gif or .mp4")] = Path(
-        "results/animation.gif"),
+        "results/animation.gif"
+    ),
     plant: Annotated[PlantKind, typer.Option(help="which plant to simulate")] = PlantKind.analytic,
     friction: Annotated[float, typer.Option(help="friction coefficient (MuJoCo plant)")] = 0.0,
-    renderer: Annotated[RendererKind, typer.Option(
-        help="auto: MuJoCo offscreen if an OpenGL context can be had, else matplotlib")] = RendererKind.auto,
+    renderer: Annotated[
+        RendererKind,
+        typer.Option(help="auto: MuJoCo offscreen if an OpenGL context can be had, else matplotlib"),
+    ] = RendererKind.auto,
     fps: Annotated[float, typer.Option(help="video frames per second")] = 20.0,
     speed: Annotated[float, typer.Option(help="simulated seconds per video second")] = 1.0,
     duration: Annotated[float | None, typer.Option(help="override duration (s)")] = None,
@@ -244,8 +290,15 @@ def animate(
             result = simulate_on_mujoco(setup, friction=friction)
         else:
             result = setup.run()
-        write_animation(result, setup.robot, out, fps=fps, speed=speed, renderer=renderer.value,
-                        radius=setup.contact.radius)  # fmt: skip
+        write_animation(
+            result,
+            setup.robot,
+            out,
+            fps=fps,
+            speed=speed,
+            renderer=renderer.value,
+            radius=setup.contact.radius,
+        )
     except (SimulationError, RendererUnavailable, VideoWriterUnavailable, ValueError) as exc:
         _fail(str(exc), 1)
     console.print(f"wrote {out}")
@@ -255,8 +308,12 @@ def animate(
 def bench(
     json_path: Annotated[Path | None, typer.Option("--json", help="write the figures as JSON here")] = None,
     batch_runs: Annotated[int, typer.Option(help="10-s paper runs in the batch benchmark")] = 256,
-    cold: Annotated[bool, typer.Option(help="also time a first run with an empty numba cache "
-                                            "(compiles everything, about a minute)")] = True,
+    cold: Annotated[
+        bool,
+        typer.Option(
+            help="also time a first run with an empty numba cache (compiles everything, about a minute)"
+        ),
+    ] = True,
 ):
     """Benchmark the compiled fast path against the reference path (side by side, one process)."""
     from .bench import TARGETS, run_benchmarks, write_benchmarks
@@ -271,13 +328,17 @@ def bench(
         table.add_row(key, _fmt(results[key]), f"{op} {target:g}", met)
     console.print(table)
     r = results
-    console.print(f"reference {r['reference_run_s']:.3g} s vs fast {r['fast_run_s'] * 1e3:.3g} ms per paper "
-                  f"run; {r['batch_threads']} threads, {r['cpu_count']} cores, numba {r['numba_version']}, "
-                  f"load average {r['load_average_before'][0]:.2f}; cold first result "
-                  f"{_fmt(r['cold_first_result_s'])} s")  # fmt: skip
-    console.print(f"batch: vectorised loop {r['batch_periods_per_s']:.3g} periods/s, per-run loop "
-                  f"{r['batch_periods_per_s_per_run_loop']:.3g} "
-                  f"({r['lanes_vs_per_run_batch_speedup']:.1f}x)")  # fmt: skip
+    console.print(
+        f"reference {r['reference_run_s']:.3g} s vs fast {r['fast_run_s'] * 1e3:.3g} ms per paper "
+        f"run; {r['batch_threads']} threads, {r['cpu_count']} cores, numba {r['numba_version']}, "
+        f"load average {r['load_average_before'][0]:.2f}; cold first result "
+        f"{_fmt(r['cold_first_result_s'])} s"
+    )
+    console.print(
+        f"batch: vectorised loop {r['batch_periods_per_s']:.3g} periods/s, per-run loop "
+        f"{r['batch_periods_per_s_per_run_loop']:.3g} "
+        f"({r['lanes_vs_per_run_batch_speedup']:.1f}x)"
+    )
     if json_path is not None:
         write_benchmarks(results, json_path)
         console.print(f"wrote {json_path}")

@@ -41,9 +41,7 @@ class FlatSurface:
             raise ScenarioError(f"surface normal must be a non-zero vector, got {n.tolist()}")
         p = np.asarray(self.point, dtype=float)
         if p.shape != n.shape:
-            raise ScenarioError(
-                f"surface point has {p.size} components but the normal has {n.size}"
-            )
+            raise ScenarioError(f"surface point has {p.size} components but the normal has {n.size}")
         object.__setattr__(self, "normal", n / norm)
         object.__setattr__(self, "point", p)
 

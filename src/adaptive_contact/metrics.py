@@ -64,12 +64,11 @@ def compute_metrics(result: SimulationResult) -> dict:
         "final_theta1_hat": float(result.theta_hat[-1, 1]),
     }
     if result.W_int is not None:
-        m["lyapunov_identity_max_error"] = float(
-            np.max(np.abs(result.V - result.V[0] + result.W_int))
-        )
+        m["lyapunov_identity_max_error"] = float(np.max(np.abs(result.V - result.V[0] + result.W_int)))
     codes, counts = np.unique(result.status.astype(int), return_counts=True)
-    m["status_counts"] = {STATUS_NAMES.get(int(c), str(int(c))): int(n)
-                          for c, n in zip(codes, counts, strict=True)}  # fmt: skip
+    m["status_counts"] = {
+        STATUS_NAMES.get(int(c), str(int(c))): int(n) for c, n in zip(codes, counts, strict=True)
+    }
     m["fault_samples"] = int(np.sum(result.status == FAULT))
     theta0 = result.theta_hat[:, 0]
     mu = float(result.meta.get("mu", 1.0))
@@ -91,11 +90,13 @@ def stiffness_report(max_estimated_stiffness: float, meta: dict) -> dict:
         return {}
     frac = float(meta.get("stiffness_warn_fraction", 0.8))
     k_true = float(meta.get("true_stiffness_max", 0.0))
-    return {"stiffness_limit": float(limit),
-            "stiffness_margin": float(limit / max_estimated_stiffness),
-            "stiffness_near_limit": bool(max_estimated_stiffness >= frac * limit),
-            "true_stiffness_max": k_true,
-            "true_stiffness_near_limit": bool(k_true >= frac * limit)}  # fmt: skip
+    return {
+        "stiffness_limit": float(limit),
+        "stiffness_margin": float(limit / max_estimated_stiffness),
+        "stiffness_near_limit": bool(max_estimated_stiffness >= frac * limit),
+        "true_stiffness_max": k_true,
+        "true_stiffness_near_limit": bool(k_true >= frac * limit),
+    }
 
 
 # The paper's claims for its Section IV example (paper.md Section IV and ERRATA).

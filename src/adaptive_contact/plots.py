@@ -130,8 +130,14 @@ def fig_fault(r: SimulationResult):
     """Fault injection: force, f_d, normal-estimate error and the supervisor status over time."""
     from .controller.safety import STATUS_NAMES
 
-    fig, ax = plt.subplots(3, 1, figsize=(7.5, 6.5), sharex=True, constrained_layout=True,
-                           gridspec_kw={"height_ratios": [2, 1, 1]})  # fmt: skip
+    fig, ax = plt.subplots(
+        3,
+        1,
+        figsize=(7.5, 6.5),
+        sharex=True,
+        constrained_layout=True,
+        gridspec_kw={"height_ratios": [2, 1, 1]},
+    )
     if r.f_measured is not None:
         ax[0].plot(r.t, r.f_measured, color="0.75", lw=0.5, label="f measured")
     ax[0].plot(r.t, r.f, color="C0", label="f (true)")

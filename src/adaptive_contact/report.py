@@ -8,8 +8,9 @@ from .metrics import compute_metrics, paper_comparison, write_metrics
 from .result import SimulationResult
 
 
-def write_run(result: SimulationResult, outdir: str | Path, figures: bool = True,
-              scenario_text: str | None = None) -> dict:  # fmt: skip
+def write_run(
+    result: SimulationResult, outdir: str | Path, figures: bool = True, scenario_text: str | None = None
+) -> dict:
     """Write the run's files into ``outdir`` and return its metrics.
 
     Files: timeseries.csv, metrics.json, run.json (mode, outcome), scenario.toml (if given),

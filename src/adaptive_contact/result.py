@@ -9,8 +9,25 @@ from pathlib import Path
 
 import numpy as np
 
-SERIES = ("t", "q", "qd", "p", "f", "f_d", "p_d", "e_tan", "theta_hat", "n_hat", "delta_F",
-          "u", "V", "W", "n_s", "theta", "status")  # fmt: skip
+SERIES = (
+    "t",
+    "q",
+    "qd",
+    "p",
+    "f",
+    "f_d",
+    "p_d",
+    "e_tan",
+    "theta_hat",
+    "n_hat",
+    "delta_F",
+    "u",
+    "V",
+    "W",
+    "n_s",
+    "theta",
+    "status",
+)
 
 
 @dataclass
@@ -103,9 +120,15 @@ class SimulationResult:
         return path
 
     def summary(self) -> dict:
-        return {"mode": self.mode, "rate_hz": self.rate_hz, "duration_s": self.duration,
-                "samples": int(self.t.size), "outcome": self.outcome, "reason": self.reason,
-                **self.meta}  # fmt: skip
+        return {
+            "mode": self.mode,
+            "rate_hz": self.rate_hz,
+            "duration_s": self.duration,
+            "samples": int(self.t.size),
+            "outcome": self.outcome,
+            "reason": self.reason,
+            **self.meta,
+        }
 
     def write_meta(self, path: str | Path) -> Path:
         path = Path(path)

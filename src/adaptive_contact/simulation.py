@@ -78,8 +78,16 @@ class Initial:
 DIVERGENCE_SPEED = 1e3
 
 
-def lyapunov(plant, controller: AdaptiveController, state: ControllerState, meas: Measurement,
-             ref: Reference, s: np.ndarray, p: np.ndarray, with_V: bool = True):  # fmt: skip
+def lyapunov(
+    plant,
+    controller: AdaptiveController,
+    state: ControllerState,
+    meas: Measurement,
+    ref: Reference,
+    s: np.ndarray,
+    p: np.ndarray,
+    with_V: bool = True,
+):
     """V of eq (29) and W of eq (30) from the true parameters (the plant's robot and contact).
 
     I(dx) = P(dx) - P(dx_d) - f_d (dx - dx_d) with P' = f, which is (1/2) k_s dx^2 for mu = 1.
@@ -97,15 +105,47 @@ def lyapunov(plant, controller: AdaptiveController, state: ControllerState, meas
     dx_d = theta[0] * h
     f_true = contact.force_of_deformation(dx, t)
     if not with_V:
-        V, W = lyapunov_terms(s, s, g.D, g.Gamma, g.Gamma_n, surf.normal, state.n_hat, theta,
-                              state.theta_hat, 0.0, dx - dx_d, f_true - ref.fd, 0.0, kp, g.beta,
-                              g.gamma, False)  # fmt: skip
+        V, W = lyapunov_terms(
+            s,
+            s,
+            g.D,
+            g.Gamma,
+            g.Gamma_n,
+            surf.normal,
+            state.n_hat,
+            theta,
+            state.theta_hat,
+            0.0,
+            dx - dx_d,
+            f_true - ref.fd,
+            0.0,
+            kp,
+            g.beta,
+            g.gamma,
+            False,
+        )
         return float(V), float(W)
     M = plant.robot.mass_matrix(meas.q)
     I_pot = contact.potential(dx, t) - contact.potential(dx_d, t) - ref.fd * (dx - dx_d)
-    V, W = lyapunov_terms(s, M, g.D, g.Gamma, g.Gamma_n, surf.normal, state.n_hat, theta,
-                          state.theta_hat, state.delta_F, dx - dx_d, f_true - ref.fd, I_pot, kp,
-                          g.beta, g.gamma, True)  # fmt: skip
+    V, W = lyapunov_terms(
+        s,
+        M,
+        g.D,
+        g.Gamma,
+        g.Gamma_n,
+        surf.normal,
+        state.n_hat,
+        theta,
+        state.theta_hat,
+        state.delta_F,
+        dx - dx_d,
+        f_true - ref.fd,
+        I_pot,
+        kp,
+        g.beta,
+        g.gamma,
+        True,
+    )
     return float(V), float(W)
 
 
@@ -122,8 +162,25 @@ def quadratic_form(x, A):
 
 
 @register_jitable(inline="always")
-def lyapunov_terms(s, M, D, Gamma, Gamma_n, n_s, n_hat, theta, theta_hat, delta_F, delta_x, df,
-                   I_pot, kp, beta, gamma, with_V):  # fmt: skip
+def lyapunov_terms(
+    s,
+    M,
+    D,
+    Gamma,
+    Gamma_n,
+    n_s,
+    n_hat,
+    theta,
+    theta_hat,
+    delta_F,
+    delta_x,
+    df,
+    I_pot,
+    kp,
+    beta,
+    gamma,
+    with_V,
+):
     """(V, W) of eqs (29), (30) from their ingredients: s (n,), the true M (n, n), the gains
     D, Gamma (2,), Gamma_n (d,), kp = k_f + 1, the true n_s (d,) and theta (2,), the estimates,
     delta_x = dx - dx_d, df = f - f_d and I_pot = I(dx). M is not read when ``with_V`` is False
@@ -139,8 +196,13 @@ def lyapunov_terms(s, M, D, Gamma, Gamma_n, n_s, n_hat, theta, theta_hat, delta_
     for i in range(2):
         e = theta[i] - theta_hat[i]
         th_term += e * e / Gamma[i]
-    V = (0.5 * quadratic_form(s, M) + kp * I_pot + 0.5 * kp * gamma * delta_F * delta_F
-         + 0.5 * n_term + 0.5 * th_term)  # fmt: skip
+    V = (
+        0.5 * quadratic_form(s, M)
+        + kp * I_pot
+        + 0.5 * kp * gamma * delta_F * delta_F
+        + 0.5 * n_term
+        + 0.5 * th_term
+    )
     return V, W
 
 
@@ -164,12 +226,27 @@ class _Recorder:
         if not r:
             raise SimulationError("the simulation stopped before its first sample: " + extra["reason"])
         return SimulationResult(
-            t=r["t"], q=r["q"], qd=r["qd"], p=r["p"], f=r["f"], f_d=r["f_d"], p_d=r["p_d"],
-            e_tan=r["e_tan"], theta_hat=r["theta_hat"], n_hat=r["n_hat"], delta_F=r["delta_F"],
-            u=r["u"], V=r["V"], W=r["W"], n_s=r["n_s"], theta=r["theta"],
-            status=r.get("status", np.zeros_like(r["t"])), W_int=r.get("W_int"),
-            f_measured=r.get("f_measured"), **extra,
-        )  # fmt: skip
+            t=r["t"],
+            q=r["q"],
+            qd=r["qd"],
+            p=r["p"],
+            f=r["f"],
+            f_d=r["f_d"],
+            p_d=r["p_d"],
+            e_tan=r["e_tan"],
+            theta_hat=r["theta_hat"],
+            n_hat=r["n_hat"],
+            delta_F=r["delta_F"],
+            u=r["u"],
+            V=r["V"],
+            W=r["W"],
+            n_s=r["n_s"],
+            theta=r["theta"],
+            status=r.get("status", np.zeros_like(r["t"])),
+            W_int=r.get("W_int"),
+            f_measured=r.get("f_measured"),
+            **extra,
+        )
 
 
 def _record(rec, plant, controller, state, meas, ref, u, info, status=0, **extra):
@@ -178,14 +255,37 @@ def _record(rec, plant, controller, state, meas, ref, u, info, status=0, **extra
     p = plant.robot.fk(meas.q)
     V, W = lyapunov(plant, controller, state, meas, ref, s, p)
     surf = plant.contact.surface_at(meas.t)
-    rec.add(t=meas.t, q=meas.q, qd=meas.qd, p=p, f=meas.f,
-            f_d=ref.fd, p_d=ref.pd, e_tan=_tangential_error(p, ref.pd, surf.normal),
-            theta_hat=state.theta_hat, n_hat=state.n_hat, delta_F=state.delta_F, u=u, V=V, W=W,
-            n_s=surf.normal, theta=plant.contact.theta(meas.t), status=status, **extra)  # fmt: skip
+    rec.add(
+        t=meas.t,
+        q=meas.q,
+        qd=meas.qd,
+        p=p,
+        f=meas.f,
+        f_d=ref.fd,
+        p_d=ref.pd,
+        e_tan=_tangential_error(p, ref.pd, surf.normal),
+        theta_hat=state.theta_hat,
+        n_hat=state.n_hat,
+        delta_F=state.delta_F,
+        u=u,
+        V=V,
+        W=W,
+        n_s=surf.normal,
+        theta=plant.contact.theta(meas.t),
+        status=status,
+        **extra,
+    )
 
 
-def simulate(plant, controller: AdaptiveController, references: References, initial: Initial,
-             duration: float, mode=None, meta: dict | None = None) -> SimulationResult:  # fmt: skip
+def simulate(
+    plant,
+    controller: AdaptiveController,
+    references: References,
+    initial: Initial,
+    duration: float,
+    mode=None,
+    meta: dict | None = None,
+) -> SimulationResult:
     """Run plant and controller together for ``duration`` seconds.
 
     ``mode`` is :class:`ContinuousTime` (default) or :class:`SampledData`. A run that diverges,
@@ -199,10 +299,11 @@ def simulate(plant, controller: AdaptiveController, references: References, init
         return _simulate_sampled(plant, controller, references, initial, duration, mode, meta or {})
     if isinstance(mode, ContinuousTime):
         if not hasattr(controller, "evaluate") or hasattr(plant, "true_force"):
-            raise TypeError("sensor models and supervised controllers run in sampled-data mode only; "
-                            "use SampledData(rate_hz)")
-        return _simulate_continuous(plant, controller, references, initial, duration, mode,
-                                    meta or {})  # fmt: skip
+            raise TypeError(
+                "sensor models and supervised controllers run in sampled-data mode only; "
+                "use SampledData(rate_hz)"
+            )
+        return _simulate_continuous(plant, controller, references, initial, duration, mode, meta or {})
     raise TypeError(f"mode must be ContinuousTime or SampledData, got {type(mode).__name__}")
 
 
@@ -220,8 +321,12 @@ def _simulate_sampled(plant, controller, references, initial, duration, mode, me
     limit = getattr(controller, "stiffness_limit_at", lambda r: None)(mode.rate_hz)
     if limit is not None:
         ks = [plant.contact.stiffness] + [getattr(e, "stiffness", 0.0) for e in plant.contact.events]
-        meta = {**meta, "stiffness_limit": limit, "true_stiffness_max": max(ks),
-                "stiffness_warn_fraction": controller.config.stiffness_warn_fraction}  # fmt: skip
+        meta = {
+            **meta,
+            "stiffness_limit": limit,
+            "true_stiffness_max": max(ks),
+            "stiffness_warn_fraction": controller.config.stiffness_warn_fraction,
+        }
     t, k = 0.0, 0
     while True:
         meas = plant.measure(x, t)
@@ -235,12 +340,14 @@ def _simulate_sampled(plant, controller, references, initial, duration, mode, me
             outcome, reason = "singular", str(exc)
             break
         extra = {"f_measured": meas.f} if sensed else {}
-        _record(rec, plant, controller, state, truth, ref, u, info, status=info.get("status", 0),
-                **extra)  # fmt: skip
+        _record(rec, plant, controller, state, truth, ref, u, info, status=info.get("status", 0), **extra)
         if t >= duration - 1e-9:
             break
-        h = dt if mode.jitter == 0 else dt * (1.0 + mode.jitter * (
-            2.0 * uniform_draw(mode.seed, k, JITTER_STREAM) - 1.0))  # fmt: skip
+        h = (
+            dt
+            if mode.jitter == 0
+            else dt * (1.0 + mode.jitter * (2.0 * uniform_draw(mode.seed, k, JITTER_STREAM) - 1.0))
+        )
         h = min(h, duration - t) if duration - t > 1e-9 else h
         state = new_state
         x = plant.advance(x, u, t, h)
@@ -249,11 +356,11 @@ def _simulate_sampled(plant, controller, references, initial, duration, mode, me
         q, qd = plant.joint_state(x)
         if not (np.all(np.isfinite(x)) and np.max(np.abs(qd)) < DIVERGENCE_SPEED):
             outcome = "diverged"
-            reason = (f"joint state became non-finite or faster than {DIVERGENCE_SPEED:g} "
-                      f"at t = {t:.4f} s")  # fmt: skip
+            reason = f"joint state became non-finite or faster than {DIVERGENCE_SPEED:g} at t = {t:.4f} s"
             break
-    return rec.result(mode="sampled", rate_hz=mode.rate_hz, duration=duration, outcome=outcome,
-                      reason=reason, meta=meta)  # fmt: skip
+    return rec.result(
+        mode="sampled", rate_hz=mode.rate_hz, duration=duration, outcome=outcome, reason=reason, meta=meta
+    )
 
 
 def _simulate_continuous(plant, controller, references, initial, duration, mode, meta):
@@ -291,8 +398,16 @@ def _simulate_continuous(plant, controller, references, initial, duration, mode,
         t1 = min(t0 + mode.chunk, t_out[-1])
         sel = t_out[(t_out >= t0) & (t_out <= t1 + 1e-12)][(1 if done else 0) :]
         try:
-            sol = solve_ivp(rhs, (t0, t1), z, method=mode.method, rtol=mode.rtol,
-                            atol=mode.atol, max_step=mode.max_step, dense_output=True)  # fmt: skip
+            sol = solve_ivp(
+                rhs,
+                (t0, t1),
+                z,
+                method=mode.method,
+                rtol=mode.rtol,
+                atol=mode.atol,
+                max_step=mode.max_step,
+                dense_output=True,
+            )
         except SingularityError as exc:
             outcome, reason = "singular", str(exc)
             break
@@ -311,5 +426,6 @@ def _simulate_continuous(plant, controller, references, initial, duration, mode,
             break
         if t1 >= t_out[-1]:
             break
-    return rec.result(mode="continuous", rate_hz=None, duration=duration, outcome=outcome,
-                      reason=reason, meta=meta)  # fmt: skip
+    return rec.result(
+        mode="continuous", rate_hz=None, duration=duration, outcome=outcome, reason=reason, meta=meta
+    )

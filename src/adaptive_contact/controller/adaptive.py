@@ -110,8 +110,7 @@ class AdaptiveController:
             )
         if self.gains.Gamma_n.size != self.model.position_dim:
             raise ScenarioError(
-                f"gain Gamma_n needs {self.model.position_dim} entries, "
-                f"got {self.gains.Gamma_n.size}"
+                f"gain Gamma_n needs {self.model.position_dim} entries, got {self.gains.Gamma_n.size}"
             )
         if self.model.n_joints != self.model.task_dim:
             raise ScenarioError(
@@ -121,8 +120,14 @@ class AdaptiveController:
         g = self.gains
         gvec = np.zeros(law.N_GAINS)
         gvec[[law.ALPHA, law.BETA, law.GAMMA, law.K_F, law.EPSILON, law.MU, law.RADIUS]] = (
-            g.alpha, g.beta, g.gamma, g.k_f, g.epsilon, self.mu, self.radius,
-        )  # fmt: skip
+            g.alpha,
+            g.beta,
+            g.gamma,
+            g.k_f,
+            g.epsilon,
+            self.mu,
+            self.radius,
+        )
         object.__setattr__(self, "_gvec", gvec)
 
     def init(self, theta_hat, n_hat, delta_F: float = 0.0) -> ControllerState:
@@ -132,8 +137,7 @@ class AdaptiveController:
         theta_hat = np.asarray(theta_hat, dtype=float)
         if n_hat.shape != (self.model.position_dim,):
             raise ScenarioError(
-                f"initial normal estimate needs {self.model.position_dim} components, "
-                f"got {n_hat.size}"
+                f"initial normal estimate needs {self.model.position_dim} components, got {n_hat.size}"
             )
         nn = float(n_hat @ n_hat)
         if nn == 0 or not np.isfinite(nn):
@@ -147,9 +151,7 @@ class AdaptiveController:
                 "lower epsilon or scale the estimate"
             )
         if theta_hat.shape != (2,) or not theta_hat[0] > 0:
-            raise ScenarioError(
-                f"initial theta_hat must be [theta0 > 0, theta1], got {theta_hat.tolist()}"
-            )
+            raise ScenarioError(f"initial theta_hat must be [theta0 > 0, theta1], got {theta_hat.tolist()}")
         return ControllerState(theta_hat.copy(), n_hat.copy(), float(delta_F), n_hat.copy())
 
     def evaluate(self, state: ControllerState, meas: Measurement, ref: Reference, adapt=True):
@@ -161,11 +163,30 @@ class AdaptiveController:
         M, C, g, p, J, Jdot = self.model.terms(meas.q, meas.qd)
         g_ = self.gains
         u, th_dot, n_dot, dF_dot, s, pr_dot, pr_ddot, jm = law.adaptive_law(
-            M, C, g, p, J, Jdot, np.asarray(meas.qd, dtype=float), float(meas.f),
-            ref.fd, ref.fd_dot, ref.fd_ddot, ref.pd, ref.pd_dot, ref.pd_ddot,
-            state.theta_hat, state.n_hat, state.delta_F, state.n0,
-            self._gvec, g_.D, g_.Gamma, g_.Gamma_n, 1.0 if adapt else 0.0,
-        )  # fmt: skip
+            M,
+            C,
+            g,
+            p,
+            J,
+            Jdot,
+            np.asarray(meas.qd, dtype=float),
+            float(meas.f),
+            ref.fd,
+            ref.fd_dot,
+            ref.fd_ddot,
+            ref.pd,
+            ref.pd_dot,
+            ref.pd_ddot,
+            state.theta_hat,
+            state.n_hat,
+            state.delta_F,
+            state.n0,
+            self._gvec,
+            g_.D,
+            g_.Gamma,
+            g_.Gamma_n,
+            1.0 if adapt else 0.0,
+        )
         if jm < law.SINGULARITY_TOL:
             raise SingularityError(
                 f"rigid-tip Jacobian is singular at t = {meas.t:.4f} s, q = "
@@ -175,12 +196,19 @@ class AdaptiveController:
         info = {"s": s, "p_r_dot": pr_dot, "p_r_ddot": pr_ddot, "jac_measure": jm, "p": p}
         return u, StateRates(th_dot, n_dot, dF_dot), info
 
-    def step(self, state: ControllerState, meas: Measurement, ref: Reference, dt: float,
-             adapt=True):  # fmt: skip
+    def step(self, state: ControllerState, meas: Measurement, ref: Reference, dt: float, adapt=True):
         """One sampled-data step: (u, next state, info). The torque is held for dt seconds."""
         u, rates, info = self.evaluate(state, meas, ref, adapt)
         th, n_new, dF = law.euler_update(
-            state.theta_hat, state.n_hat, state.delta_F, rates.theta_hat, rates.n_hat,
-            rates.delta_F, dt, state.n0, self.gains.Gamma_n, self.gains.epsilon,
-        )  # fmt: skip
+            state.theta_hat,
+            state.n_hat,
+            state.delta_F,
+            rates.theta_hat,
+            rates.n_hat,
+            rates.delta_F,
+            dt,
+            state.n0,
+            self.gains.Gamma_n,
+            self.gains.epsilon,
+        )
         return u, replace(state, theta_hat=th, n_hat=n_new, delta_F=float(dF)), info

@@ -135,9 +135,11 @@ def determinant(A, lu):
     if n == 2:
         return A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
     if n == 3:
-        return (A[0, 0] * (A[1, 1] * A[2, 2] - A[1, 2] * A[2, 1])
-                - A[0, 1] * (A[1, 0] * A[2, 2] - A[1, 2] * A[2, 0])
-                + A[0, 2] * (A[1, 0] * A[2, 1] - A[1, 1] * A[2, 0]))  # fmt: skip
+        return (
+            A[0, 0] * (A[1, 1] * A[2, 2] - A[1, 2] * A[2, 1])
+            - A[0, 1] * (A[1, 0] * A[2, 2] - A[1, 2] * A[2, 0])
+            + A[0, 2] * (A[1, 0] * A[2, 1] - A[1, 1] * A[2, 0])
+        )
     return lu_determinant(A, lu)
 
 
@@ -157,12 +159,21 @@ def solve_into(A, b, x, lu):
         c01 = A[1, 2] * A[2, 0] - A[1, 0] * A[2, 2]
         c02 = A[1, 0] * A[2, 1] - A[1, 1] * A[2, 0]
         det = A[0, 0] * c00 + A[0, 1] * c01 + A[0, 2] * c02
-        x[0] = (c00 * b[0] + (A[0, 2] * A[2, 1] - A[0, 1] * A[2, 2]) * b[1]
-                + (A[0, 1] * A[1, 2] - A[0, 2] * A[1, 1]) * b[2]) / det  # fmt: skip
-        x[1] = (c01 * b[0] + (A[0, 0] * A[2, 2] - A[0, 2] * A[2, 0]) * b[1]
-                + (A[0, 2] * A[1, 0] - A[0, 0] * A[1, 2]) * b[2]) / det  # fmt: skip
-        x[2] = (c02 * b[0] + (A[0, 1] * A[2, 0] - A[0, 0] * A[2, 1]) * b[1]
-                + (A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]) * b[2]) / det  # fmt: skip
+        x[0] = (
+            c00 * b[0]
+            + (A[0, 2] * A[2, 1] - A[0, 1] * A[2, 2]) * b[1]
+            + (A[0, 1] * A[1, 2] - A[0, 2] * A[1, 1]) * b[2]
+        ) / det
+        x[1] = (
+            c01 * b[0]
+            + (A[0, 0] * A[2, 2] - A[0, 2] * A[2, 0]) * b[1]
+            + (A[0, 2] * A[1, 0] - A[0, 0] * A[1, 2]) * b[2]
+        ) / det
+        x[2] = (
+            c02 * b[0]
+            + (A[0, 1] * A[2, 0] - A[0, 0] * A[2, 1]) * b[1]
+            + (A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]) * b[2]
+        ) / det
     else:
         lu_solve_into(A, b, x, lu)
 
@@ -246,8 +257,31 @@ def apply_Q_hat(n_hat, nn, v, out):
 
 
 @register_jitable
-def adaptive_law(M, C, g, p, J, Jdot, qd, f, fd, fd_dot, fd_ddot, pd, pd_dot, pd_ddot,
-                 theta_hat, n_hat_s, delta_F, n0, gains, D, Gamma, Gamma_n, adapt):  # fmt: skip
+def adaptive_law(
+    M,
+    C,
+    g,
+    p,
+    J,
+    Jdot,
+    qd,
+    f,
+    fd,
+    fd_dot,
+    fd_ddot,
+    pd,
+    pd_dot,
+    pd_ddot,
+    theta_hat,
+    n_hat_s,
+    delta_F,
+    n0,
+    gains,
+    D,
+    Gamma,
+    Gamma_n,
+    adapt,
+):
     """Control torque and estimate rates at one instant: the paper's law.
 
     Inputs: robot terms (M, C, g, p, J, Jdot) at the measured (q, qd); measured force magnitude
@@ -257,15 +291,63 @@ def adaptive_law(M, C, g, p, J, Jdot, qd, f, fd, fd_dot, fd_ddot, pd, pd_dot, pd
 
     Returns (u, theta_hat_dot, n_hat_s_dot, delta_F_dot, s, p_r_dot, p_r_ddot, jac_measure).
     """
-    return adaptive_law_blended(M, C, g, p, J, Jdot, qd, f, fd, fd_dot, fd_ddot, pd, pd_dot,
-                                pd_ddot, theta_hat, n_hat_s, delta_F, n0, gains, D, Gamma, Gamma_n,
-                                adapt, 1.0, 0.0)  # fmt: skip
+    return adaptive_law_blended(
+        M,
+        C,
+        g,
+        p,
+        J,
+        Jdot,
+        qd,
+        f,
+        fd,
+        fd_dot,
+        fd_ddot,
+        pd,
+        pd_dot,
+        pd_ddot,
+        theta_hat,
+        n_hat_s,
+        delta_F,
+        n0,
+        gains,
+        D,
+        Gamma,
+        Gamma_n,
+        adapt,
+        1.0,
+        0.0,
+    )
 
 
 @register_jitable
-def adaptive_law_blended(M, C, g, p, J, Jdot, qd, f, fd, fd_dot, fd_ddot, pd, pd_dot, pd_ddot,
-                         theta_hat, n_hat_s, delta_F, n0, gains, D, Gamma, Gamma_n, adapt,
-                         engage, v_approach):  # fmt: skip
+def adaptive_law_blended(
+    M,
+    C,
+    g,
+    p,
+    J,
+    Jdot,
+    qd,
+    f,
+    fd,
+    fd_dot,
+    fd_ddot,
+    pd,
+    pd_dot,
+    pd_ddot,
+    theta_hat,
+    n_hat_s,
+    delta_F,
+    n0,
+    gains,
+    D,
+    Gamma,
+    Gamma_n,
+    adapt,
+    engage,
+    v_approach,
+):
     """The law of :func:`adaptive_law` with the normal channel blended for contact recovery.
 
     engage = 1 is the paper's law exactly. For engage < 1 the normal part of the reference
@@ -276,17 +358,49 @@ def adaptive_law_blended(M, C, g, p, J, Jdot, qd, f, fd, fd_dot, fd_ddot, pd, pd
     n, m, d = qd.shape[0], p.shape[0], n_hat_s.shape[0]
     out = (np.empty(n), np.empty(2), np.empty(d), np.empty(n), np.empty(m), np.empty(m))
     work = np.empty(law_work_shape(n, m))
-    delta_F_dot, jm = adaptive_law_into(out, work, (M, C, g, p, J, Jdot), qd, f,
-                                        (fd, fd_dot, fd_ddot, pd, pd_dot, pd_ddot), theta_hat,
-                                        n_hat_s, delta_F, n0, gains, D, Gamma, Gamma_n, adapt,
-                                        engage, v_approach)  # fmt: skip
+    delta_F_dot, jm = adaptive_law_into(
+        out,
+        work,
+        (M, C, g, p, J, Jdot),
+        qd,
+        f,
+        (fd, fd_dot, fd_ddot, pd, pd_dot, pd_ddot),
+        theta_hat,
+        n_hat_s,
+        delta_F,
+        n0,
+        gains,
+        D,
+        Gamma,
+        Gamma_n,
+        adapt,
+        engage,
+        v_approach,
+    )
     u, theta_hat_dot, n_hat_s_dot, s, p_r_dot, p_r_ddot = out
     return u, theta_hat_dot, n_hat_s_dot, delta_F_dot, s, p_r_dot, p_r_ddot, jm
 
 
 @register_jitable(inline="always")
-def adaptive_law_into(out, work, terms, qd, f, refs, theta_hat, n_hat_s, delta_F, n0, gains, D,
-                      Gamma, Gamma_n, adapt, engage, v_approach):  # fmt: skip
+def adaptive_law_into(
+    out,
+    work,
+    terms,
+    qd,
+    f,
+    refs,
+    theta_hat,
+    n_hat_s,
+    delta_F,
+    n0,
+    gains,
+    D,
+    Gamma,
+    Gamma_n,
+    adapt,
+    engage,
+    v_approach,
+):
     """The blended law written into caller-owned arrays: the one place its arithmetic lives.
 
     out = (u (n,), theta_hat_dot (2,), n_hat_s_dot (d,), s (n,), p_r_dot (m,), p_r_ddot (m,)) is
@@ -393,8 +507,20 @@ def adaptive_law_into(out, work, terms, qd, f, refs, theta_hat, n_hat_s, delta_F
 
 
 @register_jitable(inline="always")
-def euler_update_into(theta_hat, n_hat_s, delta_F, theta_hat_dot, n_hat_s_dot, delta_F_dot, dt,
-                      n0, Gamma_n, epsilon, theta_out, n_out):  # fmt: skip
+def euler_update_into(
+    theta_hat,
+    n_hat_s,
+    delta_F,
+    theta_hat_dot,
+    n_hat_s_dot,
+    delta_F_dot,
+    dt,
+    n0,
+    Gamma_n,
+    epsilon,
+    theta_out,
+    n_out,
+):
     """:func:`euler_update` into theta_out (2,) and n_out (d,) (either may alias its input);
     returns the next delta_F."""
     for i in range(2):
@@ -406,10 +532,23 @@ def euler_update_into(theta_hat, n_hat_s, delta_F, theta_hat_dot, n_hat_s_dot, d
 
 
 @register_jitable
-def euler_update(theta_hat, n_hat_s, delta_F, theta_hat_dot, n_hat_s_dot, delta_F_dot, dt,
-                 n0, Gamma_n, epsilon):  # fmt: skip
+def euler_update(
+    theta_hat, n_hat_s, delta_F, theta_hat_dot, n_hat_s_dot, delta_F_dot, dt, n0, Gamma_n, epsilon
+):
     """Discretised update laws for the sampled-data loop: forward Euler, then back onto S."""
     th, n_new = np.empty(2), np.empty(n_hat_s.shape[0])
-    dF = euler_update_into(theta_hat, n_hat_s, delta_F, theta_hat_dot, n_hat_s_dot, delta_F_dot,
-                           dt, n0, Gamma_n, epsilon, th, n_new)  # fmt: skip
+    dF = euler_update_into(
+        theta_hat,
+        n_hat_s,
+        delta_F,
+        theta_hat_dot,
+        n_hat_s_dot,
+        delta_F_dot,
+        dt,
+        n0,
+        Gamma_n,
+        epsilon,
+        th,
+        n_new,
+    )
     return th, n_new, dF

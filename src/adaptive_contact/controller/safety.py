@@ -19,20 +19,39 @@ from .adaptive import AdaptiveController, ControllerState
 
 # Status codes recorded at every step (one per step; the highest-priority condition wins).
 ADAPTING, HOLD, APPROACH, REENGAGE, SATURATED, FAULT = 0, 1, 2, 3, 4, 5
-STATUS_NAMES = {ADAPTING: "adapting", HOLD: "hold_invalid", APPROACH: "approach",
-                REENGAGE: "reengage", SATURATED: "saturated", FAULT: "fault"}  # fmt: skip
+STATUS_NAMES = {
+    ADAPTING: "adapting",
+    HOLD: "hold_invalid",
+    APPROACH: "approach",
+    REENGAGE: "reengage",
+    SATURATED: "saturated",
+    FAULT: "fault",
+}
 
 # Supervisor modes.
 MODE_CONTACT, MODE_APPROACH, MODE_BLEND = 0.0, 1.0, 2.0
 
 # Layout of the supervisor memory ``sup`` (then q_last (n), qd_last (n)).
-(S_FFILT, S_FLAST, S_INVALID, S_VALID, S_LOST_T, S_MODE, S_ENGAGE, S_FAULT, S_INIT, S_APP_NEW,
- S_APP_REF) = range(11)  # fmt: skip
+(S_FFILT, S_FLAST, S_INVALID, S_VALID, S_LOST_T, S_MODE, S_ENGAGE, S_FAULT, S_INIT, S_APP_NEW, S_APP_REF) = (
+    range(11)
+)
 SUP_HEAD = 11
 
 # Layout of the configuration vector ``cfg``.
-(C_FILTER_HZ, C_MAX_INVALID, C_RECOVER, C_F_LOST, C_T_LOST, C_F_CONTACT, C_V_APPROACH,
- C_T_BLEND, C_ANTIWINDUP, C_LEAK, C_SUPERVISE, C_K_APPROACH) = range(12)  # fmt: skip
+(
+    C_FILTER_HZ,
+    C_MAX_INVALID,
+    C_RECOVER,
+    C_F_LOST,
+    C_T_LOST,
+    C_F_CONTACT,
+    C_V_APPROACH,
+    C_T_BLEND,
+    C_ANTIWINDUP,
+    C_LEAK,
+    C_SUPERVISE,
+    C_K_APPROACH,
+) = range(12)
 N_CFG = 12
 
 
@@ -75,18 +94,23 @@ class SafetyConfig:
     stiffness_warn_fraction: float = 0.8
 
     def __post_init__(self):
-        checks = {"max_invalid": self.max_invalid >= 1, "recover_samples": self.recover_samples >= 1,
-                  "contact_lost_force": self.contact_lost_force >= 0,
-                  "contact_lost_time": self.contact_lost_time >= 0,
-                  "contact_force": self.contact_force > self.contact_lost_force,
-                  "approach_speed": self.approach_speed > 0, "blend_time": self.blend_time > 0,
-                  "approach_gain": self.approach_gain > 0,
-                  "leakage": self.leakage >= 0}  # fmt: skip
+        checks = {
+            "max_invalid": self.max_invalid >= 1,
+            "recover_samples": self.recover_samples >= 1,
+            "contact_lost_force": self.contact_lost_force >= 0,
+            "contact_lost_time": self.contact_lost_time >= 0,
+            "contact_force": self.contact_force > self.contact_lost_force,
+            "approach_speed": self.approach_speed > 0,
+            "blend_time": self.blend_time > 0,
+            "approach_gain": self.approach_gain > 0,
+            "leakage": self.leakage >= 0,
+        }
         for name, ok in checks.items():
             if not ok:
-                raise ScenarioError(f"[safety] {name} is out of range, got {getattr(self, name)}"
-                                    + (" (must exceed contact_lost_force)" if name == "contact_force"
-                                       else ""))  # fmt: skip
+                raise ScenarioError(
+                    f"[safety] {name} is out of range, got {getattr(self, name)}"
+                    + (" (must exceed contact_lost_force)" if name == "contact_force" else "")
+                )
         if self.force_filter_hz is not None and not self.force_filter_hz > 0:
             raise ScenarioError(f"[safety] force_filter_hz must be > 0, got {self.force_filter_hz}")
 
@@ -234,9 +258,40 @@ def screen_into(s, cfg, q, qd, f, dt, q_use, qd_use):
 
 
 @register_jitable
-def supervised_step(sup, M, C, g, p, J, Jdot, qd, f, fd, fd_dot, fd_ddot, pd, pd_dot, pd_ddot,
-                    theta_hat, n_hat_s, delta_F, n0, theta_ref, gains, D, Gamma, Gamma_n,
-                    cfg, tau_max, adapt, engage, approach, fault, held, dt):  # fmt: skip
+def supervised_step(
+    sup,
+    M,
+    C,
+    g,
+    p,
+    J,
+    Jdot,
+    qd,
+    f,
+    fd,
+    fd_dot,
+    fd_ddot,
+    pd,
+    pd_dot,
+    pd_ddot,
+    theta_hat,
+    n_hat_s,
+    delta_F,
+    n0,
+    theta_ref,
+    gains,
+    D,
+    Gamma,
+    Gamma_n,
+    cfg,
+    tau_max,
+    adapt,
+    engage,
+    approach,
+    fault,
+    held,
+    dt,
+):
     """One supervised sampled-data step after :func:`screen`: torque, next estimates, status.
 
     While contact is lost (engage < 1) the tip tracks a point that moves along n_hat at
@@ -249,10 +304,28 @@ def supervised_step(sup, M, C, g, p, J, Jdot, qd, f, fd, fd_dot, fd_ddot, pd, pd
     n, m, d = qd.shape[0], p.shape[0], n_hat_s.shape[0]
     out = (np.empty(n), np.empty(2), np.empty(d), np.empty(n))
     work = np.empty(step_work_shape(n, m))
-    dF, status = supervised_step_into(out, work, sup, (M, C, g, p, J, Jdot), qd, f,
-                                      (fd, fd_dot, fd_ddot, pd, pd_dot, pd_ddot), theta_hat,
-                                      n_hat_s, delta_F, n0, theta_ref, gains, D, Gamma, Gamma_n, cfg,
-                                      tau_max, (adapt, engage, approach, fault, held), dt)  # fmt: skip
+    dF, status = supervised_step_into(
+        out,
+        work,
+        sup,
+        (M, C, g, p, J, Jdot),
+        qd,
+        f,
+        (fd, fd_dot, fd_ddot, pd, pd_dot, pd_ddot),
+        theta_hat,
+        n_hat_s,
+        delta_F,
+        n0,
+        theta_ref,
+        gains,
+        D,
+        Gamma,
+        Gamma_n,
+        cfg,
+        tau_max,
+        (adapt, engage, approach, fault, held),
+        dt,
+    )
     u, th, n_new, s = out
     return u, th, n_new, dF, status, s, sup
 
@@ -275,8 +348,7 @@ def approach_speed(sup, cfg, p, n_hat_s, approach, dt):
 
 
 @register_jitable(inline="always")
-def supervise_output(u, th_dot, n_dot, dF_dot, jm, g, D, qd, theta_hat, theta_ref, cfg, tau_max,
-                     screened):  # fmt: skip
+def supervise_output(u, th_dot, n_dot, dF_dot, jm, g, D, qd, theta_hat, theta_ref, cfg, tau_max, screened):
     """The defences applied to the law's output, in place: safe torque on a fault, a singular
     Jacobian or a non-finite torque (estimates frozen); saturation of u with anti-windup of
     delta_F; leakage of theta_hat. screened = (adapt, engage, approach, fault, held) from
@@ -324,8 +396,28 @@ def supervise_output(u, th_dot, n_dot, dF_dot, jm, g, D, qd, theta_hat, theta_re
 
 
 @register_jitable(inline="always")
-def supervised_step_into(out, work, sup, terms, qd, f, refs, theta_hat, n_hat_s, delta_F, n0,
-                         theta_ref, gains, D, Gamma, Gamma_n, cfg, tau_max, screened, dt):  # fmt: skip
+def supervised_step_into(
+    out,
+    work,
+    sup,
+    terms,
+    qd,
+    f,
+    refs,
+    theta_hat,
+    n_hat_s,
+    delta_F,
+    n0,
+    theta_ref,
+    gains,
+    D,
+    Gamma,
+    Gamma_n,
+    cfg,
+    tau_max,
+    screened,
+    dt,
+):
     """:func:`supervised_step` into caller-owned arrays: out = (u (n,), theta_out (2,),
     n_out (d,), s (n,)) is written (theta_out, n_out may alias theta_hat, n_hat_s); ``sup``
     advances in place; ``work`` is a scratch array of :func:`step_work_shape`; terms and refs
@@ -338,13 +430,42 @@ def supervised_step_into(out, work, sup, terms, qd, f, refs, theta_hat, n_hat_s,
     th_dot, n_dot = work[W_TH_DOT, :2], work[W_N_DOT, :d]
     prd, prdd = work[W_PRD, :m], work[W_PRDD, :m]
     v_app = approach_speed(sup, cfg, terms[3], n_hat_s, approach, dt)
-    dF_dot, jm = law.adaptive_law_into((u, th_dot, n_dot, s, prd, prdd), work, terms, qd, f, refs,
-                                       theta_hat, n_hat_s, delta_F, n0, gains, D, Gamma, Gamma_n,
-                                       adapt, engage, v_app)  # fmt: skip
-    status, dF_dot = supervise_output(u, th_dot, n_dot, dF_dot, jm, terms[2], D, qd, theta_hat,
-                                      theta_ref, cfg, tau_max, screened)  # fmt: skip
-    dF = law.euler_update_into(theta_hat, n_hat_s, delta_F, th_dot, n_dot, dF_dot, dt, n0,
-                               Gamma_n, gains[law.EPSILON], theta_out, n_out)  # fmt: skip
+    dF_dot, jm = law.adaptive_law_into(
+        (u, th_dot, n_dot, s, prd, prdd),
+        work,
+        terms,
+        qd,
+        f,
+        refs,
+        theta_hat,
+        n_hat_s,
+        delta_F,
+        n0,
+        gains,
+        D,
+        Gamma,
+        Gamma_n,
+        adapt,
+        engage,
+        v_app,
+    )
+    status, dF_dot = supervise_output(
+        u, th_dot, n_dot, dF_dot, jm, terms[2], D, qd, theta_hat, theta_ref, cfg, tau_max, screened
+    )
+    dF = law.euler_update_into(
+        theta_hat,
+        n_hat_s,
+        delta_F,
+        th_dot,
+        n_dot,
+        dF_dot,
+        dt,
+        n0,
+        Gamma_n,
+        gains[law.EPSILON],
+        theta_out,
+        n_out,
+    )
     return dF, status
 
 
@@ -418,19 +539,49 @@ class SupervisedController:
         sup = state.sup
         if sup[S_INIT] == 0.0:
             f0 = meas.f if np.isfinite(meas.f) else 0.0
-            sup = supervisor_init(np.nan_to_num(np.asarray(meas.q, float)),
-                                  np.nan_to_num(np.asarray(meas.qd, float)), f0)  # fmt: skip
+            sup = supervisor_init(
+                np.nan_to_num(np.asarray(meas.q, float)), np.nan_to_num(np.asarray(meas.qd, float)), f0
+            )
         sup, f_use, q_use, qd_use, adapt, engage, approach, fault, held = screen(
-            sup, cfg, np.asarray(meas.q, float), np.asarray(meas.qd, float), float(meas.f), dt)
+            sup, cfg, np.asarray(meas.q, float), np.asarray(meas.qd, float), float(meas.f), dt
+        )
         M, C, g, p, J, Jdot = ctrl.model.terms(q_use, qd_use)
         gs = ctrl.gains
         inner = state.inner
         u, th, n_new, dF, status, s, sup = supervised_step(
-            sup, M, C, g, p, J, Jdot, qd_use, f_use, ref.fd, ref.fd_dot, ref.fd_ddot, ref.pd,
-            ref.pd_dot, ref.pd_ddot, inner.theta_hat, inner.n_hat, inner.delta_F, inner.n0,
-            state.theta_ref, ctrl._gvec, gs.D, gs.Gamma, gs.Gamma_n, cfg,
-            self.config.tau_limits(ctrl.model.n_joints), adapt, engage, approach, fault, held,
-            dt)  # fmt: skip
+            sup,
+            M,
+            C,
+            g,
+            p,
+            J,
+            Jdot,
+            qd_use,
+            f_use,
+            ref.fd,
+            ref.fd_dot,
+            ref.fd_ddot,
+            ref.pd,
+            ref.pd_dot,
+            ref.pd_ddot,
+            inner.theta_hat,
+            inner.n_hat,
+            inner.delta_F,
+            inner.n0,
+            state.theta_ref,
+            ctrl._gvec,
+            gs.D,
+            gs.Gamma,
+            gs.Gamma_n,
+            cfg,
+            self.config.tau_limits(ctrl.model.n_joints),
+            adapt,
+            engage,
+            approach,
+            fault,
+            held,
+            dt,
+        )
         new_inner = replace(inner, theta_hat=th, n_hat=n_new, delta_F=float(dF))
         info = {"s": s, "p": p, "status": int(status), "f_used": f_use}
         return u, SupervisedState(new_inner, sup, state.theta_ref), info

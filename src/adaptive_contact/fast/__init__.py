@@ -44,9 +44,19 @@ from ..simulation import DIVERGENCE_SPEED
 from . import layout as L
 from .problem import FastProblem, FastUnsupported, compile_setup
 
-__all__ = ["FastController", "FastProblem", "FastUnsupported", "WARM_UP_PARTS", "compile_setup",
-           "default_threads", "fast_engine", "lanes_engine", "run_fast", "run_fast_batch",
-           "warm_up"]  # fmt: skip
+__all__ = [
+    "FastController",
+    "FastProblem",
+    "FastUnsupported",
+    "WARM_UP_PARTS",
+    "compile_setup",
+    "default_threads",
+    "fast_engine",
+    "lanes_engine",
+    "run_fast",
+    "run_fast_batch",
+    "warm_up",
+]
 
 # Set-ups per call that fast_engine suggests to the batch layer (batch.default_chunk_size).
 ENGINE_BATCH = 32
@@ -61,10 +71,12 @@ def _loop():
 # Signatures of the compiled entry points (one each: every call passes these types).
 _SIGNATURES = {
     "run_one": "void(float64[::1], float64[:, ::1], int64, float64[::1], float64[::1])",
-    "controller_step": ("int64(float64[::1], float64[::1], float64[::1], float64[::1], float64[::1], "
-                        "float64, float64, float64[::1])"),
+    "controller_step": (
+        "int64(float64[::1], float64[::1], float64[::1], float64[::1], float64[::1], "
+        "float64, float64, float64[::1])"
+    ),
     "scratch_size": "int64(int64, int64, int64)",
-}  # fmt: skip
+}
 
 
 def _entry(name: str):
@@ -90,10 +102,12 @@ def _reason(prob: FastProblem, info: np.ndarray) -> tuple[str, str]:
         return "singular", (
             f"rigid-tip Jacobian is singular at t = {t:.4f} s, q = {np.round(q, 4).tolist()} "
             f"(|det J|/prod||J_i|| = {jm:.2e} < {SINGULARITY_TOL}); keep the arm away from "
-            "stretched or folded poses")  # fmt: skip
+            "stretched or folded poses"
+        )
     if code == L.OUT_DIVERGED:
-        return "diverged", (f"joint state became non-finite or faster than {DIVERGENCE_SPEED:g} "
-                            f"at t = {t:.4f} s")  # fmt: skip
+        return "diverged", (
+            f"joint state became non-finite or faster than {DIVERGENCE_SPEED:g} at t = {t:.4f} s"
+        )
     return "ok", ""
 
 
@@ -104,19 +118,58 @@ def _result(prob: FastProblem, rec: np.ndarray, info: np.ndarray) -> SimulationR
     if rec.shape[1] == 0:
         raise SimulationError("the simulation stopped before its first sample: " + reason)
     n, m, d = prob.n, prob.m, prob.d
-    (c_t, c_q, c_qd, c_p, c_f, c_fd, c_pd, c_etan, c_th, c_nh, c_dF, c_u, c_V, c_W, c_ns, c_theta,
-     c_status, c_fmeas, _) = L.columns(n, m, d)  # fmt: skip
+    (
+        c_t,
+        c_q,
+        c_qd,
+        c_p,
+        c_f,
+        c_fd,
+        c_pd,
+        c_etan,
+        c_th,
+        c_nh,
+        c_dF,
+        c_u,
+        c_V,
+        c_W,
+        c_ns,
+        c_theta,
+        c_status,
+        c_fmeas,
+        _,
+    ) = L.columns(n, m, d)
 
     def col(c, k=None):
         return rec[c] if k is None else rec[c : c + k].T
 
     return SimulationResult(
-        t=col(c_t), q=col(c_q, n), qd=col(c_qd, n), p=col(c_p, m), f=col(c_f), f_d=col(c_fd),
-        p_d=col(c_pd, m), e_tan=col(c_etan), theta_hat=col(c_th, 2), n_hat=col(c_nh, d),
-        delta_F=col(c_dF), u=col(c_u, n), V=col(c_V), W=col(c_W), n_s=col(c_ns, d),
-        theta=col(c_theta, 2), status=col(c_status), W_int=None,
-        f_measured=col(c_fmeas) if prob.sensed else None, mode="sampled", rate_hz=prob.rate_hz,
-        duration=prob.duration, outcome=outcome, reason=reason, meta=dict(prob.meta))  # fmt: skip
+        t=col(c_t),
+        q=col(c_q, n),
+        qd=col(c_qd, n),
+        p=col(c_p, m),
+        f=col(c_f),
+        f_d=col(c_fd),
+        p_d=col(c_pd, m),
+        e_tan=col(c_etan),
+        theta_hat=col(c_th, 2),
+        n_hat=col(c_nh, d),
+        delta_F=col(c_dF),
+        u=col(c_u, n),
+        V=col(c_V),
+        W=col(c_W),
+        n_s=col(c_ns, d),
+        theta=col(c_theta, 2),
+        status=col(c_status),
+        W_int=None,
+        f_measured=col(c_fmeas) if prob.sensed else None,
+        mode="sampled",
+        rate_hz=prob.rate_hz,
+        duration=prob.duration,
+        outcome=outcome,
+        reason=reason,
+        meta=dict(prob.meta),
+    )
 
 
 def _metrics(prob: FastProblem, met: np.ndarray, info: np.ndarray) -> dict:
@@ -132,41 +185,47 @@ def _metrics(prob: FastProblem, met: np.ndarray, info: np.ndarray) -> dict:
     tol = 1e-9 * (1.0 if met[L.MT_V_NAN] else max(1.0, V_max))
     max_dV = float(met[L.MT_MAX_DV]) if k > 1 else -np.inf
     dv_nan = bool(met[L.MT_DV_NAN])
-    out.update({
-        "duration_s": float(met[L.MT_T_LAST]),
-        "force_settling_time_s": float(met[L.MT_FORCE_SETTLE]),
-        "tangential_settling_time_s": float(met[L.MT_TAN_SETTLE]),
-        "normal_settling_time_1deg_s": float(met[L.MT_NORMAL_SETTLE]),
-        "final_normal_angle_error_deg": float(met[L.MT_ANG_LAST]),
-        "initial_normal_angle_error_deg": float(met[L.MT_ANG_FIRST]),
-        "max_force_overshoot_N": float(max(0.0, met[L.MT_MAX_DF])),
-        "max_abs_force_error_after_0p5s_N": float(met[L.MT_MAX_ABS_DF_05]),
-        "final_abs_tangential_error_m": float(abs(met[L.MT_ETAN_LAST])),
-        "rms_force_error_last_2s_N": float(met[L.MT_RMS_LAST2]),
-        "contact_lost": bool(met[L.MT_CONTACT_LOST]),
-        "min_force_N": float(met[L.MT_MIN_F]),
-        "V_initial": float(met[L.MT_V_FIRST]),
-        "V_final": float(met[L.MT_V_LAST]),
-        "V_non_increasing": bool(not dv_nan and max_dV <= tol),
-        "max_V_increase": 0.0 if dv_nan else float(max(0.0, max_dV)),
-        "max_abs_torque_Nm": float(met[L.MT_MAX_ABS_U]),
-        "non_finite_torques": int(met[L.MT_NONFINITE_U]),
-        "final_theta0_hat": float(met[L.MT_TH0_LAST]),
-        "final_theta1_hat": float(met[L.MT_TH1_LAST]),
-    })  # fmt: skip
+    out.update(
+        {
+            "duration_s": float(met[L.MT_T_LAST]),
+            "force_settling_time_s": float(met[L.MT_FORCE_SETTLE]),
+            "tangential_settling_time_s": float(met[L.MT_TAN_SETTLE]),
+            "normal_settling_time_1deg_s": float(met[L.MT_NORMAL_SETTLE]),
+            "final_normal_angle_error_deg": float(met[L.MT_ANG_LAST]),
+            "initial_normal_angle_error_deg": float(met[L.MT_ANG_FIRST]),
+            "max_force_overshoot_N": float(max(0.0, met[L.MT_MAX_DF])),
+            "max_abs_force_error_after_0p5s_N": float(met[L.MT_MAX_ABS_DF_05]),
+            "final_abs_tangential_error_m": float(abs(met[L.MT_ETAN_LAST])),
+            "rms_force_error_last_2s_N": float(met[L.MT_RMS_LAST2]),
+            "contact_lost": bool(met[L.MT_CONTACT_LOST]),
+            "min_force_N": float(met[L.MT_MIN_F]),
+            "V_initial": float(met[L.MT_V_FIRST]),
+            "V_final": float(met[L.MT_V_LAST]),
+            "V_non_increasing": bool(not dv_nan and max_dV <= tol),
+            "max_V_increase": 0.0 if dv_nan else float(max(0.0, max_dV)),
+            "max_abs_torque_Nm": float(met[L.MT_MAX_ABS_U]),
+            "non_finite_torques": int(met[L.MT_NONFINITE_U]),
+            "final_theta0_hat": float(met[L.MT_TH0_LAST]),
+            "final_theta1_hat": float(met[L.MT_TH1_LAST]),
+        }
+    )
     counts = met[L.MT_STATUS : L.MT_STATUS + L.N_STATUS + 1]
-    out["status_counts"] = {STATUS_NAMES.get(c, "other"): int(counts[c])
-                            for c in range(L.N_STATUS + 1) if counts[c] > 0}  # fmt: skip
+    out["status_counts"] = {
+        STATUS_NAMES.get(c, "other"): int(counts[c]) for c in range(L.N_STATUS + 1) if counts[c] > 0
+    }
     out["fault_samples"] = int(counts[5])
     out["max_estimated_stiffness"] = float(met[L.MT_MAX_KHAT])
     out.update(stiffness_report(out["max_estimated_stiffness"], prob.meta))
     if prob.sensed:
         out["non_finite_force_readings"] = int(met[L.MT_NONFINITE_FMEAS])
     lost_t = float(met[L.MT_FIRST_LOST_T])
-    out.update(samples=k, finite_series=not met[L.MT_NONFINITE_SERIES],
-               contact_lost_at_s=None if np.isnan(lost_t) else lost_t,
-               force_window_s=float(prob.vector[L.H_FORCE_WINDOW]),
-               max_rel_force_error_window=float(met[L.MT_MAX_REL_WINDOW]))  # fmt: skip
+    out.update(
+        samples=k,
+        finite_series=not met[L.MT_NONFINITE_SERIES],
+        contact_lost_at_s=None if np.isnan(lost_t) else lost_t,
+        force_window_s=float(prob.vector[L.H_FORCE_WINDOW]),
+        max_rel_force_error_window=float(met[L.MT_MAX_REL_WINDOW]),
+    )
     return out
 
 
@@ -200,8 +259,14 @@ def default_threads() -> int:
     return max(1, int(numba.config.NUMBA_NUM_THREADS or os.cpu_count() or 1))
 
 
-def run_fast_batch(setups: Sequence, record: int | None = None, mode=None, threads: int | None = None,
-                   force_window_s: float = 1.0, vectorize: bool = True) -> list:  # fmt: skip
+def run_fast_batch(
+    setups: Sequence,
+    record: int | None = None,
+    mode=None,
+    threads: int | None = None,
+    force_window_s: float = 1.0,
+    vectorize: bool = True,
+) -> list:
     """Run many set-ups in parallel over the cores, ``threads`` Python threads (default
     :func:`default_threads`), the compiled loops releasing the GIL.
 
@@ -351,9 +416,11 @@ class FastController:
             qd = np.asarray(qd, dtype=float)
         status = self._step(self._P, self.state, self._scr, q, qd, float(f), float(t), self._u)
         if status < 0:
-            raise SingularityError(f"rigid-tip Jacobian is singular at t = {t:.4f} s, q = "
-                                   f"{np.round(q, 4).tolist()}; keep the arm away from stretched or "
-                                   "folded poses")  # fmt: skip
+            raise SingularityError(
+                f"rigid-tip Jacobian is singular at t = {t:.4f} s, q = "
+                f"{np.round(q, 4).tolist()}; keep the arm away from stretched or "
+                "folded poses"
+            )
         self.status = status
         return self._u.copy()
 

@@ -49,8 +49,9 @@ def _install():
     try:
         from numba.core import caching
     except ImportError:  # pragma: no cover - numba without the module
-        warnings.warn("numba.core.caching not found: the fast path's cache tracks fast/loop.py only",
-                      stacklevel=2)  # fmt: skip
+        warnings.warn(
+            "numba.core.caching not found: the fast path's cache tracks fast/loop.py only", stacklevel=2
+        )
         return
     stamps = {path: dependency_stamp(files) for path, files in _LOOP_FILES.items()}
 
@@ -73,12 +74,12 @@ def _install():
         return Locator
 
     try:
-        bases = [caching.UserProvidedCacheLocator, caching.InTreeCacheLocator,
-                 caching.UserWideCacheLocator]  # fmt: skip
+        bases = [caching.UserProvidedCacheLocator, caching.InTreeCacheLocator, caching.UserWideCacheLocator]
         classes = caching.CacheImpl._locator_classes
     except AttributeError:  # pragma: no cover - numba's caching layout changed
-        warnings.warn("numba's cache locators changed: the fast path's cache tracks fast/loop.py only",
-                      stacklevel=2)  # fmt: skip
+        warnings.warn(
+            "numba's cache locators changed: the fast path's cache tracks fast/loop.py only", stacklevel=2
+        )
         return
     if any(c.__name__.startswith("FastLoop") for c in classes):
         return

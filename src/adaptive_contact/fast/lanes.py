@@ -80,11 +80,51 @@ def sincos(x):
 # --- The block's one array Z[row * LANES + lane]: parameters, state, metrics, ring ------------
 # One array, so that LLVM sees a single object whose rows it can prove apart (separate arrays
 # would need run-time overlap checks, more than it will emit). The parameter rows first:
-(P_L1, P_L2, P_M1, P_M2, P_LC1, P_LC2, P_I1, P_I2, P_G0, P_BX, P_BY,
- P_NS0, P_NS1, P_PS0, P_PS1, P_RADIUS, P_K, P_THT0, P_THT1,
- P_ALPHA, P_BETA, P_GAMMA, P_KF, P_EPS, P_R,
- P_D00, P_D01, P_D10, P_D11, P_G_0, P_G_1, P_GN0, P_GN1, P_N00, P_N01,
- P_TAU0, P_TAU1, P_FBAND, P_TBAND, P_VMAX, P_WRAPPED, P_MU, P_MUC) = range(43)  # fmt: skip
+(
+    P_L1,
+    P_L2,
+    P_M1,
+    P_M2,
+    P_LC1,
+    P_LC2,
+    P_I1,
+    P_I2,
+    P_G0,
+    P_BX,
+    P_BY,
+    P_NS0,
+    P_NS1,
+    P_PS0,
+    P_PS1,
+    P_RADIUS,
+    P_K,
+    P_THT0,
+    P_THT1,
+    P_ALPHA,
+    P_BETA,
+    P_GAMMA,
+    P_KF,
+    P_EPS,
+    P_R,
+    P_D00,
+    P_D01,
+    P_D10,
+    P_D11,
+    P_G_0,
+    P_G_1,
+    P_GN0,
+    P_GN1,
+    P_N00,
+    P_N01,
+    P_TAU0,
+    P_TAU1,
+    P_FBAND,
+    P_TBAND,
+    P_VMAX,
+    P_WRAPPED,
+    P_MU,
+    P_MUC,
+) = range(43)
 # P_MU: the controller's force-law exponent (gains[MU]), P_MUC: the contact's.
 # Reference terms: channel 0 is f_d, 1 and 2 are p_d; two terms per channel; per term
 # (sinusoid flag, offset, a, a omega, -a omega^2, omega, phase). A Constant is (0, value, 0...).
@@ -95,9 +135,29 @@ P_REF = 43
 N_PARAMS = P_REF + 3 * N_REF_TERMS * TERM_LEN
 
 # --- Rows of the state, after the parameters in the same array --------------------------------
-(Z_Q1, Z_Q2, Z_QD1, Z_QD2, Z_TH0, Z_TH1, Z_NH0, Z_NH1, Z_DF,
- Z_ALIVE, Z_OUTCOME, Z_TSTOP, Z_JM, Z_QS1, Z_QS2, Z_UA1, Z_UA2,
- Z_RT, Z_RDF, Z_RFD, Z_REC) = range(N_PARAMS, N_PARAMS + 21)  # fmt: skip
+(
+    Z_Q1,
+    Z_Q2,
+    Z_QD1,
+    Z_QD2,
+    Z_TH0,
+    Z_TH1,
+    Z_NH0,
+    Z_NH1,
+    Z_DF,
+    Z_ALIVE,
+    Z_OUTCOME,
+    Z_TSTOP,
+    Z_JM,
+    Z_QS1,
+    Z_QS2,
+    Z_UA1,
+    Z_UA2,
+    Z_RT,
+    Z_RDF,
+    Z_RFD,
+    Z_REC,
+) = range(N_PARAMS, N_PARAMS + 21)
 # Z_RT, Z_RDF, Z_RFD, Z_REC: the sample's (t, f - f_d, f_d) for the ring, and whether it counts.
 Z_TERMS = N_PARAMS + 21  # the 14 robot terms at the sample (M00 ... J11), reused by the first RK4 stage
 Z_MET = Z_TERMS + 14  # then the metrics vector of layout.MT_* (angles as cosines until the end)
@@ -125,9 +185,24 @@ def _terms(Z, b, q1, q2, qd1, qd2):
     s1, c1 = sincos(q1)
     s2, c2 = sincos(q2)
     return planar2_terms_cs(
-        Z[P_L1 * LANES + b], Z[P_L2 * LANES + b], Z[P_M1 * LANES + b], Z[P_M2 * LANES + b],
-        Z[P_LC1 * LANES + b], Z[P_LC2 * LANES + b], Z[P_I1 * LANES + b], Z[P_I2 * LANES + b],
-        Z[P_G0 * LANES + b], Z[P_BX * LANES + b], Z[P_BY * LANES + b], c1, s1, c2, s2, qd1, qd2)
+        Z[P_L1 * LANES + b],
+        Z[P_L2 * LANES + b],
+        Z[P_M1 * LANES + b],
+        Z[P_M2 * LANES + b],
+        Z[P_LC1 * LANES + b],
+        Z[P_LC2 * LANES + b],
+        Z[P_I1 * LANES + b],
+        Z[P_I2 * LANES + b],
+        Z[P_G0 * LANES + b],
+        Z[P_BX * LANES + b],
+        Z[P_BY * LANES + b],
+        c1,
+        s1,
+        c2,
+        s2,
+        qd1,
+        qd2,
+    )
 
 
 @njit(inline="always", error_model="numpy")
@@ -135,8 +210,9 @@ def _accel(Z, b, terms, qd1, qd2, u1, u2, power):
     """qdd of eq (3), M qdd = u - C qd - g - J^T n f (loop.plant_accel, n = 2)."""
     (M00, M01, M11, C00, C01, C10, g1, g2, px, py, J00, J01, J10, J11) = terms[:14]
     ns0, ns1 = Z[P_NS0 * LANES + b], Z[P_NS1 * LANES + b]
-    dx = Z[P_RADIUS * LANES + b] - (0.0 + ns0 * (Z[P_PS0 * LANES + b] - px)
-                                     + ns1 * (Z[P_PS1 * LANES + b] - py))  # fmt: skip
+    dx = Z[P_RADIUS * LANES + b] - (
+        0.0 + ns0 * (Z[P_PS0 * LANES + b] - px) + ns1 * (Z[P_PS1 * LANES + b] - py)
+    )
     f = force_law(Z[P_K * LANES + b], dx, Z[P_MUC * LANES + b] if power else 1.0)
     r0 = u1 - (0.0 + C00 * qd1 + C01 * qd2) - g1 - (0.0 + J00 * ns0 + J10 * ns1) * f
     r1 = u2 - (0.0 + C10 * qd1 + 0.0 * qd2) - g2 - (0.0 + J01 * ns0 + J11 * ns1) * f
@@ -233,10 +309,8 @@ def _control(Z, b, t, dt, cos1, last, power):
     ca = (0.0 + nh0 * ac0 + nh1 * ac1) / nn
     prdd0 = ac0 - nh0 * ca
     prdd1 = ac1 - nh1 * ca
-    prdd0 += (c2 * nh0 * nv - (nd0 * nv + nh0 * ndv) / nn) + (nd0 / nn - nh0 * c2) * bracket \
-        + no0 * d_bracket
-    prdd1 += (c2 * nh1 * nv - (nd1 * nv + nh1 * ndv) / nn) + (nd1 / nn - nh1 * c2) * bracket \
-        + no1 * d_bracket
+    prdd0 += (c2 * nh0 * nv - (nd0 * nv + nh0 * ndv) / nn) + (nd0 / nn - nh0 * c2) * bracket + no0 * d_bracket
+    prdd1 += (c2 * nh1 * nv - (nd1 * nv + nh1 * ndv) / nn) + (nd1 / nn - nh1 * c2) * bracket + no1 * d_bracket
     rh0 = prdd0 - (0.0 + Jd00 * qrd0 + Jd01 * qrd1)
     rh1 = prdd1 - (0.0 + Jd10 * qrd0 + Jd11 * qrd1)
     qrdd0 = (J11 * rh0 - J01 * rh1) / detJ
@@ -315,8 +389,18 @@ def _control(Z, b, t, dt, cos1, last, power):
     _set(Z, mz + L.MT_TH0_LAST * LANES, th0, record)
     _set(Z, mz + L.MT_TH1_LAST * LANES, th1, record)
     _add(Z, mz + L.MT_NONFINITE_FMEAS * LANES, record & (Z[P_WRAPPED * LANES + b] > 0.0) & (not _finite(f)))
-    finite = (_finite(f) & _finite(e_tan) & _finite(px) & _finite(py) & _finite(q1) & _finite(q2)
-              & _finite(qd1) & _finite(qd2) & _finite(nh0) & _finite(nh1))  # fmt: skip
+    finite = (
+        _finite(f)
+        & _finite(e_tan)
+        & _finite(px)
+        & _finite(py)
+        & _finite(q1)
+        & _finite(q2)
+        & _finite(qd1)
+        & _finite(qd2)
+        & _finite(nh0)
+        & _finite(nh1)
+    )
     _add(Z, mz + L.MT_NONFINITE_SERIES * LANES, record & (not finite))
     _add(Z, mz + L.MT_STATUS * LANES, record)  # the plain controller's status 0
     Z[Z_RT * LANES + b], Z[Z_RDF * LANES + b], Z[Z_RFD * LANES + b] = t, df, fd  # see _ring
@@ -359,11 +443,22 @@ def _plant_step(Z, b, hs, first, final, t_next, power):
     x2, x3 = Z[Z_QD1 * LANES + b], Z[Z_QD2 * LANES + b]
     ua1, ua2 = Z[Z_UA1 * LANES + b], Z[Z_UA2 * LANES + b]
     if first:
-        T = (Z[(Z_TERMS + 0) * LANES + b], Z[(Z_TERMS + 1) * LANES + b], Z[(Z_TERMS + 2) * LANES + b],
-             Z[(Z_TERMS + 3) * LANES + b], Z[(Z_TERMS + 4) * LANES + b], Z[(Z_TERMS + 5) * LANES + b],
-             Z[(Z_TERMS + 6) * LANES + b], Z[(Z_TERMS + 7) * LANES + b], Z[(Z_TERMS + 8) * LANES + b],
-             Z[(Z_TERMS + 9) * LANES + b], Z[(Z_TERMS + 10) * LANES + b], Z[(Z_TERMS + 11) * LANES + b],
-             Z[(Z_TERMS + 12) * LANES + b], Z[(Z_TERMS + 13) * LANES + b])  # fmt: skip
+        T = (
+            Z[(Z_TERMS + 0) * LANES + b],
+            Z[(Z_TERMS + 1) * LANES + b],
+            Z[(Z_TERMS + 2) * LANES + b],
+            Z[(Z_TERMS + 3) * LANES + b],
+            Z[(Z_TERMS + 4) * LANES + b],
+            Z[(Z_TERMS + 5) * LANES + b],
+            Z[(Z_TERMS + 6) * LANES + b],
+            Z[(Z_TERMS + 7) * LANES + b],
+            Z[(Z_TERMS + 8) * LANES + b],
+            Z[(Z_TERMS + 9) * LANES + b],
+            Z[(Z_TERMS + 10) * LANES + b],
+            Z[(Z_TERMS + 11) * LANES + b],
+            Z[(Z_TERMS + 12) * LANES + b],
+            Z[(Z_TERMS + 13) * LANES + b],
+        )
         a0, a1 = _accel(Z, b, T, x2, x3, ua1, ua2, power)
     else:
         a0, a1 = _accel(Z, b, _terms(Z, b, x0, x1, x2, x3), x2, x3, ua1, ua2, power)
@@ -386,8 +481,7 @@ def _plant_step(Z, b, hs, first, final, t_next, power):
     _set(Z, Z_QD1 * LANES + b, x2, go)
     _set(Z, Z_QD2 * LANES + b, x3, go)
     vmax = Z[P_VMAX * LANES + b]
-    ok = (_finite(x0) & _finite(x1) & _finite(x2) & _finite(x3) & (abs(x2) < vmax)
-          & (abs(x3) < vmax))  # fmt: skip
+    ok = _finite(x0) & _finite(x1) & _finite(x2) & _finite(x3) & (abs(x2) < vmax) & (abs(x3) < vmax)
     diverged = go & final & (not ok)
     _set(Z, Z_OUTCOME * LANES + b, float(L.OUT_DIVERGED), diverged)
     _set(Z, Z_TSTOP * LANES + b, t_next, diverged)
@@ -528,7 +622,7 @@ def lane_support(prob) -> str | None:
         (not pb.supervised, "the supervised controller"),
         (not pb.sensed, "sensor models"),
         (pb.jitter == 0.0, "timing jitter"),
-    )  # fmt: skip
+    )
     for ok, what in checks:
         if not ok:
             return f"the vectorised loop does not cover {what}"
@@ -541,8 +635,10 @@ def lane_support(prob) -> str | None:
             if row[L.R_KIND] == L.REF_SINUSOID:
                 phase = np.abs(row[L.R_A + 2 * k : L.R_A + 3 * k]).max()
                 if abs(row[L.R_OMEGA]) * pb.duration + phase > SINCOS_MAX_ARG:
-                    return (f"the vectorised loop's sin/cos is exact to |x| <= {SINCOS_MAX_ARG:g} rad; the "
-                            f"{name} reference's phase omega t + phi goes beyond it")  # fmt: skip
+                    return (
+                        f"the vectorised loop's sin/cos is exact to |x| <= {SINCOS_MAX_ARG:g} rad; the "
+                        f"{name} reference's phase omega t + phi goes beyond it"
+                    )
     return None
 
 
@@ -584,15 +680,25 @@ def pack(prob, Z, b) -> None:
     P[P_RADIUS, b], P[P_K, b] = pb.radius, pb.k0
     P[P_THT0, b] = pb.k0 ** (-1.0 / pb.mu_c)  # contact.theta, as loop.fill_row computes it
     P[P_THT1, b] = 0.0 + ns[0] * ps[0] + ns[1] * ps[1]
-    for row, i in ((P_ALPHA, law.ALPHA), (P_BETA, law.BETA), (P_GAMMA, law.GAMMA), (P_KF, law.K_F),
-                   (P_EPS, law.EPSILON), (P_R, law.RADIUS)):  # fmt: skip
+    for row, i in (
+        (P_ALPHA, law.ALPHA),
+        (P_BETA, law.BETA),
+        (P_GAMMA, law.GAMMA),
+        (P_KF, law.K_F),
+        (P_EPS, law.EPSILON),
+        (P_R, law.RADIUS),
+    ):
         P[row, b] = g[i]
     P[P_D00 : P_D11 + 1, b] = pb.D.ravel()
     P[[P_G_0, P_G_1, P_GN0, P_GN1], b] = pb.Gamma[0], pb.Gamma[1], pb.Gamma_n[0], pb.Gamma_n[1]
     P[[P_N00, P_N01], b] = pb.n0
     P[[P_TAU0, P_TAU1], b] = pb.tau_act
-    P[[P_FBAND, P_TBAND, P_VMAX, P_WRAPPED], b] = (pb.force_band, pb.tangential_band,
-                                                  pb.divergence_speed, float(pb.wrapped))  # fmt: skip
+    P[[P_FBAND, P_TBAND, P_VMAX, P_WRAPPED], b] = (
+        pb.force_band,
+        pb.tangential_band,
+        pb.divergence_speed,
+        float(pb.wrapped),
+    )
     P[P_MU, b], P[P_MUC, b] = g[law.MU], pb.mu_c
     refs = np.concatenate([_ref_rows(pb.fref, 1), _ref_rows(pb.pref, 2)])  # (3, terms, TERM_LEN)
     P[P_REF:N_PARAMS, b] = refs.ravel()

@@ -30,22 +30,112 @@ from ..simulation import lyapunov_terms
 from . import _cache  # noqa: F401  (installs the dependency-aware cache locators before @njit)
 from . import layout as L
 
-Problem = namedtuple("Problem", (
-    "n", "m", "d", "robot", "robot_p", "crobot", "crobot_p", "same_robot",
-    "normal0", "point0", "radius", "k0", "mu_c", "events", "fref", "pref",
-    "gains", "D", "Gamma", "Gamma_n", "supervised", "cfg", "tau_ctrl", "theta_ref", "sup0",
-    "sensed", "sp", "bursts", "sensor_seed", "delay", "tau_act", "wrapped",
-    "q0", "qd0", "theta0", "nhat0", "dF0", "n0",
-    "dt", "jitter", "jitter_seed", "duration", "substeps", "window", "force_window", "force_band",
-    "tangential_band", "divergence_speed"))  # fmt: skip
+Problem = namedtuple(
+    "Problem",
+    (
+        "n",
+        "m",
+        "d",
+        "robot",
+        "robot_p",
+        "crobot",
+        "crobot_p",
+        "same_robot",
+        "normal0",
+        "point0",
+        "radius",
+        "k0",
+        "mu_c",
+        "events",
+        "fref",
+        "pref",
+        "gains",
+        "D",
+        "Gamma",
+        "Gamma_n",
+        "supervised",
+        "cfg",
+        "tau_ctrl",
+        "theta_ref",
+        "sup0",
+        "sensed",
+        "sp",
+        "bursts",
+        "sensor_seed",
+        "delay",
+        "tau_act",
+        "wrapped",
+        "q0",
+        "qd0",
+        "theta0",
+        "nhat0",
+        "dF0",
+        "n0",
+        "dt",
+        "jitter",
+        "jitter_seed",
+        "duration",
+        "substeps",
+        "window",
+        "force_window",
+        "force_band",
+        "tangential_band",
+        "divergence_speed",
+    ),
+)
 
-Work = namedtuple("Work", (
-    "M", "C", "g", "p", "J", "Jdot",  # controller model terms
-    "Mt", "Ct", "gt", "pt", "Jt", "Jdt",  # true terms at the sample
-    "Ms", "Cs", "gs", "ps", "Js", "Jds",  # RK4 stage terms
-    "law", "u", "ua", "s", "th_dot", "n_dot", "q_use", "qd_use", "qm", "qdm",
-    "fref", "pd", "pd_dot", "pd_ddot", "n_s", "p_s", "n_st", "p_st", "R", "tmp", "theta_true",
-    "est", "x_st", "k", "rhs", "qdd", "row", "flags", "lu"))  # fmt: skip
+Work = namedtuple(
+    "Work",
+    (
+        "M",
+        "C",
+        "g",
+        "p",
+        "J",
+        "Jdot",  # controller model terms
+        "Mt",
+        "Ct",
+        "gt",
+        "pt",
+        "Jt",
+        "Jdt",  # true terms at the sample
+        "Ms",
+        "Cs",
+        "gs",
+        "ps",
+        "Js",
+        "Jds",  # RK4 stage terms
+        "law",
+        "u",
+        "ua",
+        "s",
+        "th_dot",
+        "n_dot",
+        "q_use",
+        "qd_use",
+        "qm",
+        "qdm",
+        "fref",
+        "pd",
+        "pd_dot",
+        "pd_ddot",
+        "n_s",
+        "p_s",
+        "n_st",
+        "p_st",
+        "R",
+        "tmp",
+        "theta_true",
+        "est",
+        "x_st",
+        "k",
+        "rhs",
+        "qdd",
+        "row",
+        "flags",
+        "lu",
+    ),
+)
 # k: (4, 2 n), the four RK4 stage derivatives
 # flags: [jac_measure of the last plain step, 1 if (Mt...) hold the true terms at (qm, qdm)]
 F_JM, F_TRUE_TERMS = 0, 1
@@ -65,18 +155,55 @@ def unpack(P):
     th0, nh0, n0 = int(P[L.H_THETA0]), int(P[L.H_NHAT0]), int(P[L.H_N0])
     tl1, tlm = L.term_len(1), L.term_len(m)
     return Problem(
-        n, m, d, int(P[L.H_ROBOT]), P[rp : rp + int(P[L.H_ROBOT_NP])], int(P[L.H_CROBOT]),
-        P[cp : cp + int(P[L.H_CROBOT_NP])], P[L.H_SAME_ROBOT] > 0.0, P[nn : nn + d], P[pp : pp + d],
-        P[L.H_RADIUS], P[L.H_K0], P[L.H_MU_C], P[ev : ev + n_ev * L.EV_LEN].reshape((n_ev, L.EV_LEN)),
-        P[fr : fr + n_fr * tl1].reshape((n_fr, tl1)), P[pr : pr + n_pr * tlm].reshape((n_pr, tlm)),
-        P[ga : ga + law.N_GAINS], P[dm : dm + n * n].reshape((n, n)), P[gm : gm + 2], P[gn : gn + d],
-        P[L.H_SUPERVISED] > 0.0, P[cf : cf + sf.N_CFG], P[tc : tc + n], P[tr : tr + 2],
-        P[s0 : s0 + sf.SUP_HEAD + 2 * n], P[L.H_SENSED] > 0.0, P[sp : sp + N_SP],
-        P[bu : bu + 2 * n_b].reshape((n_b, 2)), int(P[L.H_SENSOR_SEED]), int(P[L.H_DELAY]),
-        P[ta : ta + n], P[L.H_WRAPPED] > 0.0, P[q0 : q0 + n], P[qd0 : qd0 + n], P[th0 : th0 + 2],
-        P[nh0 : nh0 + d], P[L.H_DF0], P[n0 : n0 + d], P[L.H_DT], P[L.H_JITTER],
-        int(P[L.H_JITTER_SEED]), P[L.H_DURATION], int(P[L.H_SUBSTEPS]), int(P[L.H_WINDOW]),
-        P[L.H_FORCE_WINDOW], P[L.H_FORCE_BAND], P[L.H_TANGENTIAL_BAND], P[L.H_DIVERGENCE_SPEED])  # fmt: skip
+        n,
+        m,
+        d,
+        int(P[L.H_ROBOT]),
+        P[rp : rp + int(P[L.H_ROBOT_NP])],
+        int(P[L.H_CROBOT]),
+        P[cp : cp + int(P[L.H_CROBOT_NP])],
+        P[L.H_SAME_ROBOT] > 0.0,
+        P[nn : nn + d],
+        P[pp : pp + d],
+        P[L.H_RADIUS],
+        P[L.H_K0],
+        P[L.H_MU_C],
+        P[ev : ev + n_ev * L.EV_LEN].reshape((n_ev, L.EV_LEN)),
+        P[fr : fr + n_fr * tl1].reshape((n_fr, tl1)),
+        P[pr : pr + n_pr * tlm].reshape((n_pr, tlm)),
+        P[ga : ga + law.N_GAINS],
+        P[dm : dm + n * n].reshape((n, n)),
+        P[gm : gm + 2],
+        P[gn : gn + d],
+        P[L.H_SUPERVISED] > 0.0,
+        P[cf : cf + sf.N_CFG],
+        P[tc : tc + n],
+        P[tr : tr + 2],
+        P[s0 : s0 + sf.SUP_HEAD + 2 * n],
+        P[L.H_SENSED] > 0.0,
+        P[sp : sp + N_SP],
+        P[bu : bu + 2 * n_b].reshape((n_b, 2)),
+        int(P[L.H_SENSOR_SEED]),
+        int(P[L.H_DELAY]),
+        P[ta : ta + n],
+        P[L.H_WRAPPED] > 0.0,
+        P[q0 : q0 + n],
+        P[qd0 : qd0 + n],
+        P[th0 : th0 + 2],
+        P[nh0 : nh0 + d],
+        P[L.H_DF0],
+        P[n0 : n0 + d],
+        P[L.H_DT],
+        P[L.H_JITTER],
+        int(P[L.H_JITTER_SEED]),
+        P[L.H_DURATION],
+        int(P[L.H_SUBSTEPS]),
+        int(P[L.H_WINDOW]),
+        P[L.H_FORCE_WINDOW],
+        P[L.H_FORCE_BAND],
+        P[L.H_TANGENTIAL_BAND],
+        P[L.H_DIVERGENCE_SPEED],
+    )
 
 
 @register_jitable
@@ -89,10 +216,14 @@ def terms_len(n, m):
 def _term_views(scr, o, n, m):
     """(M, C, g, p, J, Jdot) as views of scr from offset o (:func:`L_TERMS` entries)."""
     nn, mn = n * n, m * n
-    return (scr[o : o + nn].reshape((n, n)), scr[o + nn : o + 2 * nn].reshape((n, n)),
-            scr[o + 2 * nn : o + 2 * nn + n], scr[o + 2 * nn + n : o + 2 * nn + n + m],
-            scr[o + 2 * nn + n + m : o + 2 * nn + n + m + mn].reshape((m, n)),
-            scr[o + 2 * nn + n + m + mn : o + 2 * nn + n + m + 2 * mn].reshape((m, n)))  # fmt: skip
+    return (
+        scr[o : o + nn].reshape((n, n)),
+        scr[o + nn : o + 2 * nn].reshape((n, n)),
+        scr[o + 2 * nn : o + 2 * nn + n],
+        scr[o + 2 * nn + n : o + 2 * nn + n + m],
+        scr[o + 2 * nn + n + m : o + 2 * nn + n + m + mn].reshape((m, n)),
+        scr[o + 2 * nn + n + m + mn : o + 2 * nn + n + m + 2 * mn].reshape((m, n)),
+    )
 
 
 def carve(scr, n, m, d):
@@ -137,9 +268,55 @@ def carve(scr, n, m, d):
     flags = scr[o : o + 2]
     lu = scr[o + 2 : o + 2 + nn].reshape((n, n))
     o += 2 + nn
-    return Work(M, C, g, p, J, Jdot, Mt, Ct, gt, pt, Jt, Jdt, Ms, Cs, gs, ps, Js, Jds, law_w, u,
-                ua, s, th_dot, n_dot, q_use, qd_use, qm, qdm, fref, pd, pd_dot, pd_ddot, n_s, p_s,
-                n_st, p_st, R, tmp, theta_true, est, x_st, k, rhs, qdd, row, flags, lu), o  # fmt: skip
+    return Work(
+        M,
+        C,
+        g,
+        p,
+        J,
+        Jdot,
+        Mt,
+        Ct,
+        gt,
+        pt,
+        Jt,
+        Jdt,
+        Ms,
+        Cs,
+        gs,
+        ps,
+        Js,
+        Jds,
+        law_w,
+        u,
+        ua,
+        s,
+        th_dot,
+        n_dot,
+        q_use,
+        qd_use,
+        qm,
+        qdm,
+        fref,
+        pd,
+        pd_dot,
+        pd_ddot,
+        n_s,
+        p_s,
+        n_st,
+        p_st,
+        R,
+        tmp,
+        theta_true,
+        est,
+        x_st,
+        k,
+        rhs,
+        qdd,
+        row,
+        flags,
+        lu,
+    ), o
 
 
 unpack_inline = njit(inline="always")(unpack)
@@ -347,8 +524,9 @@ def controller_update(pb, w, S, q, qd, f, t, u):
             nan_to_num_into(q, w.q_use)
             nan_to_num_into(qd, w.qd_use)
             sf.supervisor_init_into(sup, w.q_use, w.qd_use, f0)
-        f_use, adapt, engage, approach, fault, held = sf.screen_into(sup, pb.cfg, q, qd, f, pb.dt,
-                                                                     w.q_use, w.qd_use)  # fmt: skip
+        f_use, adapt, engage, approach, fault, held = sf.screen_into(
+            sup, pb.cfg, q, qd, f, pb.dt, w.q_use, w.qd_use
+        )
     else:
         for i in range(pb.n):
             w.q_use[i] = q[i]
@@ -359,19 +537,58 @@ def controller_update(pb, w, S, q, qd, f, t, u):
     v_app = sf.approach_speed(sup, pb.cfg, w.p, n_hat, approach, pb.dt) if pb.supervised else 0.0
     prd, prdd = w.law[sf.W_PRD, : pb.m], w.law[sf.W_PRDD, : pb.m]
     dF_dot, jm = law.adaptive_law_into(
-        (u, w.th_dot, w.n_dot, w.s, prd, prdd), w.law, (w.M, w.C, w.g, w.p, w.J, w.Jdot), w.qd_use,
-        f_use, (fr[0], fr[1], fr[2], w.pd, w.pd_dot, w.pd_ddot), theta, n_hat, S[i_dF], pb.n0,
-        pb.gains, pb.D, pb.Gamma, pb.Gamma_n, adapt, engage, v_app)  # fmt: skip
+        (u, w.th_dot, w.n_dot, w.s, prd, prdd),
+        w.law,
+        (w.M, w.C, w.g, w.p, w.J, w.Jdot),
+        w.qd_use,
+        f_use,
+        (fr[0], fr[1], fr[2], w.pd, w.pd_dot, w.pd_ddot),
+        theta,
+        n_hat,
+        S[i_dF],
+        pb.n0,
+        pb.gains,
+        pb.D,
+        pb.Gamma,
+        pb.Gamma_n,
+        adapt,
+        engage,
+        v_app,
+    )
     w.flags[F_JM] = jm
     status = 0
     if pb.supervised:
-        status, dF_dot = sf.supervise_output(u, w.th_dot, w.n_dot, dF_dot, jm, w.g, pb.D, w.qd_use,
-                                             theta, pb.theta_ref, pb.cfg, pb.tau_ctrl,
-                                             (adapt, engage, approach, fault, held))  # fmt: skip
+        status, dF_dot = sf.supervise_output(
+            u,
+            w.th_dot,
+            w.n_dot,
+            dF_dot,
+            jm,
+            w.g,
+            pb.D,
+            w.qd_use,
+            theta,
+            pb.theta_ref,
+            pb.cfg,
+            pb.tau_ctrl,
+            (adapt, engage, approach, fault, held),
+        )
     elif jm < law.SINGULARITY_TOL:
         return -1
-    S[i_dF] = law.euler_update_into(theta, n_hat, S[i_dF], w.th_dot, w.n_dot, dF_dot, pb.dt, pb.n0,
-                                    pb.Gamma_n, pb.gains[law.EPSILON], theta, n_hat)  # fmt: skip
+    S[i_dF] = law.euler_update_into(
+        theta,
+        n_hat,
+        S[i_dF],
+        w.th_dot,
+        w.n_dot,
+        dF_dot,
+        pb.dt,
+        pb.n0,
+        pb.Gamma_n,
+        pb.gains[law.EPSILON],
+        theta,
+        n_hat,
+    )
     return status
 
 
@@ -461,8 +678,27 @@ def tangential_error(p, pd, n_s):
 def fill_row(pb, w, x, t, f_true, f_meas, k_s, status):
     """w.row = the recorded row at t (true state, pre-step estimates in w.est, V and W)."""
     n, m, d = pb.n, pb.m, pb.d
-    (c_t, c_q, c_qd, c_p, c_f, c_fd, c_pd, c_etan, c_th, c_nh, c_dF, c_u, c_V, c_W, c_ns, c_theta,
-     c_status, c_fmeas, _) = L.columns(n, m, d)  # fmt: skip
+    (
+        c_t,
+        c_q,
+        c_qd,
+        c_p,
+        c_f,
+        c_fd,
+        c_pd,
+        c_etan,
+        c_th,
+        c_nh,
+        c_dF,
+        c_u,
+        c_V,
+        c_W,
+        c_ns,
+        c_theta,
+        c_status,
+        c_fmeas,
+        _,
+    ) = L.columns(n, m, d)
     r = w.row
     r[c_t] = t
     for i in range(n):
@@ -488,10 +724,25 @@ def fill_row(pb, w, x, t, f_true, f_meas, k_s, status):
     dx = deformation(pb.radius, w.pt, w.n_s, w.p_s)
     dx_d = w.theta_true[0] * h
     i_pot = potential(k_s, dx, pb.mu_c) - potential(k_s, dx_d, pb.mu_c) - w.fref[0] * (dx - dx_d)
-    V, W = lyapunov_terms(w.s, w.Mt, pb.D, pb.Gamma, pb.Gamma_n, w.n_s, w.est[2 : 2 + d],
-                          w.theta_true, w.est[0:2], w.est[2 + d], dx - dx_d,
-                          force_law(k_s, dx, pb.mu_c) - w.fref[0], i_pot, g[law.K_F] + 1.0,
-                          g[law.BETA], g[law.GAMMA], True)  # fmt: skip
+    V, W = lyapunov_terms(
+        w.s,
+        w.Mt,
+        pb.D,
+        pb.Gamma,
+        pb.Gamma_n,
+        w.n_s,
+        w.est[2 : 2 + d],
+        w.theta_true,
+        w.est[0:2],
+        w.est[2 + d],
+        dx - dx_d,
+        force_law(k_s, dx, pb.mu_c) - w.fref[0],
+        i_pot,
+        g[law.K_F] + 1.0,
+        g[law.BETA],
+        g[law.GAMMA],
+        True,
+    )
     r[c_V] = V
     r[c_W] = W
     r[c_theta], r[c_theta + 1] = w.theta_true[0], w.theta_true[1]
@@ -514,8 +765,27 @@ def metrics_init(met):
 def metrics_update(pb, met, ring, r):
     """Fold one row into the metrics of compute_metrics (same formulas, same order)."""
     n, m, d = pb.n, pb.m, pb.d
-    (c_t, c_q, c_qd, c_p, c_f, c_fd, c_pd, c_etan, c_th, c_nh, c_dF, c_u, c_V, c_W, c_ns, c_theta,
-     c_status, c_fmeas, _) = L.columns(n, m, d)  # fmt: skip
+    (
+        c_t,
+        c_q,
+        c_qd,
+        c_p,
+        c_f,
+        c_fd,
+        c_pd,
+        c_etan,
+        c_th,
+        c_nh,
+        c_dF,
+        c_u,
+        c_V,
+        c_W,
+        c_ns,
+        c_theta,
+        c_status,
+        c_fmeas,
+        _,
+    ) = L.columns(n, m, d)
     k = int(met[L.MT_SAMPLES])
     t, f, fd, e_tan, V = r[c_t], r[c_f], r[c_fd], r[c_etan], r[c_V]
     df = f - fd
@@ -579,8 +849,13 @@ def metrics_update(pb, met, ring, r):
     met[L.MT_TH1_LAST] = r[c_th + 1]
     if pb.wrapped and not np.isfinite(r[c_fmeas]):
         met[L.MT_NONFINITE_FMEAS] += 1.0
-    if not (np.isfinite(f) and np.isfinite(e_tan) and sf.all_finite(r[c_p : c_p + m])
-            and sf.all_finite(r[c_q : c_q + 2 * n]) and sf.all_finite(r[c_nh : c_nh + d])):  # fmt: skip
+    if not (
+        np.isfinite(f)
+        and np.isfinite(e_tan)
+        and sf.all_finite(r[c_p : c_p + m])
+        and sf.all_finite(r[c_q : c_q + 2 * n])
+        and sf.all_finite(r[c_nh : c_nh + d])
+    ):
         met[L.MT_NONFINITE_SERIES] += 1.0
     code = int(r[c_status])
     met[L.MT_STATUS + (code if 0 <= code < L.N_STATUS else L.N_STATUS)] += 1.0
@@ -654,8 +929,9 @@ def closed_loop(pb, w, S, x, delay_line, ring, rec, stride, met, info):
         k_s = stiffness_at(pb, t)
         f_true = force_law(k_s, deformation(pb.radius, w.pt, w.n_s, w.p_s), pb.mu_c)
         if pb.sensed:
-            f_meas = sensor_reading(f_true, q, qd, k, pb.sensor_seed, pb.sp, pb.bursts, delay_line,
-                                    w.qm, w.qdm)  # fmt: skip
+            f_meas = sensor_reading(
+                f_true, q, qd, k, pb.sensor_seed, pb.sp, pb.bursts, delay_line, w.qm, w.qdm
+            )
             w.flags[F_TRUE_TERMS] = 1.0 if (_same(w.qm, q) and _same(w.qdm, qd)) else 0.0
         else:
             f_meas = f_true
@@ -683,8 +959,11 @@ def closed_loop(pb, w, S, x, delay_line, ring, rec, stride, met, info):
             rows += 1
         if t >= duration - 1e-9:
             break
-        h = dt if jitter == 0 else dt * (1.0 + jitter * (
-            2.0 * uniform_draw(pb.jitter_seed, k, JITTER_STREAM) - 1.0))  # fmt: skip
+        h = (
+            dt
+            if jitter == 0
+            else dt * (1.0 + jitter * (2.0 * uniform_draw(pb.jitter_seed, k, JITTER_STREAM) - 1.0))
+        )
         h = min(h, duration - t) if duration - t > 1e-9 else h
         for i in range(n):  # plants.sensors.Saturated
             lim = pb.tau_act[i]

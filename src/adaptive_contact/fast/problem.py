@@ -81,8 +81,9 @@ def _robot(robot) -> tuple[int, np.ndarray]:
         return L.ROBOT_PLANAR2, np.asarray(robot.params, dtype=float)
     if isinstance(robot, CartesianRobot):
         return L.ROBOT_CARTESIAN, np.asarray(robot.params, dtype=float)
-    raise FastUnsupported(f"the fast path supports PlanarTwoLink and CartesianRobot, got "
-                          f"{type(robot).__name__}")  # fmt: skip
+    raise FastUnsupported(
+        f"the fast path supports PlanarTwoLink and CartesianRobot, got {type(robot).__name__}"
+    )
 
 
 def _terms(trajectory, k: int, what: str) -> list[np.ndarray]:
@@ -105,8 +106,10 @@ def _terms(trajectory, k: int, what: str) -> list[np.ndarray]:
         row[L.R_KIND], row[L.R_T], row[L.R_T0] = L.REF_MINJERK, trajectory.duration, trajectory.t0
         row[a], row[b] = vec(trajectory.start), vec(trajectory.end)
     else:
-        raise FastUnsupported(f"{what}: the fast path evaluates Constant, Sinusoid, MinimumJerk and "
-                              f"Sum references, got {type(trajectory).__name__}")  # fmt: skip
+        raise FastUnsupported(
+            f"{what}: the fast path evaluates Constant, Sinusoid, MinimumJerk and "
+            f"Sum references, got {type(trajectory).__name__}"
+        )
     return [row]
 
 
@@ -115,11 +118,19 @@ def _events(contact: contact_mod.ContactModel) -> np.ndarray:
     for ev in contact.events:
         row = np.zeros(L.EV_LEN)
         if isinstance(ev, contact_mod.SurfaceShift):
-            row[[L.E_KIND, L.E_START, L.E_DURATION, L.E_VALUE]] = (L.EV_SHIFT, ev.start, ev.duration,
-                                                                   ev.distance)  # fmt: skip
+            row[[L.E_KIND, L.E_START, L.E_DURATION, L.E_VALUE]] = (
+                L.EV_SHIFT,
+                ev.start,
+                ev.duration,
+                ev.distance,
+            )
         elif isinstance(ev, contact_mod.SurfaceRotation):
-            row[[L.E_KIND, L.E_START, L.E_DURATION, L.E_VALUE]] = (L.EV_ROTATION, ev.start,
-                                                                   ev.duration, ev.rate)  # fmt: skip
+            row[[L.E_KIND, L.E_START, L.E_DURATION, L.E_VALUE]] = (
+                L.EV_ROTATION,
+                ev.start,
+                ev.duration,
+                ev.rate,
+            )
             if ev.pivot is not None:
                 pv = np.asarray(ev.pivot, dtype=float)
                 row[L.E_HAS_PIVOT] = 1.0
@@ -152,8 +163,10 @@ def compile_setup(setup, mode=None, force_window_s: float = 1.0) -> FastProblem:
     ``max_rel_force_error_window`` metric (batch.Criteria's force_window_s)."""
     mode = setup.mode if mode is None else mode
     if not isinstance(mode, SampledData):
-        raise FastUnsupported(f"the fast path runs sampled-data mode only, got {type(mode).__name__}; "
-                              "pass mode=SampledData(rate_hz)")  # fmt: skip
+        raise FastUnsupported(
+            f"the fast path runs sampled-data mode only, got {type(mode).__name__}; "
+            "pass mode=SampledData(rate_hz)"
+        )
     plant, sensed, sat = setup.plant, None, None
     wrapped = False
     while isinstance(plant, Sensed | Saturated):
@@ -192,8 +205,11 @@ def compile_setup(setup, mode=None, force_window_s: float = 1.0) -> FastProblem:
 
     b.put(L.H_NORMAL, contact.surface.normal)
     b.put(L.H_POINT, contact.surface.point)
-    b.head[L.H_RADIUS], b.head[L.H_K0], b.head[L.H_MU_C] = (contact.radius, contact.stiffness,
-                                                            contact.exponent)  # fmt: skip
+    b.head[L.H_RADIUS], b.head[L.H_K0], b.head[L.H_MU_C] = (
+        contact.radius,
+        contact.stiffness,
+        contact.exponent,
+    )
     ev = _events(contact)
     b.head[L.H_N_EVENTS] = ev.shape[0]
     b.put(L.H_EVENTS, ev)
@@ -252,19 +268,25 @@ def compile_setup(setup, mode=None, force_window_s: float = 1.0) -> FastProblem:
     bound = sample_bound(duration, dt, mode.jitter)
     window_s = max(L.RMS_WINDOW_S, float(force_window_s))
     window = min(bound, int(math.floor(window_s / (dt * (1.0 - mode.jitter)))) + 3)
-    b.head[[L.H_DT, L.H_JITTER, L.H_DURATION, L.H_SUBSTEPS, L.H_MAX_SAMPLES, L.H_WINDOW,
-            L.H_FORCE_WINDOW]] = (dt, mode.jitter, duration, plant.substeps, bound, window,
-                                  force_window_s)  # fmt: skip
+    b.head[
+        [L.H_DT, L.H_JITTER, L.H_DURATION, L.H_SUBSTEPS, L.H_MAX_SAMPLES, L.H_WINDOW, L.H_FORCE_WINDOW]
+    ] = (dt, mode.jitter, duration, plant.substeps, bound, window, force_window_s)
     b.head[L.H_JITTER_SEED] = _seed(mode.seed, "jitter seed")
     # Constants of other modules travel as data, so that editing those modules (metrics.py, say)
     # does not invalidate the compiled loop.
     b.head[[L.H_FORCE_BAND, L.H_TANGENTIAL_BAND, L.H_DIVERGENCE_SPEED]] = (
-        metrics.FORCE_BAND, metrics.TANGENTIAL_BAND, DIVERGENCE_SPEED)  # fmt: skip
+        metrics.FORCE_BAND,
+        metrics.TANGENTIAL_BAND,
+        DIVERGENCE_SPEED,
+    )
 
     meta = {"scenario": setup.scenario.name, "mu": base.mu}
     limit = getattr(ctrl, "stiffness_limit_at", lambda r: None)(mode.rate_hz)
     if limit is not None:  # as simulation._simulate_sampled
         ks = [contact.stiffness] + [getattr(e, "stiffness", 0.0) for e in contact.events]
-        meta.update(stiffness_limit=limit, true_stiffness_max=max(ks),
-                    stiffness_warn_fraction=ctrl.config.stiffness_warn_fraction)  # fmt: skip
+        meta.update(
+            stiffness_limit=limit,
+            true_stiffness_max=max(ks),
+            stiffness_warn_fraction=ctrl.config.stiffness_warn_fraction,
+        )
     return FastProblem(b.vector(), n, m, d, bound, wrapped, supervised, mode.rate_hz, duration, meta)

@@ -115,8 +115,9 @@ def _fmt(v) -> str:
     return " ".join(f"{float(a):.17g}" for a in np.atleast_1d(v))
 
 
-def solref_for(stiffness: float, damping: float, diag_approx: float,
-               impedance: float = IMPEDANCE) -> tuple[float, float]:  # fmt: skip
+def solref_for(
+    stiffness: float, damping: float, diag_approx: float, impedance: float = IMPEDANCE
+) -> tuple[float, float]:
     """Direct-format solref (-k_mj, -b_mj) realising a static stiffness (N/m) and damping (N s/m).
 
     ``diag_approx``: MuJoCo's A_hat for the contact's normal row (1/kg); ``impedance``: the
@@ -156,8 +157,9 @@ class MujocoOptions:
         if not self.timestep > 0:
             raise ScenarioError(f"MuJoCo timestep must be > 0 s, got {self.timestep}")
         if self.integrator not in _INTEGRATORS:
-            raise ScenarioError(f"MuJoCo integrator must be one of {sorted(_INTEGRATORS)}, "
-                                f"got {self.integrator!r}")  # fmt: skip
+            raise ScenarioError(
+                f"MuJoCo integrator must be one of {sorted(_INTEGRATORS)}, got {self.integrator!r}"
+            )
         if not 1e-4 <= self.impedance <= 0.9999:
             raise ScenarioError(f"contact impedance d must be in [1e-4, 0.9999], got {self.impedance}")
         if not self.contact_damping >= 0:
@@ -165,12 +167,16 @@ class MujocoOptions:
         if not self.friction >= 0:
             raise ScenarioError(f"friction coefficient must be >= 0, got {self.friction}")
         if not self.friction_softness > 0 or not self.friction_rate > 0:
-            raise ScenarioError("friction_softness and friction_rate must be > 0, got "
-                                f"{self.friction_softness} and {self.friction_rate}")  # fmt: skip
+            raise ScenarioError(
+                "friction_softness and friction_rate must be > 0, got "
+                f"{self.friction_softness} and {self.friction_rate}"
+            )
         stable = self.friction_rate * self.timestep
         if self.friction > 0 and stable >= 1.0:
-            raise ScenarioError(f"friction_rate * timestep = {stable:.3g} must be < 1 for a stable "
-                                "explicit friction update; lower friction_rate or the timestep")  # fmt: skip
+            raise ScenarioError(
+                f"friction_rate * timestep = {stable:.3g} must be < 1 for a stable "
+                "explicit friction update; lower friction_rate or the timestep"
+            )
 
     @property
     def impratio(self) -> float:
@@ -281,13 +287,19 @@ def _robot_bodies(robot, r: float) -> str:
             pos = _fmt(E @ offset) if k == 0 else "0 0 0"
             lines.append(f'{indent}<body name="axis{i + 1}" pos="{pos}">')
             lines.append(f'{indent}  <joint name="q{i + 1}" type="slide" axis="{_fmt(E[:, i])}"/>')
-            lines.append(f'{indent}  <inertial pos="0 0 0" mass="{max(body_m[k], 1e-12):.17g}" '
-                         'diaginertia="1e-9 1e-9 1e-9"/>')  # fmt: skip
+            lines.append(
+                f'{indent}  <inertial pos="0 0 0" mass="{max(body_m[k], 1e-12):.17g}" '
+                'diaginertia="1e-9 1e-9 1e-9"/>'
+            )
             indent += "  "
-        lines.append(f'{indent}<geom name="fingertip" type="sphere" size="{r:.17g}" '
-                     'rgba="0.2 0.2 0.2 0.45" contype="0" conaffinity="0"/>')  # fmt: skip
-        lines.append(f'{indent}<geom type="capsule" fromto="0 0 {r:.17g} 0 0 0.25" size="{_LINK_RADIUS[1]}" '
-                     'rgba="0.85 0.45 0.2 1" contype="0" conaffinity="0"/>')  # fmt: skip
+        lines.append(
+            f'{indent}<geom name="fingertip" type="sphere" size="{r:.17g}" '
+            'rgba="0.2 0.2 0.2 0.45" contype="0" conaffinity="0"/>'
+        )
+        lines.append(
+            f'{indent}<geom type="capsule" fromto="0 0 {r:.17g} 0 0 0.25" size="{_LINK_RADIUS[1]}" '
+            'rgba="0.85 0.45 0.2 1" contype="0" conaffinity="0"/>'
+        )
         for _ in order:
             indent = indent[:-2]
             lines.append(f"{indent}</body>")
@@ -309,8 +321,10 @@ def _camera(robot, contact: ContactModel) -> str:
         reach = float(robot.params[0] + robot.params[1])
         centre = E @ (0.5 * (base + contact.surface.point))
         pos = centre + np.array([0.0, -1.5, 0.0])
-        return (f'<camera name="side" pos="{_fmt(pos)}" xyaxes="1 0 0 0 0 1" projection="orthographic" '
-                f'fovy="{1.5 * max(reach, 0.2):.6g}"/>')  # fmt: skip
+        return (
+            f'<camera name="side" pos="{_fmt(pos)}" xyaxes="1 0 0 0 0 1" projection="orthographic" '
+            f'fovy="{1.5 * max(reach, 0.2):.6g}"/>'
+        )
     centre = E @ contact.surface.point
     eye = centre + 1.1 * np.array([0.45, -0.75, 0.5])
     z_cam = (eye - centre) / np.linalg.norm(eye - centre)  # the camera looks along -z_cam
@@ -354,8 +368,9 @@ class MujocoPlant:
         surf_body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "surface")
         self._mocap = m.body_mocapid[surf_body]
         # A_hat of the normal row: translational invweight0 of the two bodies (as mj_diagApprox).
-        self.diag_approx = float(m.body_invweight0[m.geom_bodyid[self._tip], 0]
-                                 + m.body_invweight0[surf_body, 0])  # fmt: skip
+        self.diag_approx = float(
+            m.body_invweight0[m.geom_bodyid[self._tip], 0] + m.body_invweight0[surf_body, 0]
+        )
         self._pair = 0
         self._varying = contact.time_varying or contact.exponent != 1.0
         self._last_surface, self._last_stiffness = None, None
@@ -419,8 +434,9 @@ class MujocoPlant:
             self._last_surface = s if s is self.contact.surface else None
         k = self.stiffness_now(t, q)
         if k != self._last_stiffness:
-            m.pair_solref[self._pair] = solref_for(k, self.options.contact_damping, self.diag_approx,
-                                                   self.options.impedance)  # fmt: skip
+            m.pair_solref[self._pair] = solref_for(
+                k, self.options.contact_damping, self.diag_approx, self.options.impedance
+            )
             self._last_stiffness = k
         d.time = t
 
@@ -600,9 +616,15 @@ def simulate_on_mujoco(setup, mode=None, duration: float | None = None, **plant_
     if not isinstance(mode, SampledData):
         raise ScenarioError("the MuJoCo plant runs in sampled-data mode only; give SampledData(rate_hz)")
     plant = mujoco_plant_for(setup, **plant_options)
-    return simulate(plant, setup.controller, setup.references, setup.initial,
-                    setup.duration if duration is None else duration, mode,
-                    meta={"scenario": setup.scenario.name, "plant": "mujoco"})  # fmt: skip
+    return simulate(
+        plant,
+        setup.controller,
+        setup.references,
+        setup.initial,
+        setup.duration if duration is None else duration,
+        mode,
+        meta={"scenario": setup.scenario.name, "plant": "mujoco"},
+    )
 
 
 def make_mujoco_plant(setup, friction: float = 0.0, timestep: float = 1e-4, **options) -> MujocoPlant:
@@ -652,15 +674,29 @@ def run_both(setup, mode=None, duration: float | None = None, **plant_options) -
         mode = setup.mode if isinstance(setup.mode, SampledData) else SampledData(1000.0)
     duration = setup.duration if duration is None else duration
     t0, c0 = time.perf_counter(), time.process_time()
-    ra = simulate(setup.plant, setup.controller, setup.references, setup.initial, duration, mode,
-                  meta={"scenario": setup.scenario.name, "plant": "analytic"})  # fmt: skip
+    ra = simulate(
+        setup.plant,
+        setup.controller,
+        setup.references,
+        setup.initial,
+        duration,
+        mode,
+        meta={"scenario": setup.scenario.name, "plant": "analytic"},
+    )
     t1, c1 = time.perf_counter(), time.process_time()
     rm = simulate_on_mujoco(setup, mode, duration, **plant_options)
     t2, c2 = time.perf_counter(), time.process_time()
     report = compare_results(ra, rm)
     opts = MujocoOptions(**plant_options)
-    report.update(analytic_wall_s=t1 - t0, mujoco_wall_s=t2 - t1, analytic_cpu_s=c1 - c0,
-                  mujoco_cpu_s=c2 - c1, cost_ratio=(c2 - c1) / (c1 - c0),
-                  requested_stiffness_N_per_m=setup.contact.stiffness, mujoco_timestep_s=opts.timestep,
-                  mujoco_integrator=opts.integrator, friction=opts.friction)  # fmt: skip
+    report.update(
+        analytic_wall_s=t1 - t0,
+        mujoco_wall_s=t2 - t1,
+        analytic_cpu_s=c1 - c0,
+        mujoco_cpu_s=c2 - c1,
+        cost_ratio=(c2 - c1) / (c1 - c0),
+        requested_stiffness_N_per_m=setup.contact.stiffness,
+        mujoco_timestep_s=opts.timestep,
+        mujoco_integrator=opts.integrator,
+        friction=opts.friction,
+    )
     return ra, rm, report

@@ -34,8 +34,9 @@ NORMAL_VELOCITY = 3  # joint i's velocity noise is normal stream NORMAL_VELOCITY
 JITTER_STREAM = 1 << 20  # the sampled loop's period jitter (uniform, seeded by SampledData.seed)
 
 # Layout of the sensor parameter vector (see :func:`sensor_vector`).
-(SP_NOISE, SP_BIAS, SP_RESOLUTION, SP_DELAY, SP_DROPOUT, SP_SPIKE_P, SP_SPIKE_MAG, SP_ENC_RES,
- SP_VEL_STD) = range(9)  # fmt: skip
+(SP_NOISE, SP_BIAS, SP_RESOLUTION, SP_DELAY, SP_DROPOUT, SP_SPIKE_P, SP_SPIKE_MAG, SP_ENC_RES, SP_VEL_STD) = (
+    range(9)
+)
 N_SP = 9
 
 
@@ -122,8 +123,14 @@ def sensor_vector(force: ForceSensor, encoder: Encoder) -> np.ndarray:
     """The sensor parameters as the flat vector :func:`sensor_reading` takes (``SP_*`` layout)."""
     v = np.zeros(N_SP)
     v[[SP_NOISE, SP_BIAS, SP_RESOLUTION, SP_DELAY, SP_DROPOUT, SP_SPIKE_P, SP_SPIKE_MAG]] = (
-        force.noise_std, force.bias, force.resolution, force.delay_samples, force.dropout_prob,
-        force.spike_prob, force.spike_magnitude)  # fmt: skip
+        force.noise_std,
+        force.bias,
+        force.resolution,
+        force.delay_samples,
+        force.dropout_prob,
+        force.spike_prob,
+        force.spike_magnitude,
+    )
     v[SP_ENC_RES], v[SP_VEL_STD] = encoder.resolution, encoder.velocity_noise_std
     return v
 
@@ -221,8 +228,18 @@ class Sensed:
     def measure(self, x, t):
         true = self.plant.measure(x, t)
         q, qd = np.empty(true.q.size), np.empty(true.qd.size)
-        f = sensor_reading(float(true.f), np.asarray(true.q, float), np.asarray(true.qd, float),
-                           self._k, self.seed, self._sp, self._bursts, self._ring, q, qd)  # fmt: skip
+        f = sensor_reading(
+            float(true.f),
+            np.asarray(true.q, float),
+            np.asarray(true.qd, float),
+            self._k,
+            self.seed,
+            self._sp,
+            self._bursts,
+            self._ring,
+            q,
+            qd,
+        )
         self._k += 1
         return replace(true, q=q, qd=qd, f=float(f))
 

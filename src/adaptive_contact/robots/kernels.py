@@ -22,8 +22,14 @@ PLANAR2_NPARAMS = 11  # l1, l2, m1, m2, lc1, lc2, I1, I2, g0, base_x, base_y
 @register_jitable
 def planar2_terms(params, q, qd):
     """Planar two-link arm with revolute joints in a vertical plane (gravity along -y)."""
-    M, C, g, p, J, Jdot = (np.empty((2, 2)), np.empty((2, 2)), np.empty(2), np.empty(2),
-                           np.empty((2, 2)), np.empty((2, 2)))  # fmt: skip
+    M, C, g, p, J, Jdot = (
+        np.empty((2, 2)),
+        np.empty((2, 2)),
+        np.empty(2),
+        np.empty(2),
+        np.empty((2, 2)),
+        np.empty((2, 2)),
+    )
     planar2_terms_into(params, q, qd, M, C, g, p, J, Jdot)
     return M, C, g, p, J, Jdot
 
@@ -41,21 +47,69 @@ def planar2_terms_cs(l1, l2, m1, m2, lc1, lc2, I1, I2, g0, base_x, base_y, c1, s
     M11 = m2 * lc2 * lc2 + I2
     h = -m2 * l1 * lc2 * s2
     gc12 = m2 * lc2 * g0 * c12
-    return (M00, M01, M11, h * qd2, h * w12, -h * qd1, (m1 * lc1 + m2 * l1) * g0 * c1 + gc12, gc12,
-            base_x + l1 * c1 + l2 * c12, base_y + l1 * s1 + l2 * s12,
-            -l1 * s1 - l2 * s12, -l2 * s12, l1 * c1 + l2 * c12, l2 * c12,
-            -l1 * c1 * qd1 - l2 * c12 * w12, -l2 * c12 * w12, -l1 * s1 * qd1 - l2 * s12 * w12,
-            -l2 * s12 * w12)  # fmt: skip
+    return (
+        M00,
+        M01,
+        M11,
+        h * qd2,
+        h * w12,
+        -h * qd1,
+        (m1 * lc1 + m2 * l1) * g0 * c1 + gc12,
+        gc12,
+        base_x + l1 * c1 + l2 * c12,
+        base_y + l1 * s1 + l2 * s12,
+        -l1 * s1 - l2 * s12,
+        -l2 * s12,
+        l1 * c1 + l2 * c12,
+        l2 * c12,
+        -l1 * c1 * qd1 - l2 * c12 * w12,
+        -l2 * c12 * w12,
+        -l1 * s1 * qd1 - l2 * s12 * w12,
+        -l2 * s12 * w12,
+    )
 
 
 @register_jitable(inline="always")
 def planar2_terms_into(params, q, qd, M, C, g, p, J, Jdot):
     """:func:`planar2_terms` written into given arrays (the compiled loop's buffers, no allocation)."""
-    (M[0, 0], M[0, 1], M[1, 1], C[0, 0], C[0, 1], C[1, 0], g[0], g[1], p[0], p[1], J[0, 0], J[0, 1],
-     J[1, 0], J[1, 1], Jdot[0, 0], Jdot[0, 1], Jdot[1, 0], Jdot[1, 1]) = planar2_terms_cs(
-        params[0], params[1], params[2], params[3], params[4], params[5], params[6], params[7],
-        params[8], params[9], params[10], np.cos(q[0]), np.sin(q[0]), np.cos(q[1]), np.sin(q[1]),
-        qd[0], qd[1])  # fmt: skip
+    (
+        M[0, 0],
+        M[0, 1],
+        M[1, 1],
+        C[0, 0],
+        C[0, 1],
+        C[1, 0],
+        g[0],
+        g[1],
+        p[0],
+        p[1],
+        J[0, 0],
+        J[0, 1],
+        J[1, 0],
+        J[1, 1],
+        Jdot[0, 0],
+        Jdot[0, 1],
+        Jdot[1, 0],
+        Jdot[1, 1],
+    ) = planar2_terms_cs(
+        params[0],
+        params[1],
+        params[2],
+        params[3],
+        params[4],
+        params[5],
+        params[6],
+        params[7],
+        params[8],
+        params[9],
+        params[10],
+        np.cos(q[0]),
+        np.sin(q[0]),
+        np.cos(q[1]),
+        np.sin(q[1]),
+        qd[0],
+        qd[1],
+    )
     M[1, 0] = M[0, 1]
     C[1, 1] = 0.0
 
@@ -68,8 +122,14 @@ def cartesian_terms(params, q, qd):
     (the last axis when n = 3, -y when n = 2), and the tip position at q = 0.
     """
     n = q.shape[0]
-    M, C, g, p, J, Jdot = (np.empty((n, n)), np.empty((n, n)), np.empty(n), np.empty(n),
-                           np.empty((n, n)), np.empty((n, n)))  # fmt: skip
+    M, C, g, p, J, Jdot = (
+        np.empty((n, n)),
+        np.empty((n, n)),
+        np.empty(n),
+        np.empty(n),
+        np.empty((n, n)),
+        np.empty((n, n)),
+    )
     cartesian_terms_into(params, q, qd, M, C, g, p, J, Jdot)
     return M, C, g, p, J, Jdot
 

@@ -4,5 +4,4 @@ from .build import Setup, build
 from .loader import load_scenario, set_field, shipped_scenarios, validate
 from .schema import Scenario
 
-__all__ = ["Scenario", "Setup", "build", "load_scenario", "set_field", "shipped_scenarios",
-           "validate"]  # fmt: skip
+__all__ = ["Scenario", "Setup", "build", "load_scenario", "set_field", "shipped_scenarios", "validate"]

@@ -38,15 +38,22 @@ class Setup:
     def run(self, mode=None, plant=None):
         from ..simulation import simulate
 
-        return simulate(plant or self.plant, self.controller, self.references, self.initial,
-                        self.duration, mode or self.mode,
-                        meta={"scenario": self.scenario.name, "mu": self.controller.mu})  # fmt: skip
+        return simulate(
+            plant or self.plant,
+            self.controller,
+            self.references,
+            self.initial,
+            self.duration,
+            mode or self.mode,
+            meta={"scenario": self.scenario.name, "mu": self.controller.mu},
+        )
 
 
 def make_robot(cfg):
     if isinstance(cfg, schema.PlanarRobot):
-        return PlanarTwoLink(cfg.link_lengths, cfg.masses, cfg.com_distances, cfg.inertias,
-                             cfg.gravity, cfg.base)  # fmt: skip
+        return PlanarTwoLink(
+            cfg.link_lengths, cfg.masses, cfg.com_distances, cfg.inertias, cfg.gravity, cfg.base
+        )
     offset = tuple(cfg.offset) if cfg.offset is not None else None
     return CartesianRobot(tuple(cfg.masses), cfg.gravity, offset)
 
@@ -70,8 +77,9 @@ def make_trajectory(cfg, d, what):
     if isinstance(cfg, schema.ConstantRef):
         return traj.Constant(conv(cfg.value))
     if isinstance(cfg, schema.SinusoidRef):
-        return traj.Sinusoid(conv(cfg.offset), conv(cfg.amplitude), cfg.omega,
-                             np.radians(conv(cfg.phase_deg)))  # fmt: skip
+        return traj.Sinusoid(
+            conv(cfg.offset), conv(cfg.amplitude), cfg.omega, np.radians(conv(cfg.phase_deg))
+        )
     return traj.MinimumJerk(conv(cfg.start), conv(cfg.end), cfg.duration, cfg.t0)
 
 
@@ -86,8 +94,9 @@ def make_events(cfg: schema.Surface, d: int):
             if d == 3 and ev.axis is None:
                 raise ScenarioError("[surface.events] a rotation of a 3-D surface needs an axis")
             pivot = None if ev.pivot is None else _vec(ev.pivot, d, "rotation pivot")
-            events.append(contact_mod.SurfaceRotation(ev.start, ev.duration,
-                                                      np.radians(ev.rate_deg_s), pivot, ev.axis))  # fmt: skip
+            events.append(
+                contact_mod.SurfaceRotation(ev.start, ev.duration, np.radians(ev.rate_deg_s), pivot, ev.axis)
+            )
     return tuple(events)
 
 
@@ -106,9 +115,13 @@ def make_contact(sc: schema.Scenario, d: int) -> contact_mod.ContactModel:
     point = np.asarray(s.point, dtype=float)
     if point.size != d:
         raise ScenarioError(f"[surface] point needs {d} components, got {point.size}")
-    return contact_mod.ContactModel(contact_mod.FlatSurface(n, point), sc.fingertip.radius,
-                                    sc.contact.stiffness, sc.contact.exponent,
-                                    make_events(s, d))  # fmt: skip
+    return contact_mod.ContactModel(
+        contact_mod.FlatSurface(n, point),
+        sc.fingertip.radius,
+        sc.contact.stiffness,
+        sc.contact.exponent,
+        make_events(s, d),
+    )
 
 
 def initial_joints(sc: schema.Scenario, robot, contact) -> np.ndarray:
@@ -146,11 +159,22 @@ def wrap_real_loop(sc: schema.Scenario, plant, controller, n: int):
     """Sensor and actuator wrappers around the plant, and the defences around the controller."""
     if sc.sensors is not None:
         fs, enc = sc.sensors.force, sc.sensors.encoder
-        plant = Sensed(plant, ForceSensor(fs.noise_std, fs.bias, fs.resolution, fs.delay_samples,
-                                          fs.dropout_prob, fs.spike_prob, fs.spike_magnitude,
-                                          tuple(tuple(b) for b in fs.nan_bursts)),
-                       Encoder(enc.resolution, enc.velocity_noise_std), sc.sensors.seed,
-                       1.0 / sc.simulation.rate_hz)  # fmt: skip
+        plant = Sensed(
+            plant,
+            ForceSensor(
+                fs.noise_std,
+                fs.bias,
+                fs.resolution,
+                fs.delay_samples,
+                fs.dropout_prob,
+                fs.spike_prob,
+                fs.spike_magnitude,
+                tuple(tuple(b) for b in fs.nan_bursts),
+            ),
+            Encoder(enc.resolution, enc.velocity_noise_std),
+            sc.sensors.seed,
+            1.0 / sc.simulation.rate_hz,
+        )
     if sc.actuators is not None:
         tau = sc.actuators.tau_max
         if isinstance(tau, list) and len(tau) != n:
@@ -185,8 +209,11 @@ def _build(sc: schema.Scenario) -> Setup:
     d, n = robot.position_dim, robot.n_joints
     contact = make_contact(sc, d)
     q0 = initial_joints(sc, robot, contact)
-    qd0 = np.zeros(n) if sc.initial.joint_velocities is None else np.asarray(
-        sc.initial.joint_velocities, dtype=float)  # fmt: skip
+    qd0 = (
+        np.zeros(n)
+        if sc.initial.joint_velocities is None
+        else np.asarray(sc.initial.joint_velocities, dtype=float)
+    )
     if qd0.size != n:
         raise ScenarioError(f"[initial] joint_velocities needs {n} entries, got {qd0.size}")
 
@@ -205,8 +232,16 @@ def _build(sc: schema.Scenario) -> Setup:
         raise ScenarioError(f"[controller] D needs {n} entries (diagonal), got {len(c.D)}")
     if len(c.Gamma_n) != d:
         raise ScenarioError(f"[controller] Gamma_n needs {d} entries, got {len(c.Gamma_n)}")
-    gains = Gains(c.alpha, c.beta, c.gamma, c.k_f, np.asarray(c.D), np.asarray(c.Gamma),
-                  np.asarray(c.Gamma_n), c.epsilon)  # fmt: skip
+    gains = Gains(
+        c.alpha,
+        c.beta,
+        c.gamma,
+        c.k_f,
+        np.asarray(c.D),
+        np.asarray(c.Gamma),
+        np.asarray(c.Gamma_n),
+        c.epsilon,
+    )
     mu = c.mu if c.mu is not None else sc.contact.exponent
     controller = base_controller = AdaptiveController(robot, gains, sc.fingertip.radius, mu)
 
@@ -231,9 +266,10 @@ def _build(sc: schema.Scenario) -> Setup:
             "lower [controller] epsilon or improve the initial normal estimate"
         )
 
-    refs = traj.References(make_trajectory(sc.reference.force, 0, "[reference.force]"),
-                           make_trajectory(sc.reference.position, robot.task_dim,
-                                           "[reference.position]"))  # fmt: skip
+    refs = traj.References(
+        make_trajectory(sc.reference.force, 0, "[reference.force]"),
+        make_trajectory(sc.reference.position, robot.task_dim, "[reference.position]"),
+    )
     sim = sc.simulation
     grid = np.linspace(0.0, sim.duration, 2001)
     fmin = min(refs.force.at(t)[0] for t in grid)
@@ -254,5 +290,4 @@ def _build(sc: schema.Scenario) -> Setup:
         mode = ContinuousTime(sim.rtol, sim.atol, sim.method, sim.output_dt)
     else:
         mode = SampledData(sim.rate_hz, sim.jitter, sim.seed)
-    return Setup(sc, robot, contact, refs, controller, plant, Initial(q0, qd0, state0), mode,
-                 sim.duration)  # fmt: skip
+    return Setup(sc, robot, contact, refs, controller, plant, Initial(q0, qd0, state0), mode, sim.duration)

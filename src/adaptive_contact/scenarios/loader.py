@@ -198,13 +198,13 @@ def _describe(err: dict) -> str:
     if kind == "missing":
         return f"missing key {key!r} in {where}"
     if kind in ("greater_than", "greater_than_equal", "less_than", "less_than_equal"):
-        op = {"greater_than": ">", "greater_than_equal": ">=", "less_than": "<",
-              "less_than_equal": "<="}[kind]  # fmt: skip
+        op = {"greater_than": ">", "greater_than_equal": ">=", "less_than": "<", "less_than_equal": "<="}[
+            kind
+        ]
         bound = next(iter(ctx.values()), "?")
         return f"{where} {key} must be {op} {bound}, got {given!r}"
     if kind == "union_tag_invalid":
-        return (f"{where} {key}: unknown type {ctx.get('tag')!r}; "
-                f"expected one of {ctx.get('expected_tags')}")  # fmt: skip
+        return f"{where} {key}: unknown type {ctx.get('tag')!r}; expected one of {ctx.get('expected_tags')}"
     if kind == "union_tag_not_found":
         return f"{where} {key}: missing 'type' (one of the allowed kinds)"
     if kind == "value_error":

@@ -103,8 +103,7 @@ class InitialState(Strict):
 
     @model_validator(mode="after")
     def _one_pose(self):
-        given = [self.joint_angles_deg is not None, self.joints is not None,
-                 self.contact_point is not None]  # fmt: skip
+        given = [self.joint_angles_deg is not None, self.joints is not None, self.contact_point is not None]
         if sum(given) != 1:
             raise ValueError("give exactly one of joint_angles_deg, joints or contact_point")
         if self.contact_point is not None and self.force is None:
