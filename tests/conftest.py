@@ -55,7 +55,7 @@ def paper_continuous(paper_setup, tmp_path_factory) -> ac.SimulationResult:
 @pytest.fixture(scope="session")
 def paper_sampled(paper_setup, tmp_path_factory) -> ac.SimulationResult:
     """The paper's 10 s run with the controller sampled at 1 kHz (ZOH torque, Euler updates)."""
-    return _shared(tmp_path_factory, "paper_sampled", lambda: paper_setup.run(ac.SampledData(1000.0)))
+    return _shared(tmp_path_factory, "paper_sampled", lambda: paper_setup.simulate(ac.SampledData(1000.0)))
 
 
 @pytest.fixture(scope="module")

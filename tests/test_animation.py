@@ -24,7 +24,7 @@ from adaptive_contact.simulation import SampledData
 @pytest.fixture(scope="module")
 def paper_run():
     setup = build(load_scenario("paper", {"simulation.duration": 2.0}))
-    return setup, setup.run(SampledData(1000.0))
+    return setup, setup.simulate(SampledData(1000.0))
 
 
 def _mujoco_offscreen() -> str | None:
@@ -77,7 +77,7 @@ def test_matplotlib_gif_has_the_expected_frames(paper_run, tmp_path):
 
 def test_three_d_robot_animates(tmp_path):
     setup = build(load_scenario("cartesian3d", {"simulation.duration": 0.5}))
-    r = setup.run(SampledData(1000.0))
+    r = setup.simulate(SampledData(1000.0))
     path = animate(r, setup.robot, tmp_path / "c3.gif", fps=10, renderer="matplotlib")
     with Image.open(path) as im:
         assert im.n_frames == 6
@@ -157,7 +157,7 @@ from adaptive_contact.animation import RendererUnavailable, animate
 from adaptive_contact.scenarios import build, load_scenario
 from adaptive_contact.simulation import SampledData
 s = build(load_scenario("paper", {{"simulation.duration": 0.2}}))
-r = s.run(SampledData(1000.0))
+r = s.simulate(SampledData(1000.0))
 try:
     animate(r, s.robot, r"{mj_gif}", fps=10, renderer="mujoco")
     print("RENDERED")

@@ -20,6 +20,7 @@ pytest.importorskip("pyarrow")
 
 from typer.testing import CliRunner  # noqa: E402
 
+import adaptive_contact as ac  # noqa: E402
 from adaptive_contact import batch, campaign  # noqa: E402
 from adaptive_contact.cli import app  # noqa: E402
 from adaptive_contact.errors import ScenarioError  # noqa: E402
@@ -238,8 +239,8 @@ def test_unquoted_nested_overrides_are_fields(tmp_path):
             r"'controller.alpha' is both fixed in \[overrides\] and swept by an axis",
         ),
         (
-            'base = "paper"\n[[grid]]\nfield = "controller.alpha"\nname = "status"\nvalues = [2.0]',
-            r"axis column name 'status' is reserved",
+            'base = "paper"\n[[grid]]\nfield = "controller.alpha"\nname = "outcome"\nvalues = [2.0]',
+            r"axis column name 'outcome' is reserved",
         ),
         ('base = "papr"', r"no shipped scenario named 'papr' \(did you mean 'paper'\?\).*base of campaign"),
         (
@@ -284,10 +285,10 @@ def test_base_path_is_relative_to_the_campaign_file(tmp_path):
     assert camp.base_raw["controller"]["alpha"] == 11.0
 
 
-# -- statuses --------------------------------------------------------------------------------
+# -- outcomes --------------------------------------------------------------------------------
 
 
-def synthetic(t_end=3.0, f_scale=1.001, n_err_deg=0.1, e_tan=1e-4, outcome="ok", f_floor=None):
+def synthetic(t_end=3.0, f_scale=1.001, n_err_deg=0.1, e_tan=1e-4, stop="", f_floor=None):
     """A result whose force, normal estimate and tangential error are set by hand."""
     t = np.linspace(0.0, t_end, 301)
     T = t.size
@@ -321,8 +322,7 @@ def synthetic(t_end=3.0, f_scale=1.001, n_err_deg=0.1, e_tan=1e-4, outcome="ok",
         mode="sampled",
         rate_hz=100.0,
         duration=t_end,
-        outcome=outcome,
-        reason="" if outcome == "ok" else "went away",
+        stop_reason=stop,
     )
 
 
@@ -335,32 +335,37 @@ def synthetic(t_end=3.0, f_scale=1.001, n_err_deg=0.1, e_tan=1e-4, outcome="ok",
         ({"e_tan": 2e-3}, "not_converged", r"^tangential error 2 mm >= 1 mm at the end$"),
         ({"f_scale": 0.9, "e_tan": -5e-3}, "not_converged", r"force error 10 % .*; tangential error 5 mm"),
         ({"f_floor": -0.5}, "contact_lost", r"force reached -0.5 N at t = 1.0000 s"),
-        ({"outcome": "diverged"}, "diverged", r"^diverged: went away$"),
+        ({"stop": "diverged: went away"}, "diverged", r"^diverged: went away$"),
     ],
 )
-def test_classify_criteria(kw, status, reason):
+def test_outcome_criteria(kw, status, reason):
     res = synthetic(**kw)
-    got, why, extra = batch.classify(res, batch.scalar_metrics(compute_metrics(res)))
-    assert got == status
-    assert __import__("re").search(reason, why), why
+    m = compute_metrics(res)
+    assert (m["outcome"], m["reason"]) == (res.outcome, res.reason)
+    assert m["outcome"] == status
+    assert __import__("re").search(reason, m["reason"]), m["reason"]
     if status in ("converged", "not_converged"):
-        assert extra["ok_force"] == ("f_scale" not in kw)
+        assert m["ok_force"] == ("f_scale" not in kw)
+    else:
+        assert m["ok_force"] is None
 
 
 def test_force_window_is_the_last_second_only():
     res = synthetic(t_end=3.0)
     res.f[: np.searchsorted(res.t, 1.9)] *= 1.5  # a large error before the last second
-    assert batch.classify(res, {})[0] == "converged"
+    assert compute_metrics(res)["outcome"] == "converged"
     res.f[np.searchsorted(res.t, 2.05)] *= 1.05  # inside it
-    status, reason, extra = batch.classify(res, {})
-    assert status == "not_converged" and reason.startswith("force error 5.1")
-    assert extra["max_rel_force_error_window"] == pytest.approx(0.05 * 1.001 + 0.001, rel=1e-9)
+    m = compute_metrics(res)
+    assert m["outcome"] == "not_converged" and m["reason"].startswith("force error 5.1")
+    assert m["max_rel_force_error_window"] == pytest.approx(0.05 * 1.001 + 0.001, rel=1e-9)
+    # A longer window sees the earlier error.
+    assert compute_metrics(res, ac.Criteria(force_window_s=2.0))["reason"].startswith("force error 50")
 
 
 def test_the_paper_run_converges(paper_sampled):
-    """The paper's claim (Section IV) as a campaign status: the 10 s sampled run converges."""
-    status, reason, _ = batch.classify(paper_sampled, compute_metrics(paper_sampled))
-    assert (status, reason) == ("converged", "")
+    """The paper's claim (Section IV) as an outcome: the 10 s sampled run converges."""
+    m = compute_metrics(paper_sampled)
+    assert (m["outcome"], m["reason"]) == ("converged", "")
 
 
 def test_a_bad_run_is_a_row_not_a_crash():
@@ -369,16 +374,16 @@ def test_a_bad_run_is_a_row_not_a_crash():
         for s in setups:
             if s.scenario.controller.alpha == 13.0:
                 raise ValueError("this engine cannot do alpha = 13")  # breaks the whole batch
-            out.append(s.run())
+            out.append(s.simulate())
         return out
 
     fixed = {"simulation.mode": "sampled", "simulation.duration": 0.05}
     overrides = [{**fixed, "controller.alpha": a} for a in (12.0, 13.0)]
     overrides.append({**fixed, "contact.stiffness": -1.0})
     out = batch.run_batch("paper", overrides, engine=engine, workers=1, chunk_size=3)
-    status = [(r["status"], r["reason"]) for r in out.rows]
+    status = [(r["outcome"], r["reason"]) for r in out.rows]
     assert status[0][0] == "not_converged"  # retried alone after the batch failed
-    assert status[1] == ("diverged", "ValueError: this engine cannot do alpha = 13")
+    assert status[1] == ("failed", "ValueError: this engine cannot do alpha = 13")
     assert status[2][0] == "invalid" and status[2][1].startswith("[contact] stiffness must be > 0")
     assert out.table().column_names[:5] == [
         "run_id",
@@ -397,7 +402,7 @@ def test_a_metrics_only_engine_gives_the_same_rows():
         synthetic(f_scale=1.03),
         synthetic(n_err_deg=2.5),
         synthetic(f_floor=-0.5),
-        synthetic(outcome="diverged"),
+        synthetic(stop="diverged: went away"),
     ]
 
     def results_engine(setups):
@@ -405,8 +410,10 @@ def test_a_metrics_only_engine_gives_the_same_rows():
 
     def metrics_engine(setups, *, criteria):
         out = []
+        judged = ("outcome", "reason", "ok_force", "ok_normal", "ok_tangential")
         for r in cases[: len(setups)]:
-            m = compute_metrics(r)
+            m = {k: v for k, v in compute_metrics(r).items() if k not in judged}
+            m["force_window_s"] = criteria.force_window_s
             w = r.t >= r.t[-1] - criteria.force_window_s
             m["max_rel_force_error_window"] = float(np.max(np.abs(r.f - r.f_d)[w] / r.f_d[w]))
             lost = np.flatnonzero(r.f <= 0)
@@ -415,10 +422,10 @@ def test_a_metrics_only_engine_gives_the_same_rows():
         return out
 
     overrides = [{"controller.alpha": a} for a in (10.0, 11.0, 12.0, 13.0, 14.0)]
-    criteria = batch.Criteria(force_window_s=0.5)
+    criteria = ac.Criteria(force_window_s=0.5)
     a = batch.run_batch("paper", overrides, engine=results_engine, workers=1, chunk_size=5, criteria=criteria)
     b = batch.run_batch("paper", overrides, engine=metrics_engine, workers=1, chunk_size=5, criteria=criteria)
-    assert [r["status"] for r in a.rows] == [
+    assert [r["outcome"] for r in a.rows] == [
         "converged",
         "not_converged",
         "not_converged",
@@ -470,15 +477,20 @@ def test_run_campaign_writes_table_summary_and_plots(tmp_path):
     table = campaign.read_results(out)
     cols = table.to_pydict()
     assert cols["run_id"] == [v.run_id for v in campaign.expand(camp)]
-    assert cols["status"] == ["not_converged", "invalid", "not_converged", "invalid"]  # 70 deg is outside S
+    assert cols["outcome"] == ["not_converged", "invalid", "not_converged", "invalid"]  # 70 deg is outside S
     assert "does not contain the true normal" in cols["reason"][1]
-    assert cols["force_settling_time_s"][1] is None and cols["force_settling_time_s"][0] >= 0.0
+    # The row's metrics are the run's own: the first variant built and run on its own.
+    v0 = campaign.expand(camp)[0]
+    alone = compute_metrics(batch.build_variant(camp.base_raw, v0.overrides).simulate())
+    settle = cols["force_settling_time_s"]
+    assert settle[1] is None and settle[0] == alone["force_settling_time_s"]
+    assert cols["reason"][0] == alone["reason"] != ""
     assert table.column_names[:6] == [
         "run_id",
         "index",
         "surface.angle_deg",
         "normal_error_deg",
-        "status",
+        "outcome",
         "reason",
     ]
     rest = table.column_names[6:]
@@ -490,17 +502,21 @@ def test_run_campaign_writes_table_summary_and_plots(tmp_path):
         "contact_lost": 0,
         "diverged": 0,
         "invalid": 2,
+        "failed": 0,
     }
     assert summary["success_rate"] == 0.0
     p = summary["percentiles"]["force_settling_time_s"]
-    assert p["n"] == 2 and p["p5"] <= p["p50"] <= p["p95"]
+    done = [settle[0], settle[2]]
+    assert p == {"n": 2, **{f"p{q}": pytest.approx(np.percentile(done, q), rel=1e-12) for q in (5, 50, 95)}}
     assert summary["by_parameter"]["normal_error_deg"][1] == {
         "value": 70.0,
         "runs": 2,
         "converged": 0,
         "success_rate": 0.0,
     }
-    assert summary["reasons"]["invalid"]
+    # The two invalid runs share one reason once its numbers are masked (#), and count together.
+    ((invalid_reason, n_invalid),) = summary["reasons"]["invalid"].items()
+    assert n_invalid == 2 and "does not contain the true normal" in invalid_reason and "#" in invalid_reason
     assert set(summary["plots"]) == {
         "histograms.png",
         "heatmap_success.png",
@@ -721,5 +737,5 @@ def test_shipped_campaign_variants_run(name, picks):
     vs = [campaign.expand(camp)[i] for i in picks]
     out = batch.run_batch(camp.base_raw, vs, workers=1, criteria=camp.criteria)
     for row in out.rows:
-        assert row["status"] in ("not_converged", "converged", "contact_lost"), row["reason"]
-        assert row["outcome"] == "ok" and row["duration_s"] == pytest.approx(0.3)
+        assert row["outcome"] in ("not_converged", "converged", "contact_lost"), row["reason"]
+        assert row["stop_reason"] == "" and row["duration_s"] == pytest.approx(0.3)

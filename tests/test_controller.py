@@ -390,7 +390,7 @@ def central_difference_check(setup, result, centres):
 
 
 def test_p_r_ddot_matches_finite_difference_in_the_transient(paper_setup, dense_start):
-    assert dense_start.outcome == "ok"
+    assert dense_start.completed
     centres = np.arange(1, dense_start.t.size - 1)
     err, scale = central_difference_check(paper_setup, dense_start, centres)
     # measured: err 1.4e-4 m/s^2 (O(h^2), h = 0.1 ms) against |p_r_ddot| up to 3.8 m/s^2
@@ -410,7 +410,7 @@ def test_p_r_ddot_matches_finite_difference_along_the_paper_run(paper_setup, pap
 
 def test_V_never_increases_and_V_plus_integral_of_W_is_constant(paper_continuous):
     r = paper_continuous
-    assert r.outcome == "ok"
+    assert r.completed
     assert r.W_int is not None
     assert np.all(np.diff(r.V) <= 1e-10)  # measured: every step decreases V by > 7e-12
     assert np.all(r.W >= 0)
@@ -593,7 +593,7 @@ def test_p_r_ddot_matches_finite_difference_for_a_nonlinear_law_and_varying_fd()
     assert setup.controller.mu == 1.5
     s = setup
     res = ac.simulate(s.plant, s.controller, s.references, s.initial, 0.3, ac.ContinuousTime(output_dt=1e-4))
-    assert res.outcome == "ok"
+    assert res.completed
     centres = np.arange(1, res.t.size - 1, 5)
     err, scale = central_difference_check(setup, res, centres)
     assert scale > 0.1

@@ -75,7 +75,7 @@ def test_dask_table_equals_local_table(tmp_path, cluster):
     local = campaign.run_campaign(campaign.load_campaign(path), tmp_path / "local", workers=1)
 
     a = assert_same_table(tmp_path / "dask", tmp_path / "local", rows=8)
-    assert sorted(set(a.column("status").to_pylist())) == ["invalid", "not_converged"]
+    assert sorted(set(a.column("outcome").to_pylist())) == ["invalid", "not_converged"]
     assert campaign.read_results(tmp_path / "dask").column("run_id").to_pylist() == [
         v.run_id for v in campaign.expand(campaign.load_campaign(path))
     ]

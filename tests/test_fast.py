@@ -27,7 +27,6 @@ from adaptive_contact.fast import (
     FastUnsupported,
     _cache,
     compile_setup,
-    fast_engine,
     run_fast,
     run_fast_batch,
 )
@@ -49,6 +48,7 @@ def rel_err(a, b) -> float:
 
 
 def assert_agree(ref: ac.SimulationResult, fast: ac.SimulationResult, tol: float = TOL):
+    assert fast.stop_reason == ref.stop_reason
     assert fast.outcome == ref.outcome, (fast.outcome, fast.reason, ref.reason)
     assert fast.t.shape == ref.t.shape
     np.testing.assert_allclose(fast.t, ref.t, rtol=0, atol=1e-12)
@@ -68,7 +68,7 @@ def assert_agree(ref: ac.SimulationResult, fast: ac.SimulationResult, tol: float
 
 def both(name: str, overrides: dict | None = None):
     setup = ac.build(ac.load_scenario(name, {"simulation.mode": "sampled", **(overrides or {})}))
-    return setup, setup.run(), run_fast(setup)
+    return setup, setup.simulate(), run_fast(setup)
 
 
 def test_paper_10s_sampled_run_agrees(paper_setup, paper_sampled):
@@ -163,7 +163,7 @@ def test_minimum_jerk_and_sum_references_agree():
     pos = traj.Sum((ramp, wave))
     force = traj.Sum((traj.Constant(8.0), traj.MinimumJerk(0.0, 2.0, 0.3, 0.2)))
     setup = replace(setup, references=traj.References(force, pos))
-    assert_agree(setup.run(), run_fast(setup))
+    assert_agree(setup.simulate(), run_fast(setup))
 
 
 def test_jitter_changes_only_with_its_seed():
@@ -194,13 +194,14 @@ def _short(name, **ov):
 
 def test_batch_results_equal_single_runs():
     setups = [_short("paper"), _short("noisy-sensor"), _short("cartesian3d"), _short("contact-break")]
-    results = run_fast_batch(setups, record=1, threads=2)
-    for setup, res in zip(setups, results, strict=True):
+    records = run_fast_batch(setups, record=True, threads=2)
+    for setup, rec in zip(setups, records, strict=True):
         single = run_fast(setup)
+        assert rec.engine == "compiled" and rec.metrics == compute_metrics(single)
         for name in ("t", "f", "u", "V", "W", "q", "n_hat", "theta_hat", "status"):
-            np.testing.assert_array_equal(getattr(res, name), getattr(single, name))
-    decimated = run_fast_batch(setups[:1], record=10)[0]
-    np.testing.assert_array_equal(decimated.f, results[0].f[::10])
+            np.testing.assert_array_equal(getattr(rec.result, name), getattr(single, name))
+    decimated = run_fast(setups[0], record=10)
+    np.testing.assert_array_equal(decimated.f, records[0].result.f[::10])
 
 
 def test_batch_metrics_equal_compute_metrics_of_the_run():
@@ -210,9 +211,11 @@ def test_batch_metrics_equal_compute_metrics_of_the_run():
         _short("nan-burst", **{"sensors.force.nan_bursts": [[0.1, 60]]}),
     ]
     # the per-run loop's online metrics (tests/test_lanes.py pins the vectorised loop's to these)
-    rows = run_fast_batch(setups, threads=2, vectorize=False)
-    for setup, row in zip(setups, rows, strict=True):
+    records = run_fast_batch(setups, threads=2, vectorize=False)
+    assert {r.engine for r in records} == {"compiled"} and all(r.result is None for r in records)
+    for setup, row in zip(setups, (r.metrics for r in records), strict=True):
         expected = compute_metrics(run_fast(setup))
+        assert set(row) == set(expected)
         for key, value in expected.items():
             if isinstance(value, float):
                 assert row[key] == pytest.approx(value, rel=1e-12, abs=1e-15, nan_ok=True), key
@@ -224,11 +227,12 @@ def test_batch_metrics_equal_compute_metrics_of_the_run():
 def test_one_bad_setup_does_not_stop_the_batch():
     good = _short("paper")
     continuous = ac.build(ac.load_scenario("paper", {"simulation.duration": 0.01}))
-    rows = run_fast_batch([good, continuous, good])
-    assert rows[0] == rows[2] and rows[0]["outcome"] == "ok"
-    assert rows[1]["outcome"] == "unsupported" and "SampledData" in rows[1]["reason"]
-    results = run_fast_batch([continuous], record=1)
-    assert isinstance(results[0], FastUnsupported)
+    records = run_fast_batch([good, continuous, good])
+    assert records[0].metrics == records[2].metrics and records[0].outcome.completed
+    assert records[1].outcome == "failed" and "SampledData" in records[1].reason
+    assert isinstance(records[1].error, FastUnsupported) and records[1].metrics == {}
+    (rec,) = run_fast_batch([continuous], record=True)
+    assert rec.outcome == "failed" and isinstance(rec.error, FastUnsupported) and rec.result is None
 
 
 def test_unsupported_setups_say_why_and_the_engine_falls_back():
@@ -238,8 +242,11 @@ def test_unsupported_setups_say_why_and_the_engine_falls_back():
     plant = replace(_short("paper"), plant=object())
     with pytest.raises(FastUnsupported, match="analytic plant"):
         compile_setup(plant)
-    out = fast_engine([continuous, _short("paper")])
-    assert out[0].mode == "continuous" and out[1].mode == "sampled"
+    out = ac.run([continuous, _short("paper")], engine="auto")
+    assert [r.engine for r in out] == ["reference", "compiled"]
+    assert out[0].result.mode == "continuous" and out[1].result.mode == "sampled"
+    strict = ac.run([continuous, _short("paper")], engine="compiled")
+    assert [r.outcome for r in strict] == ["failed", out[1].outcome]
 
 
 def test_diverging_run_stops_like_the_reference():
@@ -352,7 +359,7 @@ def test_a_second_process_loads_the_compiled_loop_from_the_cache():
     assert hits == 1 and misses == 0
 
 
-def test_numba_campaign_engine_matches_the_reference_engine():
+def test_compiled_campaign_engine_matches_the_reference_engine():
     from adaptive_contact.batch import run_batch
 
     variants = [
@@ -360,9 +367,9 @@ def test_numba_campaign_engine_matches_the_reference_engine():
         for k in (8e3, 1.2e4)
     ]
     ref = run_batch("paper", variants, engine="reference", workers=1).rows
-    fast = run_batch("paper", variants, engine="numba", workers=1).rows
+    fast = run_batch("paper", variants, engine="compiled", workers=1).rows
     for a, b in zip(ref, fast, strict=True):
-        assert a["status"] == b["status"]
+        assert a["outcome"] == b["outcome"] and a["reason"] == b["reason"]
         assert a["force_settling_time_s"] == pytest.approx(b["force_settling_time_s"], abs=1e-9)
         assert a["final_normal_angle_error_deg"] == pytest.approx(
             b["final_normal_angle_error_deg"], rel=1e-7, abs=1e-9

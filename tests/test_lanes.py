@@ -75,10 +75,13 @@ def paper(overrides=None, duration=2.0):
     return ac.build(ac.load_scenario("paper", raw))
 
 
+def rows(setups, **kw):
+    """Each run's metrics with its record's outcome and reason (a failed run has no metrics)."""
+    return [{**r.metrics, "outcome": r.outcome, "reason": r.reason} for r in run_fast_batch(setups, **kw)]
+
+
 def both(setups, **kw):
-    vec = run_fast_batch(setups, **kw)
-    per_run = run_fast_batch(setups, vectorize=False, **kw)
-    return vec, per_run
+    return rows(setups, **kw), rows(setups, vectorize=False, **kw)
 
 
 def test_block_equals_per_run_loop_on_a_campaign_like_batch():
@@ -111,7 +114,7 @@ def test_block_equals_per_run_loop_on_a_campaign_like_batch():
     blocks, rest = lanes.plan(probs)
     assert rest == [] and sorted(i for b in blocks for i in b) == list(range(len(setups)))
     vec, per_run = both(setups)
-    assert any(m["status_counts"] for m in vec)
+    assert all(sum(m["status_counts"].values()) == m["samples"] == 2001 for m in vec)
     for got, want in zip(vec, per_run, strict=True):
         assert_same_metrics(got, want)
     saturated = vec[variants.index({"actuators.tau_max": 6.0})]
@@ -120,8 +123,11 @@ def test_block_equals_per_run_loop_on_a_campaign_like_batch():
 
 def test_paper_run_equals_the_reference_path():
     setup = paper(duration=10.0)
-    got = run_fast_batch([setup] * 9)  # one padded block of nine copies
-    want = ac.compute_metrics(setup.run())
+    other = paper({"surface.angle_deg": 95.0}, duration=10.0)
+    records = run_fast_batch([setup] * 8 + [other])  # one block: eight copies, one other, padding
+    assert {r.engine for r in records} == {"lanes"}
+    got = [r.metrics for r in records[:8]]
+    want = ac.compute_metrics(setup.simulate())
     for m in got:
         for key in (
             "force_settling_time_s",
@@ -143,7 +149,8 @@ def test_paper_run_equals_the_reference_path():
             "min_force_N",
         ):
             assert abs(m[key] - want[key]) <= max(1e-9 * abs(want[key]), _floor(key)), key
-    assert got[0] == got[-1]  # the padding lanes are copies and leave the others alone
+    # The other run and the padding lanes leave the copies alone, and the copies leave it alone.
+    assert records[8].metrics == run_fast_batch([other])[0].metrics != got[0]
 
 
 def test_a_block_of_odd_set_ups_equals_the_per_run_loop():
@@ -186,10 +193,10 @@ def test_a_run_that_fails_leaves_its_block_mates_alone():
         references=tr.References(tr.Sinusoid(3.0, 3.0, 1.0, 1.5 * np.pi - 1.8), base.references.position),
     )
     vec, per_run = both([zero] + [base] * 7)
-    assert vec[0]["outcome"] == per_run[0]["outcome"] == "error"
+    assert vec[0]["outcome"] == per_run[0]["outcome"] == "failed"
     assert "ZeroDivisionError" in vec[0]["reason"]
     for got, want in zip(vec[1:], per_run[1:], strict=True):
-        assert got["outcome"] == "ok"
+        assert got["outcome"].completed
         assert_same_metrics(got, want)
 
 
@@ -221,8 +228,8 @@ def test_diverging_and_contact_losing_lanes_stop_as_the_per_run_loop_does():
     ] * 3
     vec, per_run = both(setups)
     assert vec[0]["outcome"] == "diverged" and vec[0]["duration_s"] < 1.0
-    assert vec[1]["contact_lost"] and vec[1]["outcome"] == "ok"
-    assert vec[2]["outcome"] == "ok"
+    assert vec[1]["contact_lost"] and vec[1]["outcome"] == "contact_lost"
+    assert vec[2]["outcome"].completed and vec[2]["stop_reason"] == ""
     for got, want in zip(vec, per_run, strict=True):
         if want["outcome"] == "diverged":
             assert (got["outcome"], got["reason"], got["duration_s"], got["samples"]) == (
@@ -240,8 +247,9 @@ def test_a_singular_jacobian_stops_the_lane_with_the_per_run_loops_reason():
     stretched = replace(base, initial=replace(base.initial, q=np.array([0.7, 0.0])))
     setups = [stretched] * 4 + [base] * 4
     vec, per_run = both(setups)
-    assert vec[0]["outcome"] == "singular" and "stretched or folded" in vec[0]["reason"]
-    assert vec[4]["outcome"] == "ok"
+    assert vec[0]["outcome"] == "diverged" and vec[0]["reason"].startswith("singular: ")
+    assert "stretched or folded" in vec[0]["reason"]
+    assert vec[4]["outcome"].completed
     for got, want in zip(vec, per_run, strict=True):
         assert_same_metrics(got, want)
 
@@ -292,15 +300,18 @@ def test_a_runs_result_does_not_depend_on_its_block_mates():
     probs = [compile_setup(s) for s in [target] + others]
     blocks, rest = lanes.plan(probs)
     assert [len(b) for b in blocks] == [lanes.LANES, 1] and rest == []
-    alone = run_fast_batch([target])[0]
-    first = run_fast_batch([target] + others)[0]
-    last = run_fast_batch(others + [target])[-1]
+    alone = rows([target])[0]
+    first = rows([target] + others)[0]
+    last = rows(others + [target])[-1]
     assert alone == first == last
 
 
 def test_run_lanes_rejects_an_empty_or_oversized_block():
     with pytest.raises(ValueError, match="a block takes 1 to"):
         lanes.run_lanes([])
+    prob = compile_setup(paper(duration=0.01))
+    with pytest.raises(ValueError, match="a block takes 1 to"):
+        lanes.run_lanes([prob] * (lanes.LANES + 1))
 
 
 @settings(max_examples=300, deadline=None)
@@ -322,7 +333,7 @@ def test_settle_cosine_is_the_one_degree_threshold_of_the_angle():
     assert lanes.angle_deg(c) >= 1.0 > lanes.angle_deg(np.nextafter(c, np.inf))
 
 
-def test_lanes_campaign_engine_gives_the_numba_engines_rows():
+def test_lanes_campaign_engine_gives_the_compiled_engines_rows():
     from adaptive_contact.batch import Criteria, run_batch
 
     variants = [
@@ -337,13 +348,18 @@ def test_lanes_campaign_engine_gives_the_numba_engines_rows():
         for e in (0.0, 30.0)
         for k in (9e3, 1e4, 1.1e4)
     ]
-    variants.append({"simulation.duration": 0.3})  # continuous mode: the reference path
+    variants.append({"simulation.duration": 0.3})  # continuous mode: no compiled loop runs it
     criteria = Criteria(force_window_s=0.5)
-    fast = run_batch("paper", variants, engine="numba", workers=1, criteria=criteria).rows
+    fast = run_batch("paper", variants, engine="compiled", workers=1, criteria=criteria).rows
     vec = run_batch("paper", variants, engine="lanes", workers=1, criteria=criteria).rows
-    assert {r["status"] for r in vec} >= {"converged", "contact_lost"}
-    for a, b in zip(fast, vec, strict=True):
-        assert (a["run_id"], a["status"]) == (b["run_id"], b["status"])
+    auto = run_batch("paper", variants, engine="auto", workers=1, criteria=criteria).rows
+    assert {r["outcome"] for r in vec} >= {"converged", "contact_lost"}
+    # The continuous run: refused by the compiled engines, run on the reference path by auto.
+    assert fast[-1]["outcome"] == vec[-1]["outcome"] == "failed" and "SampledData" in vec[-1]["reason"]
+    assert auto[-1]["outcome"] != "failed" and auto[-1]["mode"] == "continuous"
+    assert auto[:-1] == vec[:-1]
+    for a, b in zip(fast[:-1], vec[:-1], strict=True):
+        assert (a["run_id"], a["outcome"], a["reason"]) == (b["run_id"], b["outcome"], b["reason"])
         for key in ("force_settling_time_s", "contact_lost_at_s", "duration_s"):
             assert a[key] == b[key], key
         for key in (

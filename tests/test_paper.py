@@ -21,7 +21,7 @@ def paper_metrics(paper_continuous):
 
 def test_the_continuous_run_completes(paper_continuous):
     r = paper_continuous
-    assert r.outcome == "ok", r.reason
+    assert r.outcome == "converged", r.reason
     assert r.t[-1] == pytest.approx(10.0)
     assert r.t.size == 10001
 
@@ -141,7 +141,7 @@ AGREEMENT = {
 @pytest.mark.parametrize("name", list(AGREEMENT))
 def test_sampled_1khz_agrees_with_continuous(paper_continuous, paper_sampled, name):
     c, s = paper_continuous, paper_sampled
-    assert s.outcome == "ok", s.reason
+    assert s.outcome == "converged", s.reason
     np.testing.assert_allclose(s.t, c.t, atol=1e-12)
     diff = np.abs(getattr(s, name) - getattr(c, name))
     if diff.ndim > 1:
@@ -165,14 +165,14 @@ def test_sampled_run_meets_the_claims_too(paper_sampled):
 @pytest.fixture(scope="module")
 def cartesian_sampled():
     setup = ac.build(ac.load_scenario("cartesian3d"))
-    return setup.run(ac.SampledData(1000.0))
+    return setup.simulate(ac.SampledData(1000.0))
 
 
 def test_cartesian3d_converges(cartesian_sampled):
     """Measured at 1 kHz: force settles (2 %) at 0.18 s, e_tan (1 mm) at 0.34 s, n_hat within
     1 deg at 0.68 s and 5e-4 deg at 10 s; min force 4 N."""
     r = cartesian_sampled
-    assert r.outcome == "ok", r.reason
+    assert r.outcome == "converged", r.reason
     assert r.position_dim == 3
     m = compute_metrics(r)
     assert m["initial_normal_angle_error_deg"] == pytest.approx(16.25, abs=0.01)
@@ -195,8 +195,8 @@ def _arrays(result):
 
 def test_sampled_paper_run_is_deterministic(paper_setup, paper_sampled):
     short = replace(paper_setup, duration=1.0)
-    a = short.run(ac.SampledData(1000.0))
-    b = short.run(ac.SampledData(1000.0))
+    a = short.simulate(ac.SampledData(1000.0))
+    b = short.simulate(ac.SampledData(1000.0))
     assert a.t.size == 1001
     for name, arr in _arrays(a).items():
         np.testing.assert_array_equal(arr, getattr(b, name), err_msg=name)

@@ -31,7 +31,7 @@ _CACHE: dict = {}
 def run(name, overrides=None):
     key = (name, json.dumps(overrides, sort_keys=True))
     if key not in _CACHE:
-        r = build(load_scenario(name, overrides)).run()
+        r = build(load_scenario(name, overrides)).simulate()
         _CACHE[key] = (r, compute_metrics(r))
     return _CACHE[key]
 
@@ -44,7 +44,7 @@ def rms_force_error(r, t0, t1=math.inf):
 @pytest.mark.parametrize("name", ROBUSTNESS)
 def test_shipped_scenario_never_gives_a_non_finite_torque_and_recovers(name):
     r, m = run(name)
-    assert r.outcome == "ok", r.reason
+    assert r.completed, r.stop_reason
     assert m["non_finite_torques"] == 0
     assert np.all(np.isfinite(r.u))
     # The force error and the normal estimate converge again after every disturbance.
@@ -184,7 +184,7 @@ def test_dropouts_spikes_delay_quantisation_and_jitter_stay_finite():
         "safety.force_filter_hz": 30.0,
     }
     r, m = run("nan-burst", ov)
-    assert r.outcome == "ok"
+    assert r.completed, r.stop_reason
     assert m["non_finite_torques"] == 0
     assert m["non_finite_force_readings"] > 50
     assert m["final_normal_angle_error_deg"] < 1.0
@@ -207,9 +207,9 @@ def test_diverging_run_stops_with_reason_and_keeps_partial_results():
         load_scenario(
             "paper", {"controller.D": [7.5, 100.0], "simulation.mode": "sampled", "simulation.duration": 1.0}
         )
-    ).run()
-    assert r.outcome == "diverged"
-    assert "faster than" in r.reason and "t = " in r.reason
+    ).simulate()
+    assert r.outcome == "diverged" and not r.completed
+    assert "faster than" in r.reason and "t = " in r.reason and r.reason == r.stop_reason
     assert 0 < r.t.size < 1001 and r.t[-1] < 1.0
     assert compute_metrics(r)["outcome"] == "diverged"
 
@@ -233,16 +233,16 @@ def test_cli_writes_partial_results_of_a_diverging_run(tmp_path):
 @pytest.mark.parametrize("name", ["paper", "cartesian3d", *ROBUSTNESS])
 def test_same_seed_same_trajectory(name):
     ov = {"simulation.mode": "sampled", "simulation.duration": 0.3}
-    a = build(load_scenario(name, ov)).run()
-    b = build(load_scenario(name, ov)).run()
+    a = build(load_scenario(name, ov)).simulate()
+    b = build(load_scenario(name, ov)).simulate()
     for field in ("f", "u", "n_hat", "theta_hat", "status"):
         np.testing.assert_array_equal(getattr(a, field), getattr(b, field))
 
 
 def test_different_sensor_seed_changes_the_noise():
     ov = {"simulation.duration": 0.2}
-    a = build(load_scenario("noisy-sensor", ov)).run()
-    b = build(load_scenario("noisy-sensor", {**ov, "sensors.seed": 99})).run()
+    a = build(load_scenario("noisy-sensor", ov)).simulate()
+    b = build(load_scenario("noisy-sensor", {**ov, "sensors.seed": 99})).simulate()
     assert not np.array_equal(a.f_measured, b.f_measured)
 
 
@@ -256,7 +256,9 @@ def test_different_sensor_seed_changes_the_noise():
     gamma=st.floats(0.0, 2.0),
 )
 def test_any_admissible_setup_converges_or_reports_why(angle, err, k_s, alpha, gamma):
-    from adaptive_contact.batch import classify
+    """The outcome is the one the series show, checked here from the series themselves, and any
+    outcome but converged says why in one line."""
+    from adaptive_contact import Outcome
 
     ov = {
         "surface.angle_deg": angle,
@@ -274,9 +276,23 @@ def test_any_admissible_setup_converges_or_reports_why(angle, err, k_s, alpha, g
     except ScenarioError as exc:
         assert str(exc) and "\n" not in str(exc)
         return
-    r = setup.run()
-    m = compute_metrics(r)
-    status, reason, _ = classify(r, m)
-    assert status in {"converged", "not_converged", "contact_lost", "diverged"}
-    assert status == "converged" or reason
+    rec = setup.run()
+    r, m = rec.result, rec.metrics
+    outcome, reason = rec.outcome, rec.reason
+    assert (outcome, reason) == (m["outcome"], m["reason"]) == (r.outcome, r.reason)
     assert m["non_finite_torques"] == 0
+    if not r.completed:
+        assert outcome is Outcome.DIVERGED and reason == r.stop_reason
+    elif np.any(r.f <= 0.0):
+        t_lost = r.t[np.flatnonzero(r.f <= 0.0)[0]]
+        assert outcome is Outcome.CONTACT_LOST and f"t = {t_lost:.4f} s" in reason
+    else:
+        window = r.t >= r.t[-1] - 1.0
+        ok = (
+            np.max(np.abs(r.f - r.f_d)[window] / r.f_d[window]) < 0.02
+            and normal_angle_error_deg(r)[-1] < 1.0
+            and abs(r.e_tan[-1]) < 1e-3
+        )
+        assert outcome is (Outcome.CONVERGED if ok else Outcome.NOT_CONVERGED)
+        assert ok == (reason == "")
+    assert "\n" not in reason

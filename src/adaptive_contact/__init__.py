@@ -4,14 +4,16 @@ Quick start::
 
     import adaptive_contact as ac
     setup = ac.build(ac.load_scenario("paper"))
-    result = setup.run()                      # or setup.run(ac.SampledData(1000))
-    print(ac.compute_metrics(result)["force_settling_time_s"])
+    record = ac.run(setup)                    # or ac.run(setup, ac.SampledData(1000), engine="auto")
+    print(record.outcome, record.metrics["force_settling_time_s"])
 """
 
 from .controller import AdaptiveController, ControllerState, Gains, Measurement
 from .errors import ScenarioError, SimulationError, SingularityError
 from .metrics import compute_metrics
+from .outcome import Criteria, Outcome
 from .result import SimulationResult
+from .runner import RunRecord, run
 from .scenarios import Scenario, Setup, build, load_scenario, shipped_scenarios
 from .simulation import ContinuousTime, Initial, SampledData, simulate
 
@@ -21,9 +23,12 @@ __all__ = [
     "AdaptiveController",
     "ControllerState",
     "ContinuousTime",
+    "Criteria",
     "Gains",
     "Initial",
     "Measurement",
+    "Outcome",
+    "RunRecord",
     "SampledData",
     "Scenario",
     "ScenarioError",
@@ -34,6 +39,7 @@ __all__ = [
     "build",
     "compute_metrics",
     "load_scenario",
+    "run",
     "shipped_scenarios",
     "simulate",
 ]

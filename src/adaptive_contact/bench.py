@@ -4,15 +4,15 @@ one process (``adaptive-contact bench --json results/bench.json``, ``make bench`
 Figures (keys of :func:`run_benchmarks`):
 
 * ``fast_vs_reference_speedup`` -- the paper's 10-s run at 1 kHz in sampled-data mode:
-  ``Setup.run(SampledData())`` (reference, best of two) over
-  :func:`~adaptive_contact.fast.run_fast` (best of five), both returning the full
-  SimulationResult.
+  ``adaptive_contact.run(setup, SampledData())`` (engine ``reference``, best of two) over
+  :func:`~adaptive_contact.fast.run_fast` (engine ``compiled``, best of five), both returning
+  the full SimulationResult and its metrics.
 * ``batch_periods_per_s`` -- closed-loop control periods per second of
-  :func:`~adaptive_contact.fast.run_fast_batch` over every core (metrics on the fly, no
-  trajectories; best of three batches): the paper arm at 1 kHz, the plant integrated as
-  SampledData does (one RK4 step per period). The batch runs in the vectorised loop
+  ``adaptive_contact.run(setups, engine="lanes", record=False)`` over every core (metrics on
+  the fly, no trajectories; best of three batches): the paper arm at 1 kHz, the plant
+  integrated as SampledData does (one RK4 step per period), in the vectorised loop
   (:mod:`adaptive_contact.fast.lanes`); ``batch_periods_per_s_per_run_loop`` is the same batch
-  through the per-run loop (``vectorize=False``), timed beside it.
+  on the ``compiled`` engine (the per-run loop), timed beside it.
 * ``controller_step_us`` -- one :meth:`~adaptive_contact.fast.FastController.step` called from
   Python, as inside a real 1 kHz loop (timeit over many calls; the reference controller's
   ``step`` is timed beside it).
@@ -49,7 +49,7 @@ _FIRST_RUN = (
     "r = run_fast(ac.build(ac.load_scenario('paper')), ac.SampledData(1000.0))\n"
     "import time\n"
     "print(repr(time.time()))\n"  # the first result is in; interpreter teardown does not count
-    "assert r.outcome == 'ok'\n"
+    "assert r.completed\n"
 )
 
 
@@ -81,7 +81,8 @@ def run_benchmarks(
     import numba
     import numpy as np
 
-    from .fast import FastController, default_threads, run_fast, run_fast_batch
+    from .fast import FastController, default_threads, run_fast
+    from .runner import run
     from .simulation import SampledData
 
     load_before = os.getloadavg()
@@ -94,7 +95,7 @@ def run_benchmarks(
     reference_times = []
     for _ in range(reference_repeats):
         t0 = time.perf_counter()
-        ref = setup.run(mode)
+        ref = run(setup, mode).result
         reference_times.append(time.perf_counter() - t0)
     reference_s = min(reference_times)
     fast_times = []
@@ -107,23 +108,26 @@ def run_benchmarks(
 
     setups = [setup] * batch_runs
     threads = default_threads()
-    run_fast_batch(setups[: min(2, batch_runs)], mode=mode, threads=threads)
+
+    def batch(which, n, n_threads):
+        return [r.metrics for r in run(setups[:n], mode, engine=which, record=False, threads=n_threads)]
+
+    batch("lanes", min(2, batch_runs), threads)
     batch_times = []
     for _ in range(3):
         t0 = time.perf_counter()
-        rows = run_fast_batch(setups, mode=mode, threads=threads)
+        rows = batch("lanes", batch_runs, threads)
         batch_times.append(time.perf_counter() - t0)
     batch_s = min(batch_times)
     periods = sum(int(r["samples"]) for r in rows)
     t0 = time.perf_counter()
-    rows1 = run_fast_batch(setups[: max(1, batch_runs // threads)], mode=mode, threads=1)
+    rows1 = batch("lanes", max(1, batch_runs // threads), 1)
     one_thread_s = time.perf_counter() - t0
     periods1 = sum(int(r["samples"]) for r in rows1)
-    per_run_setups = setups[: min(batch_runs, 64)]
     per_run_times = []
     for _ in range(2):
         t0 = time.perf_counter()
-        rows_pr = run_fast_batch(per_run_setups, mode=mode, threads=threads, vectorize=False)
+        rows_pr = batch("compiled", min(batch_runs, 64), threads)
         per_run_times.append(time.perf_counter() - t0)
     per_run_rate = sum(int(r["samples"]) for r in rows_pr) / min(per_run_times)
     lanes_agreement = max(

@@ -62,6 +62,12 @@ def _fmt(v):
     return str(v)
 
 
+def _outcome_cell(outcome) -> str:
+    """An outcome for a rich table: green when converged, red otherwise."""
+    colour = "green" if outcome == "converged" else "red"
+    return f"[{colour}]{escape(str(outcome))}[/]"
+
+
 def _print_metrics(metrics: dict):
     rows = metrics.get("paper_comparison")
     if rows:
@@ -80,8 +86,8 @@ def _print_metrics(metrics: dict):
     table = Table(title="Headline metrics")
     table.add_column("metric")
     table.add_column("value", justify="right")
+    table.add_row("outcome", _outcome_cell(metrics["outcome"]))
     for key in (
-        "outcome",
         "force_settling_time_s",
         "tangential_settling_time_s",
         "final_normal_angle_error_deg",
@@ -158,15 +164,20 @@ def run(
     )
     console.print(f"running [bold]{escape(sc.name)}[/] ({label}, {setup.duration:g} s) ...")
     comparison = None
-    try:
-        if plant is PlantKind.mujoco:
-            from .plants.mujoco_plant import run_both
+    if plant is PlantKind.mujoco:
+        from .plants.mujoco_plant import run_both
 
+        try:
             analytic, result, comparison = run_both(setup, setup.mode, friction=friction)
-        else:
-            result = setup.run()
-    except (SimulationError, ScenarioError) as exc:
-        _fail(str(exc), 1)
+        except (SimulationError, ScenarioError) as exc:
+            _fail(str(exc), 1)
+    else:
+        from .runner import run as run_setup
+
+        record = run_setup(setup)
+        if record.result is None:  # the run raised: its record says why
+            _fail(record.reason, 1)
+        result = record.result
     metrics = write_run(result, out, figures=figures, scenario_text=scenario_text(scenario))
     if comparison is not None:
         import json
@@ -183,8 +194,14 @@ def run(
         )
     _print_metrics(metrics)
     console.print(f"wrote {out}/ (timeseries.csv, metrics.json{', figures' if figures else ''})")
-    if result.outcome != "ok":
-        _fail(f"run stopped early ({result.outcome}): {result.reason}", 1)
+    if not result.completed:
+        _fail(f"run stopped early ({metrics['outcome']}): {metrics['reason']}", 1)
+    if metrics["outcome"] != "converged":
+        err_console.print(
+            f"[bold yellow]outcome:[/] {escape(str(metrics['outcome']))}: {escape(metrics['reason'])}",
+            highlight=False,
+            soft_wrap=True,
+        )
 
 
 @app.command()
@@ -209,8 +226,8 @@ def sweep(
     engine: Annotated[
         str,
         typer.Option(
-            help="'reference', 'numba' (compiled), 'lanes' (compiled, vectorised across runs, metrics "
-            "only) or package.module:function"
+            help="'reference', 'compiled', 'lanes' (compiled, vectorised across runs, metrics only), "
+            "'auto' (the fastest that runs each set-up) or package.module:function"
         ),
     ] = "reference",
     chunk_size: Annotated[int | None, typer.Option(help="runs per batch (one Parquet part each)")] = None,
@@ -242,10 +259,10 @@ def sweep(
     except (ScenarioError, CampaignError) as exc:
         _fail(str(exc), 1)
     table = Table(title=f"{camp.name}: {summary['runs']} runs")
-    table.add_column("status")
+    table.add_column("outcome")
     table.add_column("runs", justify="right")
-    for status, count in summary["counts"].items():
-        table.add_row(status, str(count))
+    for outcome, count in summary["counts"].items():
+        table.add_row(_outcome_cell(outcome), str(count))
     console.print(table)
     console.print(
         f"success rate {summary['success_rate']:.1%}; wrote {out}/ (results.parquet, summary.json, "
@@ -289,7 +306,7 @@ def animate(
 
             result = simulate_on_mujoco(setup, friction=friction)
         else:
-            result = setup.run()
+            result = setup.simulate()
         write_animation(
             result,
             setup.robot,

@@ -9,11 +9,13 @@ import numpy as np
 
 from .controller.safety import FAULT, STATUS_NAMES
 from .geometry import angle_between_deg
+from .outcome import DEFAULT_CRITERIA, Criteria, with_outcome
 from .result import SimulationResult
 
-# Relative force band for the force settling time, and the tangential band (m).
-FORCE_BAND = 0.02
-TANGENTIAL_BAND = 1e-3
+# The settling-time bands: relative force band, tangential band (m), normal band (deg).
+FORCE_BAND = DEFAULT_CRITERIA.force_band
+TANGENTIAL_BAND = DEFAULT_CRITERIA.tangential_m
+NORMAL_BAND_DEG = DEFAULT_CRITERIA.normal_deg
 
 
 def last_time_outside(t: np.ndarray, outside: np.ndarray) -> float:
@@ -27,9 +29,13 @@ def normal_angle_error_deg(result: SimulationResult) -> np.ndarray:
     return angle_between_deg(result.n_hat, result.n_s)
 
 
-def compute_metrics(result: SimulationResult) -> dict:
-    """Metrics of one run. Settling times are the last time the error is outside its band:
-    |f - f_d| >= 2 % of f_d(t) for the force, |e_tan| >= 1 mm along the surface."""
+def compute_metrics(result: SimulationResult, criteria: Criteria | None = None) -> dict:
+    """Metrics of one run, with its ``outcome`` and ``reason`` judged by
+    :func:`adaptive_contact.outcome.judge` against ``criteria`` (default
+    :data:`~adaptive_contact.outcome.DEFAULT_CRITERIA`). Settling times are the last time the
+    error is outside its band: |f - f_d| >= 2 % of f_d(t) for the force, |e_tan| >= 1 mm along
+    the surface, 1 deg for the normal estimate."""
+    criteria = criteria or DEFAULT_CRITERIA
     t = result.t
     df = result.f - result.f_d
     ang = normal_angle_error_deg(result)
@@ -37,22 +43,27 @@ def compute_metrics(result: SimulationResult) -> dict:
     # V may not rise by more than round-off relative to its size (1e-9 max(1, max|V|)).
     tol = 1e-9 * max(1.0, float(np.max(np.abs(result.V)))) if result.V.size else 0.0
     finite_u = np.all(np.isfinite(result.u), axis=1)
+    lost = np.flatnonzero(result.f <= 0.0)
+    window = t >= t[-1] - criteria.force_window_s
+    series = (result.f, result.p, result.q, result.qd, result.n_hat, result.e_tan)
     m = {
-        "outcome": result.outcome,
-        "reason": result.reason,
+        "outcome": None,
+        "reason": "",
+        "stop_reason": result.stop_reason,
         "mode": result.mode,
         "rate_hz": result.rate_hz,
         "duration_s": float(t[-1]) if t.size else 0.0,
         "force_settling_time_s": last_time_outside(t, np.abs(df) >= FORCE_BAND * result.f_d),
         "tangential_settling_time_s": last_time_outside(t, np.abs(result.e_tan) >= TANGENTIAL_BAND),
-        "normal_settling_time_1deg_s": last_time_outside(t, ang >= 1.0),
+        "normal_settling_time_1deg_s": last_time_outside(t, ang >= NORMAL_BAND_DEG),
         "final_normal_angle_error_deg": float(ang[-1]),
         "initial_normal_angle_error_deg": float(ang[0]),
         "max_force_overshoot_N": float(max(0.0, np.max(df))),
         "max_abs_force_error_after_0p5s_N": float(np.max(np.abs(df[t >= 0.5]), initial=0.0)),
         "final_abs_tangential_error_m": float(abs(result.e_tan[-1])),
         "rms_force_error_last_2s_N": float(np.sqrt(np.mean(df[t >= t[-1] - 2.0] ** 2))),
-        "contact_lost": bool(np.any(result.f <= 0.0)),
+        "contact_lost": bool(lost.size),
+        "contact_lost_at_s": float(t[lost[0]]) if lost.size else None,
         "min_force_N": float(np.min(result.f)),
         "V_initial": float(result.V[0]),
         "V_final": float(result.V[-1]),
@@ -78,7 +89,15 @@ def compute_metrics(result: SimulationResult) -> dict:
     if result.f_measured is not None:
         fm = result.f_measured
         m["non_finite_force_readings"] = int(np.sum(~np.isfinite(fm)))
-    return m
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rel = np.abs(df[window]) / np.abs(result.f_d[window])
+    m.update(
+        samples=int(t.size),
+        finite_series=all(bool(np.all(np.isfinite(a))) for a in series),
+        force_window_s=float(criteria.force_window_s),
+        max_rel_force_error_window=float(np.max(rel)),
+    )
+    return with_outcome(m, criteria)
 
 
 def stiffness_report(max_estimated_stiffness: float, meta: dict) -> dict:

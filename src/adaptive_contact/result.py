@@ -9,6 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .outcome import Outcome
+
 SERIES = (
     "t",
     "q",
@@ -42,8 +44,11 @@ class SimulationResult:
     W_int (T,) the running integral of W where the ODE integrated it (continuous mode), else None;
     f_measured (T,) the sensor reading where a sensor model is present.
 
-    ``outcome`` is "ok" or the reason the run stopped early ("diverged", "singular", ...), with
-    ``reason`` in words; the series then hold everything computed before the stop.
+    ``stop_reason`` is empty when the run reached its duration, else one line saying why it
+    stopped early ("diverged: ...", "singular: ...", "solver failed: ..."); the series then hold
+    everything computed before the stop. ``outcome`` and ``reason`` are the run's
+    :class:`~adaptive_contact.outcome.Outcome`, judged from the series by
+    :func:`~adaptive_contact.compute_metrics` with the default criteria.
     """
 
     t: np.ndarray
@@ -68,8 +73,7 @@ class SimulationResult:
     mode: str = "continuous"
     rate_hz: float | None = None
     duration: float = 0.0
-    outcome: str = "ok"
-    reason: str = ""
+    stop_reason: str = ""
     meta: dict = field(default_factory=dict)
 
     @property
@@ -82,7 +86,24 @@ class SimulationResult:
 
     @property
     def completed(self) -> bool:
-        return self.outcome == "ok"
+        """The run reached its duration (it may still have lost contact or not converged)."""
+        return not self.stop_reason
+
+    @property
+    def outcome(self) -> Outcome:
+        """How the run ended, judged with the default criteria (see :mod:`adaptive_contact.outcome`)."""
+        return self._judged()[0]
+
+    @property
+    def reason(self) -> str:
+        """One line saying why the run ended as :attr:`outcome` says ("" when converged)."""
+        return self._judged()[1]
+
+    def _judged(self) -> tuple[Outcome, str]:
+        from .metrics import compute_metrics
+
+        m = compute_metrics(self)
+        return m["outcome"], m["reason"]
 
     def columns(self) -> dict[str, np.ndarray]:
         """Flat named columns, as written to timeseries.csv."""
@@ -125,8 +146,9 @@ class SimulationResult:
             "rate_hz": self.rate_hz,
             "duration_s": self.duration,
             "samples": int(self.t.size),
-            "outcome": self.outcome,
+            "outcome": str(self.outcome),
             "reason": self.reason,
+            "stop_reason": self.stop_reason,
             **self.meta,
         }
 

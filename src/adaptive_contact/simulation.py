@@ -224,7 +224,7 @@ class _Recorder:
     def result(self, **extra) -> SimulationResult:
         r = {k: np.asarray(v, dtype=float) for k, v in self.rows.items()}
         if not r:
-            raise SimulationError("the simulation stopped before its first sample: " + extra["reason"])
+            raise SimulationError("the simulation stopped before its first sample: " + extra["stop_reason"])
         return SimulationResult(
             t=r["t"],
             q=r["q"],
@@ -290,7 +290,7 @@ def simulate(
 
     ``mode`` is :class:`ContinuousTime` (default) or :class:`SampledData`. A run that diverges,
     meets a singular Jacobian or fails in the solver stops early: the result keeps every sample
-    computed so far, with ``outcome`` and ``reason`` saying why.
+    computed so far, with ``stop_reason`` saying why.
     """
     mode = ContinuousTime() if mode is None else mode
     if not duration > 0:
@@ -316,7 +316,7 @@ def _simulate_sampled(plant, controller, references, initial, duration, mode, me
     x = plant.reset(initial.q, initial.qd)
     state = initial.controller
     rec = _Recorder()
-    outcome, reason = "ok", ""
+    stop = ""
     sensed = hasattr(plant, "true_force")
     limit = getattr(controller, "stiffness_limit_at", lambda r: None)(mode.rate_hz)
     if limit is not None:
@@ -337,7 +337,7 @@ def _simulate_sampled(plant, controller, references, initial, duration, mode, me
         try:
             u, new_state, info = controller.step(state, meas, ref, dt)
         except SingularityError as exc:
-            outcome, reason = "singular", str(exc)
+            stop = f"singular: {exc}"
             break
         extra = {"f_measured": meas.f} if sensed else {}
         _record(rec, plant, controller, state, truth, ref, u, info, status=info.get("status", 0), **extra)
@@ -355,12 +355,12 @@ def _simulate_sampled(plant, controller, references, initial, duration, mode, me
         t = k * dt if mode.jitter == 0 else t + h
         q, qd = plant.joint_state(x)
         if not (np.all(np.isfinite(x)) and np.max(np.abs(qd)) < DIVERGENCE_SPEED):
-            outcome = "diverged"
-            reason = f"joint state became non-finite or faster than {DIVERGENCE_SPEED:g} at t = {t:.4f} s"
+            stop = (
+                f"diverged: joint state became non-finite or faster than {DIVERGENCE_SPEED:g} "
+                f"at t = {t:.4f} s"
+            )
             break
-    return rec.result(
-        mode="sampled", rate_hz=mode.rate_hz, duration=duration, outcome=outcome, reason=reason, meta=meta
-    )
+    return rec.result(mode="sampled", rate_hz=mode.rate_hz, duration=duration, stop_reason=stop, meta=meta)
 
 
 def _simulate_continuous(plant, controller, references, initial, duration, mode, meta):
@@ -391,7 +391,7 @@ def _simulate_continuous(plant, controller, references, initial, duration, mode,
     n_out = int(round(duration / mode.output_dt))
     t_out = np.linspace(0.0, n_out * mode.output_dt, n_out + 1)
     rec = _Recorder()
-    outcome, reason = "ok", ""
+    stop = ""
     t0 = 0.0
     done = 0
     while done < t_out.size:
@@ -409,10 +409,10 @@ def _simulate_continuous(plant, controller, references, initial, duration, mode,
                 dense_output=True,
             )
         except SingularityError as exc:
-            outcome, reason = "singular", str(exc)
+            stop = f"singular: {exc}"
             break
         if sol.status != 0:
-            outcome, reason = "solver_failed", f"solve_ivp: {sol.message} near t = {sol.t[-1]:.4f} s"
+            stop = f"solver_failed: solve_ivp: {sol.message} near t = {sol.t[-1]:.4f} s"
             break
         for tk in sel:
             zk = sol.sol(tk)
@@ -422,10 +422,8 @@ def _simulate_continuous(plant, controller, references, initial, duration, mode,
         z = sol.y[:, -1]
         t0 = t1
         if not (np.all(np.isfinite(z)) and np.max(np.abs(z[n : 2 * n])) < DIVERGENCE_SPEED):
-            outcome, reason = "diverged", f"state non-finite or too fast at t = {t1:.4f} s"
+            stop = f"diverged: state non-finite or too fast at t = {t1:.4f} s"
             break
         if t1 >= t_out[-1]:
             break
-    return rec.result(
-        mode="continuous", rate_hz=None, duration=duration, outcome=outcome, reason=reason, meta=meta
-    )
+    return rec.result(mode="continuous", rate_hz=None, duration=duration, stop_reason=stop, meta=meta)

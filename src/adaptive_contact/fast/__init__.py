@@ -1,6 +1,6 @@
 """The compiled fast path: the sampled-data closed loop of the analytic robots in numba.
 
-It runs what ``Setup.run(SampledData(...))`` runs (the readable reference path,
+It runs what ``Setup.simulate(SampledData(...))`` runs (the readable reference path,
 ``simulation._simulate_sampled``), with the same controller kernels inlined, and returns the
 same :class:`~adaptive_contact.SimulationResult`::
 
@@ -8,17 +8,16 @@ same :class:`~adaptive_contact.SimulationResult`::
     from adaptive_contact.fast import run_fast, run_fast_batch
 
     setup = ac.build(ac.load_scenario("paper"))
-    result = run_fast(setup, ac.SampledData(1000.0))         # one run, every sample
-    rows = run_fast_batch([setup] * 100, mode=ac.SampledData())  # one metrics dict per run
+    result = run_fast(setup, ac.SampledData(1000.0))           # one run, every sample
+    records = ac.run([setup] * 100, ac.SampledData(), engine="lanes", record=False)
 
-* :func:`run_fast` -- one run, every sample (or every ``record``-th).
-* :func:`run_fast_batch` -- many runs in parallel over the cores (threads; the compiled loop
-  releases the GIL): one metrics dict per run computed on the fly (the keys of
-  :func:`~adaptive_contact.compute_metrics`), or the (decimated) results.
-* :func:`fast_engine` -- the batch engine of :mod:`adaptive_contact.batch` (``Engine``): full
-  results, the reference path for set-ups the compiled loop does not support.
-* :func:`lanes_engine` -- the metrics-only batch engine (campaign engine ``lanes``): the
-  vectorised loop of :mod:`.lanes`, many runs side by side in SIMD lanes.
+* :func:`compiled_records` -- the engines ``compiled`` and ``lanes`` of
+  :func:`adaptive_contact.run`: many runs in parallel over the cores (threads; the compiled
+  loops release the GIL), one :class:`~adaptive_contact.runner.RunRecord` each, with metrics
+  computed on the fly (the keys of :func:`~adaptive_contact.compute_metrics`) or full results;
+  the vectorised loop of :mod:`.lanes` runs many set-ups side by side in SIMD lanes.
+* :func:`run_fast` -- one run, every sample (or every ``record``-th), as a SimulationResult.
+* :func:`run_fast_batch` -- ``adaptive_contact.run`` on the compiled engines.
 * :class:`FastController` -- one compiled controller step called from Python, for a real loop.
 
 Compiled code is cached on disk (numba ``cache=True``; the cache also tracks the kernel modules
@@ -38,7 +37,8 @@ import numpy as np
 from ..controller.law import SINGULARITY_TOL
 from ..controller.safety import STATUS_NAMES
 from ..errors import SimulationError, SingularityError
-from ..metrics import stiffness_report
+from ..metrics import compute_metrics, stiffness_report
+from ..outcome import with_outcome
 from ..result import SimulationResult
 from ..simulation import DIVERGENCE_SPEED
 from . import layout as L
@@ -50,16 +50,12 @@ __all__ = [
     "FastUnsupported",
     "WARM_UP_PARTS",
     "compile_setup",
+    "compiled_records",
     "default_threads",
-    "fast_engine",
-    "lanes_engine",
     "run_fast",
     "run_fast_batch",
     "warm_up",
 ]
-
-# Set-ups per call that fast_engine suggests to the batch layer (batch.default_chunk_size).
-ENGINE_BATCH = 32
 
 
 def _loop():
@@ -93,30 +89,29 @@ def _entry(name: str):
     return fn
 
 
-def _reason(prob: FastProblem, info: np.ndarray) -> tuple[str, str]:
+def _stop_reason(prob: FastProblem, info: np.ndarray) -> str:
+    """The SimulationResult's ``stop_reason`` from the loop's stop code ("" when it completed)."""
     code = int(info[L.I_OUTCOME])
     t = float(info[L.I_T_STOP])
     if code == L.OUT_SINGULAR:
         q = info[L.I_Q : L.I_Q + prob.n]
         jm = float(info[L.I_JM])
-        return "singular", (
-            f"rigid-tip Jacobian is singular at t = {t:.4f} s, q = {np.round(q, 4).tolist()} "
+        return (
+            f"singular: rigid-tip Jacobian is singular at t = {t:.4f} s, q = {np.round(q, 4).tolist()} "
             f"(|det J|/prod||J_i|| = {jm:.2e} < {SINGULARITY_TOL}); keep the arm away from "
             "stretched or folded poses"
         )
     if code == L.OUT_DIVERGED:
-        return "diverged", (
-            f"joint state became non-finite or faster than {DIVERGENCE_SPEED:g} at t = {t:.4f} s"
-        )
-    return "ok", ""
+        return f"diverged: joint state became non-finite or faster than {DIVERGENCE_SPEED:g} at t = {t:.4f} s"
+    return ""
 
 
 def _result(prob: FastProblem, rec: np.ndarray, info: np.ndarray) -> SimulationResult:
     """A SimulationResult from the recorded columns rec (ncols, T), as simulation._Recorder
     builds it. The series are views of rec: (T,) contiguous, (T, k) its transposed blocks."""
-    outcome, reason = _reason(prob, info)
+    stop = _stop_reason(prob, info)
     if rec.shape[1] == 0:
-        raise SimulationError("the simulation stopped before its first sample: " + reason)
+        raise SimulationError("the simulation stopped before its first sample: " + stop)
     n, m, d = prob.n, prob.m, prob.d
     (
         c_t,
@@ -166,21 +161,19 @@ def _result(prob: FastProblem, rec: np.ndarray, info: np.ndarray) -> SimulationR
         mode="sampled",
         rate_hz=prob.rate_hz,
         duration=prob.duration,
-        outcome=outcome,
-        reason=reason,
+        stop_reason=stop,
         meta=dict(prob.meta),
     )
 
 
-def _metrics(prob: FastProblem, met: np.ndarray, info: np.ndarray) -> dict:
-    """The dict of :func:`~adaptive_contact.compute_metrics` from the online accumulators, plus
-    samples, finite_series, contact_lost_at_s and the windowed max_rel_force_error_window."""
-    outcome, reason = _reason(prob, info)
-    out = {"outcome": outcome, "reason": reason, "mode": "sampled", "rate_hz": prob.rate_hz}
+def _metrics(prob: FastProblem, met: np.ndarray, info: np.ndarray, criteria=None) -> dict:
+    """The dict of :func:`~adaptive_contact.compute_metrics` from the online accumulators, with
+    the outcome judged against ``criteria`` (whose force window the problem was built with)."""
+    stop = _stop_reason(prob, info)
     k = int(met[L.MT_SAMPLES])
     if k == 0:
-        out["samples"] = 0
-        return out
+        raise SimulationError("the simulation stopped before its first sample: " + stop)
+    out = {"outcome": None, "reason": "", "stop_reason": stop, "mode": "sampled", "rate_hz": prob.rate_hz}
     V_max = float(met[L.MT_MAX_ABS_V])
     tol = 1e-9 * (1.0 if met[L.MT_V_NAN] else max(1.0, V_max))
     max_dV = float(met[L.MT_MAX_DV]) if k > 1 else -np.inf
@@ -226,22 +219,28 @@ def _metrics(prob: FastProblem, met: np.ndarray, info: np.ndarray) -> dict:
         force_window_s=float(prob.vector[L.H_FORCE_WINDOW]),
         max_rel_force_error_window=float(met[L.MT_MAX_REL_WINDOW]),
     )
-    return out
+    return with_outcome(out, criteria)
 
 
 def run_fast(setup, mode=None, record: int = 1) -> SimulationResult:
-    """``setup`` run by the compiled loop: the SimulationResult of ``setup.run(mode)``.
+    """``setup`` run by the compiled loop: the SimulationResult of ``setup.simulate(mode)``.
 
     mode: a :class:`~adaptive_contact.SampledData` (default: the setup's own mode, which must be
     sampled). record: keep every ``record``-th sample (1: all, as the reference path).
-    Raises FastUnsupported for set-ups the loop does not implement.
+    Raises FastUnsupported for set-ups the loop does not implement, and the error of a run
+    that could not be computed. ``adaptive_contact.run(setup, engine="compiled")`` with
+    ``record=1``.
     """
     if not int(record) >= 1:
         raise ValueError(f"record must be a positive sample stride, got {record}")
-    return _run_prepared(compile_setup(setup, mode), int(record))
+    if int(record) > 1:  # a decimated result: the loop records every record-th sample only
+        return _run_prepared(compile_setup(setup, mode), int(record))
+    from ..runner import run
+
+    return run(setup, mode, engine="compiled").raise_error().result
 
 
-def _run_prepared(prob: FastProblem, stride: int):
+def _run_prepared(prob: FastProblem, stride: int, criteria=None):
     rows = prob.max_samples // stride + 1 if stride else 0
     rec = np.empty((prob.ncols, rows))
     met = np.empty(L.N_METRICS)
@@ -249,11 +248,11 @@ def _run_prepared(prob: FastProblem, stride: int):
     _entry("run_one")(prob.vector, rec, stride, met, info)  # releases the GIL (nogil)
     if stride:
         return _result(prob, rec[:, : int(info[L.I_ROWS])], info)
-    return _metrics(prob, met, info)
+    return _metrics(prob, met, info, criteria)
 
 
 def default_threads() -> int:
-    """Threads of :func:`run_fast_batch`: NUMBA_NUM_THREADS if set, else every core."""
+    """Threads of the compiled batch engines: NUMBA_NUM_THREADS if set, else every core."""
     import numba
 
     return max(1, int(numba.config.NUMBA_NUM_THREADS or os.cpu_count() or 1))
@@ -261,42 +260,55 @@ def default_threads() -> int:
 
 def run_fast_batch(
     setups: Sequence,
-    record: int | None = None,
+    record: bool = False,
     mode=None,
     threads: int | None = None,
-    force_window_s: float = 1.0,
+    criteria=None,
     vectorize: bool = True,
 ) -> list:
-    """Run many set-ups in parallel over the cores, ``threads`` Python threads (default
-    :func:`default_threads`), the compiled loops releasing the GIL.
+    """Many set-ups on the compiled engines: one :class:`~adaptive_contact.runner.RunRecord`
+    each, as ``adaptive_contact.run(setups, mode, engine="lanes" if vectorize else
+    "compiled", record=record, criteria=criteria, threads=threads)``."""
+    from ..runner import run
 
-    record=None: one metrics dict per set-up (the keys of compute_metrics, computed on the fly
-    without keeping trajectories, plus samples, finite_series, contact_lost_at_s and
-    max_rel_force_error_window over the last ``force_window_s``). Set-ups the vectorised loop
-    covers (:func:`.lanes.lane_support`) run there, LANES runs side by side in SIMD lanes,
-    unless ``vectorize=False``; the others run one by one in the per-run loop. record=k: one
-    SimulationResult per set-up with every k-th sample (per-run loop). mode overrides every
-    set-up's mode. A set-up the loops cannot run (or a run that stops before its first sample)
-    gives, in its slot, the exception (results) or a dict with outcome "unsupported" or
-    "error" (metrics); one bad run never stops the batch.
+    engine = "lanes" if vectorize and not record else "compiled"
+    return run(list(setups), mode, engine=engine, record=record, criteria=criteria, threads=threads)
+
+
+def compiled_records(
+    setups: Sequence,
+    mode=None,
+    record: bool = False,
+    criteria=None,
+    *,
+    vectorize: bool = True,
+    threads: int | None = None,
+) -> list:
+    """The compiled engines of :func:`adaptive_contact.run`: one RunRecord per set-up, in order,
+    computed in parallel over ``threads`` Python threads (default :func:`default_threads`), the
+    compiled loops releasing the GIL.
+
+    record=False: the metrics computed on the fly, no trajectory; set-ups the vectorised loop
+    covers (:func:`.lanes.lane_support`) run there, LANES runs side by side in SIMD lanes, when
+    ``vectorize``; the others one by one in the per-run loop. record=True: the full
+    SimulationResult from the per-run loop. A set-up neither loop runs is a failed record whose
+    error is the :class:`FastUnsupported` saying why; one bad run never stops the batch.
     """
-    stride = 0 if record is None else int(record)
-    if record is not None and stride < 1:
-        raise ValueError(f"record must be None or a positive sample stride, got {record}")
+    from ..runner import RunRecord
 
-    def failed(exc):
-        if stride:
-            return exc
-        kind = "unsupported" if isinstance(exc, FastUnsupported) else "error"
-        return {"outcome": kind, "reason": f"{type(exc).__name__}: {exc}"}
-
+    stride = 1 if record else 0
+    window = 1.0 if criteria is None else float(criteria.force_window_s)
     out: list = [None] * len(setups)
+
+    def failed(i, exc):
+        out[i] = RunRecord.from_error(exc, "compiled")
+
     probs: dict[int, FastProblem] = {}
     for i, setup in enumerate(setups):
         try:
-            probs[i] = compile_setup(setup, mode, force_window_s)
-        except Exception as exc:  # a set-up's failure is its slot's, not the batch's
-            out[i] = failed(exc)
+            probs[i] = compile_setup(setup, mode, window)
+        except Exception as exc:  # a set-up's failure is its record's, not the batch's
+            failed(i, exc)
     order = list(probs)
     blocks: list[list[int]] = []
     singles = order
@@ -309,20 +321,24 @@ def run_fast_batch(
 
     def one(i):
         try:
-            out[i] = _run_prepared(probs[i], stride)
+            res = _run_prepared(probs[i], stride, criteria)
+            if stride:
+                out[i] = RunRecord.from_metrics(compute_metrics(res, criteria), res, "compiled")
+            else:
+                out[i] = RunRecord.from_metrics(res, None, "compiled")
         except Exception as exc:
-            out[i] = failed(exc)
+            failed(i, exc)
 
     def block(idx):  # lanes is imported above whenever there are blocks
         try:
             ran = lanes.run_lanes([probs[i] for i in idx])
-            done = [_metrics(probs[i], met, info) for i, (met, info) in zip(idx, ran, strict=True)]
+            done = [_metrics(probs[i], met, info, criteria) for i, (met, info) in zip(idx, ran, strict=True)]
         except Exception:  # one run's error (e.g. f_d = 0 in the force window) is that run's only:
             for i in idx:  # the block's runs go through the per-run loop, which isolates it
                 one(i)
             return
         for i, m in zip(idx, done, strict=True):
-            out[i] = m
+            out[i] = RunRecord.from_metrics(m, None, "lanes")
 
     tasks = [(block, idx) for idx in blocks] + [(one, i) for i in singles]
     n_threads = default_threads() if threads is None else max(1, int(threads))
@@ -338,44 +354,6 @@ def run_fast_batch(
     with ThreadPoolExecutor(max_workers=min(n_threads, len(tasks))) as pool:
         list(pool.map(lambda task: task[0](task[1]), tasks))
     return out
-
-
-def fast_engine(setups: Sequence) -> list:
-    """A :data:`adaptive_contact.batch.Engine`: full SimulationResults (every sample) of each
-    set-up in its own mode, from the compiled loop in parallel; set-ups it does not support
-    (continuous mode, MuJoCo plants, ...) run on the reference path. Never raises for one run."""
-    results = run_fast_batch(setups, record=1)
-    for i, r in enumerate(results):
-        if isinstance(r, FastUnsupported):
-            try:
-                results[i] = setups[i].run()
-            except Exception as exc:
-                results[i] = exc
-    return results
-
-
-fast_engine.batch_size = ENGINE_BATCH
-
-
-def lanes_engine(setups: Sequence, criteria=None) -> list:
-    """A metrics :data:`adaptive_contact.batch.Engine` (the campaign engine ``lanes``): one
-    metrics dict per set-up from :func:`run_fast_batch` (the vectorised loop where it covers
-    the set-up, else the per-run loop), with ``max_rel_force_error_window`` over the criteria's
-    ``force_window_s``; set-ups neither compiled loop runs (continuous mode, MuJoCo) run on the
-    reference path. Keeps no trajectories. Never raises for one run."""
-    window = 1.0 if criteria is None else float(criteria.force_window_s)
-    out = run_fast_batch(setups, force_window_s=window)
-    for i, r in enumerate(out):
-        if isinstance(r, dict) and r.get("outcome") in ("unsupported", "error"):
-            try:
-                out[i] = setups[i].run()
-            except Exception as exc:
-                out[i] = exc
-    return out
-
-
-lanes_engine.batch_size = 4 * 32  # four blocks of lanes.LANES per call
-lanes_engine.keeps_trajectories = False  # campaign refuses it when trajectories are asked for
 
 
 class FastController:

@@ -35,7 +35,15 @@ class Setup:
     mode: object
     duration: float
 
-    def run(self, mode=None, plant=None):
+    def run(self, mode=None, engine: str = "reference", record: bool = True, criteria=None):
+        """This set-up run by :func:`adaptive_contact.run`: a :class:`~adaptive_contact.RunRecord`."""
+        from ..runner import run
+
+        return run(self, mode, engine=engine, record=record, criteria=criteria)
+
+    def simulate(self, mode=None, plant=None):
+        """The readable simulator on this set-up (or on ``plant`` instead of its own): the
+        :class:`~adaptive_contact.SimulationResult` of :func:`adaptive_contact.simulate`."""
         from ..simulation import simulate
 
         return simulate(

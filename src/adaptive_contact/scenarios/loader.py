@@ -213,3 +213,33 @@ def _describe(err: dict) -> str:
     if kind.endswith("_type") or kind.endswith("_parsing"):
         return f"{where} {key}: {err['msg'].lower()}, got {given!r}"
     return f"{where} {key}: {err['msg']}, got {given!r}"
+
+
+def check_field(dotted: str, where: str) -> None:
+    """ScenarioError unless ``dotted`` names a field of the scenario schema."""
+    model: typing.Any = Scenario
+    done: list[str] = []
+    for part in dotted.split("."):
+        nxt = _child(model, part) if part else None
+        if nxt is None or nxt is _TAG:
+            names = [
+                n
+                for m in _members(model)
+                if isinstance(m, type) and hasattr(m, "model_fields")
+                for n in m.model_fields
+            ]
+            names = list(dict.fromkeys(names))
+            parent = f"[{'.'.join(done)}]" if done else "the top level"
+            if not names:
+                raise ScenarioError(
+                    f"unknown field {dotted!r} in {where}: {parent} has no sub-field "
+                    f"{part!r} (it is a value, or a list that takes an index)"
+                )
+            hint = difflib.get_close_matches(part, names, n=1)
+            did = f" (did you mean {'.'.join([*done, hint[0]])!r}?)" if hint else ""
+            raise ScenarioError(
+                f"unknown field {dotted!r} in {where}: no key {part!r} in {parent}{did}; "
+                f"allowed: {', '.join(names)}"
+            )
+        done.append(part)
+        model = nxt

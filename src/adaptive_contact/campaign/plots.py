@@ -1,5 +1,5 @@
-"""Figures of a campaign, read from its results table: histograms of the metrics by status, and
-for a two-parameter grid a heat map of the success rate (with each cell's commonest status) and
+"""Figures of a campaign, read from its results table: histograms of the metrics by outcome, and
+for a two-parameter grid a heat map of the success rate (with each cell's commonest outcome) and
 one of a chosen metric's median."""
 
 from __future__ import annotations
@@ -11,17 +11,26 @@ import matplotlib
 import numpy as np
 from matplotlib.figure import Figure
 
-from .batch import _canonical
-from .campaign import _uncell
+from ..batch import canonical
+from ..outcome import Outcome
+from .summary import uncell
 
-STATUS_COLOURS = {
-    "converged": "#2ca02c",
-    "not_converged": "#ff7f0e",
-    "contact_lost": "#9467bd",
-    "diverged": "#d62728",
-    "invalid": "#7f7f7f",
+OUTCOME_COLOURS = {
+    Outcome.CONVERGED: "#2ca02c",
+    Outcome.NOT_CONVERGED: "#ff7f0e",
+    Outcome.CONTACT_LOST: "#9467bd",
+    Outcome.DIVERGED: "#d62728",
+    Outcome.INVALID: "#7f7f7f",
+    Outcome.FAILED: "#8c564b",
 }
-STATUS_CODES = {"converged": "C", "not_converged": "N", "contact_lost": "L", "diverged": "D", "invalid": "I"}
+OUTCOME_CODES = {
+    Outcome.CONVERGED: "C",
+    Outcome.NOT_CONVERGED: "N",
+    Outcome.CONTACT_LOST: "L",
+    Outcome.DIVERGED: "D",
+    Outcome.INVALID: "I",
+    Outcome.FAILED: "F",
+}
 
 
 def write_plots(table, campaign, out: str | Path) -> list[Path]:
@@ -58,19 +67,19 @@ def heatmap_axes(campaign) -> tuple[str, str] | None:
 
 
 def histograms(cols: dict, metrics: list[str]) -> Figure:
-    """One panel per metric: stacked histograms of the finite values, one colour per status."""
+    """One panel per metric: stacked histograms of the finite values, one colour per outcome."""
     metrics = [m for m in metrics if m in cols]
     n = max(1, len(metrics))
     ncol = min(3, n)
     nrow = int(np.ceil(n / ncol))
     fig = Figure(figsize=(4.2 * ncol, 3.0 * nrow), constrained_layout=True)
     axs = fig.subplots(nrow, ncol, squeeze=False).ravel()
-    status = cols.get("status", [])
+    outcome = cols.get("outcome", [])
     for ax, m in zip(axs, metrics, strict=False):
         data, labels, colours = [], [], []
-        for s, c in STATUS_COLOURS.items():
+        for s, c in OUTCOME_COLOURS.items():
             a = np.asarray(
-                [v for v, st in zip(cols[m], status, strict=True) if st == s and v is not None], dtype=float
+                [v for v, st in zip(cols[m], outcome, strict=True) if st == s and v is not None], dtype=float
             )
             a = a[np.isfinite(a)]
             if a.size:
@@ -95,11 +104,11 @@ def histograms(cols: dict, metrics: list[str]) -> Figure:
 
 def _cells(cols: dict, x: str, xs: list, y: str, ys: list):
     """For each (j, i) cell of the y-by-x grid, the row indices that fall in it."""
-    kx = {_canonical(v): i for i, v in enumerate(xs)}
-    ky = {_canonical(v): j for j, v in enumerate(ys)}
+    kx = {canonical(v): i for i, v in enumerate(xs)}
+    ky = {canonical(v): j for j, v in enumerate(ys)}
     cells: dict[tuple[int, int], list[int]] = {}
     for r, (vx, vy) in enumerate(zip(cols[x], cols[y], strict=True)):
-        i, j = kx.get(_canonical(_uncell(vx))), ky.get(_canonical(_uncell(vy)))
+        i, j = kx.get(canonical(uncell(vx))), ky.get(canonical(uncell(vy)))
         if i is not None and j is not None:
             cells.setdefault((j, i), []).append(r)
     return cells
@@ -125,16 +134,16 @@ def _frame(fig: Figure, ax, x, xs, y, ys, image, label, cmap=None, clim=None):
 
 
 def heatmap_success(cols: dict, x: str, xs: list, y: str, ys: list) -> Figure:
-    """Fraction of converged runs per cell, annotated with the commonest status (C converged,
-    N not converged, L contact lost, D diverged, I invalid)."""
+    """Fraction of converged runs per cell, annotated with the commonest outcome (C converged,
+    N not converged, L contact lost, D diverged, I invalid, F failed)."""
     img = np.full((len(ys), len(xs)), np.nan)
     text = {}
     for (j, i), rows in _cells(cols, x, xs, y, ys).items():
-        st = [cols["status"][r] for r in rows]
+        st = [cols["outcome"][r] for r in rows]
         valid = [s for s in st if s != "invalid"]
         if valid:  # a cell of invalid runs only stays blank (grey)
             img[j, i] = sum(s == "converged" for s in valid) / len(valid)
-        text[(j, i)] = STATUS_CODES.get(Counter(st).most_common(1)[0][0], "?")
+        text[(j, i)] = OUTCOME_CODES.get(Counter(st).most_common(1)[0][0], "?")
     fig = Figure(figsize=_size(xs, ys), constrained_layout=True)
     ax = fig.subplots()
     cmap = matplotlib.colormaps["RdYlGn"].with_extremes(bad="#d9d9d9")
@@ -142,7 +151,8 @@ def heatmap_success(cols: dict, x: str, xs: list, y: str, ys: list) -> Figure:
     for (j, i), t in text.items():
         ax.text(i, j, t, ha="center", va="center", fontsize=7)
     ax.set_title(
-        "commonest status: C converged, N not converged,\nL contact lost, D diverged, I invalid (grey)",
+        "commonest outcome: C converged, N not converged, L contact lost,\n"
+        "D diverged, F failed, I invalid (grey)",
         fontsize=8,
     )
     return fig

@@ -1,0 +1,128 @@
+"""One entry point for every engine: :func:`run` takes one built set-up or many and returns one
+:class:`RunRecord` each, the same record whatever computed it.
+
+Engines:
+
+``"reference"``  the readable simulator (:func:`adaptive_contact.simulate`), any mode and plant;
+``"compiled"``   the per-run compiled loop (:mod:`adaptive_contact.fast`; sampled-data mode of the
+                 analytic plant);
+``"lanes"``      metrics only: the loop vectorised across runs where it covers the set-up, the
+                 per-run compiled loop otherwise (``record=False``);
+``"auto"``       per set-up, the fastest engine that runs it: ``lanes`` when no trajectory is
+                 kept, else ``compiled``, and ``reference`` for what no compiled loop supports.
+
+A set-up an explicitly named compiled engine cannot run is a ``failed`` record saying why (no
+silent change of engine); ``auto`` falls back instead, and ``RunRecord.engine`` names the engine
+that ran each record. One failed run never stops the others.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from .metrics import compute_metrics
+from .outcome import Criteria, Outcome
+from .result import SimulationResult
+
+ENGINE_NAMES = ("reference", "compiled", "lanes", "auto")
+
+
+@dataclass
+class RunRecord:
+    """How one run ended and what it measured.
+
+    outcome, reason: see :mod:`adaptive_contact.outcome`; metrics: the keys of
+    :func:`~adaptive_contact.compute_metrics` (empty for ``invalid`` and ``failed``); result:
+    the :class:`~adaptive_contact.SimulationResult` when trajectories were kept, else None;
+    error: the exception of a ``failed`` or ``invalid`` run, else None; engine: what computed it.
+    """
+
+    outcome: Outcome
+    reason: str
+    metrics: dict
+    result: SimulationResult | None = None
+    error: BaseException | None = None
+    engine: str = ""
+
+    @property
+    def converged(self) -> bool:
+        return self.outcome is Outcome.CONVERGED
+
+    @classmethod
+    def from_metrics(cls, metrics: dict, result=None, engine: str = "") -> RunRecord:
+        return cls(Outcome(metrics["outcome"]), metrics["reason"], metrics, result, None, engine)
+
+    @classmethod
+    def from_error(cls, exc: BaseException, engine: str = "", outcome=Outcome.FAILED) -> RunRecord:
+        from .errors import ScenarioError
+
+        reason = str(exc) if isinstance(exc, ScenarioError) else f"{type(exc).__name__}: {exc}"
+        return cls(Outcome(outcome), reason, {}, None, exc, engine)
+
+    def raise_error(self) -> RunRecord:
+        """Re-raise the error of a failed run; otherwise return the record itself."""
+        if self.error is not None:
+            raise self.error
+        return self
+
+
+def run(
+    setups,
+    mode=None,
+    engine: str = "reference",
+    record: bool = True,
+    criteria: Criteria | None = None,
+    *,
+    plant=None,
+    threads: int | None = None,
+) -> RunRecord | list[RunRecord]:
+    """Run one built :class:`~adaptive_contact.Setup` (returns a :class:`RunRecord`) or a
+    sequence of them (returns a list, in order).
+
+    mode: :class:`~adaptive_contact.ContinuousTime` or :class:`~adaptive_contact.SampledData`
+    for every set-up (default: each set-up's own). engine: see the module docstring.
+    record: keep each run's full :class:`SimulationResult` (False: metrics only, which the
+    compiled engines compute on the fly). criteria: what counts as converged (default
+    :data:`~adaptive_contact.outcome.DEFAULT_CRITERIA`). plant: a plant to run instead of each
+    set-up's own (e.g. a MuJoCo plant; reference engine). threads: the compiled engines'
+    threads (default: every core).
+    """
+    if engine not in ENGINE_NAMES:
+        raise ValueError(f"unknown engine {engine!r}; known: {', '.join(ENGINE_NAMES)}")
+    if engine == "lanes" and record:
+        raise ValueError(
+            "the lanes engine computes metrics on the fly and keeps no trajectories; "
+            "pass record=False, or use engine='compiled' or 'auto'"
+        )
+    single = not isinstance(setups, Sequence)
+    batch = [setups] if single else list(setups)
+    if plant is not None:
+        from dataclasses import replace
+
+        batch = [replace(s, plant=plant) for s in batch]
+    records = _dispatch(batch, mode, engine, bool(record), criteria, threads)
+    return records[0] if single else records
+
+
+def _dispatch(setups, mode, engine, record, criteria, threads) -> list[RunRecord]:
+    if engine == "reference":
+        return [_reference(s, mode, record, criteria) for s in setups]
+    from .fast import FastUnsupported, compiled_records
+
+    vectorize = engine in ("lanes", "auto") and not record
+    out = compiled_records(setups, mode, record, criteria, vectorize=vectorize, threads=threads)
+    if engine == "auto":
+        for i, rec in enumerate(out):
+            if isinstance(rec.error, FastUnsupported):
+                out[i] = _reference(setups[i], mode, record, criteria)
+    return out
+
+
+def _reference(setup, mode, record: bool, criteria) -> RunRecord:
+    try:
+        result = setup.simulate(mode)
+        metrics = compute_metrics(result, criteria)
+    except Exception as exc:  # a run's failure is its record's, not the caller's
+        return RunRecord.from_error(exc, "reference")
+    return RunRecord.from_metrics(metrics, result if record else None, "reference")
