@@ -49,7 +49,7 @@ def paper_setup() -> ac.Setup:
 @pytest.fixture(scope="session")
 def paper_continuous(paper_setup, tmp_path_factory) -> ac.SimulationResult:
     """The paper's 10 s run in the scenario's default continuous-time mode (DOP853, 1 ms output)."""
-    return _shared(tmp_path_factory, "paper_continuous", paper_setup.run)
+    return _shared(tmp_path_factory, "paper_continuous", paper_setup.simulate)
 
 
 @pytest.fixture(scope="session")

@@ -496,7 +496,7 @@ def test_singular_pose_raises_singularity_error(paper_setup, q2):
 def test_simulation_stopped_by_a_singular_pose_says_why(paper_setup):
     s = paper_setup
     start = replace(s.initial, q=np.array([0.7, 0.0]))
-    with pytest.raises(ac.SimulationError, match="before its first sample: rigid-tip Jacobian is singular"):
+    with pytest.raises(ac.SimulationError, match="before its first sample: singular: rigid-tip Jacobian is singular"):
         ac.simulate(s.plant, s.controller, s.references, start, 0.01, ac.SampledData(1000.0))
 
 

@@ -1,6 +1,6 @@
 """The compiled fast path (adaptive_contact.fast) against the readable reference path.
 
-The oracle is cross-implementation agreement: the same scenario run by ``Setup.run`` (the
+The oracle is cross-implementation agreement: the same scenario run by ``Setup.simulate`` (the
 readable sampled-data loop) and by ``run_fast`` (the numba loop that inlines the same controller
 kernels) must agree to 1e-9 relative on f, n_hat, theta_hat, u and V -- on the paper's 10-s run,
 on seeded noisy runs, with every defence triggered, with jitter, torque saturation, contact

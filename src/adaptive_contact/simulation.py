@@ -298,7 +298,7 @@ def simulate(
     if isinstance(mode, SampledData):
         return _simulate_sampled(plant, controller, references, initial, duration, mode, meta or {})
     if isinstance(mode, ContinuousTime):
-        if not hasattr(controller, "evaluate") or hasattr(plant, "true_force"):
+        if not (controller.continuous and plant.ideal):
             raise TypeError(
                 "sensor models and supervised controllers run in sampled-data mode only; "
                 "use SampledData(rate_hz)"
@@ -307,18 +307,14 @@ def simulate(
     raise TypeError(f"mode must be ContinuousTime or SampledData, got {type(mode).__name__}")
 
 
-def _true_force(plant, x, t):
-    return plant.true_force(x, t) if hasattr(plant, "true_force") else None
-
-
 def _simulate_sampled(plant, controller, references, initial, duration, mode, meta):
     dt = mode.dt
     x = plant.reset(initial.q, initial.qd)
     state = initial.controller
     rec = _Recorder()
     stop = ""
-    sensed = hasattr(plant, "true_force")
-    limit = getattr(controller, "stiffness_limit_at", lambda r: None)(mode.rate_hz)
+    sensed = not plant.ideal
+    limit = controller.stiffness_limit_at(mode.rate_hz)
     if limit is not None:
         ks = [plant.contact.stiffness] + [getattr(e, "stiffness", 0.0) for e in plant.contact.events]
         meta = {
@@ -330,9 +326,7 @@ def _simulate_sampled(plant, controller, references, initial, duration, mode, me
     t, k = 0.0, 0
     while True:
         meas = plant.measure(x, t)
-        q_true, qd_true = plant.joint_state(x)
-        f_true = _true_force(plant, x, t)
-        truth = Measurement(t, q_true.copy(), qd_true.copy(), meas.f if f_true is None else f_true)
+        truth = plant.truth(x, t) if sensed else meas
         ref = references.at(t)
         try:
             u, new_state, info = controller.step(state, meas, ref, dt)

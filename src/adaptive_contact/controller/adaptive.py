@@ -101,6 +101,7 @@ class AdaptiveController:
     radius: float
     mu: float = 1.0
     _gvec: np.ndarray = field(init=False, repr=False)
+    continuous = True  # evaluate() gives the rates of continuous time
 
     def __post_init__(self):
         if self.gains.D.shape != (self.model.n_joints, self.model.n_joints):
@@ -129,6 +130,10 @@ class AdaptiveController:
             self.radius,
         )
         object.__setattr__(self, "_gvec", gvec)
+
+    def stiffness_limit_at(self, rate_hz: float) -> None:
+        """No stiffness limit is configured for the plain controller (see SupervisedController)."""
+        return None
 
     def init(self, theta_hat, n_hat, delta_F: float = 0.0) -> ControllerState:
         """Initial state. ``n_hat`` is n_hat_s(0) and defines S; it must satisfy

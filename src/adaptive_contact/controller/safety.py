@@ -504,6 +504,7 @@ class SupervisedController:
 
     controller: AdaptiveController
     config: SafetyConfig = field(default_factory=SafetyConfig)
+    continuous = False  # sampled-data only
 
     @property
     def gains(self):

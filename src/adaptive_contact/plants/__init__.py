@@ -1,9 +1,10 @@
 """Plants: the simulated robot in contact that the controller runs against."""
 
 from .analytic import AnalyticPlant
-from .base import Plant
+from .base import Plant, PlantWrapper
+from .sensors import Saturated, Sensed
 
-__all__ = ["AnalyticPlant", "Plant"]
+__all__ = ["AnalyticPlant", "Plant", "PlantWrapper", "Saturated", "Sensed"]
 
 
 def __getattr__(name):

@@ -21,6 +21,7 @@ class AnalyticPlant:
     robot: RobotModel
     contact: ContactModel
     substeps: int = 1
+    ideal = True  # measure() is the truth, advance() applies u as given
 
     @property
     def n_joints(self) -> int:
@@ -37,6 +38,10 @@ class AnalyticPlant:
         q, qd = self.joint_state(x)
         p = self.robot.fk(q)
         return Measurement(t, q.copy(), qd.copy(), self.contact.force(p, t))
+
+    def truth(self, x, t):
+        """The true joint state and contact force: what ``measure`` returns, for this plant."""
+        return self.measure(x, t)
 
     def contact_wrench(self, q, t):
         """Generalised contact force J^T n f (n,) and f, at joint positions q."""

@@ -74,6 +74,7 @@ from ..contact import (  # noqa: E402
 from ..controller import Measurement  # noqa: E402
 from ..errors import ScenarioError  # noqa: E402
 from ..robots import CartesianRobot, PlanarTwoLink  # noqa: E402
+from .base import PlantWrapper  # noqa: E402
 
 # Default impedance d of the contact (solimp[0] = solimp[1] = d). Smaller d makes MuJoCo's contact
 # closer to a pure spring (less virtual normal mass); 1e-4 is MuJoCo's lower bound (mjMINIMP).
@@ -349,6 +350,8 @@ class MujocoPlant:
     sets MuJoCo's state from x first, so results depend on x and t only.
     """
 
+    ideal = True  # measure() is MuJoCo's own state and contact force
+
     def __init__(self, robot, contact: ContactModel, options: MujocoOptions = MujocoOptions()):
         self.robot = robot
         self.contact = contact
@@ -469,6 +472,10 @@ class MujocoPlant:
         mujoco.mj_forward(self.model, self._data)
         return Measurement(t, q.copy(), qd.copy(), self.normal_force())
 
+    def truth(self, x, t):
+        """The true joint state and contact force: MuJoCo's, as ``measure`` reads them."""
+        return self.measure(x, t)
+
     def advance(self, x, u, t, dt):
         """Hold u for dt s: round(dt / timestep) MuJoCo steps, the surface updated before each."""
         m, d = self.model, self._data
@@ -582,7 +589,7 @@ class MujocoPlant:
 
 def rewrap(plant, inner):
     """``plant`` with its innermost (analytic) plant replaced by ``inner``: the scenario's sensor
-    and actuator wrappers (``Sensed``, ``Saturated``, any dataclass with a ``plant`` field) are
+    and actuator wrappers (``Sensed``, ``Saturated``, any dataclass PlantWrapper) are
     rebuilt around the MuJoCo plant, so a robustness scenario sees the same faults."""
     from dataclasses import is_dataclass, replace
 
@@ -590,7 +597,7 @@ def rewrap(plant, inner):
 
     if isinstance(plant, AnalyticPlant | MujocoPlant):
         return inner
-    if is_dataclass(plant) and hasattr(plant, "plant"):
+    if isinstance(plant, PlantWrapper) and is_dataclass(plant):
         return replace(plant, plant=rewrap(plant.plant, inner))
     raise ScenarioError(f"cannot put the MuJoCo plant under a {type(plant).__name__} wrapper")
 

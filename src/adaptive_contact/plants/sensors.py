@@ -2,8 +2,9 @@
 restart from the seed at ``reset``, so a run is reproducible from its scenario file.
 
 ``Sensed(plant, force=ForceSensor(...), encoder=Encoder(...), seed=0)`` corrupts what
-``measure`` returns; ``Saturated(plant, tau_max)`` clips the torque the plant receives. The
-wrapped plant's true force stays readable through ``true_force`` for metrics.
+``measure`` returns; ``Saturated(plant, tau_max)`` clips the torque the plant receives. Both
+are :class:`~adaptive_contact.plants.base.PlantWrapper` objects: the wrapped plant's truth
+stays readable through ``truth`` for V, W and the metrics.
 Sensor wrappers are for the sampled-data loop (one ``measure`` call per control period).
 
 Random numbers are counter-based: every draw is a hash (splitmix64) of (seed, sample index,
@@ -21,8 +22,8 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from numba.extending import overload, register_jitable
 
-from ..controller import Measurement
 from ..errors import ScenarioError
+from .base import PlantWrapper
 
 MASK64 = 0xFFFFFFFFFFFFFFFF
 _TWO_M53 = 1.0 / 9007199254740992.0  # 2^-53
@@ -182,7 +183,7 @@ def sensor_reading(f_true, q, qd, k, seed, sp, bursts, ring, q_out, qd_out):
 
 
 @dataclass(eq=False)
-class Sensed:
+class Sensed(PlantWrapper):
     """A plant whose measurements pass through a force sensor and encoders."""
 
     plant: object
@@ -200,30 +201,9 @@ class Sensed:
         self._ring = np.zeros(self.force.delay_samples + 1)
         self._k = 0
 
-    @property
-    def n_joints(self):
-        return self.plant.n_joints
-
-    @property
-    def robot(self):
-        return self.plant.robot
-
-    @property
-    def contact(self):
-        return self.plant.contact
-
     def reset(self, q0, qd0):
         self._begin()
         return self.plant.reset(q0, qd0)
-
-    def joint_state(self, x):
-        return self.plant.joint_state(x)
-
-    def advance(self, x, u, t, dt):
-        return self.plant.advance(x, u, t, dt)
-
-    def true_force(self, x, t):
-        return _true_force(self.plant, x, t)
 
     def measure(self, x, t):
         true = self.plant.measure(x, t)
@@ -244,42 +224,12 @@ class Sensed:
         return replace(true, q=q, qd=qd, f=float(f))
 
 
-def _true_force(plant, x, t):
-    if hasattr(plant, "true_force"):
-        return plant.true_force(x, t)
-    return plant.measure(x, t).f
-
-
 @dataclass(frozen=True, eq=False)
-class Saturated:
+class Saturated(PlantWrapper):
     """Actuators that deliver at most ``tau_max`` (scalar or (n,), N m or N) in magnitude."""
 
     plant: object
     tau_max: float | tuple
-
-    @property
-    def n_joints(self):
-        return self.plant.n_joints
-
-    @property
-    def robot(self):
-        return self.plant.robot
-
-    @property
-    def contact(self):
-        return self.plant.contact
-
-    def reset(self, q0, qd0):
-        return self.plant.reset(q0, qd0)
-
-    def joint_state(self, x):
-        return self.plant.joint_state(x)
-
-    def measure(self, x, t) -> Measurement:
-        return self.plant.measure(x, t)
-
-    def true_force(self, x, t):
-        return _true_force(self.plant, x, t)
 
     def advance(self, x, u, t, dt):
         lim = np.broadcast_to(np.asarray(self.tau_max, dtype=float), np.shape(u))
