@@ -37,7 +37,7 @@ def test_surface_normal_is_normalised_and_offset_is_theta1():
     s = FlatSurface(3.0 * N_S, P_S)
     np.testing.assert_allclose(s.normal, N_S, atol=1e-15)
     assert s.offset == pytest.approx(N_S @ P_S, rel=1e-15)
-    assert s.offset == pytest.approx(0.3932073058, abs=1e-9)  # theta_1 of ERRATA
+    assert s.offset == pytest.approx(0.3932073058, abs=1e-9)  # theta_1 of docs/errata.md (set-up details)
 
 
 def test_deformation_is_eq_2():

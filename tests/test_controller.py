@@ -1,7 +1,7 @@
 """The adaptive law (controller/law.py through AdaptiveController) against the paper's design
 identities: projection onto S, the analytic reference acceleration, and dV/dt = -W.
 
-V and W below are written out from eqs (8), (29), (30) with ERRATA 1, independently of
+V and W below are written out from eqs (8), (29), (30) with docs/errata.md §1, independently of
 ``simulation.lyapunov``; the closed loop is eq (3) with the true contact model.
 """
 
@@ -20,7 +20,7 @@ from adaptive_contact.controller import AdaptiveController, ControllerState, Gai
 from adaptive_contact.robots import PlanarTwoLink
 
 # ------------------------------------------------------------------------------------------
-# Projection operator, eqs (26)-(27) and ERRATA "The projection operator"
+# Projection operator, eqs (26)-(27) and docs/errata.md "The projection operator (26)-(27)"
 # ------------------------------------------------------------------------------------------
 
 coord = st.floats(-2.0, 2.0, allow_nan=False, allow_infinity=False)
@@ -82,7 +82,7 @@ def test_project_rate_is_identity_inside_S(case):
 @given(projection_case(), st.floats(0.0, 3.0))
 def test_project_rate_only_lowers_dV_dt(case, beyond):
     """For any true n_s in S and n_hat on the boundary, the projection adds
-    -(n_s - n_hat)^T Gamma_n^-1 (P(tau) - tau) <= 0 to dV/dt (ERRATA)."""
+    -(n_s - n_hat)^T Gamma_n^-1 (P(tau) - tau) <= 0 to dV/dt (docs/errata.md)."""
     n0, Gn, eps, w, tau = case
     n_hat = onto_boundary(w, n0, eps)
     n_s = onto_boundary(-w, n0, eps) + beyond * n0  # n0^T n_s >= eps
@@ -174,7 +174,7 @@ def lyapunov_V_W(setup, z, t):
     dx_hat = r - th_hat[1] + n_hat @ p  # eq (6)
     p_r_dot = Q_hat @ (ref.pd_dot - g.alpha * (p - ref.pd)) + n_hat / nn * (
         th_hat[0] * h_dot - g.beta * (dx_hat - th_hat[0] * h) - g.gamma * dF
-    )  # eq (8) with ERRATA 1
+    )  # eq (8) with docs/errata.md §1
     s = qd - np.linalg.solve(J, p_r_dot)  # eq (20)
 
     dx, f = true_force(setup, p)
@@ -276,7 +276,7 @@ def random_state(setup, rng, on_boundary=False):
 SETUPS = {
     "paper": ("paper", {}),
     "cartesian3d": ("cartesian3d", {}),
-    # Remark 2: f = k_s dx^1.5; the identity is exact for constant f_d (ERRATA 14)
+    # Remark 2: f = k_s dx^1.5; the identity is exact for constant f_d (docs/errata.md §14)
     "paper_mu1.5_constant_fd": (
         "paper",
         {"contact.exponent": 1.5, "reference.force": {"type": "constant", "value": 9.0}},
@@ -496,7 +496,9 @@ def test_singular_pose_raises_singularity_error(paper_setup, q2):
 def test_simulation_stopped_by_a_singular_pose_says_why(paper_setup):
     s = paper_setup
     start = replace(s.initial, q=np.array([0.7, 0.0]))
-    with pytest.raises(ac.SimulationError, match="before its first sample: singular: rigid-tip Jacobian is singular"):
+    with pytest.raises(
+        ac.SimulationError, match="before its first sample: singular: rigid-tip Jacobian is singular"
+    ):
         ac.simulate(s.plant, s.controller, s.references, start, 0.01, ac.SampledData(1000.0))
 
 

@@ -1,4 +1,4 @@
-"""The paper's Section IV claims (paper.md, ERRATA), reproduced by the shipped ``paper`` scenario,
+"""The paper's Section IV claims (docs/errata.md), reproduced by the shipped ``paper`` scenario,
 and the agreement of the sampled-data loop with the continuous-time one."""
 
 from __future__ import annotations
@@ -61,7 +61,7 @@ def test_initial_estimates(paper_continuous):
 
 
 def test_initial_lyapunov_value(paper_continuous):
-    """V(0) ~= 0.47 (ERRATA 16), far above the sufficient contact-maintenance bound
+    """V(0) ~= 0.47 (docs/errata.md §16), far above the sufficient contact-maintenance bound
     (1/2) k'_f f_d dx_d: 0.015 with f_d(0) = 12 N, 0.0038 with the minimum f_d = 6 N."""
     r = paper_continuous
     assert r.V[0] == pytest.approx(0.47, abs=5e-3)

@@ -118,7 +118,7 @@ def stiffness_report(max_estimated_stiffness: float, meta: dict) -> dict:
     }
 
 
-# The paper's claims for its Section IV example (paper.md Section IV and ERRATA).
+# The paper's claims for its Section IV example (docs/errata.md, "Claims of Section IV").
 PAPER_CLAIMS = [
     ("force error within 2 % of f_d after", "force_settling_time_s", 0.5, "s", "<="),
     ("along-surface error below 1 mm after", "tangential_settling_time_s", 4.0, "s", "<="),

@@ -1,4 +1,4 @@
-"""The adaptive force/position law, eqs (4)-(27) with the ERRATA corrections, as array kernels.
+"""The adaptive force/position law, eqs (4)-(27) with the corrections of docs/errata.md, as array kernels.
 
 This module is the single source of the controller's equations. The readable path
 (:class:`adaptive_contact.controller.AdaptiveController`) calls these functions as plain numpy;
@@ -444,7 +444,7 @@ def adaptive_law_into(
         v_tan[i] = pd_dot[i] - alpha * (p[i] - pd[i])
     apply_Q_hat(n_hat, nn, v_tan, p_r_dot)
     for i in range(m):
-        p_r_dot[i] += n_over[i] * bracket  # eq (8), ERRATA 1
+        p_r_dot[i] += n_over[i] * bracket  # eq (8), docs/errata.md §1
 
     jm = jacobian_measure_into(J, lu)
     singular = jm < SINGULARITY_TOL
@@ -468,7 +468,7 @@ def adaptive_law_into(
         n_hat_s_dot[i] *= adapt
     delta_F_dot = df * adapt
 
-    # Reference acceleration, eq (10) with ERRATA 3-6.
+    # Reference acceleration, eq (10) with docs/errata.md §3-§6.
     for i in range(m):
         n_dot[i] = n_hat_s_dot[i] if i < d else 0.0
     nnd = dot(n_hat, n_dot)
@@ -494,7 +494,7 @@ def adaptive_law_into(
             rhs[i] = p_r_ddot[i] - rhs[i]
         solve_into(J, rhs, q_r_ddot, lu)  # eq (21)
 
-    # Control law, eq (22), with the Christoffel C (ERRATA 12).
+    # Control law, eq (22), with the Christoffel C (docs/errata.md §12).
     f_term = engage * (fd - k_f * df)
     for i in range(n):
         acc_i = g[i]

@@ -6,7 +6,7 @@ Python/numpy, and the compiled path (numba) inlines it into its closed loop
 
 All quantities are SI, base frame. ``q``: (n,) joint positions, ``qd``: (n,) joint velocities.
 Each kernel returns ``(M, C, g, p, J, Jdot)`` with
-M (n, n) inertia, C (n, n) Christoffel-symbol Coriolis matrix (Mdot - 2C skew, ERRATA 12),
+M (n, n) inertia, C (n, n) Christoffel-symbol Coriolis matrix (Mdot - 2C skew, docs/errata.md §12),
 g (n,) gravity torque, p (m,) rigid-tip position, J (m, n) rigid-tip Jacobian, Jdot (m, n).
 Each ``*_terms`` kernel is a thin allocating wrapper around its ``*_terms_into`` twin, which
 writes the same arithmetic into caller-owned arrays: the compiled loop allocates nothing per step.
