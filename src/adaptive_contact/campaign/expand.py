@@ -11,17 +11,17 @@ import numpy as np
 from .. import batch
 from ..errors import ScenarioError
 from ..scenarios import loader
-from .spec import Axis, Campaign, _is_number, _normalise, get_field
+from .spec import Axis, Campaign, get_field, is_number, normalise
 
 
 def axis_values(campaign: Campaign) -> tuple[list[list], int | None]:
     """The values of each axis (grid points; random draws) and the number of random samples."""
     spec = campaign.spec
-    values = [_normalise(a.points()) for a in spec.grid]
+    values = [normalise(a.points()) for a in spec.grid]
     n = spec.random[0].n if spec.random else None
     for i, a in enumerate(spec.random):
         rng = np.random.default_rng(np.random.SeedSequence(spec.seed, spawn_key=(i,)))
-        values.append(_normalise(a.draw(rng)))
+        values.append(normalise(a.draw(rng)))
     return values, n
 
 
@@ -69,7 +69,7 @@ def _derive(raw: dict, axis: Axis, value, label: str):
             f"{axis.field!r} is relative to {axis.relative_to!r}, which has no value in "
             f"the base scenario (campaign {label})"
         ) from None
-    if not _is_number(ref):
+    if not is_number(ref):
         raise ScenarioError(
             f"{axis.field!r} is relative to {axis.relative_to!r} = {ref!r}, not a number (campaign {label})"
         )

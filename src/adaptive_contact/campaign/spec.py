@@ -79,7 +79,7 @@ class GridAxis(Axis):
             dup = [v for v, k in zip(self.values, keys, strict=True) if keys.count(k) > 1]
             if dup:
                 raise ValueError(f"grid {self.field!r}: duplicate values {dup[:4]}")
-        if self.relative_to is not None and not all(_is_number(v) for v in self.points()):
+        if self.relative_to is not None and not all(is_number(v) for v in self.points()):
             raise ValueError(f"grid {self.field!r}: relative values must be numbers")
         return self
 
@@ -128,7 +128,7 @@ class RandomAxis(Axis):
             raise ValueError(f"{what}: low must be > 0, got {self.low}")
         if self.values is not None:
             _one_kind(self.values, what)
-        if self.relative_to is not None and self.values is not None and not all(map(_is_number, self.values)):
+        if self.relative_to is not None and self.values is not None and not all(map(is_number, self.values)):
             raise ValueError(f"{what}: relative values must be numbers")
         return self
 
@@ -219,14 +219,14 @@ class CampaignSpec(Strict):
         return [*self.grid, *self.random]
 
 
-def _is_number(v) -> bool:
+def is_number(v) -> bool:
     return isinstance(v, int | float) and not isinstance(v, bool)
 
 
 def _kind(v) -> str:
     if isinstance(v, bool):
         return "bool"
-    if _is_number(v):
+    if is_number(v):
         return "number"
     return "string" if isinstance(v, str) else "table or list"
 
@@ -238,11 +238,11 @@ def _one_kind(values: list, what: str) -> None:
         raise ValueError(f"{what}: values mix {' and '.join(kinds)}; give one kind per axis")
 
 
-def _normalise(values: list) -> list:
+def normalise(values: list) -> list:
     """One type per column: ints become floats when the axis mixes them."""
-    nums = [v for v in values if _is_number(v)]
+    nums = [v for v in values if is_number(v)]
     if nums and any(isinstance(v, float) for v in nums):
-        return [float(v) if _is_number(v) else v for v in values]
+        return [float(v) if is_number(v) else v for v in values]
     return list(values)
 
 
@@ -271,7 +271,7 @@ class Campaign:
 
     def grid_points(self) -> dict[str, list]:
         """Each grid axis's column name and values, in order."""
-        return {a.column: _normalise(a.points()) for a in self.spec.grid}
+        return {a.column: normalise(a.points()) for a in self.spec.grid}
 
 
 def shipped_campaigns() -> dict[str, str]:
