@@ -151,6 +151,17 @@ class CriteriaSpec(Strict):
     tangential_m: PositiveFloat = DEFAULT_CRITERIA.tangential_m
 
 
+# The metrics a campaign histograms by default (and summarises, with the force-window error).
+HISTOGRAM_METRICS = (
+    "force_settling_time_s",
+    "tangential_settling_time_s",
+    "normal_settling_time_1deg_s",
+    "final_normal_angle_error_deg",
+    "max_force_overshoot_N",
+    "final_abs_tangential_error_m",
+)
+
+
 class PlotsSpec(Strict):
     """``heatmap``: the two grid columns of the heat maps (default: the two swept grid axes when
     there are exactly two); ``heatmap_metric``: the metric of the second heat map (its median
@@ -158,14 +169,7 @@ class PlotsSpec(Strict):
 
     heatmap: Annotated[list[str], Field(min_length=2, max_length=2)] | None = None
     heatmap_metric: str = "final_normal_angle_error_deg"
-    histograms: list[str] = [
-        "force_settling_time_s",
-        "tangential_settling_time_s",
-        "normal_settling_time_1deg_s",
-        "final_normal_angle_error_deg",
-        "max_force_overshoot_N",
-        "final_abs_tangential_error_m",
-    ]
+    histograms: list[str] = list(HISTOGRAM_METRICS)
 
 
 class CampaignSpec(Strict):

@@ -12,17 +12,9 @@ import numpy as np
 
 from .. import batch
 from ..outcome import OUTCOMES, Outcome
-from .spec import Campaign
+from .spec import HISTOGRAM_METRICS, Campaign
 
-SUMMARY_METRICS = (
-    "force_settling_time_s",
-    "tangential_settling_time_s",
-    "normal_settling_time_1deg_s",
-    "final_normal_angle_error_deg",
-    "max_force_overshoot_N",
-    "final_abs_tangential_error_m",
-    "max_rel_force_error_window",
-)
+SUMMARY_METRICS = (*HISTOGRAM_METRICS, "max_rel_force_error_window")
 
 
 def _finite(values) -> np.ndarray:
