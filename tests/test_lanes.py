@@ -247,8 +247,11 @@ def test_a_singular_jacobian_stops_the_lane_with_the_per_run_loops_reason():
     stretched = replace(base, initial=replace(base.initial, q=np.array([0.7, 0.0])))
     setups = [stretched] * 4 + [base] * 4
     vec, per_run = both(setups)
-    assert vec[0]["outcome"] == "diverged" and vec[0]["reason"].startswith("singular: ")
+    # Singular at t = 0: the run stops before its first sample, so it has no result (failed),
+    # as on the reference path, with the singular pose as its reason.
+    assert vec[0]["outcome"] == "failed" and "before its first sample: singular: " in vec[0]["reason"]
     assert "stretched or folded" in vec[0]["reason"]
+    assert ac.run(stretched).reason == vec[0]["reason"]
     assert vec[4]["outcome"].completed
     for got, want in zip(vec, per_run, strict=True):
         assert_same_metrics(got, want)

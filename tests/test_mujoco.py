@@ -19,6 +19,8 @@ from adaptive_contact.contact import ContactModel, FlatSurface  # noqa: E402
 from adaptive_contact.errors import ScenarioError  # noqa: E402
 from adaptive_contact.geometry import angle_from_normal  # noqa: E402
 from adaptive_contact.metrics import compute_metrics, normal_angle_error_deg  # noqa: E402
+from adaptive_contact.outcome import Outcome  # noqa: E402
+from adaptive_contact.plants.base import PlantWrapper  # noqa: E402
 from adaptive_contact.plants.mujoco_plant import (  # noqa: E402
     IMPEDANCE,
     MujocoOptions,
@@ -158,7 +160,8 @@ def test_paper_run_agrees_with_the_analytic_plant(paper_runs):
     """Measured (5 s, 1 kHz, frictionless, Euler h = 0.1 ms): max |df| 0.017 N (at t = 5 ms),
     RMS 0.8 mN, max |d e_tan| 21 um, normal angle 0.0018 deg, n_hat 8e-5."""
     ra, rm, report = paper_runs
-    assert ra.outcome == rm.outcome == "ok"
+    assert ra.completed and rm.completed, (ra.stop_reason, rm.stop_reason)
+    assert rm.outcome == ra.outcome == Outcome.CONVERGED  # judged alike from the two series
     assert report["max_abs_force_diff_N"] < 0.04
     assert report["rms_force_diff_N"] < 2e-3
     assert report["max_abs_e_tan_diff_m"] < 5e-5
@@ -194,21 +197,14 @@ def test_results_depend_only_on_the_state(paper):
     assert plant.measure(a, 0.001).f == other.measure(a, 0.001).f
 
 
-class _Recording:
-    """Plant wrapper recording MuJoCo's contact force (normal, t1, t2) at every measurement."""
+class _Recording(PlantWrapper):
+    """Plant wrapper recording MuJoCo's contact force (normal, t1, t2) at every measurement. It
+    changes neither what is measured nor how the plant moves, so the plant stays ideal."""
+
+    ideal = True
 
     def __init__(self, plant):
         self.plant, self.forces = plant, []
-        self.robot, self.contact, self.n_joints = plant.robot, plant.contact, plant.n_joints
-
-    def reset(self, q0, qd0):
-        return self.plant.reset(q0, qd0)
-
-    def joint_state(self, x):
-        return self.plant.joint_state(x)
-
-    def advance(self, x, u, t, dt):
-        return self.plant.advance(x, u, t, dt)
 
     def measure(self, x, t):
         m = self.plant.measure(x, t)
@@ -225,7 +221,7 @@ def test_friction_keeps_contact_and_converges(paper):
     5e-4 deg in the fourth)."""
     plant = _Recording(MujocoPlant.from_setup(paper, friction=0.3))
     r = simulate(plant, paper.controller, paper.references, paper.initial, 10.0, SampledData(1000.0))
-    assert r.outcome == "ok"
+    assert r.completed, r.stop_reason
     fc = np.array(plant.forces)
     assert np.all(np.linalg.norm(fc[:, 1:], axis=1) <= 0.3 * fc[:, 0] + 1e-9)  # Coulomb cone
     assert np.max(np.linalg.norm(fc[:, 1:], axis=1) / fc[:, 0]) > 0.29  # it does slide
@@ -252,7 +248,7 @@ def test_time_varying_surface_runs_on_mujoco(event, max_df):
     """Robustness events (measured max |df|: 0.017, 0.071, 0.017 N over 2 s)."""
     setup = build(load_scenario("paper", {"surface.events": [event], "simulation.duration": 2.0}))
     ra, rm, report = run_both(setup, SampledData(1000.0))
-    assert rm.outcome == "ok"
+    assert rm.completed, rm.stop_reason
     assert report["max_abs_force_diff_N"] < max_df
     assert report["max_abs_e_tan_diff_m"] < 5e-5
     np.testing.assert_array_equal(rm.n_s, ra.n_s)
@@ -276,10 +272,10 @@ def test_shipped_robustness_scenario_runs_on_mujoco(name):
     on MuJoCo, with its sensor/actuator wrappers and defences, recovers as on the analytic plant
     (the bounds of tests/test_robustness.py)."""
     setup = build(load_scenario(name))
-    if not isinstance(setup.robot, PlanarTwoLink | CartesianRobot):
-        pytest.skip(f"the MuJoCo plant does not model a {type(setup.robot).__name__}")
     r = simulate_on_mujoco(setup)
-    assert r.outcome == "ok", r.reason
+    assert r.meta.get("plant") == "mujoco"  # the MuJoCo plant ran it, not the analytic one
+    assert r.completed, r.stop_reason
+    assert r.t[-1] == pytest.approx(setup.duration, abs=1.5e-3)  # the whole scenario, not a prefix
     assert np.all(np.isfinite(r.u))
     late = r.t >= 8.0
     assert np.sqrt(np.mean((r.f[late] - r.f_d[late]) ** 2)) < 0.15
@@ -290,7 +286,7 @@ def test_cartesian_3d_runs_on_mujoco():
     """Measured over 3 s: max |df| 0.13 N (the first 50 ms of contact oscillation), RMS 0.016 N."""
     setup = build(load_scenario("cartesian3d", {"simulation.duration": 3.0}))
     ra, rm, report = run_both(setup, SampledData(1000.0))
-    assert rm.outcome == "ok"
+    assert rm.completed, rm.stop_reason
     assert report["max_abs_force_diff_N"] < 0.3
     assert report["rms_force_diff_N"] < 0.04
     assert report["max_abs_e_tan_diff_m"] < 5e-5

@@ -65,11 +65,15 @@ def test_a_run_that_loses_contact_says_so_on_every_engine(stiff):
     lanes, auto_metrics = ac.run([stiff, stiff], engine="lanes", record=False)
     auto = ac.run(stiff, engine="auto")
     assert [r.engine for r in (compiled, lanes, auto)] == ["compiled", "lanes", "compiled"]
+    # The loop is unstable: round-off grows with the oscillation, so the engines part by a few
+    # periods before the fingertip leaves (the reference at 4.202 s, the compiled loops 4.21 s).
     for rec in (compiled, lanes, auto_metrics, auto):
-        assert (rec.outcome, rec.reason) == (ref.outcome, ref.reason), rec.engine
+        assert rec.outcome == ref.outcome == "contact_lost", rec.engine
+        assert rec.metrics["contact_lost_at_s"] == pytest.approx(4.202, abs=0.02), rec.engine
+        assert rec.reason == f"force reached 0 N at t = {rec.metrics['contact_lost_at_s']:.4f} s"
     assert lanes.result is None and compiled.result is not None
     rows = batch.run_batch("paper", [STIFF], engine="lanes", workers=1).rows
-    assert (rows[0]["outcome"], rows[0]["reason"]) == ("contact_lost", LOST_AT)
+    assert (rows[0]["outcome"], rows[0]["reason"]) == ("contact_lost", lanes.reason)
 
 
 def test_the_cli_reports_the_lost_contact_and_exits_0(tmp_path):

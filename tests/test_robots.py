@@ -240,16 +240,45 @@ def test_cartesian_inverse_kinematics_round_trip():
 
 
 def test_paper_arm_terms_at_a_known_pose():
-    """Hand-evaluated values at q = [0, pi/2] for the paper's arm (l = 0.3, 0.2; m = 0.8, 0.6)."""
-    q = np.array([0.0, np.pi / 2])
-    M, C, g, p, J, Jdot = PLANAR.terms(q, np.array([1.0, 0.0]))
+    """Hand-evaluated values at q = [0, pi/2], qd = [1, 0] for the paper's arm (l = 0.3, 0.2;
+    m = 0.8, 0.6; uniform rods), and the rigid-body properties of all six terms at that pose.
+
+    With h = -m2 l1 lc2 sin q2 = -0.018 kg m^2: C = [[h qd2, h (qd1 + qd2)], [-h qd1, 0]];
+    the tip is at (l1, l2), J = [[-l2, -l2], [l1, 0]], and with qd2 = 0 the arm turns rigidly
+    about the base, so Jdot qd = -qd1^2 p (centripetal).
+    """
+    q, qd = np.array([0.0, np.pi / 2]), np.array([1.0, 0.0])
+    M, C, g, p, J, Jdot = PLANAR.terms(q, qd)
     m1, m2, l1, l2 = 0.8, 0.6, 0.3, 0.2
     I1, I2 = m1 * l1**2 / 12, m2 * l2**2 / 12
+    h = -m2 * l1 * (l2 / 2)
     np.testing.assert_allclose(M[1, 1], m2 * (l2 / 2) ** 2 + I2)
     np.testing.assert_allclose(M[0, 1], m2 * (l2 / 2) ** 2 + I2)  # cos q2 = 0
     np.testing.assert_allclose(M[0, 0], m1 * (l1 / 2) ** 2 + I1 + m2 * (l1**2 + (l2 / 2) ** 2) + I2)
     np.testing.assert_allclose(g, [(m1 * l1 / 2 + m2 * l1) * 9.81, 0.0], atol=1e-12)
     np.testing.assert_allclose(p, [l1, l2], atol=1e-15)
+    np.testing.assert_allclose(C, [[0.0, h], [-h, 0.0]], rtol=0, atol=1e-15)
+    np.testing.assert_allclose(J, [[-l2, -l2], [l1, 0.0]], rtol=0, atol=1e-15)
+    np.testing.assert_allclose(Jdot, [[-l1, 0.0], [-l2, -l2]], rtol=0, atol=1e-15)
+    np.testing.assert_allclose(Jdot @ qd, -p, rtol=0, atol=1e-15)
+
+    # The same terms against their definitions, at this pose, for qd = [1, 0] (Mdot = 0 there)
+    # and for a velocity that moves the elbow (Mdot != 0). Tolerances: central differences with
+    # h = 1e-6 are exact to ~1e-10 here; the terms are O(0.01..1).
+    np.testing.assert_allclose(M, M.T, rtol=0, atol=1e-15)
+    assert np.min(np.linalg.eigvalsh(M)) > 1e-3  # smallest eigenvalue 7.2e-3 kg m^2
+    J_fd = np.column_stack([central(PLANAR.fk, q, e) for e in np.eye(2)])
+    np.testing.assert_allclose(J, J_fd, rtol=0, atol=1e-8)
+    for v in (qd, np.array([0.7, -1.3])):
+        _, C_v, _, _, _, Jdot_v = PLANAR.terms(q, v)
+        Mdot = central(PLANAR.mass_matrix, q, v)  # d/dt M(q(t)) with q' = v
+        N = Mdot - 2.0 * C_v
+        np.testing.assert_allclose(N + N.T, 0.0, rtol=0, atol=1e-8)
+        np.testing.assert_allclose(Jdot_v, central(PLANAR.jacobian, q, v), rtol=0, atol=1e-8)
+        np.testing.assert_allclose(
+            Jdot_v @ v, central(lambda x, w=v: PLANAR.jacobian(x) @ w, q, v), rtol=0, atol=1e-8
+        )
+    assert np.abs(central(PLANAR.mass_matrix, q, np.array([0.7, -1.3]))).max() > 1e-2  # Mdot != 0
 
 
 @pytest.mark.parametrize(

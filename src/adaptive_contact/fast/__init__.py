@@ -378,13 +378,7 @@ class FastController:
         self.reset()
 
     def reset(self) -> None:
-        p, v = self.problem, self.problem.vector
-        S = np.empty(L.state_len(p.n, p.d))
-        S[0:2] = v[int(v[L.H_THETA0]) :][:2]
-        S[2 : 2 + p.d] = v[int(v[L.H_NHAT0]) :][: p.d]
-        S[2 + p.d] = v[L.H_DF0]
-        S[3 + p.d :] = v[int(v[L.H_SUP0]) :][: S.size - 3 - p.d]
-        self.state = S
+        self.state = L.initial_state(self.problem.vector)  # as the compiled loop starts a run
 
     def step(self, q, qd, f, t) -> np.ndarray:
         """Torque u (n,) for the measurement at time t; advances the estimates."""

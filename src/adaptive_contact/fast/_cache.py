@@ -20,6 +20,7 @@ _PACKAGE = Path(__file__).resolve().parent.parent
 DEPENDENCIES = (
     "fast/loop.py",
     "fast/lanes.py",
+    "fast/_planar.py",
     "fast/layout.py",
     "controller/law.py",
     "controller/safety.py",
@@ -27,10 +28,12 @@ DEPENDENCIES = (
     "plants/sensors.py",
     "simulation.py",
 )
-# The compiled files and what each one's stamp covers: the per-run loop does not use lanes.py,
-# so an edit there leaves the per-run loop's cache valid.
+# The compiled files and what each one's stamp covers: the per-run loop does not use lanes.py or
+# the planar kernels generated for it, so an edit there leaves the per-run loop's cache valid.
 _LOOP_FILES = {
-    str(_PACKAGE / "fast" / "loop.py"): tuple(d for d in DEPENDENCIES if d != "fast/lanes.py"),
+    str(_PACKAGE / "fast" / "loop.py"): tuple(
+        d for d in DEPENDENCIES if d not in ("fast/lanes.py", "fast/_planar.py")
+    ),
     str(_PACKAGE / "fast" / "lanes.py"): DEPENDENCIES,
 }
 

@@ -16,9 +16,13 @@ mu != 1 calls pow, which LLVM runs lane by lane), references made of Constant an
 models, no timing jitter. :func:`lane_support` says why a problem is outside
 it; :func:`adaptive_contact.fast.run_fast_batch` sends those runs to the per-run loop.
 
-The controller's equations here are a second copy of ``controller/law.py``'s
-``adaptive_law_into`` (n = m = d = 2, unrolled, same operation order), the robot terms are the
-shared :func:`~adaptive_contact.robots.kernels.planar2_terms_cs`, and the metrics those of
+No equation of the controller is written here. The law, its Euler update and V are
+``controller/law.py``'s ``adaptive_law_into`` and ``euler_update_into`` and
+``simulation.lyapunov_terms`` as :mod:`._planar` specialises them to scalars (generated from
+those kernels by :mod:`._specialise`: the same operations in the same order, each branch on data
+a select; ``tests/test_layout.py`` checks the file is up to date and agrees with the kernels bit
+for bit); the robot terms are the shared
+:func:`~adaptive_contact.robots.kernels.planar2_terms_cs`; the metrics are those of
 :func:`.loop.metrics_update`. ``tests/test_lanes.py`` pins this loop to the per-run loop and to
 the readable path (1e-9 relative on the series' metrics, the same outcome and stop).
 """
@@ -35,6 +39,7 @@ from ..controller import law
 from ..robots.kernels import planar2_terms_cs
 from . import _cache  # noqa: F401  (the dependency-aware cache locators, before @njit)
 from . import layout as L
+from ._planar import adaptive_law_planar, euler_update_planar, lyapunov_planar
 from .loop import force_law, metrics_finish, potential
 
 LANES = 32  # runs per block: a multiple of the vector width (8 doubles with AVX-512)
@@ -252,100 +257,60 @@ def _control(Z, b, t, dt, cos1, last, power):
     pd0, pdd0, pddd0 = _reference(Z, b, 1, t)
     pd1, pdd1, pddd1 = _reference(Z, b, 2, t)
 
-    # The adaptive law (law.adaptive_law_into with adapt = engage = 1); h = f_d^(1/mu).
+    # The adaptive law: law.adaptive_law_into and law.euler_update_into as ._planar specialises
+    # them (adapt = engage = 1; the outputs of a singular step are never used: the lane stops).
     mu = Z[P_MU * LANES + b] if power else 1.0
-    h, h_dot, h_ddot = law.force_shape(fd, fd_dot, fd_ddot, mu)
-    alpha, beta, gamma = Z[P_ALPHA * LANES + b], Z[P_BETA * LANES + b], Z[P_GAMMA * LANES + b]
-    k_f, eps, r = Z[P_KF * LANES + b], Z[P_EPS * LANES + b], Z[P_R * LANES + b]
-    kp = k_f + 1.0
-    nn = 0.0 + nh0 * nh0 + nh1 * nh1
-    no0, no1 = nh0 / nn, nh1 / nn
-    pdot0 = 0.0 + J00 * qd1 + J01 * qd2
-    pdot1 = 0.0 + J10 * qd1 + J11 * qd2
-    df = f - fd
-    dx_hat = r - th1 + (0.0 + nh0 * px + nh1 * py)
-    dxd_hat = th0 * h
-    dxd_rate_hat = th0 * h_dot
-    ddx_hat = dx_hat - dxd_hat
-    bracket = dxd_rate_hat - beta * ddx_hat - gamma * dF
-    vt0 = pdd0 - alpha * (px - pd0)
-    vt1 = pdd1 - alpha * (py - pd1)
-    cq = (0.0 + nh0 * vt0 + nh1 * vt1) / nn
-    prd0 = vt0 - nh0 * cq + no0 * bracket
-    prd1 = vt1 - nh1 * cq + no1 * bracket
-    scale = 1.0 * np.sqrt(0.0 + J00 * J00 + J10 * J10) * np.sqrt(0.0 + J01 * J01 + J11 * J11)
-    detJ = J00 * J11 - J01 * J10
-    jm = abs(detJ) / scale if scale != 0.0 else 0.0
-    singular = jm < law.SINGULARITY_TOL
-    qrd0 = (J11 * prd0 - J01 * prd1) / detJ
-    qrd1 = (J00 * prd1 - J10 * prd0) / detJ
-    s0, s1 = qd1 - qrd0, qd2 - qrd1
-    zeta0 = h_dot + beta * h
-    G0, G1 = Z[P_G_0 * LANES + b], Z[P_G_1 * LANES + b]
-    Gn0, Gn1 = Z[P_GN0 * LANES + b], Z[P_GN1 * LANES + b]
-    thd0 = -G0 * zeta0 * kp * df * 1.0
-    thd1 = -G1 * beta * kp * df * 1.0
-    nd0 = -Gn0 * (f * (pdot0 - prd0) - kp * df * (pdot0 + beta * px))
-    nd1 = -Gn1 * (f * (pdot1 - prd1) - kp * df * (pdot1 + beta * py))
-    n00, n01 = Z[P_N00 * LANES + b], Z[P_N01 * LANES + b]
-    a_s = 0.0 + n00 * nh0 + n01 * nh1
-    b_s = 0.0 + n00 * nd0 + n01 * nd1
-    n0Gn0 = 0.0 + n00 * (Gn0 * n00) + n01 * (Gn1 * n01)
-    if (a_s <= eps) & (b_s < 0.0):  # project_rate_into
-        c_p = b_s / n0Gn0
-        nd0 = nd0 - (Gn0 * n00) * c_p
-        nd1 = nd1 - (Gn1 * n01) * c_p
-    dF_dot = df * 1.0
-    nnd = 0.0 + nh0 * nd0 + nh1 * nd1
-    c2 = 2.0 * nnd / (nn * nn)
-    nv = 0.0 + nh0 * vt0 + nh1 * vt1
-    ndv = 0.0 + nd0 * vt0 + nd1 * vt1
-    d_dxd_rate_hat = thd0 * h_dot + th0 * h_ddot
-    d_dx_hat = -thd1 + (0.0 + nd0 * px + nd1 * py) + (0.0 + nh0 * pdot0 + nh1 * pdot1)
-    d_dxd_hat = thd0 * h + th0 * h_dot
-    d_bracket = 1.0 * (d_dxd_rate_hat - beta * (d_dx_hat - d_dxd_hat) - gamma * dF_dot)
-    ac0 = pddd0 - alpha * (pdot0 - pdd0)
-    ac1 = pddd1 - alpha * (pdot1 - pdd1)
-    ca = (0.0 + nh0 * ac0 + nh1 * ac1) / nn
-    prdd0 = ac0 - nh0 * ca
-    prdd1 = ac1 - nh1 * ca
-    prdd0 += (c2 * nh0 * nv - (nd0 * nv + nh0 * ndv) / nn) + (nd0 / nn - nh0 * c2) * bracket + no0 * d_bracket
-    prdd1 += (c2 * nh1 * nv - (nd1 * nv + nh1 * ndv) / nn) + (nd1 / nn - nh1 * c2) * bracket + no1 * d_bracket
-    rh0 = prdd0 - (0.0 + Jd00 * qrd0 + Jd01 * qrd1)
-    rh1 = prdd1 - (0.0 + Jd10 * qrd0 + Jd11 * qrd1)
-    qrdd0 = (J11 * rh0 - J01 * rh1) / detJ
-    qrdd1 = (J00 * rh1 - J10 * rh0) / detJ
-    f_term = 1.0 * (fd - k_f * df)
+    beta, gamma = Z[P_BETA * LANES + b], Z[P_GAMMA * LANES + b]
+    k_f, eps = Z[P_KF * LANES + b], Z[P_EPS * LANES + b]
     D00, D01 = Z[P_D00 * LANES + b], Z[P_D01 * LANES + b]
     D10, D11 = Z[P_D10 * LANES + b], Z[P_D11 * LANES + b]
-    u1 = g1 + (M00 * qrdd0 + C00 * qrd0 - D00 * s0) + (M01 * qrdd1 + C01 * qrd1 - D01 * s1)
-    u1 = u1 + J00 * nh0 * f_term + J10 * nh1 * f_term
-    u2 = g2 + (M01 * qrdd0 + C10 * qrd0 - D10 * s0) + (M11 * qrdd1 + 0.0 * qrd1 - D11 * s1)
-    u2 = u2 + J01 * nh0 * f_term + J11 * nh1 * f_term
-
-    # Euler update of the estimates and the projection back onto S (law.euler_update_into).
-    th0_n = th0 + dt * thd0
-    th1_n = th1 + dt * thd1
-    nh0_n = nh0 + dt * nd0
-    nh1_n = nh1 + dt * nd1
-    a_e = 0.0 + n00 * nh0_n + n01 * nh1_n
-    if a_e < eps:
-        c_e = (eps - a_e) / n0Gn0
-        nh0_n = nh0_n + (Gn0 * n00) * c_e
-        nh1_n = nh1_n + (Gn1 * n01) * c_e
-    dF_n = dF + dt * dF_dot
+    G0, G1 = Z[P_G_0 * LANES + b], Z[P_G_1 * LANES + b]
+    Gn0, Gn1 = Z[P_GN0 * LANES + b], Z[P_GN1 * LANES + b]
+    n00, n01 = Z[P_N00 * LANES + b], Z[P_N01 * LANES + b]
+    (u1, u2, thd0, thd1, nd0, nd1, dF_dot, s0, s1, _, _, _, _, jm) = adaptive_law_planar(
+        T,
+        (qd1, qd2),
+        f,
+        (fd, fd_dot, fd_ddot, pd0, pd1, pdd0, pdd1, pddd0, pddd1),
+        (th0, th1),
+        (nh0, nh1),
+        dF,
+        (n00, n01),
+        (Z[P_ALPHA * LANES + b], beta, gamma, k_f, eps, mu, Z[P_R * LANES + b]),
+        (D00, D01, D10, D11),
+        (G0, G1),
+        (Gn0, Gn1),
+    )
+    singular = jm < law.SINGULARITY_TOL
+    th0_n, th1_n, nh0_n, nh1_n, dF_n = euler_update_planar(
+        (th0, th1), (nh0, nh1), dF, (thd0, thd1), (nd0, nd1), dF_dot, dt, (n00, n01), (Gn0, Gn1), eps
+    )
 
     # The recorded row's V (loop.fill_row; W enters no metric) and the metrics (loop.metrics_update).
+    df = f - fd
     e_tan = -ns1 * (px - pd0) + ns0 * (py - pd1)
     tht0, tht1 = Z[P_THT0 * LANES + b], Z[P_THT1 * LANES + b]
+    h, _, _ = law.force_shape(fd, fd_dot, fd_ddot, mu)
     dx_d = tht0 * h
     i_pot = potential(k_s, dx_true, mu_c) - potential(k_s, dx_d, mu_c) - fd * (dx_true - dx_d)
-    e0, e1 = ns0 - nh0, ns1 - nh1
-    n_term = 0.0 + e0 * e0 / Gn0 + e1 * e1 / Gn1
-    e0, e1 = tht0 - th0, tht1 - th1
-    th_term = 0.0 + e0 * e0 / G0 + e1 * e1 / G1
-    sMs = 0.0 + (0.0 + s0 * M00 + s1 * M01) * s0 + (0.0 + s0 * M01 + s1 * M11) * s1
-    V = 0.5 * sMs + kp * i_pot + 0.5 * kp * gamma * dF * dF + 0.5 * n_term + 0.5 * th_term
+    V, _ = lyapunov_planar(
+        (s0, s1),
+        (M00, M01, M11),
+        (D00, D01, D10, D11),
+        (G0, G1),
+        (Gn0, Gn1),
+        (ns0, ns1),
+        (nh0, nh1),
+        (tht0, tht1),
+        (th0, th1),
+        dF,
+        dx_true - dx_d,
+        df,
+        i_pot,
+        k_f + 1.0,
+        beta,
+        gamma,
+    )
     ab = 0.0 + nh0 * ns0 + nh1 * ns1
     aa = 0.0 + nh0 * nh0 + nh1 * nh1
     bb = 0.0 + ns0 * ns0 + ns1 * ns1
@@ -612,9 +577,7 @@ def settle_cosine() -> float:
 # --- Python side: which problems a block runs, and how a block is filled ---------------------
 def lane_support(prob) -> str | None:
     """None when the problem (a :class:`~.problem.FastProblem`) runs in a block, else why not."""
-    from .loop import unpack
-
-    pb = unpack(prob.vector)
+    pb = L.unpack(prob.vector)
     checks = (
         (pb.robot == L.ROBOT_PLANAR2 and pb.crobot == L.ROBOT_PLANAR2, "a robot other than the planar arm"),
         (bool(pb.same_robot), "a controller model that differs from the plant's arm"),
@@ -644,9 +607,7 @@ def lane_support(prob) -> str | None:
 
 def block_key(prob) -> tuple:
     """Problems with equal keys can share a block (the period loop is the block's)."""
-    from .loop import unpack
-
-    pb = unpack(prob.vector)
+    pb = L.unpack(prob.vector)
     power = pb.mu_c != 1.0 or pb.gains[law.MU] != 1.0
     return (pb.dt, pb.duration, pb.substeps, pb.window, pb.force_window, power)
 
@@ -668,9 +629,7 @@ def _ref_rows(terms, k):
 
 def pack(prob, Z, b) -> None:
     """Lane b of a block: the problem's parameters and initial state into the block's array Z."""
-    from .loop import unpack
-
-    pb = unpack(prob.vector)
+    pb = L.unpack(prob.vector)
     P = S = Z[: N_ROWS * LANES].reshape(N_ROWS, LANES)
     S[:, b] = 0.0
     g = pb.gains
@@ -689,7 +648,7 @@ def pack(prob, Z, b) -> None:
         (P_R, law.RADIUS),
     ):
         P[row, b] = g[i]
-    P[P_D00 : P_D11 + 1, b] = pb.D.ravel()
+    P[P_D00 : P_D11 + 1, b] = pb.damping.ravel()
     P[[P_G_0, P_G_1, P_GN0, P_GN1], b] = pb.Gamma[0], pb.Gamma[1], pb.Gamma_n[0], pb.Gamma_n[1]
     P[[P_N00, P_N01], b] = pb.n0
     P[[P_TAU0, P_TAU1], b] = pb.tau_act

@@ -1,77 +1,32 @@
 """Layouts of the flat arrays the compiled loop reads and writes.
 
-A run is one float64 *problem vector*: a header of :data:`N_HEADER` entries (dimensions, flags,
-scalars, and the offsets ``H_*`` of the variable-length sections that follow it). The loop keeps
-the controller estimates in a *state vector*, records one *row* per recorded sample, accumulates
-the *metrics vector* of :func:`adaptive_contact.compute_metrics` on the fly, and reports how the
-run ended in an *info vector*. Integers (counts, kinds, seeds) are stored as exact floats.
+A run is one float64 *problem vector*: a header (scalars, and the offsets of the sections that
+follow it). The loop keeps the controller estimates in a *state vector*, records one *row* per
+recorded sample, accumulates the *metrics vector* of :func:`adaptive_contact.compute_metrics`
+on the fly, and reports how the run ended in an *info vector*. Integers (counts, kinds, seeds)
+are stored as exact floats.
+
+The problem vector, the state vector and the record row are each declared once, as a table of
+(name, shape) below; everything else about them is generated from the table when this module
+is imported: the header slots ``H_<NAME>``, the packer :func:`pack_problem`, the unpacker
+:func:`unpack` (the named views the loop reads, as a :data:`Problem` namedtuple), the state's
+offsets :func:`state_layout` and initial value :func:`initial_state_into`, and the record's
+:func:`columns`. :func:`generated_source` shows the generated functions.
 """
 
 from __future__ import annotations
 
+import linecache
+import math
+from collections import namedtuple
+
+import numpy as np
 from numba.extending import register_jitable
 
-from ..controller.safety import SUP_HEAD
-
-# --- Problem vector header -------------------------------------------------------------------
-(
-    H_N,
-    H_M,
-    H_D,
-    H_ROBOT,
-    H_ROBOT_P,
-    H_ROBOT_NP,
-    H_CROBOT,
-    H_CROBOT_P,
-    H_CROBOT_NP,
-    H_SAME_ROBOT,
-    H_NORMAL,
-    H_POINT,
-    H_RADIUS,
-    H_K0,
-    H_MU_C,
-    H_EVENTS,
-    H_N_EVENTS,
-    H_FREF,
-    H_N_FREF,
-    H_PREF,
-    H_N_PREF,
-    H_GAINS,
-    H_DMAT,
-    H_GAMMA,
-    H_GAMMA_N,
-    H_SUPERVISED,
-    H_CFG,
-    H_TAU_CTRL,
-    H_THETA_REF,
-    H_SUP0,
-    H_SENSED,
-    H_SP,
-    H_BURSTS,
-    H_N_BURSTS,
-    H_SENSOR_SEED,
-    H_DELAY,
-    H_TAU_ACT,
-    H_WRAPPED,
-    H_Q0,
-    H_QD0,
-    H_THETA0,
-    H_NHAT0,
-    H_DF0,
-    H_N0,
-    H_DT,
-    H_JITTER,
-    H_JITTER_SEED,
-    H_DURATION,
-    H_SUBSTEPS,
-    H_MAX_SAMPLES,
-    H_WINDOW,
-    H_FORCE_WINDOW,
-    H_FORCE_BAND,
-    H_TANGENTIAL_BAND,
-    H_DIVERGENCE_SPEED,
-) = range(55)
-N_HEADER = 55
+# (the constants the tables' shapes name)
+from ..controller.law import N_GAINS  # noqa: F401
+from ..controller.safety import N_CFG, SUP_HEAD  # noqa: F401
+from ..plants.sensors import N_SP  # noqa: F401
 
 # Robot kinds (the kernels of robots/kernels.py).
 ROBOT_PLANAR2, ROBOT_CARTESIAN = 0, 1
@@ -94,61 +49,6 @@ R_KIND, R_OMEGA, R_T, R_T0, R_A = 0, 1, 2, 3, 4
 def term_len(k):
     """Length of one reference term of dimension k."""
     return R_A + 3 * k
-
-
-# --- State vector: theta_hat (2), n_hat (d), delta_F, then the supervisor memory ------------
-ST_THETA, ST_NHAT = 0, 2
-
-
-@register_jitable
-def state_len(n, d):
-    return 3 + d + SUP_HEAD + 2 * n
-
-
-# --- Record columns --------------------------------------------------------------------------
-@register_jitable
-def columns(n, m, d):
-    """Column offsets of a record row: (t, q, qd, p, f, f_d, p_d, e_tan, theta_hat, n_hat,
-    delta_F, u, V, W, n_s, theta, status, f_measured, ncols)."""
-    c_t = 0
-    c_q = 1
-    c_qd = c_q + n
-    c_p = c_qd + n
-    c_f = c_p + m
-    c_fd = c_f + 1
-    c_pd = c_fd + 1
-    c_etan = c_pd + m
-    c_th = c_etan + 1
-    c_nh = c_th + 2
-    c_dF = c_nh + d
-    c_u = c_dF + 1
-    c_V = c_u + n
-    c_W = c_V + 1
-    c_ns = c_W + 1
-    c_theta = c_ns + d
-    c_status = c_theta + 2
-    c_fmeas = c_status + 1
-    return (
-        c_t,
-        c_q,
-        c_qd,
-        c_p,
-        c_f,
-        c_fd,
-        c_pd,
-        c_etan,
-        c_th,
-        c_nh,
-        c_dF,
-        c_u,
-        c_V,
-        c_W,
-        c_ns,
-        c_theta,
-        c_status,
-        c_fmeas,
-        c_fmeas + 1,
-    )
 
 
 # --- Metrics vector (see adaptive_contact.metrics.compute_metrics) ---------------------------
@@ -200,3 +100,290 @@ I_Q = 5  # the measured q at a singular stop (n entries)
 @register_jitable
 def info_len(n):
     return I_Q + n
+
+
+# --- The tables ------------------------------------------------------------------------------
+# A shape is a tuple of dimensions, each an int or an expression in n, m, d and this module's
+# constants; "*" (first dimension only) is a row count the problem vector's header records. In
+# the problem vector a scalar is one of "int", "bool", "float" (how the loop reads it, all
+# stored as floats) and lives in the header; a section follows the header, its offset (and row
+# count) in the header.
+
+# The problem vector: one run, as the loop reads it (``unpack(P).<name>``).
+PROBLEM = (
+    ("n", "int"),  # joints
+    ("m", "int"),  # task coordinates
+    ("d", "int"),  # position coordinates
+    ("robot", "int"),  # the plant's robot: ROBOT_PLANAR2, ROBOT_CARTESIAN
+    ("robot_p", ("*",)),  # its parameters
+    ("crobot", "int"),  # the controller's robot model
+    ("crobot_p", ("*",)),
+    ("same_robot", "bool"),  # the model is the plant's robot
+    ("normal0", ("d",)),  # the surface at t = 0
+    ("point0", ("d",)),
+    ("radius", "float"),  # the tip radius
+    ("k0", "float"),  # the stiffness at t = 0
+    ("mu_c", "float"),  # the contact's force-law exponent
+    ("events", ("*", "EV_LEN")),  # contact events, E_* columns
+    ("fref", ("*", "term_len(1)")),  # reference terms, R_* columns
+    ("pref", ("*", "term_len(m)")),
+    ("gains", ("N_GAINS",)),  # controller.law's gains vector
+    ("damping", ("n", "n")),  # D
+    ("Gamma", (2,)),
+    ("Gamma_n", ("d",)),
+    ("supervised", "bool"),  # the supervised controller, with:
+    ("cfg", ("N_CFG",)),  # its configuration vector
+    ("tau_ctrl", ("n",)),  # its torque limits
+    ("theta_ref", (2,)),
+    ("sup0", ("SUP_HEAD + 2 * n",)),  # its initial memory
+    ("sensed", "bool"),  # a Sensed wrapper, with:
+    ("sp", ("N_SP",)),  # its sensor vector
+    ("bursts", ("*", 2)),
+    ("sensor_seed", "int"),
+    ("delay", "int"),  # force delay, samples
+    ("tau_act", ("n",)),  # actuator limits (Saturated; inf without)
+    ("wrapped", "bool"),  # any sensor or actuator wrapper
+    ("q0", ("n",)),  # the initial state
+    ("qd0", ("n",)),
+    ("theta0", (2,)),
+    ("nhat0", ("d",)),
+    ("dF0", "float"),
+    ("n0", ("d",)),
+    ("dt", "float"),  # sampled-data mode
+    ("jitter", "float"),
+    ("jitter_seed", "int"),
+    ("duration", "float"),
+    ("substeps", "int"),
+    ("max_samples", "int"),  # an upper bound on the samples
+    ("window", "int"),  # ring rows of the windowed metrics
+    ("force_window", "float"),  # s, of max_rel_force_error_window
+    ("force_band", "float"),  # metrics.FORCE_BAND, as data (see problem.compile_setup)
+    ("tangential_band", "float"),
+    ("divergence_speed", "float"),
+)
+
+# The state vector: the controller's estimates and the supervisor's memory; each entry starts
+# at the problem field named third.
+STATE = (
+    ("theta_hat", (2,), "theta0"),
+    ("n_hat", ("d",), "nhat0"),
+    ("delta_F", (1,), "dF0"),
+    ("sup", ("SUP_HEAD + 2 * n",), "sup0"),
+)
+
+# The record row: the series of a SimulationResult, by their names there.
+COLUMNS = (
+    ("t", (1,)),
+    ("q", ("n",)),
+    ("qd", ("n",)),
+    ("p", ("m",)),
+    ("f", (1,)),
+    ("f_d", (1,)),
+    ("p_d", ("m",)),
+    ("e_tan", (1,)),
+    ("theta_hat", (2,)),
+    ("n_hat", ("d",)),
+    ("delta_F", (1,)),
+    ("u", ("n",)),
+    ("V", (1,)),
+    ("W", (1,)),
+    ("n_s", ("d",)),
+    ("theta", (2,)),
+    ("status", (1,)),
+    ("f_measured", (1,)),
+)
+
+
+# --- What the tables generate ----------------------------------------------------------------
+_SCALARS = ("int", "bool", "float")
+_SOURCES: dict[str, str] = {}
+
+
+def _define(name: str, source: str):
+    """Define the generated function ``name`` in this module (its source kept for tracebacks,
+    ``inspect`` and :func:`generated_source`)."""
+    filename = f"<{__name__}: generated {name}>"
+    linecache.cache[filename] = (len(source), None, source.splitlines(True), filename)
+    exec(compile(source, filename, "exec"), globals())
+    _SOURCES[name] = source
+    return globals()[name]
+
+
+def generated_source() -> str:
+    """The source of every function generated from the tables."""
+    return "\n\n".join(_SOURCES.values())
+
+
+def _length(shape) -> str:
+    """The number of entries of a (fixed) section shape, as an expression."""
+    return " * ".join(f"({x})" if isinstance(x, str) and " " in x else str(x) for x in shape)
+
+
+def _offsets(name: str, table, args: str, doc: str) -> str:
+    """A function of the dimensions ``args`` returning the offset of each entry of ``table``
+    (laid out one after the other from 0) and then the total length."""
+    lines = [f"def {name}({args}):", f'    """{doc}"""', "    o0 = 0"]
+    for i, row in enumerate(table):
+        lines.append(f"    o{i + 1} = o{i} + {_length(row[1])}")
+    lines.append("    return " + ", ".join(f"o{i}" for i in range(len(table) + 1)))
+    return "\n".join(lines) + "\n"
+
+
+def _header(table):
+    """(name, kind, header slot, rows slot or None) of each field: a scalar's slot holds its
+    value, a section's its offset, a counted section's second slot its rows."""
+    fields, slot = [], 0
+    for name, shape in table:
+        if isinstance(shape, str):
+            if shape not in _SCALARS:
+                raise ValueError(f"{name}: a scalar is one of {_SCALARS}, got {shape!r}")
+            fields.append((name, shape, slot, None))
+            slot += 1
+            continue
+        if "*" in shape[1:]:
+            raise ValueError(f"{name}: only the first dimension may be '*'")
+        counted = shape[0] == "*"
+        fields.append((name, shape, slot, slot + 1 if counted else None))
+        slot += 2 if counted else 1
+    return fields, slot
+
+
+_FIELDS, N_HEADER = _header(PROBLEM)
+for _name, _shape, _slot, _rows in _FIELDS:
+    globals()[f"H_{_name.upper()}"] = _slot
+    if _rows is not None:
+        globals()[f"H_{_name.upper()}_ROWS"] = _rows
+del _name, _shape, _slot, _rows
+if len({f[0].upper() for f in _FIELDS}) != len(_FIELDS):
+    raise ValueError("the problem fields' upper-case names must differ (they name H_* slots)")
+if {f[0] for f in _FIELDS} & set(globals()):
+    raise ValueError("a problem field shadows a name of this module that the shapes may use")
+
+Problem = namedtuple("Problem", [f[0] for f in _FIELDS], module=__name__)
+
+
+def _unpack_source() -> str:
+    lines = [
+        "def unpack(P):",
+        '    """The problem vector\'s fields as a Problem: scalars, and views of the sections (no',
+        '    copies). Generated from PROBLEM."""',
+    ]
+    for name, shape, slot, rows in _FIELDS:
+        if isinstance(shape, str):
+            read = {"int": "int(P[{}])", "bool": "P[{}] > 0.0", "float": "P[{}]"}[shape]
+            lines.append(f"    {name} = {read.format(slot)}")
+            continue
+        lines.append(f"    o = int(P[{slot}])")
+        dims = list(shape)
+        if rows is not None:
+            lines.append(f"    r = int(P[{rows}])")
+            dims[0] = "r"
+        view = f"P[o : o + {_length(dims)}]"
+        if len(dims) > 1:
+            view += ".reshape((" + ", ".join(str(x) for x in dims) + "))"
+        lines.append(f"    {name} = {view}")
+    lines.append("    return Problem(" + ", ".join(f[0] for f in _FIELDS) + ")")
+    return "\n".join(lines) + "\n"
+
+
+unpack = register_jitable(_define("unpack", _unpack_source()))
+# Shapes as Python code, for the packer.
+_SHAPE_CODE = {
+    name: tuple(
+        compile(x, f"<shape of {name}>", "eval") if isinstance(x, str) and x != "*" else x for x in shape
+    )
+    for name, shape, _, _ in _FIELDS
+    if not isinstance(shape, str)
+}
+
+
+def pack_problem(**fields) -> np.ndarray:
+    """The problem vector of ``fields``, one per entry of :data:`PROBLEM` (by name): scalars
+    as numbers, sections as arrays of their shapes (a counted section's rows as given)."""
+    missing = [f[0] for f in _FIELDS if f[0] not in fields]
+    extra = sorted(set(fields) - {f[0] for f in _FIELDS})
+    if missing or extra:
+        raise TypeError(f"pack_problem: missing fields {missing}, unknown fields {extra}")
+    head = np.zeros(N_HEADER)
+    parts, size, dims = [], N_HEADER, {}
+    for name, shape, slot, rows in _FIELDS:
+        value = fields[name]
+        if isinstance(shape, str):
+            x = float(value)
+            if shape == "int" and (not math.isfinite(x) or x != int(x) or abs(x) >= 2**53):
+                raise ValueError(f"{name}: {value!r} is not an integer a float holds exactly")
+            head[slot] = float(bool(value)) if shape == "bool" else x
+            if shape == "int":
+                dims[name] = int(x)
+            continue
+        a = np.asarray(value, dtype=float)
+        want = tuple(
+            -1 if x == "*" else (eval(x, globals(), dims) if not isinstance(x, int) else x)
+            for x in _SHAPE_CODE[name]
+        )
+        try:
+            a = a.reshape(want)
+        except ValueError:
+            raise ValueError(f"{name}: shape {a.shape} does not fit {shape} = {want}") from None
+        head[slot] = size
+        if rows is not None:
+            head[rows] = a.shape[0]
+        parts.append(a.ravel())
+        size += a.size
+    return np.concatenate([head, *parts])
+
+
+def _state_sources():
+    problem = dict(PROBLEM)
+    for name, shape, init in STATE:
+        if problem.get(init) != shape and not (shape == (1,) and problem.get(init) == "float"):
+            raise ValueError(f"state entry {name} {shape}: its initial field {init} is {problem.get(init)}")
+    offsets = _offsets(
+        "state_layout",
+        STATE,
+        "n, d",
+        "Offsets of the state vector's entries (" + ", ".join(e[0] for e in STATE) + "), then its length.",
+    )
+    lines = [
+        "def initial_state_into(pb, S):",
+        '    """The initial state of the unpacked problem pb into S (state_len(pb.n, pb.d),)."""',
+        "    n, d = pb.n, pb.d",
+        "    " + ", ".join(f"o{i}" for i in range(len(STATE))) + ", _ = state_layout(n, d)",
+    ]
+    for i, (_, shape, init) in enumerate(STATE):
+        if problem[init] == "float":
+            lines.append(f"    S[o{i}] = pb.{init}")
+        else:
+            lines.append(f"    S[o{i} : o{i} + {_length(shape)}] = pb.{init}")
+    return offsets, "\n".join(lines) + "\n"
+
+
+_src_layout, _src_init = _state_sources()
+state_layout = register_jitable(_define("state_layout", _src_layout))
+initial_state_into = register_jitable(_define("initial_state_into", _src_init))
+
+
+@register_jitable
+def state_len(n, d):
+    return state_layout(n, d)[-1]
+
+
+def initial_state(P) -> np.ndarray:
+    """The initial state vector of the problem vector P (as the loop starts it)."""
+    pb = unpack(P)
+    S = np.empty(state_len(pb.n, pb.d))
+    initial_state_into(pb, S)
+    return S
+
+
+columns = register_jitable(
+    _define(
+        "columns",
+        _offsets(
+            "columns",
+            COLUMNS,
+            "n, m, d",
+            "Column offsets of a record row: (" + ", ".join(c[0] for c in COLUMNS) + ", ncols).",
+        ),
+    )
+)

@@ -24,65 +24,11 @@ from numba.extending import register_jitable
 
 from ..controller import law
 from ..controller import safety as sf
-from ..plants.sensors import JITTER_STREAM, N_SP, sensor_reading, uniform_draw
+from ..plants.sensors import JITTER_STREAM, sensor_reading, uniform_draw
 from ..robots.kernels import cartesian_terms_into, planar2_terms_into
 from ..simulation import lyapunov_terms
 from . import _cache  # noqa: F401  (installs the dependency-aware cache locators before @njit)
 from . import layout as L
-
-Problem = namedtuple(
-    "Problem",
-    (
-        "n",
-        "m",
-        "d",
-        "robot",
-        "robot_p",
-        "crobot",
-        "crobot_p",
-        "same_robot",
-        "normal0",
-        "point0",
-        "radius",
-        "k0",
-        "mu_c",
-        "events",
-        "fref",
-        "pref",
-        "gains",
-        "D",
-        "Gamma",
-        "Gamma_n",
-        "supervised",
-        "cfg",
-        "tau_ctrl",
-        "theta_ref",
-        "sup0",
-        "sensed",
-        "sp",
-        "bursts",
-        "sensor_seed",
-        "delay",
-        "tau_act",
-        "wrapped",
-        "q0",
-        "qd0",
-        "theta0",
-        "nhat0",
-        "dF0",
-        "n0",
-        "dt",
-        "jitter",
-        "jitter_seed",
-        "duration",
-        "substeps",
-        "window",
-        "force_window",
-        "force_band",
-        "tangential_band",
-        "divergence_speed",
-    ),
-)
 
 Work = namedtuple(
     "Work",
@@ -141,71 +87,6 @@ Work = namedtuple(
 F_JM, F_TRUE_TERMS = 0, 1
 
 
-def unpack(P):
-    """The problem vector's sections as named views (no copies). Registered twice: as a function
-    for the entry points that run with numba's runtime, and inlined (:func:`unpack_inline`) where
-    the runtime is off (there a function may not return views)."""
-    n, m, d = int(P[L.H_N]), int(P[L.H_M]), int(P[L.H_D])
-    n_ev, n_fr, n_pr, n_b = int(P[L.H_N_EVENTS]), int(P[L.H_N_FREF]), int(P[L.H_N_PREF]), int(P[L.H_N_BURSTS])
-    rp, cp, nn, pp = int(P[L.H_ROBOT_P]), int(P[L.H_CROBOT_P]), int(P[L.H_NORMAL]), int(P[L.H_POINT])
-    ev, fr, pr, ga = int(P[L.H_EVENTS]), int(P[L.H_FREF]), int(P[L.H_PREF]), int(P[L.H_GAINS])
-    dm, gm, gn, cf = int(P[L.H_DMAT]), int(P[L.H_GAMMA]), int(P[L.H_GAMMA_N]), int(P[L.H_CFG])
-    tc, tr, s0, sp = int(P[L.H_TAU_CTRL]), int(P[L.H_THETA_REF]), int(P[L.H_SUP0]), int(P[L.H_SP])
-    bu, ta, q0, qd0 = int(P[L.H_BURSTS]), int(P[L.H_TAU_ACT]), int(P[L.H_Q0]), int(P[L.H_QD0])
-    th0, nh0, n0 = int(P[L.H_THETA0]), int(P[L.H_NHAT0]), int(P[L.H_N0])
-    tl1, tlm = L.term_len(1), L.term_len(m)
-    return Problem(
-        n,
-        m,
-        d,
-        int(P[L.H_ROBOT]),
-        P[rp : rp + int(P[L.H_ROBOT_NP])],
-        int(P[L.H_CROBOT]),
-        P[cp : cp + int(P[L.H_CROBOT_NP])],
-        P[L.H_SAME_ROBOT] > 0.0,
-        P[nn : nn + d],
-        P[pp : pp + d],
-        P[L.H_RADIUS],
-        P[L.H_K0],
-        P[L.H_MU_C],
-        P[ev : ev + n_ev * L.EV_LEN].reshape((n_ev, L.EV_LEN)),
-        P[fr : fr + n_fr * tl1].reshape((n_fr, tl1)),
-        P[pr : pr + n_pr * tlm].reshape((n_pr, tlm)),
-        P[ga : ga + law.N_GAINS],
-        P[dm : dm + n * n].reshape((n, n)),
-        P[gm : gm + 2],
-        P[gn : gn + d],
-        P[L.H_SUPERVISED] > 0.0,
-        P[cf : cf + sf.N_CFG],
-        P[tc : tc + n],
-        P[tr : tr + 2],
-        P[s0 : s0 + sf.SUP_HEAD + 2 * n],
-        P[L.H_SENSED] > 0.0,
-        P[sp : sp + N_SP],
-        P[bu : bu + 2 * n_b].reshape((n_b, 2)),
-        int(P[L.H_SENSOR_SEED]),
-        int(P[L.H_DELAY]),
-        P[ta : ta + n],
-        P[L.H_WRAPPED] > 0.0,
-        P[q0 : q0 + n],
-        P[qd0 : qd0 + n],
-        P[th0 : th0 + 2],
-        P[nh0 : nh0 + d],
-        P[L.H_DF0],
-        P[n0 : n0 + d],
-        P[L.H_DT],
-        P[L.H_JITTER],
-        int(P[L.H_JITTER_SEED]),
-        P[L.H_DURATION],
-        int(P[L.H_SUBSTEPS]),
-        int(P[L.H_WINDOW]),
-        P[L.H_FORCE_WINDOW],
-        P[L.H_FORCE_BAND],
-        P[L.H_TANGENTIAL_BAND],
-        P[L.H_DIVERGENCE_SPEED],
-    )
-
-
 @register_jitable
 def terms_len(n, m):
     """Length of one set of robot terms (M, C, g, p, J, Jdot) in the scratch array."""
@@ -228,7 +109,9 @@ def _term_views(scr, o, n, m):
 
 def carve(scr, n, m, d):
     """The scratch array cut into the named buffers of :data:`Work` (views, no copies); also
-    returns the length used (:func:`scratch_len`). Registered twice, as :func:`unpack` is."""
+    returns the length used (:func:`scratch_len`). Registered twice: as a function for the entry
+    points that run with numba's runtime, and inlined (:func:`carve_inline`) where the runtime
+    is off (there a function may not return views); so is :func:`.layout.unpack`."""
     nn = n * n
     rows, cols = sf.step_work_shape(n, m)
     ncols = L.columns(n, m, d)[-1]
@@ -256,8 +139,9 @@ def carve(scr, n, m, d):
     tmp = scr[o + 9 : o + 18]
     theta_true = scr[o + 18 : o + 20]
     o += 20
-    est = scr[o : o + 3 + d]
-    o += 3 + d
+    n_est = L.state_layout(n, d)[3]  # the state up to the supervisor's memory
+    est = scr[o : o + n_est]
+    o += n_est
     x_st = scr[o : o + 2 * n]
     k = scr[o + 2 * n : o + 10 * n].reshape((4, 2 * n))
     o += 10 * n
@@ -319,9 +203,9 @@ def carve(scr, n, m, d):
     ), o
 
 
-unpack_inline = njit(inline="always")(unpack)
+unpack = L.unpack  # the problem vector's fields (generated from layout.PROBLEM)
+unpack_inline = njit(inline="always")(L.unpack)
 carve_inline = njit(inline="always")(carve)
-unpack = register_jitable(unpack)
 carve = register_jitable(carve)
 
 
@@ -512,8 +396,8 @@ def controller_update(pb, w, S, q, qd, f, t, u):
     ``SupervisedController.step`` (with defences). Returns the status code, or -1 when the plain
     controller meets a singular Jacobian (S untouched, the measure in w.flags[F_JM])."""
     d = pb.d
-    theta, n_hat, sup = S[L.ST_THETA : L.ST_THETA + 2], S[L.ST_NHAT : L.ST_NHAT + d], S[3 + d :]
-    i_dF = 2 + d
+    i_th, i_nh, i_dF, i_sup, _ = L.state_layout(pb.n, d)
+    theta, n_hat, sup = S[i_th : i_th + 2], S[i_nh : i_nh + d], S[i_sup:]
     fr = w.fref
     reference_at(pb.fref, t, fr[0:1], fr[1:2], fr[2:3])
     reference_at(pb.pref, t, w.pd, w.pd_dot, w.pd_ddot)
@@ -548,7 +432,7 @@ def controller_update(pb, w, S, q, qd, f, t, u):
         S[i_dF],
         pb.n0,
         pb.gains,
-        pb.D,
+        pb.damping,
         pb.Gamma,
         pb.Gamma_n,
         adapt,
@@ -565,7 +449,7 @@ def controller_update(pb, w, S, q, qd, f, t, u):
             dF_dot,
             jm,
             w.g,
-            pb.D,
+            pb.damping,
             w.qd_use,
             theta,
             pb.theta_ref,
@@ -711,11 +595,12 @@ def fill_row(pb, w, x, t, f_true, f_meas, k_s, status):
     r[c_f] = f_true
     r[c_fd] = w.fref[0]
     r[c_etan] = tangential_error(w.pt, w.pd, w.n_s)
-    r[c_th], r[c_th + 1] = w.est[0], w.est[1]
+    i_th, i_nh, i_dF, _, _ = L.state_layout(n, d)  # w.est: the state up to the supervisor's memory
+    r[c_th], r[c_th + 1] = w.est[i_th], w.est[i_th + 1]
     for i in range(d):
-        r[c_nh + i] = w.est[2 + i]
+        r[c_nh + i] = w.est[i_nh + i]
         r[c_ns + i] = w.n_s[i]
-    r[c_dF] = w.est[2 + d]
+    r[c_dF] = w.est[i_dF]
     # V, W from the true parameters (simulation.lyapunov).
     g = pb.gains
     h, _, _ = law.force_shape(w.fref[0], w.fref[1], w.fref[2], g[law.MU])
@@ -727,14 +612,14 @@ def fill_row(pb, w, x, t, f_true, f_meas, k_s, status):
     V, W = lyapunov_terms(
         w.s,
         w.Mt,
-        pb.D,
+        pb.damping,
         pb.Gamma,
         pb.Gamma_n,
         w.n_s,
-        w.est[2 : 2 + d],
+        w.est[i_nh : i_nh + d],
         w.theta_true,
-        w.est[0:2],
-        w.est[2 + d],
+        w.est[i_th : i_th + 2],
+        w.est[i_dF],
         dx - dx_d,
         force_law(k_s, dx, pb.mu_c) - w.fref[0],
         i_pot,
@@ -894,10 +779,7 @@ def prepare(P):
     n, d = pb.n, pb.d
     scr = np.zeros(scratch_len(n, pb.m, d))
     S = np.empty(L.state_len(n, d))
-    S[L.ST_THETA : L.ST_THETA + 2] = pb.theta0
-    S[L.ST_NHAT : L.ST_NHAT + d] = pb.nhat0
-    S[2 + d] = pb.dF0
-    S[3 + d :] = pb.sup0
+    L.initial_state_into(pb, S)
     x = np.empty(2 * n)
     x[:n] = pb.q0
     x[n:] = pb.qd0
@@ -915,6 +797,7 @@ def closed_loop(pb, w, S, x, delay_line, ring, rec, stride, met, info):
     period cost under a microsecond rather than ten. The caller makes pb and w (views need the
     runtime); numba's IR inliner is kept out of functions that run with it."""
     n, d = pb.n, pb.d
+    n_est = L.state_layout(n, d)[3]  # the state up to the supervisor's memory
     metrics_init(met)
     for i in range(info.shape[0]):
         info[i] = 0.0
@@ -939,7 +822,7 @@ def closed_loop(pb, w, S, x, delay_line, ring, rec, stride, met, info):
                 w.qm[i] = q[i]
                 w.qdm[i] = qd[i]
             w.flags[F_TRUE_TERMS] = 1.0
-        for i in range(3 + d):
+        for i in range(n_est):  # the estimates before the step, for the record
             w.est[i] = S[i]
         status = controller_update(pb, w, S, w.qm, w.qdm, f_meas, t, w.u)
         if status < 0:

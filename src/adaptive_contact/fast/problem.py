@@ -38,10 +38,11 @@ class FastUnsupported(TypeError):
 class FastProblem:
     """One run as the compiled loop sees it.
 
-    vector: the problem vector (:mod:`.layout`); n, m, d: joints, task and position dimensions;
-    max_samples: an upper bound on the recorded samples; sensed: a force reading is recorded
-    (``f_measured``, present when the plant has sensor or actuator wrappers); meta: the
-    SimulationResult's meta (scenario name, mu, stiffness-limit context); rate_hz, duration.
+    vector: the problem vector (:data:`.layout.PROBLEM`, made by :func:`.layout.pack_problem`);
+    n, m, d: joints, task and position dimensions; max_samples: an upper bound on the recorded
+    samples; sensed: a force reading is recorded (``f_measured``, present when the plant has
+    sensor or actuator wrappers); meta: the SimulationResult's meta (scenario name, mu,
+    stiffness-limit context); rate_hz, duration.
     """
 
     vector: np.ndarray
@@ -58,22 +59,6 @@ class FastProblem:
     @property
     def ncols(self) -> int:
         return L.columns(self.n, self.m, self.d)[-1]
-
-
-class _Builder:
-    def __init__(self):
-        self.head = np.zeros(L.N_HEADER)
-        self.parts: list[np.ndarray] = []
-        self.size = L.N_HEADER
-
-    def put(self, h: int, values) -> None:
-        a = np.atleast_1d(np.asarray(values, dtype=float)).ravel()
-        self.head[h] = self.size
-        self.parts.append(a)
-        self.size += a.size
-
-    def vector(self) -> np.ndarray:
-        return np.concatenate([self.head, *self.parts])
 
 
 def _robot(robot) -> tuple[int, np.ndarray]:
@@ -195,89 +180,80 @@ def compile_setup(setup, mode=None, force_window_s: float = 1.0) -> FastProblem:
     if contact.dim != d:
         raise FastUnsupported(f"the surface is {contact.dim}-D but the robot's positions are {d}-D")
 
-    b = _Builder()
-    b.head[[L.H_N, L.H_M, L.H_D]] = n, m, d
-    b.head[L.H_ROBOT], b.head[L.H_ROBOT_NP] = kind, params.size
-    b.put(L.H_ROBOT_P, params)
-    b.head[L.H_CROBOT], b.head[L.H_CROBOT_NP] = ckind, cparams.size
-    b.put(L.H_CROBOT_P, cparams)
-    b.head[L.H_SAME_ROBOT] = float(kind == ckind and np.array_equal(params, cparams))
-
-    b.put(L.H_NORMAL, contact.surface.normal)
-    b.put(L.H_POINT, contact.surface.point)
-    b.head[L.H_RADIUS], b.head[L.H_K0], b.head[L.H_MU_C] = (
-        contact.radius,
-        contact.stiffness,
-        contact.exponent,
-    )
-    ev = _events(contact)
-    b.head[L.H_N_EVENTS] = ev.shape[0]
-    b.put(L.H_EVENTS, ev)
-    fref = _terms(setup.references.force, 1, "[reference.force]")
-    pref = _terms(setup.references.position, m, "[reference.position]")
-    b.head[L.H_N_FREF], b.head[L.H_N_PREF] = len(fref), len(pref)
-    b.put(L.H_FREF, np.array(fref))
-    b.put(L.H_PREF, np.array(pref))
-
-    g = base.gains
-    b.put(L.H_GAINS, base._gvec)
-    b.put(L.H_DMAT, g.D)
-    b.put(L.H_GAMMA, g.Gamma)
-    b.put(L.H_GAMMA_N, g.Gamma_n)
-
     state = setup.initial.controller
     inner = state.inner if isinstance(state, SupervisedState) else state
-    b.head[L.H_SUPERVISED] = float(supervised)
     if supervised:
-        b.put(L.H_CFG, ctrl.config.vector())
-        b.put(L.H_TAU_CTRL, ctrl.config.tau_limits(n))
-        b.put(L.H_THETA_REF, state.theta_ref)
-        b.put(L.H_SUP0, state.sup)
+        cfg, tau_ctrl = ctrl.config.vector(), ctrl.config.tau_limits(n)
+        theta_ref, sup0 = state.theta_ref, state.sup
     else:
-        b.put(L.H_CFG, np.zeros(N_CFG))
-        b.put(L.H_TAU_CTRL, np.full(n, np.inf))
-        b.put(L.H_THETA_REF, inner.theta_hat)
-        b.put(L.H_SUP0, np.zeros(SUP_HEAD + 2 * n))
-
-    b.head[L.H_SENSED] = float(sensed is not None)
+        cfg, tau_ctrl = np.zeros(N_CFG), np.full(n, np.inf)
+        theta_ref, sup0 = inner.theta_hat, np.zeros(SUP_HEAD + 2 * n)
     if sensed is not None:
-        b.put(L.H_SP, sensor_vector(sensed.force, sensed.encoder))
-        bursts = burst_samples(sensed.force, sensed.period)
-        b.head[L.H_SENSOR_SEED] = _seed(sensed.seed, "sensor seed")
-        b.head[L.H_DELAY] = sensed.force.delay_samples
+        sp, bursts = sensor_vector(sensed.force, sensed.encoder), burst_samples(sensed.force, sensed.period)
+        sensor_seed, delay = _seed(sensed.seed, "sensor seed"), sensed.force.delay_samples
     else:
-        b.put(L.H_SP, np.zeros(N_SP))
-        bursts = np.zeros((0, 2))
-    b.head[L.H_N_BURSTS] = bursts.shape[0]
-    b.put(L.H_BURSTS, bursts)
-    b.put(L.H_TAU_ACT, np.full(n, np.inf) if sat is None else sat)
-    b.head[L.H_WRAPPED] = float(wrapped)
+        sp, bursts, sensor_seed, delay = np.zeros(N_SP), np.zeros((0, 2)), 0, 0
 
     q0 = np.asarray(setup.initial.q, dtype=float)
     qd0 = np.asarray(setup.initial.qd, dtype=float)
     if q0.shape != (n,) or qd0.shape != (n,):
         raise FastUnsupported(f"initial q, qd need {n} entries each")
-    b.put(L.H_Q0, q0)
-    b.put(L.H_QD0, qd0)
-    b.put(L.H_THETA0, inner.theta_hat)
-    b.put(L.H_NHAT0, inner.n_hat)
-    b.head[L.H_DF0] = inner.delta_F
-    b.put(L.H_N0, inner.n0)
-
     dt, duration = mode.dt, float(setup.duration)
     bound = sample_bound(duration, dt, mode.jitter)
     window_s = max(L.RMS_WINDOW_S, float(force_window_s))
-    window = min(bound, int(math.floor(window_s / (dt * (1.0 - mode.jitter)))) + 3)
-    b.head[
-        [L.H_DT, L.H_JITTER, L.H_DURATION, L.H_SUBSTEPS, L.H_MAX_SAMPLES, L.H_WINDOW, L.H_FORCE_WINDOW]
-    ] = (dt, mode.jitter, duration, plant.substeps, bound, window, force_window_s)
-    b.head[L.H_JITTER_SEED] = _seed(mode.seed, "jitter seed")
-    # Constants of other modules travel as data, so that editing those modules (metrics.py, say)
-    # does not invalidate the compiled loop.
-    b.head[[L.H_FORCE_BAND, L.H_TANGENTIAL_BAND, L.H_DIVERGENCE_SPEED]] = (
-        metrics.FORCE_BAND,
-        metrics.TANGENTIAL_BAND,
-        DIVERGENCE_SPEED,
+    g = base.gains
+    vector = L.pack_problem(
+        n=n,
+        m=m,
+        d=d,
+        robot=kind,
+        robot_p=params,
+        crobot=ckind,
+        crobot_p=cparams,
+        same_robot=kind == ckind and np.array_equal(params, cparams),
+        normal0=contact.surface.normal,
+        point0=contact.surface.point,
+        radius=contact.radius,
+        k0=contact.stiffness,
+        mu_c=contact.exponent,
+        events=_events(contact),
+        fref=np.array(_terms(setup.references.force, 1, "[reference.force]")),
+        pref=np.array(_terms(setup.references.position, m, "[reference.position]")),
+        gains=base._gvec,
+        damping=g.D,
+        Gamma=g.Gamma,
+        Gamma_n=g.Gamma_n,
+        supervised=supervised,
+        cfg=cfg,
+        tau_ctrl=tau_ctrl,
+        theta_ref=theta_ref,
+        sup0=sup0,
+        sensed=sensed is not None,
+        sp=sp,
+        bursts=bursts,
+        sensor_seed=sensor_seed,
+        delay=delay,
+        tau_act=np.full(n, np.inf) if sat is None else sat,
+        wrapped=wrapped,
+        q0=q0,
+        qd0=qd0,
+        theta0=inner.theta_hat,
+        nhat0=inner.n_hat,
+        dF0=inner.delta_F,
+        n0=inner.n0,
+        dt=dt,
+        jitter=mode.jitter,
+        jitter_seed=_seed(mode.seed, "jitter seed"),
+        duration=duration,
+        substeps=plant.substeps,
+        max_samples=bound,
+        window=min(bound, int(math.floor(window_s / (dt * (1.0 - mode.jitter)))) + 3),
+        force_window=force_window_s,
+        # Constants of other modules travel as data, so that editing those modules (metrics.py,
+        # say) does not invalidate the compiled loop.
+        force_band=metrics.FORCE_BAND,
+        tangential_band=metrics.TANGENTIAL_BAND,
+        divergence_speed=DIVERGENCE_SPEED,
     )
 
     meta = {"scenario": setup.scenario.name, "mu": base.mu}
@@ -289,4 +265,4 @@ def compile_setup(setup, mode=None, force_window_s: float = 1.0) -> FastProblem:
             true_stiffness_max=max(ks),
             stiffness_warn_fraction=ctrl.config.stiffness_warn_fraction,
         )
-    return FastProblem(b.vector(), n, m, d, bound, wrapped, supervised, mode.rate_hz, duration, meta)
+    return FastProblem(vector, n, m, d, bound, wrapped, supervised, mode.rate_hz, duration, meta)
