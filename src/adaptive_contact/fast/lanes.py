@@ -14,7 +14,7 @@ same arm), a flat surface without events, any force-law exponent mu (mu = 1 is t
 mu != 1 calls pow, which LLVM runs lane by lane), references made of Constant and Sinusoid terms
 (two per signal at most), the plain :class:`AdaptiveController`, an actuator limit, no sensor
 models, no timing jitter. :func:`lane_support` says why a problem is outside
-it; :func:`adaptive_contact.fast.run_fast_batch` sends those runs to the per-run loop.
+it; the ``lanes`` engine of :func:`adaptive_contact.run` sends those runs to the per-run loop.
 
 No equation of the controller is written here. The law, its Euler update and V are
 ``controller/law.py``'s ``adaptive_law_into`` and ``euler_update_into`` and

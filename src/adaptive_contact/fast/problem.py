@@ -31,7 +31,7 @@ from . import layout as L
 
 class FastUnsupported(TypeError):
     """The set-up uses something the compiled loop does not implement (the reference path
-    ``Setup.run`` still runs it)."""
+    ``Setup.simulate`` still runs it)."""
 
 
 @dataclass(frozen=True, eq=False)
