@@ -163,7 +163,7 @@ def run(
         f" at {setup.mode.rate_hz:g} Hz" if setup.mode.name == "sampled" else ""
     )
     console.print(f"running [bold]{escape(sc.name)}[/] ({label}, {setup.duration:g} s) ...")
-    comparison = None
+    comparison = computed = None
     if plant is PlantKind.mujoco:
         from .plants.mujoco_plant import run_both
 
@@ -177,8 +177,8 @@ def run(
         record = run_setup(setup)
         if record.result is None:  # the run raised: its record says why
             _fail(record.reason, 1)
-        result = record.result
-    metrics = write_run(result, out, figures=figures, scenario_text=scenario_text(scenario))
+        result, computed = record.result, record.metrics
+    metrics = write_run(result, out, figures=figures, scenario_text=scenario_text(scenario), metrics=computed)
     if comparison is not None:
         import json
 
