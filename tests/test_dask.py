@@ -92,6 +92,7 @@ def test_dask_table_equals_local_table(tmp_path, cluster):
         "contact_lost": 0,
         "diverged": 0,
         "invalid": 4,
+        "failed": 0,
     }
 
 
