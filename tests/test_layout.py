@@ -84,9 +84,9 @@ def test_the_unpacked_sections_are_views_of_the_vector():
 
 def test_the_packer_refuses_what_the_table_does_not_say():
     fields = _fields(np.random.default_rng(1))
-    with pytest.raises(TypeError, match="missing fields \\['dt'\\]"):
+    with pytest.raises(TypeError, match="missing 1 required keyword-only argument: 'dt'"):
         L.pack_problem(**{k: v for k, v in fields.items() if k != "dt"})
-    with pytest.raises(TypeError, match="unknown fields \\['extra'\\]"):
+    with pytest.raises(TypeError, match="unexpected keyword argument 'extra'"):
         L.pack_problem(**fields, extra=1.0)
     with pytest.raises(ValueError, match="damping"):
         L.pack_problem(**{**fields, "damping": np.zeros(5)})

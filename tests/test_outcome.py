@@ -144,3 +144,16 @@ def test_run_refuses_what_it_cannot_do(paper_setup):
         ac.run(paper_setup, engine="fast")
     with pytest.raises(ValueError, match="keeps no trajectories; pass record=False"):
         ac.run(paper_setup, engine="lanes")
+
+
+def test_run_takes_another_plant_and_auto_runs_it_on_the_reference_path():
+    from adaptive_contact.plants.mujoco_plant import mujoco_plant_for
+
+    setup = ac.build(ac.load_scenario("paper", {"simulation.mode": "sampled", "simulation.duration": 0.3}))
+    plant = mujoco_plant_for(setup)
+    rec = ac.run(setup, engine="auto", plant=plant)
+    assert rec.engine == "reference" and rec.result.completed and rec.result.t[-1] == pytest.approx(0.3)
+    assert rec.outcome == rec.result.outcome and rec.outcome.completed
+    assert not np.array_equal(rec.result.f, ac.run(setup).result.f)  # MuJoCo's contact, not the model's
+    strict = ac.run(setup, engine="compiled", plant=plant)
+    assert strict.outcome == "failed" and "analytic plant" in strict.reason

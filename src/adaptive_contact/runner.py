@@ -19,7 +19,6 @@ that ran each record. One failed run never stops the others.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 from .metrics import compute_metrics
 from .outcome import Criteria, Outcome
@@ -28,7 +27,6 @@ from .result import SimulationResult
 ENGINE_NAMES = ("reference", "compiled", "lanes", "auto")
 
 
-@dataclass
 class RunRecord:
     """How one run ended and what it measured.
 
@@ -36,29 +34,61 @@ class RunRecord:
     :func:`~adaptive_contact.compute_metrics` (empty for ``invalid`` and ``failed``); result:
     the :class:`~adaptive_contact.SimulationResult` when trajectories were kept, else None;
     error: the exception of a ``failed`` or ``invalid`` run, else None; engine: what computed it.
+
+    A record that keeps its result computes its metrics (and so its outcome) from it when they
+    are first read, against the criteria it was run with; the compiled engines' metrics-only
+    records carry the metrics computed on the fly.
     """
 
-    outcome: Outcome
-    reason: str
-    metrics: dict
-    result: SimulationResult | None = None
-    error: BaseException | None = None
-    engine: str = ""
+    __slots__ = ("result", "error", "engine", "criteria", "_metrics", "_outcome", "_reason")
+
+    def __init__(
+        self, result=None, error=None, engine="", criteria=None, metrics=None, outcome=None, reason=""
+    ):
+        self.result: SimulationResult | None = result
+        self.error: BaseException | None = error
+        self.engine: str = engine
+        self.criteria: Criteria | None = criteria
+        self._metrics: dict | None = metrics
+        self._outcome: Outcome | None = None if outcome is None else Outcome(outcome)
+        self._reason = reason
+
+    @property
+    def metrics(self) -> dict:
+        if self._metrics is None:
+            self._metrics = {} if self.result is None else compute_metrics(self.result, self.criteria)
+        return self._metrics
+
+    @property
+    def outcome(self) -> Outcome:
+        return self._outcome if self._outcome is not None else Outcome(self.metrics["outcome"])
+
+    @property
+    def reason(self) -> str:
+        return self._reason if self._outcome is not None else self.metrics["reason"]
 
     @property
     def converged(self) -> bool:
         return self.outcome is Outcome.CONVERGED
 
+    def __repr__(self) -> str:
+        kept = "result" if self.result is not None else "metrics only"
+        return f"RunRecord({self.outcome.value}, {self.reason!r}, engine={self.engine!r}, {kept})"
+
+    @classmethod
+    def from_result(cls, result: SimulationResult, engine: str = "", criteria=None) -> RunRecord:
+        return cls(result, None, engine, criteria)
+
     @classmethod
     def from_metrics(cls, metrics: dict, result=None, engine: str = "") -> RunRecord:
-        return cls(Outcome(metrics["outcome"]), metrics["reason"], metrics, result, None, engine)
+        return cls(result, None, engine, None, metrics)
 
     @classmethod
     def from_error(cls, exc: BaseException, engine: str = "", outcome=Outcome.FAILED) -> RunRecord:
         from .errors import ScenarioError
 
         reason = str(exc) if isinstance(exc, ScenarioError) else f"{type(exc).__name__}: {exc}"
-        return cls(Outcome(outcome), reason, {}, None, exc, engine)
+        return cls(None, exc, engine, None, {}, outcome, reason)
 
     def raise_error(self) -> RunRecord:
         """Re-raise the error of a failed run; otherwise return the record itself."""
@@ -122,7 +152,8 @@ def _dispatch(setups, mode, engine, record, criteria, threads) -> list[RunRecord
 def _reference(setup, mode, record: bool, criteria) -> RunRecord:
     try:
         result = setup.simulate(mode)
-        metrics = compute_metrics(result, criteria)
+        if record:
+            return RunRecord.from_result(result, "reference", criteria)
+        return RunRecord.from_metrics(compute_metrics(result, criteria), None, "reference")
     except Exception as exc:  # a run's failure is its record's, not the caller's
         return RunRecord.from_error(exc, "reference")
-    return RunRecord.from_metrics(metrics, result if record else None, "reference")

@@ -107,7 +107,7 @@ def as_record(entry, criteria: Criteria | None = None, engine: str = "") -> RunR
     if isinstance(entry, BaseException):
         return RunRecord.from_error(entry, engine)
     try:
-        if isinstance(entry, SimulationResult):
+        if isinstance(entry, SimulationResult):  # metrics computed here, so an error is this entry's
             return RunRecord.from_metrics(compute_metrics(entry, criteria), entry, engine)
         if isinstance(entry, Mapping):
             return RunRecord.from_metrics(with_outcome(dict(entry), criteria), None, engine)

@@ -37,7 +37,7 @@ import numpy as np
 from ..controller.law import SINGULARITY_TOL
 from ..controller.safety import STATUS_NAMES
 from ..errors import SimulationError, SingularityError
-from ..metrics import compute_metrics, stiffness_report
+from ..metrics import stiffness_report
 from ..outcome import with_outcome
 from ..result import SimulationResult
 from ..simulation import DIVERGENCE_SPEED
@@ -323,7 +323,7 @@ def compiled_records(
         try:
             res = _run_prepared(probs[i], stride, criteria)
             if stride:
-                out[i] = RunRecord.from_metrics(compute_metrics(res, criteria), res, "compiled")
+                out[i] = RunRecord.from_result(res, "compiled", criteria)
             else:
                 out[i] = RunRecord.from_metrics(res, None, "compiled")
         except Exception as exc:

@@ -287,50 +287,62 @@ def _unpack_source() -> str:
 
 
 unpack = register_jitable(_define("unpack", _unpack_source()))
-# Shapes as Python code, for the packer.
-_SHAPE_CODE = {
-    name: tuple(
-        compile(x, f"<shape of {name}>", "eval") if isinstance(x, str) and x != "*" else x for x in shape
-    )
-    for name, shape, _, _ in _FIELDS
-    if not isinstance(shape, str)
-}
 
 
-def pack_problem(**fields) -> np.ndarray:
-    """The problem vector of ``fields``, one per entry of :data:`PROBLEM` (by name): scalars
-    as numbers, sections as arrays of their shapes (a counted section's rows as given)."""
-    missing = [f[0] for f in _FIELDS if f[0] not in fields]
-    extra = sorted(set(fields) - {f[0] for f in _FIELDS})
-    if missing or extra:
-        raise TypeError(f"pack_problem: missing fields {missing}, unknown fields {extra}")
-    head = np.zeros(N_HEADER)
-    parts, size, dims = [], N_HEADER, {}
+def _exact_int(name: str, value) -> float:
+    x = float(value)
+    if not (math.isfinite(x) and x == int(x) and abs(x) < 2**53):
+        raise ValueError(f"{name}: {value!r} is not an integer a float holds exactly")
+    return x
+
+
+def _fit(name: str, a: np.ndarray, want: tuple) -> np.ndarray:
+    try:
+        return a.reshape(want)
+    except ValueError:
+        raise ValueError(f"{name}: shape {a.shape} does not fit {dict(PROBLEM)[name]} = {want}") from None
+
+
+def _pack_source() -> str:
+    """The packer, one statement per field: keyword-only arguments (Python itself names a
+    missing or unknown field), integers checked exact, each section fitted to its shape."""
+    names = [f[0] for f in _FIELDS]
+    lines = [
+        "def pack_problem(*, " + ", ".join(names) + "):",
+        '    """The problem vector of the fields of PROBLEM, by name: scalars as numbers, sections as',
+        '    arrays of their shapes (a counted section\'s rows as given). Generated from PROBLEM."""',
+        "    head = np.zeros(N_HEADER)",
+        "    o = N_HEADER",
+    ]
+    sections = []
     for name, shape, slot, rows in _FIELDS:
-        value = fields[name]
-        if isinstance(shape, str):
-            x = float(value)
-            if shape == "int" and (not math.isfinite(x) or x != int(x) or abs(x) >= 2**53):
-                raise ValueError(f"{name}: {value!r} is not an integer a float holds exactly")
-            head[slot] = float(bool(value)) if shape == "bool" else x
-            if shape == "int":
-                dims[name] = int(x)
+        if shape == "int":
+            lines += [f"    head[{slot}] = _exact_int({name!r}, {name})", f"    {name} = int(head[{slot}])"]
             continue
-        a = np.asarray(value, dtype=float)
-        want = tuple(
-            -1 if x == "*" else (eval(x, globals(), dims) if not isinstance(x, int) else x)
-            for x in _SHAPE_CODE[name]
-        )
-        try:
-            a = a.reshape(want)
-        except ValueError:
-            raise ValueError(f"{name}: shape {a.shape} does not fit {shape} = {want}") from None
-        head[slot] = size
+        if shape == "bool":
+            lines.append(f"    head[{slot}] = 1.0 if {name} else 0.0")
+            continue
+        if shape == "float":
+            lines.append(f"    head[{slot}] = float({name})")
+            continue
+        want = "(" + ", ".join("-1" if x == "*" else str(x) for x in shape) + ",)"
+        tail = "(" + "".join(f"{x}, " for x in shape[1:]).rstrip() + ")"
+        check = f"{name}.shape != {want}" if rows is None else f"{name}.shape[1:] != {tail}"
+        lines += [
+            f"    {name} = np.asarray({name}, dtype=np.float64)",
+            f"    if {name}.ndim != {len(shape)} or {check}:",
+            f"        {name} = _fit({name!r}, {name}, {want})",
+            f"    head[{slot}] = o",
+            f"    o += {name}.size",
+        ]
         if rows is not None:
-            head[rows] = a.shape[0]
-        parts.append(a.ravel())
-        size += a.size
-    return np.concatenate([head, *parts])
+            lines.append(f"    head[{rows}] = {name}.shape[0]")
+        sections.append(f"{name}.reshape(-1)")
+    lines.append("    return np.concatenate((head, " + ", ".join(sections) + "))")
+    return "\n".join(lines).replace('\\"\\"\\"', '"""') + "\n"
+
+
+pack_problem = _define("pack_problem", _pack_source())
 
 
 def _state_sources():
