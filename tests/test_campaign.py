@@ -444,6 +444,13 @@ def test_engine_names_and_import_paths():
         batch.get_engine("adaptive_contact.nothing:run")
 
 
+def test_an_unknown_engine_leaves_no_output_folder(tmp_path):
+    res = CliRunner().invoke(app, ["sweep", "paper_angles", "--engine", "nope", "--out", str(tmp_path / "o")])
+    assert res.exit_code == 1
+    assert "unknown engine 'nope'; known: reference, compiled, lanes, auto" in res.output
+    assert "Traceback" not in res.output and not (tmp_path / "o").exists()
+
+
 def test_trajectories_are_decimated(tmp_path):
     camp = load_text(
         tmp_path,

@@ -52,6 +52,7 @@ def run_campaign(
     rich progress bar with an ETA, or a function ``(done, total, counts)``.
     """
     require_pyarrow()  # fail before any work if pyarrow is missing
+    batch.get_engine(engine)  # an unknown engine is refused before the output folder is made
     camp = campaign if isinstance(campaign, Campaign) else load_campaign(campaign)
     if camp.spec.trajectory_stride and not batch.keeps_trajectories(engine):
         raise CampaignError(
