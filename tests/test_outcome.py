@@ -144,6 +144,10 @@ def test_run_refuses_what_it_cannot_do(paper_setup):
         ac.run(paper_setup, engine="fast")
     with pytest.raises(ValueError, match="keeps no trajectories; pass record=False"):
         ac.run(paper_setup, engine="lanes")
+    with pytest.raises(TypeError, match="mode must be ContinuousTime.*got 'sampled'"):
+        ac.run(paper_setup, "sampled")
+    with pytest.raises(TypeError, match="criteria must be an adaptive_contact.Criteria"):
+        ac.run(paper_setup, criteria={"force_band": 0.05})
 
 
 def test_run_takes_another_plant_and_auto_runs_it_on_the_reference_path():

@@ -118,6 +118,12 @@ def run(
     set-up's own (e.g. a MuJoCo plant; reference engine). threads: the compiled engines'
     threads (default: every core).
     """
+    from .simulation import ContinuousTime, SampledData
+
+    if mode is not None and not isinstance(mode, ContinuousTime | SampledData):
+        raise TypeError(f"mode must be ContinuousTime(...), SampledData(rate_hz) or None, got {mode!r}")
+    if criteria is not None and not isinstance(criteria, Criteria):
+        raise TypeError(f"criteria must be an adaptive_contact.Criteria or None, got {criteria!r}")
     if engine not in ENGINE_NAMES:
         raise ValueError(f"unknown engine {engine!r}; known: {', '.join(ENGINE_NAMES)}")
     if engine == "lanes" and record:
