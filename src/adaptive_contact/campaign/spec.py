@@ -280,31 +280,13 @@ class Campaign:
 
 def shipped_campaigns() -> dict[str, str]:
     """Names of the campaigns shipped with the package and their descriptions."""
-    out = {}
-    for entry in sorted(_SHIPPED.iterdir(), key=lambda e: e.name):
-        if entry.name.endswith(".toml"):
-            out[entry.name[:-5]] = tomllib.loads(entry.read_text()).get("description", "")
-    return out
+    return loader.shipped_files(_SHIPPED)
 
 
 def load_campaign(name_or_path: str | Path, overrides: dict | None = None) -> Campaign:
     """Load and validate a campaign by shipped name ("paper_angles") or path. ``overrides``
     (dotted field -> value) are added to the campaign's [overrides], e.g. a shorter duration."""
-    p = Path(name_or_path)
-    if p.suffix == ".toml" or p.exists():
-        if not p.is_file():
-            raise ScenarioError(f"campaign file {str(p)!r} does not exist")
-        text, label, here = p.read_text(), p.name, p.resolve().parent
-    else:
-        names = shipped_campaigns()
-        if str(name_or_path) not in names:
-            hint = difflib.get_close_matches(str(name_or_path), names, n=1)
-            did = f" (did you mean {hint[0]!r}?)" if hint else ""
-            raise ScenarioError(
-                f"no shipped campaign named {str(name_or_path)!r}{did}; shipped: "
-                f"{', '.join(names)}; or give a path to a .toml file"
-            )
-        text, label, here = (_SHIPPED / f"{name_or_path}.toml").read_text(), f"{name_or_path}.toml", None
+    text, label, here = loader.read_named(name_or_path, "campaign", _SHIPPED)
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

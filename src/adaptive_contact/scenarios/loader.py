@@ -18,14 +18,38 @@ from .schema import Scenario
 _SHIPPED = resources.files("adaptive_contact.scenarios") / "data"
 
 
+def shipped_files(folder) -> dict[str, str]:
+    """Names of the TOML files shipped in ``folder`` (a package resource) and their
+    ``description`` lines."""
+    out = {}
+    for entry in sorted(folder.iterdir(), key=lambda e: e.name):
+        if entry.name.endswith(".toml"):
+            out[entry.name[:-5]] = tomllib.loads(entry.read_text()).get("description", "")
+    return out
+
+
+def read_named(name_or_path: str | Path, kind: str, folder) -> tuple[str, str, Path | None]:
+    """(text, label, the file's folder or None when shipped) of a shipped ``kind`` ("scenario",
+    "campaign") by name, or of a file by path; a ScenarioError saying what exists otherwise."""
+    p = Path(name_or_path)
+    if p.suffix == ".toml" or p.exists():
+        if not p.is_file():
+            raise ScenarioError(f"{kind} file {str(p)!r} does not exist")
+        return p.read_text(), p.name, p.resolve().parent
+    names = shipped_files(folder)
+    if str(name_or_path) not in names:
+        hint = difflib.get_close_matches(str(name_or_path), names, n=1)
+        extra = f" (did you mean {hint[0]!r}?)" if hint else ""
+        raise ScenarioError(
+            f"no shipped {kind} named {str(name_or_path)!r}{extra}; shipped: "
+            f"{', '.join(names)}; or give a path to a .toml file"
+        )
+    return (folder / f"{name_or_path}.toml").read_text(), f"{name_or_path}.toml", None
+
+
 def shipped_scenarios() -> dict[str, str]:
     """Names of the scenarios shipped with the package and their one-line descriptions."""
-    out = {}
-    for entry in sorted(_SHIPPED.iterdir(), key=lambda e: e.name):
-        if entry.name.endswith(".toml"):
-            raw = tomllib.loads(entry.read_text())
-            out[entry.name[:-5]] = raw.get("description", "")
-    return out
+    return shipped_files(_SHIPPED)
 
 
 def scenario_text(name_or_path: str | Path) -> str:
@@ -37,20 +61,7 @@ def scenario_text(name_or_path: str | Path) -> str:
 def resolve(name_or_path: str | Path) -> tuple[dict, str]:
     """Raw TOML dict and a label for messages, from a shipped name or a file path."""
     p = Path(name_or_path)
-    if p.suffix == ".toml" or p.exists():
-        if not p.is_file():
-            raise ScenarioError(f"scenario file {str(p)!r} does not exist")
-        text, label = p.read_text(), p.name
-    else:
-        names = shipped_scenarios()
-        if str(name_or_path) not in names:
-            hint = difflib.get_close_matches(str(name_or_path), names, n=1)
-            extra = f" (did you mean {hint[0]!r}?)" if hint else ""
-            raise ScenarioError(
-                f"no shipped scenario named {str(name_or_path)!r}{extra}; shipped: "
-                f"{', '.join(names)}; or give a path to a .toml file"
-            )
-        text, label = (_SHIPPED / f"{name_or_path}.toml").read_text(), f"{name_or_path}.toml"
+    text, label, _ = read_named(name_or_path, "scenario", _SHIPPED)
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
