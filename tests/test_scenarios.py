@@ -295,3 +295,15 @@ def test_planar_angle_on_a_3d_robot():
     estimates = {"stiffness": 9500.0, "theta1": -0.02, "normal_angle_deg": 90.0}
     msg = error_of("cartesian3d", {"estimates": estimates})
     assert "[estimates] normal_angle_deg is for planar robots; give normal" in msg
+
+
+def test_a_folder_named_like_a_shipped_scenario_does_not_shadow_it(tmp_path, monkeypatch):
+    (tmp_path / "paper").mkdir()  # e.g. an output folder from `adaptive-contact run paper --out paper`
+    (tmp_path / "paper_angles").mkdir()
+    monkeypatch.chdir(tmp_path)
+    assert load_scenario("paper").name == "paper"
+    from adaptive_contact import campaign
+
+    assert campaign.load_campaign("paper_angles").name == "paper_angles"
+    with pytest.raises(ScenarioError, match="no shipped scenario named 'paperr' \\(did you mean 'paper'"):
+        load_scenario("paperr")

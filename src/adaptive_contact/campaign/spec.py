@@ -305,7 +305,7 @@ def campaign_from_dict(
         raise ScenarioError(f"{msg} (campaign {label})") from None
     base = Path(spec.base)
     candidate = base if base.is_absolute() or here is None else here / base
-    base_ref = candidate if (spec.base.endswith(".toml") or candidate.exists()) else spec.base
+    base_ref = candidate if (spec.base.endswith(".toml") or candidate.is_file()) else spec.base
     try:
         base_raw, base_label = loader.resolve(base_ref)
     except ScenarioError as exc:

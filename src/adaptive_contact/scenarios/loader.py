@@ -32,7 +32,7 @@ def read_named(name_or_path: str | Path, kind: str, folder) -> tuple[str, str, P
     """(text, label, the file's folder or None when shipped) of a shipped ``kind`` ("scenario",
     "campaign") by name, or of a file by path; a ScenarioError saying what exists otherwise."""
     p = Path(name_or_path)
-    if p.suffix == ".toml" or p.exists():
+    if p.suffix == ".toml" or p.is_file():  # a folder is never taken for a scenario
         if not p.is_file():
             raise ScenarioError(f"{kind} file {str(p)!r} does not exist")
         return p.read_text(), p.name, p.resolve().parent
