@@ -432,7 +432,34 @@ def test_a_metrics_only_engine_gives_the_same_rows():
         "contact_lost",
         "diverged",
     ]
-    assert a.rows == b.rows
+    for out, fn in ((a, results_engine), (b, metrics_engine)):
+        assert {r["engine"] for r in out.rows} == {f"{fn.__module__}:{fn.__qualname__}"}
+
+    def strip(rows):
+        return [{k: v for k, v in r.items() if k != "engine"} for r in rows]
+
+    assert strip(a.rows) == strip(b.rows)
+
+
+@pytest.mark.usefixtures("compiled_loop")
+def test_the_sweep_default_engine_is_auto_and_each_row_names_its_engine(tmp_path):
+    path = write(
+        tmp_path,
+        """
+        base = "paper"
+        [overrides]
+        "simulation.duration" = 0.05
+        [[grid]]
+        field = "simulation.jitter"
+        values = [0.0, 0.1]
+        """,
+    )
+    res = CliRunner().invoke(app, ["sweep", str(path), "--out", str(tmp_path / "o"), "--workers", "1"])
+    assert res.exit_code == 0, res.output
+    assert json.loads((tmp_path / "o" / "manifest.json").read_text())["engine"] == "auto"
+    cols = campaign.read_results(tmp_path / "o").to_pydict()
+    # the vectorised loop covers no timing jitter: that cell runs in the per-run compiled loop
+    assert cols["engine"] == ["lanes", "compiled"]
 
 
 def test_engine_names_and_import_paths():
@@ -492,15 +519,17 @@ def test_run_campaign_writes_table_summary_and_plots(tmp_path):
     settle = cols["force_settling_time_s"]
     assert settle[1] is None and settle[0] == alone["force_settling_time_s"]
     assert cols["reason"][0] == alone["reason"] != ""
-    assert table.column_names[:6] == [
+    assert table.column_names[:7] == [
         "run_id",
         "index",
         "surface.angle_deg",
         "normal_error_deg",
         "outcome",
         "reason",
+        "engine",
     ]
-    rest = table.column_names[6:]
+    assert cols["engine"] == ["reference", "", "reference", ""]  # invalid runs never ran
+    rest = table.column_names[7:]
     assert rest == sorted(rest)
     assert summary == json.loads((out / "summary.json").read_text())
     assert summary["counts"] == {
@@ -613,6 +642,8 @@ def _sweep(path: Path, out: Path):
         "2",
         "--chunk-size",
         "1",
+        "--engine",
+        "reference",
         "--no-progress",
     ]
     return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)

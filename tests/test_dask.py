@@ -68,6 +68,8 @@ def test_dask_table_equals_local_table(tmp_path, cluster):
         cluster.scheduler_address,
         "--chunk-size",
         "2",
+        "--engine",
+        "reference",
         "--no-progress",
     ]
     res = CliRunner().invoke(app, args)

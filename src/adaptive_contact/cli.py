@@ -226,10 +226,11 @@ def sweep(
     engine: Annotated[
         str,
         typer.Option(
-            help="'reference', 'compiled', 'lanes' (compiled, vectorised across runs, metrics only), "
-            "'auto' (the fastest that runs each set-up) or package.module:function"
+            help="'auto' (the fastest engine that runs each set-up, recorded per run in the table's "
+            "engine column), 'reference', 'compiled', 'lanes' (compiled, vectorised across runs, "
+            "metrics only) or package.module:function"
         ),
-    ] = "reference",
+    ] = "auto",
     chunk_size: Annotated[int | None, typer.Option(help="runs per batch (one Parquet part each)")] = None,
     progress: Annotated[bool, typer.Option(help="show a progress bar with an ETA")] = True,
     dry_run: Annotated[bool, typer.Option("--dry-run", help="count the runs, run nothing")] = False,

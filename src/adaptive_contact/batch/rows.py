@@ -17,8 +17,9 @@ from .variants import Variant, _jsonable, build_variant
 
 # The first columns of every row, before the parameter columns.
 HEAD = ("run_id", "index")
-# Columns after the parameters; the metric columns follow, sorted by name.
-TAIL = ("outcome", "reason")
+# Columns after the parameters (engine: what computed the run); the metric columns follow,
+# sorted by name.
+TAIL = ("outcome", "reason", "engine")
 
 
 @dataclass
@@ -85,13 +86,14 @@ def scalar_metrics(metrics: dict) -> dict:
 
 
 def row(v: Variant, rec: RunRecord) -> dict:
-    """The table row of one run: run_id, index, the parameters, outcome, reason, the metrics."""
+    """The table row of one run: run_id, index, the parameters, outcome, reason, engine, the
+    metrics."""
     out = {"run_id": v.run_id, "index": v.index}
     for k, value in v.params.items():
         if value is not None and not isinstance(value, bool | int | float | str):
             value = json.dumps(value, sort_keys=True, default=_jsonable)
         out[k] = value
-    out["outcome"], out["reason"] = rec.outcome.value, rec.reason
+    out["outcome"], out["reason"], out["engine"] = rec.outcome.value, rec.reason, rec.engine
     metrics = {k: c for k, c in scalar_metrics(rec.metrics).items() if k not in TAIL}
     clash = set(metrics) & set(out)
     if clash:
