@@ -56,6 +56,23 @@ def test_a_run_that_loses_contact_says_so_on_the_reference_path(stiff):
     assert (rec.outcome, rec.reason) == ("contact_lost", LOST_AT)
     assert (r.outcome, r.reason) == (rec.outcome, rec.reason)
     assert rec.metrics["outcome"] == "contact_lost" and rec.engine == "reference"
+    # Outside every band at the end: no settling time is reported, each says why.
+    for key in ("force_settling_time_s", "tangential_settling_time_s", "normal_settling_time_1deg_s"):
+        assert rec.metrics[key] is None
+        assert rec.metrics["not_settled"][key].startswith("never within")
+    assert "2 % of f_d" in rec.metrics["not_settled"]["force_settling_time_s"]
+
+
+def test_settling_times_that_happened_are_kept(paper_sampled):
+    m = ac.compute_metrics(paper_sampled)
+    assert m["not_settled"] == {}
+    assert m["force_settling_time_s"] == pytest.approx(0.241, abs=1e-9)  # the sampled run at 1 kHz
+    stopped = ac.compute_metrics(paper_sampled)
+    stopped.update(stop_reason="diverged: x", force_settling_time_s=1.0)
+    from adaptive_contact.metrics import settled_or_null
+
+    assert settled_or_null(stopped)["force_settling_time_s"] is None
+    assert stopped["not_settled"]["force_settling_time_s"] == "the run stopped early"
 
 
 @pytest.mark.usefixtures("compiled_loop")

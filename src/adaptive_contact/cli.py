@@ -55,6 +55,8 @@ def _fail(msg: str, code: int = 2):
 
 
 def _fmt(v):
+    if v is None:
+        return "never"
     if isinstance(v, bool):
         return "yes" if v else "no"
     if isinstance(v, float):

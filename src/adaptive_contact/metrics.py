@@ -24,6 +24,32 @@ def last_time_outside(t: np.ndarray, outside: np.ndarray) -> float:
     return float(t[idx[-1]]) if idx.size else 0.0
 
 
+# The settling times, each with what "settled" means (the bands of DEFAULT_CRITERIA).
+SETTLING = {
+    "force_settling_time_s": f"within {100 * FORCE_BAND:g} % of f_d",
+    "tangential_settling_time_s": f"within {1e3 * TANGENTIAL_BAND:g} mm along the surface",
+    "normal_settling_time_1deg_s": f"within {NORMAL_BAND_DEG:g} deg of n_s",
+}
+
+
+def settled_or_null(metrics: dict) -> dict:
+    """Settling times that never happened set to None, with the reason in ``not_settled``
+    (metric name -> one line; empty when every band was entered for good). A settling time is
+    the last time outside the band: when that is the run's last sample, the error was still
+    outside at the end, so the band was never entered for good; a run that stopped early has
+    none. Shared by :func:`compute_metrics` and the compiled loops' metrics."""
+    why = {}
+    for key, band in SETTLING.items():
+        if metrics.get("stop_reason"):
+            why[key] = "the run stopped early"
+        elif metrics[key] is not None and metrics[key] >= metrics["duration_s"] and metrics["samples"] > 1:
+            why[key] = f"never {band} for good: outside the band at the last sample"
+    for key in why:
+        metrics[key] = None
+    metrics["not_settled"] = why
+    return metrics
+
+
 def normal_angle_error_deg(result: SimulationResult) -> np.ndarray:
     """Angle between n_hat(t) and the true n_s(t), degrees."""
     return angle_between_deg(result.n_hat, result.n_s)
@@ -34,7 +60,8 @@ def compute_metrics(result: SimulationResult, criteria: Criteria | None = None) 
     :func:`adaptive_contact.outcome.judge` against ``criteria`` (default
     :data:`~adaptive_contact.outcome.DEFAULT_CRITERIA`). Settling times are the last time the
     error is outside its band: |f - f_d| >= 2 % of f_d(t) for the force, |e_tan| >= 1 mm along
-    the surface, 1 deg for the normal estimate."""
+    the surface, 1 deg for the normal estimate; None when the band was never entered for good,
+    with the reason in ``not_settled`` (see :func:`settled_or_null`)."""
     criteria = criteria or DEFAULT_CRITERIA
     t = result.t
     df = result.f - result.f_d
@@ -97,7 +124,7 @@ def compute_metrics(result: SimulationResult, criteria: Criteria | None = None) 
         force_window_s=float(criteria.force_window_s),
         max_rel_force_error_window=float(np.max(rel)),
     )
-    return with_outcome(m, criteria)
+    return with_outcome(settled_or_null(m), criteria)
 
 
 def stiffness_report(max_estimated_stiffness: float, meta: dict) -> dict:
@@ -132,8 +159,8 @@ def paper_comparison(metrics: dict) -> list[dict]:
     """Rows setting the measured metrics beside the paper's claims."""
     rows = []
     for text, key, claim, unit, op in PAPER_CLAIMS:
-        value = metrics[key]
-        ok = value <= claim if op == "<=" else value == claim
+        value = metrics[key]  # None: a settling time that never happened, which fails the claim
+        ok = value is not None and value <= claim if op == "<=" else value == claim
         rows.append({"claim": text, "paper": claim, "measured": value, "unit": unit, "holds": ok})
     return rows
 

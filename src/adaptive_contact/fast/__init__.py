@@ -37,7 +37,7 @@ import numpy as np
 from ..controller.law import SINGULARITY_TOL
 from ..controller.safety import STATUS_NAMES
 from ..errors import SimulationError, SingularityError
-from ..metrics import stiffness_report
+from ..metrics import settled_or_null, stiffness_report
 from ..outcome import with_outcome
 from ..result import SimulationResult
 from ..simulation import DIVERGENCE_SPEED
@@ -219,7 +219,7 @@ def _metrics(prob: FastProblem, met: np.ndarray, info: np.ndarray, criteria=None
         force_window_s=float(prob.vector[L.H_FORCE_WINDOW]),
         max_rel_force_error_window=float(met[L.MT_MAX_REL_WINDOW]),
     )
-    return with_outcome(out, criteria)
+    return with_outcome(settled_or_null(out), criteria)
 
 
 def run_fast(setup, mode=None, record: int = 1) -> SimulationResult:
