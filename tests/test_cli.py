@@ -11,6 +11,7 @@ from typer.testing import CliRunner
 
 from adaptive_contact.cli import app
 from adaptive_contact.result import read_csv
+from adaptive_contact.scenarios import load_scenario
 from adaptive_contact.scenarios.loader import scenario_text
 
 CSV_COLUMNS = ["t", "f", "f_d", "e_tan", "nhat_1", "nhat_2", "theta0_hat", "theta1_hat", "u_1", "u_2", "V"]
@@ -98,8 +99,53 @@ def test_run_writes_the_figures(paper_run):
 
 
 def test_run_saves_the_scenario_it_ran(paper_run):
+    """scenario.toml is the resolved scenario, the command line's --mode and --duration applied."""
     _, out = paper_run
-    assert (out / "scenario.toml").read_text() == scenario_text("paper")
+    text = (out / "scenario.toml").read_text()
+    assert "extends" not in text and 'mode = "sampled"' in text
+    want = load_scenario("paper", {"simulation.mode": "sampled", "simulation.duration": 1.0})
+    assert load_scenario(out / "scenario.toml") == want
+    assert want != load_scenario("paper")
+
+
+def test_rerunning_the_written_scenario_reproduces_the_run_bit_for_bit(runner, tmp_path):
+    scen = tmp_path / "mine.toml"
+    scen.write_text('extends = "noisy-sensor"\n[simulation]\njitter = 0.1\n')
+    first = tmp_path / "first"
+    args = ["run", str(scen), "--rate", "500", "--duration", "0.4", "--no-figures", "--out", str(first)]
+    assert runner.invoke(app, args).exit_code == 0
+    again = tmp_path / "again"
+    res = runner.invoke(app, ["run", str(first / "scenario.toml"), "--no-figures", "--out", str(again)])
+    assert res.exit_code == 0, res.output
+    assert (again / "timeseries.csv").read_bytes() == (first / "timeseries.csv").read_bytes()
+    kept = load_scenario(first / "scenario.toml").simulation
+    assert (kept.rate_hz, kept.duration, kept.jitter) == (500.0, 0.4, 0.1)  # options and file, both kept
+    assert (again / "scenario.toml").read_text() == (first / "scenario.toml").read_text()
+
+
+def test_run_json_records_the_provenance(paper_run):
+    _, out = paper_run
+    prov = json.loads((out / "run.json").read_text())["provenance"]
+    assert prov["adaptive_contact"] == __import__("adaptive_contact").__version__
+    assert prov["numpy"] == np.__version__ and prov["numba"] and prov["python"]
+    assert prov["command"] == __import__("shlex").join(__import__("sys").argv)  # this process's command line
+    assert prov["seeds"] == {"sensors.seed": None, "simulation.seed": 0}  # paper has no sensor model
+    commit = prov["git_commit"]
+    assert commit is None or len(commit.split("+")[0]) == 40
+
+
+def test_show_prints_the_resolved_scenario(runner):
+    res = runner.invoke(app, ["show", "noisy-sensor", "--rate", "250"])
+    assert res.exit_code == 0, res.output
+    import tomllib
+
+    from adaptive_contact.scenarios import validate
+
+    shown = validate(tomllib.loads(res.output), "shown")
+    assert shown == load_scenario("noisy-sensor", {"simulation.mode": "sampled", "simulation.rate_hz": 250.0})
+    assert shown.sensors.force.noise_std > 0  # the parent's sensor model came along
+    bad = runner.invoke(app, ["show", "nosuch"])
+    assert bad.exit_code == 2 and "no shipped scenario named 'nosuch'" in bad.output
 
 
 def _assert_clean_failure(result, *fragments):

@@ -49,6 +49,19 @@ def _plant_overrides(plant: PlantKind, mode, friction: float, overrides: dict) -
         _fail("--friction is a property of the MuJoCo plant; add --plant mujoco")
 
 
+def _run_overrides(mode, rate, duration) -> dict:
+    """The scenario fields that --mode, --rate and --duration set."""
+    overrides = {}
+    if mode is not None:
+        overrides["simulation.mode"] = mode.value
+    if rate is not None:
+        overrides["simulation.rate_hz"] = rate
+        overrides.setdefault("simulation.mode", "sampled")
+    if duration is not None:
+        overrides["simulation.duration"] = duration
+    return overrides
+
+
 def _fail(msg: str, code: int = 2):
     err_console.print(f"[bold red]error:[/] {escape(msg)}", highlight=False, soft_wrap=True)
     raise typer.Exit(code)
@@ -143,18 +156,11 @@ def run(
     ] = 0.0,
 ):
     """Simulate a scenario and write timeseries.csv, metrics.json and figures to OUT."""
-    from .report import write_run
+    from .report import provenance, write_run
     from .scenarios import build, load_scenario
-    from .scenarios.loader import scenario_text
+    from .scenarios.loader import scenario_toml
 
-    overrides = {}
-    if mode is not None:
-        overrides["simulation.mode"] = mode.value
-    if rate is not None:
-        overrides["simulation.rate_hz"] = rate
-        overrides.setdefault("simulation.mode", "sampled")
-    if duration is not None:
-        overrides["simulation.duration"] = duration
+    overrides = _run_overrides(mode, rate, duration)
     _plant_overrides(plant, mode, friction, overrides)
     try:
         sc = load_scenario(scenario, overrides)
@@ -180,7 +186,14 @@ def run(
         if record.result is None:  # the run raised: its record says why
             _fail(record.reason, 1)
         result, computed = record.result, record.metrics
-    metrics = write_run(result, out, figures=figures, scenario_text=scenario_text(scenario), metrics=computed)
+    metrics = write_run(
+        result,
+        out,
+        figures=figures,
+        scenario_text=scenario_toml(sc),
+        metrics=computed,
+        provenance=provenance(sc),
+    )
     if comparison is not None:
         import json
 
@@ -204,6 +217,25 @@ def run(
             highlight=False,
             soft_wrap=True,
         )
+
+
+@app.command()
+def show(
+    scenario: Annotated[str, typer.Argument(help="shipped scenario name or path to a .toml")],
+    mode: Annotated[Mode | None, typer.Option(help="override the scenario's mode")] = None,
+    rate: Annotated[float | None, typer.Option(help="controller rate (Hz), sampled mode")] = None,
+    duration: Annotated[float | None, typer.Option(help="override duration (s)")] = None,
+):
+    """Print the fully resolved scenario as TOML (extends followed, options and defaults applied):
+    a file that reproduces the run on its own."""
+    from .scenarios import load_scenario
+    from .scenarios.loader import scenario_toml
+
+    try:
+        sc = load_scenario(scenario, _run_overrides(mode, rate, duration))
+    except ScenarioError as exc:
+        _fail(str(exc))
+    typer.echo(scenario_toml(sc), nl=False)
 
 
 @app.command()

@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import json
+import shlex
+import subprocess
+import sys
+from importlib import metadata
 from pathlib import Path
 
 from .metrics import compute_metrics, paper_comparison, write_metrics
@@ -14,12 +19,14 @@ def write_run(
     figures: bool = True,
     scenario_text: str | None = None,
     metrics: dict | None = None,
+    provenance: dict | None = None,
 ) -> dict:
     """Write the run's files into ``outdir`` and return its metrics (``metrics`` if given, the
     run's :func:`compute_metrics` already computed, e.g. a RunRecord's).
 
-    Files: timeseries.csv, metrics.json, run.json (mode, outcome), scenario.toml (if given),
-    and the PNG figures of :mod:`adaptive_contact.plots`.
+    Files: timeseries.csv, metrics.json, run.json (mode, outcome and, if given, the
+    ``provenance`` of :func:`provenance`), scenario.toml (if given), and the PNG figures of
+    :mod:`adaptive_contact.plots`.
     """
     outdir = Path(outdir)
     outdir.mkdir(parents=True, exist_ok=True)
@@ -28,7 +35,8 @@ def write_run(
     if result.meta.get("scenario") == "paper":
         metrics["paper_comparison"] = paper_comparison(metrics)
     write_metrics(metrics, outdir / "metrics.json")
-    result.write_meta(outdir / "run.json")
+    meta = result.summary() if provenance is None else {**result.summary(), "provenance": provenance}
+    (outdir / "run.json").write_text(json.dumps(meta, indent=2, default=str))
     if scenario_text is not None:
         (outdir / "scenario.toml").write_text(scenario_text)
     if figures:
@@ -36,3 +44,52 @@ def write_run(
 
         save_figures(result, outdir)
     return metrics
+
+
+def _git_commit() -> str | None:
+    """The commit of the checkout this package runs from (with "+dirty" for uncommitted
+    changes), or None when it is not a git checkout."""
+    here = Path(__file__).resolve().parent
+    try:
+        head = subprocess.run(
+            ["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5
+        )
+        if head.returncode != 0:
+            return None
+        dirty = subprocess.run(
+            ["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            timeout=5,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
+
+
+def _version(package: str) -> str | None:
+    try:
+        return metadata.version(package)
+    except metadata.PackageNotFoundError:
+        return None
+
+
+def provenance(scenario=None) -> dict:
+    """What a run was made with: the package version and git commit, the versions of Python and
+    the numerical libraries, the command line and (given the scenario) its seeds."""
+    from . import __version__
+
+    out = {
+        "adaptive_contact": __version__,
+        "git_commit": _git_commit(),
+        "python": sys.version.split()[0],
+        **{name: _version(name) for name in ("numpy", "scipy", "numba", "mujoco")},
+        "command": shlex.join(sys.argv),
+    }
+    if scenario is not None:
+        sensors = scenario.sensors  # None: no sensor model, no draws
+        out["seeds"] = {
+            "sensors.seed": None if sensors is None else sensors.seed,
+            "simulation.seed": scenario.simulation.seed,
+        }
+    return out

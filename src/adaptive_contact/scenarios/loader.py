@@ -52,6 +52,16 @@ def shipped_scenarios() -> dict[str, str]:
     return shipped_files(_SHIPPED)
 
 
+def scenario_toml(scenario: Scenario) -> str:
+    """The fully resolved scenario as TOML: every section and key with the value the run uses
+    (``extends`` followed, overrides applied, defaults filled in). Loading it gives the same
+    scenario, so it reproduces a run on its own."""
+    import tomli_w
+
+    head = f"# scenario {scenario.name!r}, fully resolved: every value the run uses\n"
+    return head + tomli_w.dumps(scenario.model_dump(mode="json", exclude_none=True))
+
+
 def scenario_text(name_or_path: str | Path) -> str:
     """The TOML text of a shipped scenario or a scenario file."""
     p = Path(name_or_path)
