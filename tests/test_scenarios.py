@@ -307,3 +307,35 @@ def test_a_folder_named_like_a_shipped_scenario_does_not_shadow_it(tmp_path, mon
     assert campaign.load_campaign("paper_angles").name == "paper_angles"
     with pytest.raises(ScenarioError, match="no shipped scenario named 'paperr' \\(did you mean 'paper'"):
         load_scenario("paperr")
+
+
+def test_a_table_that_changes_its_type_replaces_the_parents(tmp_path):
+    mj = tmp_path / "mj.toml"
+    mj.write_text(
+        'extends = "paper"\n[reference.force]\ntype = "min_jerk"\nstart = 4.0\nend = 9.0\nduration = 0.5\n'
+    )
+    force = load_scenario(mj).reference.force
+    assert (force.type, force.start, force.end, force.duration) == ("min_jerk", 4.0, 9.0, 0.5)
+    inline = tmp_path / "inline.toml"
+    inline.write_text('extends = "paper"\n[reference]\nforce = {type = "constant", value = 7.0}\n')
+    assert load_scenario(inline).reference.force.value == 7.0
+    # The same type merges key by key, as before: only the offset changes.
+    same = tmp_path / "same.toml"
+    same.write_text('extends = "paper"\n[reference.force]\noffset = 8.0\n')
+    paper_force = load_scenario("paper").reference.force
+    got = load_scenario(same).reference.force
+    assert got.offset == 8.0 and got.amplitude == paper_force.amplitude and got.type == paper_force.type
+
+
+def test_an_error_in_an_inherited_key_names_the_file_that_set_it(tmp_path):
+    (tmp_path / "bad.toml").write_text('extends = "paper"\n[controller]\nalpha = -1.0\n')
+    (tmp_path / "child.toml").write_text('extends = "bad.toml"\n[controller]\nbeta = 0.5\n')
+    with pytest.raises(ScenarioError) as err:
+        load_scenario(tmp_path / "child.toml")
+    want = "[controller] alpha must be > 0.0, got -1.0 (set in bad.toml) (scenario child.toml)"
+    assert str(err.value) == want
+    with pytest.raises(ScenarioError) as err:
+        load_scenario(tmp_path / "bad.toml")
+    assert "set in" not in str(err.value)  # its own key: no origin to name
+    with pytest.raises(ScenarioError, match=r"got -2.0 \(set in an override\)"):
+        load_scenario("paper", {"controller.alpha": -2.0})

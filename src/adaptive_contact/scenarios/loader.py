@@ -70,6 +70,13 @@ def scenario_text(name_or_path: str | Path) -> str:
 
 def resolve(name_or_path: str | Path) -> tuple[dict, str]:
     """Raw TOML dict and a label for messages, from a shipped name or a file path."""
+    raw, label, _ = resolve_with_origins(name_or_path)
+    return raw, label
+
+
+def resolve_with_origins(name_or_path: str | Path) -> tuple[dict, str, dict]:
+    """:func:`resolve`, plus where each key came from: key path (a tuple of table keys) -> the
+    label of the file that set it, through the ``extends`` chain."""
     p = Path(name_or_path)
     text, label, _ = read_named(name_or_path, "scenario", _SHIPPED)
     try:
@@ -84,19 +91,44 @@ def resolve(name_or_path: str | Path) -> tuple[dict, str]:
             raise ScenarioError(f"scenario {label} extends itself")
         if p.is_file() and base.endswith(".toml") and not Path(base).is_absolute():
             base = str(p.parent / base)  # a relative path is relative to this file
-        parent, _ = resolve(base)
-        raw = deep_merge(parent, {"name": Path(label).stem, **raw})
-    return raw, label
+        parent, _, origins = resolve_with_origins(base)
+        own = {"name": Path(label).stem, **raw}
+        return deep_merge(parent, own), label, _merge_origins(origins, parent, own, label)
+    return raw, label, _merge_origins({}, {}, raw, label)
+
+
+def _replaces(old, new) -> bool:
+    """A table whose ``type`` changes replaces the parent's table instead of merging into it."""
+    if not (isinstance(old, dict) and isinstance(new, dict)):
+        return False
+    return new.get("type", old.get("type")) != old.get("type")
 
 
 def deep_merge(base: dict, over: dict) -> dict:
-    """``over`` laid on ``base``: tables merge key by key, other values (lists too) replace."""
+    """``over`` laid on ``base``: tables merge key by key, other values (lists too) replace, and
+    a table that changes its ``type`` (e.g. a reference from sinusoid to min_jerk) replaces the
+    parent's table whole, since the old type's keys mean nothing to the new one."""
     out = copy.deepcopy(base)
     for key, value in over.items():
-        if isinstance(value, dict) and isinstance(out.get(key), dict):
+        if isinstance(value, dict) and isinstance(out.get(key), dict) and not _replaces(out[key], value):
             out[key] = deep_merge(out[key], value)
         else:
             out[key] = copy.deepcopy(value)
+    return out
+
+
+def _merge_origins(origins: dict, base: dict, over: dict, label: str, prefix: tuple = ()) -> dict:
+    """The origins of ``deep_merge(base, over)``: ``over``'s keys from ``label``, the others as
+    in ``origins``; a value that replaces a table takes none of its keys' origins along."""
+    out = dict(origins)
+    for key, value in over.items():
+        path, old = (*prefix, key), base.get(key)
+        merged = isinstance(value, dict) and isinstance(old, dict) and not _replaces(old, value)
+        if not merged:
+            out = {k: v for k, v in out.items() if k[: len(path)] != path}
+        out[path] = label
+        if isinstance(value, dict):
+            out = _merge_origins(out, old if merged else {}, value, label, path)
     return out
 
 
@@ -119,19 +151,40 @@ def set_field(raw: dict, dotted: str, value) -> dict:
 def load_scenario(name_or_path: str | Path, overrides: dict | None = None) -> Scenario:
     """Load and validate a scenario by shipped name ("paper") or path; ``overrides`` maps dotted
     field names to values applied before validation."""
-    raw, label = resolve(name_or_path)
+    raw, label, origins = resolve_with_origins(name_or_path)
     for key, value in (overrides or {}).items():
         raw = set_field(raw, key, value)
-    return validate(raw, label)
+        origins[tuple(p for p in key.split(".") if not p.isdigit())] = "an override"
+    return validate(raw, label, origins)
 
 
-def validate(raw: dict, label: str = "<dict>") -> Scenario:
+def validate(raw: dict, label: str = "<dict>", origins: dict | None = None) -> Scenario:
+    """The validated Scenario of ``raw``; a ScenarioError naming each problem, and for a key a
+    parent file set (``origins`` of :func:`resolve_with_origins`), that file."""
     try:
         return Scenario.model_validate(raw)
     except ValidationError as exc:
-        lines = [_describe(err) for err in exc.errors()]
+        lines = [_describe(err) + _inherited(err["loc"], origins or {}, label) for err in exc.errors()]
         msg = "; ".join(dict.fromkeys(lines))
         raise ScenarioError(f"{msg} (scenario {label})") from None
+
+
+def _inherited(loc: tuple, origins: dict, label: str) -> str:
+    """' (set in paper.toml)' when the key at ``loc`` came from another file than ``label``."""
+    path: list[str] = []
+    model: typing.Any = Scenario
+    for part in (str(p) for p in loc):
+        nxt = _child(model, part)
+        if part.isdigit():
+            break
+        if nxt is not _TAG:
+            path.append(part)
+            model = nxt
+    for n in range(len(path), 0, -1):
+        origin = origins.get(tuple(path[:n]))
+        if origin is not None:
+            return "" if origin == label else f" (set in {origin})"
+    return ""
 
 
 def _where(loc: tuple) -> tuple[str, str]:
