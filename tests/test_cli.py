@@ -195,3 +195,23 @@ def test_bad_override_fails_cleanly(runner, tmp_path):
 def test_error_messages_keep_their_section_names(runner, tmp_path, args, section):
     result = runner.invoke(app, [*args, "--out", str(tmp_path / "out")])
     _assert_clean_failure(result, section)
+
+
+def test_the_time_series_as_pandas_and_parquet(runner, tmp_path, paper_sampled):
+    import pandas as pd
+
+    df = paper_sampled.to_pandas()
+    assert len(df) == paper_sampled.t.size and list(df.columns) == list(paper_sampled.columns())
+    assert df["status"].dtype == np.int8 and df["f"].dtype == np.float64
+    np.testing.assert_array_equal(df["f"].to_numpy(), paper_sampled.f)
+    out = tmp_path / "pq"
+    args = ["run", "paper", "--mode", "sampled", "--duration", "0.5", "--no-figures", "--format", "parquet"]
+    res = runner.invoke(app, [*args, "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    assert not (out / "timeseries.csv").exists()
+    back = pd.read_parquet(out / "timeseries.parquet")
+    assert back["status"].dtype == np.int8 and back["t"].iloc[-1] == pytest.approx(0.5)
+    # Parquet keeps every bit: the first 501 samples of the 10 s run are the same run's.
+    np.testing.assert_array_equal(back["f"].to_numpy(), paper_sampled.f[:501])
+    bad = runner.invoke(app, [*args[:-1], "xlsx", "--out", str(tmp_path / "x")])
+    assert bad.exit_code == 2 and "xlsx" in bad.output

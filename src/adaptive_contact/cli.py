@@ -28,6 +28,11 @@ class Mode(StrEnum):
     sampled = "sampled"
 
 
+class SeriesFormat(StrEnum):
+    csv = "csv"
+    parquet = "parquet"
+
+
 class PlantKind(StrEnum):
     analytic = "analytic"
     mujoco = "mujoco"
@@ -154,8 +159,12 @@ def run(
     friction: Annotated[
         float, typer.Option(help="fingertip-surface friction coefficient (MuJoCo plant)")
     ] = 0.0,
+    series_format: Annotated[
+        SeriesFormat,
+        typer.Option("--format", help="the time series as timeseries.csv or timeseries.parquet (typed)"),
+    ] = SeriesFormat.csv,
 ):
-    """Simulate a scenario and write timeseries.csv, metrics.json and figures to OUT."""
+    """Simulate a scenario and write timeseries.csv (or .parquet), metrics.json and figures to OUT."""
     from .report import provenance, write_run
     from .scenarios import build, load_scenario
     from .scenarios.loader import scenario_toml
@@ -193,6 +202,7 @@ def run(
         scenario_text=scenario_toml(sc),
         metrics=computed,
         provenance=provenance(sc),
+        series_format=series_format.value,
     )
     if comparison is not None:
         import json
@@ -208,7 +218,9 @@ def run(
             f"cost {comparison['cost_ratio']:.2f}x the analytic plant (CPU)"
         )
     _print_metrics(metrics)
-    console.print(f"wrote {out}/ (timeseries.csv, metrics.json{', figures' if figures else ''})")
+    console.print(
+        f"wrote {out}/ (timeseries.{series_format.value}, metrics.json{', figures' if figures else ''})"
+    )
     if not result.completed:
         _fail(f"run stopped early ({metrics['outcome']}): {metrics['reason']}", 1)
     if metrics["outcome"] != "converged":

@@ -20,17 +20,23 @@ def write_run(
     scenario_text: str | None = None,
     metrics: dict | None = None,
     provenance: dict | None = None,
+    series_format: str = "csv",
 ) -> dict:
     """Write the run's files into ``outdir`` and return its metrics (``metrics`` if given, the
     run's :func:`compute_metrics` already computed, e.g. a RunRecord's).
 
-    Files: timeseries.csv, metrics.json, run.json (mode, outcome and, if given, the
-    ``provenance`` of :func:`provenance`), scenario.toml (if given), and the PNG figures of
-    :mod:`adaptive_contact.plots`.
+    Files: timeseries.csv (or timeseries.parquet, ``series_format``), metrics.json, run.json
+    (mode, outcome and, if given, the ``provenance`` of :func:`provenance`), scenario.toml (if
+    given), and the PNG figures of :mod:`adaptive_contact.plots`.
     """
     outdir = Path(outdir)
     outdir.mkdir(parents=True, exist_ok=True)
-    result.to_csv(outdir / "timeseries.csv")
+    if series_format not in ("csv", "parquet"):
+        raise ValueError(f"series_format must be 'csv' or 'parquet', got {series_format!r}")
+    if series_format == "parquet":
+        result.to_parquet(outdir / "timeseries.parquet")
+    else:
+        result.to_csv(outdir / "timeseries.csv")
     metrics = compute_metrics(result) if metrics is None else dict(metrics)
     if result.meta.get("scenario") == "paper":
         metrics["paper_comparison"] = paper_comparison(metrics)

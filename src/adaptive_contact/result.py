@@ -133,6 +133,22 @@ class SimulationResult:
         cols["status"] = self.status
         return cols
 
+    def to_pandas(self):
+        """The columns of :meth:`columns` as a pandas DataFrame, one row per sample: floats, and
+        ``status`` (the supervisor's state code of :mod:`adaptive_contact.controller.safety`) as
+        int8."""
+        import pandas as pd
+
+        df = pd.DataFrame({k: np.asarray(v, dtype=float) for k, v in self.columns().items()})
+        df["status"] = df["status"].astype("int8")
+        return df
+
+    def to_parquet(self, path: str | Path) -> Path:
+        """The time series as Parquet (zstd), the types of :meth:`to_pandas` kept."""
+        path = Path(path)
+        self.to_pandas().to_parquet(path, compression="zstd", index=False)
+        return path
+
     def to_csv(self, path: str | Path) -> Path:
         path = Path(path)
         cols = self.columns()
