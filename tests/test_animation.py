@@ -139,6 +139,15 @@ def test_overlay_figure(paper_run, tmp_path):
     overlay_figure(ra, rm, path)
     with Image.open(path) as im:
         assert im.size[0] > 800
+    fig = overlay_figure(ra, rm)
+    try:
+        title = fig.get_suptitle()
+    finally:
+        import matplotlib.pyplot as plt
+
+        plt.close(fig)
+    assert title.startswith("paper: analytic plant (frictionless) vs MuJoCo plant")
+    assert "sampled 1000 Hz" in title
 
 
 def test_without_opengl_auto_falls_back_and_mujoco_says_why(tmp_path):

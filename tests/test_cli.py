@@ -215,3 +215,22 @@ def test_the_time_series_as_pandas_and_parquet(runner, tmp_path, paper_sampled):
     np.testing.assert_array_equal(back["f"].to_numpy(), paper_sampled.f[:501])
     bad = runner.invoke(app, [*args[:-1], "xlsx", "--out", str(tmp_path / "x")])
     assert bad.exit_code == 2 and "xlsx" in bad.output
+
+
+def test_animate_a_run_folder_as_it_ran(runner, tmp_path):
+    run_dir = tmp_path / "run"
+    args = ["run", "paper", "--rate", "250", "--duration", "0.3", "--no-figures", "--format", "parquet"]
+    assert runner.invoke(app, [*args, "--out", str(run_dir)]).exit_code == 0
+    from adaptive_contact.result import read_run
+
+    back = read_run(run_dir)
+    assert back.rate_hz == 250.0 and back.t.size == 76 and back.meta["scenario"] == "paper"
+    gif = tmp_path / "a.gif"
+    res = runner.invoke(app, ["animate", str(run_dir), "--out", str(gif), "--renderer", "matplotlib"])
+    assert res.exit_code == 0, res.output
+    assert "reading the run in" in res.output and gif.read_bytes()[:3] == b"GIF"
+    res = runner.invoke(app, ["animate", str(run_dir), "--rate", "500", "--out", str(gif)])
+    assert res.exit_code == 2 and "animated as it ran" in res.output
+    fresh = ["animate", "paper", "--rate", "250", "--duration", "0.2", "--renderer", "matplotlib"]
+    res = runner.invoke(app, [*fresh, "--out", str(gif)])
+    assert res.exit_code == 0, res.output

@@ -5,7 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+import adaptive_contact as ac
 from adaptive_contact import ScenarioError
+from adaptive_contact import trajectories as traj
 from adaptive_contact.contact import (
     ContactModel,
     FlatSurface,
@@ -199,3 +201,55 @@ def test_references_evaluates_both():
     np.testing.assert_allclose(r.pd, [0.3915, 0.2001 + 0.1 * np.sin(0.5)])
     np.testing.assert_allclose(r.pd_dot, [0.0, 0.1 * np.cos(0.5)])
     np.testing.assert_allclose(r.pd_ddot, [0.0, -0.1 * np.sin(0.5)])
+
+
+def test_piecewise_linear_interpolates_holds_and_has_the_segment_slope():
+    pw = traj.PiecewiseLinear((0.0, 1.0, 3.0), (4.0, 8.0, 6.0))
+    assert pw.at(-1.0) == (4.0, 0.0, 0.0) and pw.at(5.0) == (6.0, 0.0, 0.0)
+    assert pw.at(0.5) == (6.0, 4.0, 0.0) and pw.at(2.0) == (7.0, -1.0, 0.0)
+    h = 1e-6
+    for t in (0.3, 1.7, 2.9):  # inside a segment the rate is the finite difference of the value
+        fd = (pw.at(t + h)[0] - pw.at(t - h)[0]) / (2 * h)
+        assert pw.at(t)[1] == pytest.approx(fd, rel=1e-8)
+    vec = traj.PiecewiseLinear((0.0, 2.0), (np.array([0.3, 0.1]), np.array([0.5, 0.1])))
+    np.testing.assert_allclose(vec.at(1.0)[0], [0.4, 0.1])
+    for bad, match in (
+        (((0.0, 1.0, 1.0), (1.0, 2.0, 3.0)), "increase strictly"),
+        (((0.0,), (1.0,)), "2 or more"),
+        (((0.0, 1.0), (1.0,)), "2 times but 1 values"),
+    ):
+        with pytest.raises(ScenarioError, match=match):
+            traj.PiecewiseLinear(*bad)
+
+
+def test_ramp_step_piecewise_and_sum_references_from_a_scenario_file(tmp_path):
+    path = tmp_path / "refs.toml"
+    path.write_text(
+        'extends = "paper"\n[reference.force]\ntype = "sum"\nterms = [\n'
+        '  {type = "step", start = 12.0, end = 9.0, time = 0.5, rise_time = 0.2},\n'
+        '  {type = "ramp", start = 0.0, end = 1.0, duration = 2.0, t0 = 1.0},\n'
+        '  {type = "sinusoid", offset = 0.0, amplitude = 0.5, omega = 2.0},\n]\n'
+        '[reference.position]\ntype = "piecewise_linear"\ntimes = [0.0, 5.0]\n'
+        "values = [[0.3615, 0.1701], [0.33, 0.21]]\n"
+    )
+    setup = ac.build(ac.load_scenario(path))
+    force = setup.references.force
+    step = traj.MinimumJerk(12.0, 9.0, 0.2, 0.5)
+    for t in (0.0, 0.55, 1.5, 4.0):
+        ramp = min(max((t - 1.0) / 2.0, 0.0), 1.0)
+        want = step.at(t)[0] + ramp + 0.5 * np.sin(2.0 * t)
+        assert force.at(t)[0] == pytest.approx(want, abs=1e-12)
+    np.testing.assert_allclose(setup.references.position.at(2.5)[0], [0.34575, 0.19005], atol=1e-12)
+    with pytest.raises(ScenarioError, match=r"\[reference.force\] values must be numbers"):
+        ac.build(
+            ac.load_scenario(
+                "paper",
+                {
+                    "reference.force": {
+                        "type": "piecewise_linear",
+                        "times": [0.0, 1.0],
+                        "values": [[1.0], 2.0],
+                    }
+                },
+            )
+        )

@@ -157,9 +157,9 @@ def test_list_length():
 
 
 def test_unknown_kind_of_trajectory_lists_the_kinds():
-    msg = error_of("paper", {"reference.force.type": "ramp"})
-    assert "unknown type 'ramp'" in msg
-    assert "'constant', 'sinusoid', 'min_jerk'" in msg
+    msg = error_of("paper", {"reference.force.type": "spline"})
+    assert "unknown type 'spline'" in msg
+    assert "'constant', 'sinusoid', 'min_jerk', 'ramp', 'step', 'piecewise_linear', 'sum'" in msg
 
 
 def test_unknown_kind_of_robot():

@@ -5,11 +5,21 @@ n_hat, theta_hat, n_s, theta) and the robot model (to draw the links) and writes
 or an MP4 (imageio-ffmpeg). Two renderers draw the upper panel:
 
 * ``"matplotlib"`` works everywhere: links as lines, the fingertip as a circle of radius r, the
-  true surface {x : n_s^T x = theta_1} with its material shaded, the estimated surface
-  {x : n_hat^T x = theta1_hat} dashed, and the force arrow along n_s with length f * scale.
+  true surface {x : n_s^T x = theta_1} with its material shaded, the estimated surface dashed,
+  the contact force as an arrow and a 5 cm scale bar, with a legend.
 * ``"mujoco"`` renders the generated MJCF offscreen with ``mujoco.Renderer`` (needs an OpenGL
-  context: MUJOCO_GL=egl or osmesa) and draws the estimated surface and the force arrow as
-  extra scene geoms.
+  context: MUJOCO_GL=egl or osmesa) and draws the estimated surface, the force arrow and a 5 cm
+  scale bar as extra scene geoms; matplotlib lays a legend over the image.
+
+The estimated surface is the plane the controller's estimate implies (:func:`estimated_surface`):
+normal n_hat / |n_hat|, through the tip's nearest point p + (theta1_hat - n_hat^T p) n_hat / |n_hat|
+(eq 6: the controller's deformation estimate is r - theta1_hat + n_hat^T p). It is an estimate
+with no confidence bound: theta1_hat is identified only when the motion excites it (on the paper
+run it ends some 30 mm inside the true surface), so the heading gives its offset from the true
+surface at the tip. The force arrow is the contact force on the fingertip, f along -n_s, drawn
+from inside the surface material with its head at the contact point, so that the fingertip does
+not hide it; its length is f * FORCE_SCALE. Each frame's heading names the run
+(:func:`adaptive_contact.plots.run_title`: scenario, plant, rate, friction where recorded).
 
 ``renderer="auto"`` tries MuJoCo and falls back to matplotlib, saying why. Frames are taken at
 ``fps`` frames per second of video with ``speed`` simulated seconds per video second, so a
@@ -36,11 +46,25 @@ RENDERERS = ("auto", "matplotlib", "mujoco")
 # Force arrow length per newton (m/N) and the half-length (m) of the drawn surface segments.
 FORCE_SCALE = 0.006
 SURFACE_HALF_LENGTH = 0.22
+# Length (m) of the scale bar drawn in the scene.
+SCALE_BAR = 0.05
 # Output frame size in pixels (multiples of 16 so that H.264 needs no resizing), and the rows of
-# the heading band and of the scene band above the f vs f_d panel.
+# the heading band (two lines: the run, then the frame's values) and of the scene band above the
+# f vs f_d panel.
 FRAME_SIZE = (640, 720)
-HEADING_ROWS = 32
+HEADING_ROWS = 44
 SCENE_ROWS = 480
+# MuJoCo planar scenes: overlays sit this far (m) in front of the plane of motion, towards the
+# orthographic camera, ahead of the surface block (0.15 m half-depth) and of the arm.
+OVERLAY_FRONT = 0.2
+# MuJoCo draws an mjGEOM_ARROW of size[2] = L only L / 2 long from its tail (measured with
+# mujoco 4.0.1, orthographic camera): the force arrow's size[2] is stretched by this factor so
+# that its head reaches the contact point.
+MUJOCO_ARROW_STRETCH = 2.0
+# Labels shared by the renderers' legends.
+LABEL_TRUE = "true surface (material shaded)"
+LABEL_EST = r"estimated surface ($\hat n$, $\hat\theta_1$): estimate, no confidence bound"
+LABEL_FORCE = f"contact force on fingertip (1 N = {1e3 * FORCE_SCALE:g} mm)"
 
 
 class RendererUnavailable(RuntimeError):
@@ -79,6 +103,38 @@ def fingertip_radius(result: SimulationResult) -> float:
     to :func:`animate` when the contact law is not linear."""
     ns, p = result.n_s[0], result.p[0, : result.position_dim]
     return float(result.theta[0, 0] * result.f[0] + result.theta[0, 1] - ns @ p)
+
+
+def estimated_surface(result: SimulationResult, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """(unit normal, point) of the surface the controller's estimate implies at sample k.
+
+    The controller's deformation estimate is dx_hat = r - theta1_hat + n_hat^T p (eq 6) with
+    n_hat not necessarily unit; its surface is then at distance theta1_hat - n_hat^T p from the tip
+    centre p along n_hat / |n_hat|. The point returned is the one nearest p."""
+    d = result.position_dim
+    nh = np.asarray(result.n_hat[k], dtype=float)
+    n = nh / np.linalg.norm(nh)
+    p = np.asarray(result.p[k, :d], dtype=float)
+    return n, p + (result.theta_hat[k, 1] - nh @ p) * n
+
+
+def estimate_offset(result: SimulationResult, k: int) -> float:
+    """How far (m) the estimated surface lies beyond the true one at the tip, along n_s (positive:
+    inside the material): n_s^T (estimated point - true point), both nearest the tip centre."""
+    d = result.position_dim
+    ns = result.n_s[k] / np.linalg.norm(result.n_s[k])
+    p = result.p[k, :d]
+    true_point = _nearest_on_plane(ns, result.theta[k, 1] / np.linalg.norm(result.n_s[k]), p)
+    return float(ns @ (estimated_surface(result, k)[1] - true_point))
+
+
+def force_arrow(result: SimulationResult, k: int, radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """(tail, head) of the contact-force arrow: the force on the fingertip, f along -n_s, with its
+    head at the contact point p + r n_s and its tail f * FORCE_SCALE inside the surface."""
+    d = result.position_dim
+    ns = result.n_s[k] / np.linalg.norm(result.n_s[k])
+    head = result.p[k, :d] + radius * ns
+    return head + FORCE_SCALE * max(float(result.f[k]), 0.0) * ns, head
 
 
 def _nearest_on_plane(normal, offset, x) -> np.ndarray:
@@ -138,10 +194,14 @@ class _MatplotlibPlanar:
 
     def __init__(self, ax, r: SimulationResult, robot, radius: float):
         from matplotlib.patches import FancyArrowPatch
+        from mpl_toolkits.axes_grid1.anchored_artists import AnchoredSizeBar
 
         self.r, self.robot, self.radius = r, robot, radius
         self.trace_step = max(1, r.t.size // 500)
-        pts = np.concatenate([link_points(robot, q) for q in r.q[:: max(1, r.t.size // 50)]])
+        every = max(1, r.t.size // 50)
+        pts = np.concatenate([link_points(robot, q) for q in r.q[::every]])
+        tails = np.array([force_arrow(r, k, radius)[0] for k in range(0, r.t.size, every)])
+        pts = np.concatenate([pts, tails])
         lo = pts.min(axis=0) - 0.08
         hi = pts.max(axis=0) + 0.08
         ax.set_xlim(lo[0], hi[0])
@@ -151,15 +211,28 @@ class _MatplotlibPlanar:
         ax.set_ylabel("y (m)")
         ax.grid(True, alpha=0.2)
         self.material = ax.fill([0], [0], color="0.75", alpha=0.6, lw=0)[0]
-        (self.true_line,) = ax.plot([], [], color="0.25", lw=2.0, label="surface")
-        (self.est_line,) = ax.plot([], [], "--", color="C2", lw=1.6, label=r"estimate $\hat n, \hat\theta_1$")
-        (self.trace,) = ax.plot([], [], color="C0", lw=0.6, alpha=0.5)
+        (self.true_line,) = ax.plot([], [], color="0.25", lw=2.0, label=LABEL_TRUE)
+        (self.est_line,) = ax.plot([], [], "--", color="C2", lw=1.6, label=LABEL_EST)
+        (self.trace,) = ax.plot([], [], color="C0", lw=0.6, alpha=0.5, label="tip path")
         (self.arm,) = ax.plot([], [], "-o", color="C1", lw=4, ms=6, solid_capstyle="round")
         self.tip = plt.Circle((0, 0), radius, color="0.2", alpha=0.6)
         ax.add_patch(self.tip)
-        self.arrow = FancyArrowPatch((0, 0), (0, 0), arrowstyle="-|>", mutation_scale=14, color="C3", lw=2)
+        self.arrow = FancyArrowPatch(
+            (0, 0), (0, 0), arrowstyle="-|>", mutation_scale=14, color="C3", lw=2, zorder=5
+        )
         ax.add_patch(self.arrow)
-        ax.legend(loc="upper left", fontsize=8)
+        (force_key,) = ax.plot([], [], color="C3", lw=2, label=LABEL_FORCE)
+        ax.legend(loc="upper left", fontsize=7, framealpha=0.85)
+        bar = AnchoredSizeBar(
+            ax.transData,
+            SCALE_BAR,
+            f"{1e2 * SCALE_BAR:g} cm",
+            "lower right",
+            pad=0.4,
+            frameon=False,
+            size_vertical=0.002,
+        )
+        ax.add_artist(bar)
         self.artists = [
             self.material,
             self.true_line,
@@ -178,17 +251,16 @@ class _MatplotlibPlanar:
         depth = 0.06 * ns / np.linalg.norm(ns)
         self.material.set_xy(np.array([seg[0], seg[1], seg[1] + depth, seg[0] + depth]))
         self.true_line.set_data(seg[:, 0], seg[:, 1])
-        est = _segment(r.n_hat[k], r.theta_hat[k, 1], p, SURFACE_HALF_LENGTH)
+        n_est, x_est = estimated_surface(r, k)
+        est = _segment(n_est, n_est @ x_est, p, SURFACE_HALF_LENGTH)
         self.est_line.set_data(est[:, 0], est[:, 1])
         trace = r.p[: k + 1 : self.trace_step]
         self.trace.set_data(trace[:, 0], trace[:, 1])
         pts = link_points(self.robot, r.q[k])
         self.arm.set_data(pts[:, 0], pts[:, 1])
         self.tip.center = (p[0], p[1])
-        n = ns / np.linalg.norm(ns)
-        contact = p + self.radius * n
-        tail = contact - FORCE_SCALE * max(r.f[k], 0.0) * n
-        self.arrow.set_positions(tuple(tail), tuple(contact))
+        tail, head = force_arrow(r, k, self.radius)
+        self.arrow.set_positions(tuple(tail), tuple(head))
 
 
 class _MatplotlibSpatial:
@@ -213,39 +285,44 @@ class _MatplotlibSpatial:
         ax.set_xlabel("x (m)")
         ax.set_ylabel("y (m)")
         ax.set_zlabel("z (m)")
-        self.true_plane = Poly3DCollection([np.zeros((4, 3))], color="0.6", alpha=0.45)
-        self.est_plane = Poly3DCollection([np.zeros((4, 3))], facecolor="C2", alpha=0.25, edgecolor="C2")
+        self.true_plane = Poly3DCollection([np.zeros((4, 3))], color="0.6", alpha=0.45, label=LABEL_TRUE)
+        self.est_plane = Poly3DCollection(
+            [np.zeros((4, 3))], facecolor="C2", alpha=0.25, edgecolor="C2", label=LABEL_EST
+        )
         ax.add_collection3d(self.true_plane)
         ax.add_collection3d(self.est_plane)
         (self.arm,) = ax.plot([], [], [], "-o", color="C1", lw=3, ms=4)
-        (self.trace,) = ax.plot([], [], [], color="C0", lw=0.6, alpha=0.6)
-        (self.force,) = ax.plot([], [], [], color="C3", lw=2.5)
-        self.artists = [self.true_plane, self.est_plane, self.arm, self.trace, self.force]
+        (self.trace,) = ax.plot([], [], [], color="C0", lw=0.6, alpha=0.6, label="tip path")
+        (self.force,) = ax.plot([], [], [], color="C3", lw=2.5, label=LABEL_FORCE)
+        (self.head,) = ax.plot([], [], [], "o", color="C3", ms=4)
+        ax.legend(loc="upper left", fontsize=7, framealpha=0.85)
+        self.artists = [self.true_plane, self.est_plane, self.arm, self.trace, self.force, self.head]
 
     def draw(self, k: int):
         r = self.r
         p = r.p[k, :3]
         self.true_plane.set_verts([_plane_patch(r.n_s[k], r.theta[k, 1], p, SURFACE_HALF_LENGTH)])
-        self.est_plane.set_verts([_plane_patch(r.n_hat[k], r.theta_hat[k, 1], p, SURFACE_HALF_LENGTH)])
+        n_est, x_est = estimated_surface(r, k)
+        self.est_plane.set_verts([_plane_patch(n_est, n_est @ x_est, p, SURFACE_HALF_LENGTH)])
         pts = link_points(self.robot, r.q[k])
         self.arm.set_data_3d(pts[:, 0], pts[:, 1], pts[:, 2])
         trace = r.p[: k + 1 : max(1, r.t.size // 500)]
         self.trace.set_data_3d(trace[:, 0], trace[:, 1], trace[:, 2])
-        n = r.n_s[k] / np.linalg.norm(r.n_s[k])
-        contact = p + self.radius * n
-        tail = contact - FORCE_SCALE * max(r.f[k], 0.0) * n
-        seg = np.array([tail, contact])
+        seg = np.array(force_arrow(r, k, self.radius))
         self.force.set_data_3d(seg[:, 0], seg[:, 1], seg[:, 2])
+        self.head.set_data_3d(seg[1:, 0], seg[1:, 1], seg[1:, 2])
         for poly in (self.true_plane, self.est_plane):
             poly.do_3d_projection()
 
 
 # --- MuJoCo scene -------------------------------------------------------------------------------
 class _MujocoView:
-    """Upper panel drawn by MuJoCo's offscreen renderer straight into the frame's scene band."""
+    """Upper panel drawn by MuJoCo's offscreen renderer, shown as an image in the scene band with
+    a matplotlib legend laid over it. Overlays (estimated surface, force arrow, 5 cm scale bar) are
+    extra scene geoms. The surface block is made translucent in this drawing-only model so that
+    what lies inside the material (the force arrow's tail, an estimate inside the surface) shows."""
 
     blit = True
-    artists = ()
 
     def __init__(self, r: SimulationResult, robot, radius: float, size: tuple[int, int]):
         from .contact import ContactModel, FlatSurface
@@ -258,16 +335,32 @@ class _MujocoView:
         surf = FlatSurface(r.n_s[0], _nearest_on_plane(r.n_s[0], r.theta[0, 1], r.p[0, : r.position_dim]))
         contact = ContactModel(surf, radius, 1.0)  # the stiffness plays no part in a picture
         self.plant = MujocoPlant(robot, contact)
+        model = self.plant.model
+        solid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "surface_solid")
+        if solid >= 0:
+            model.geom_rgba[solid, 3] = 0.55
         self.radius = radius
         width, height = size
-        self.renderer = open_mujoco_renderer(self.plant.model, height, width)
-        self.camera = mujoco.mj_name2id(self.plant.model, mujoco.mjtObj.mjOBJ_CAMERA, "side")
+        self.renderer = open_mujoco_renderer(model, height, width)
+        self.camera = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, "side")
         self.pixels = np.zeros((height, width, 3), dtype=np.uint8)
+        self.artists = []
 
-    def paste(self, frame: np.ndarray) -> None:
-        """Copy the last rendered image into the frame's scene band (rows below the heading)."""
-        h = self.pixels.shape[0]
-        frame[HEADING_ROWS : HEADING_ROWS + h, : self.pixels.shape[1]] = self.pixels
+    def attach(self, ax) -> None:
+        """Show the rendered image in ``ax`` (the scene band) with the legend over it."""
+        from matplotlib.lines import Line2D
+        from matplotlib.patches import Patch
+
+        ax.set_axis_off()
+        self.image = ax.imshow(self.pixels, interpolation="nearest", aspect="auto")
+        handles = [
+            Patch(color=(0.42, 0.48, 0.6), alpha=0.7, label=LABEL_TRUE),
+            Patch(color=(0.1, 0.65, 0.2), label=LABEL_EST),
+            Line2D([], [], color=(0.85, 0.15, 0.1), lw=2.5, label=LABEL_FORCE),
+            Line2D([], [], color="0.05", lw=3, label=f"scale bar: {1e2 * SCALE_BAR:g} cm"),
+        ]
+        legend = ax.legend(handles=handles, loc="upper left", fontsize=7, framealpha=0.85)
+        self.artists = [self.image, legend]
 
     def _add_geom(self, kind, size, pos, mat, rgba):
         scene = self.renderer.scene
@@ -285,6 +378,37 @@ class _MujocoView:
         scene.ngeom += 1
         return g
 
+    def _scale_bar(self, surface_point: np.ndarray, surface_normal: np.ndarray) -> None:
+        """A SCALE_BAR long black bar with end ticks: in the lower left corner of an orthographic
+        (planar) view, in front of everything; on the surface beside the contact in a 3-D view."""
+        mj, model = self.mujoco, self.plant.model
+        cam = self.camera
+        half = 0.5 * SCALE_BAR
+        if model.cam_projection[cam] == mj.mjtProjection.mjPROJ_ORTHOGRAPHIC:
+            h_ext = float(model.cam_fovy[cam])
+            w_ext = h_ext * self.pixels.shape[1] / self.pixels.shape[0]
+            c = self.plant.data.cam_xpos[cam]
+            centre = np.array([c[0] - 0.5 * w_ext + 0.05 + half, -OVERLAY_FRONT, c[2] - 0.5 * h_ext + 0.05])
+            along, across = np.array([1.0, 0.0, 0.0]), np.array([0.0, 0.0, 1.0])
+        else:
+            n = surface_normal / np.linalg.norm(surface_normal)
+            a = np.eye(3)[np.argmin(np.abs(n))]
+            along = np.cross(n, a)
+            along /= np.linalg.norm(along)
+            across = np.cross(n, along)
+            centre = surface_point + 0.14 * across - 0.002 * n
+        for end, length in ((0.0, half), (-half, 0.006), (half, 0.006)):
+            x = along if length == half else across
+            y = across if length == half else along
+            mat = np.column_stack([x, y, np.cross(x, y)])
+            self._add_geom(
+                mj.mjtGeom.mjGEOM_BOX,
+                [length, 0.0015, 0.0015],
+                centre + end * along,
+                mat,
+                [0.02, 0.02, 0.02, 1],
+            )
+
     def draw(self, k: int):
         from .contact import FlatSurface
         from .plants.mujoco_plant import frame_quat
@@ -293,17 +417,19 @@ class _MujocoView:
         d = r.position_dim
         p = r.p[k, :d]
         ns = r.n_s[k] / np.linalg.norm(r.n_s[k])
-        plant.set_pose(r.q[k], FlatSurface(ns, _nearest_on_plane(ns, r.theta[k, 1], p)))
+        true_point = _nearest_on_plane(ns, r.theta[k, 1], p)
+        plant.set_pose(r.q[k], FlatSurface(ns, true_point))
         self.renderer.update_scene(plant.data, camera=self.camera)
         flags = self.renderer.scene.flags
         flags[mj.mjtRndFlag.mjRND_SHADOW] = 0  # shadows and reflections cost 3x in software GL
         flags[mj.mjtRndFlag.mjRND_REFLECTION] = 0
-        # Estimated surface: a thin translucent slab whose upper face is {n_hat^T x = theta1_hat}.
-        # Planar runs: overlays sit in front of the arm (towards the orthographic camera, -Y).
-        front = np.array([0.0, -1.5 * self.radius, 0.0]) if d == 2 else np.zeros(3)
-        nh = r.n_hat[k]
-        centre = plant.to_world(_nearest_on_plane(nh, r.theta_hat[k, 1], p)) + front
-        quat = frame_quat(-plant.to_world(nh / np.linalg.norm(nh)))
+        # Estimated surface: a thin slab whose upper face is the plane of estimated_surface.
+        # Planar runs: overlays sit in front of the surface block and the arm (towards the
+        # orthographic camera, -Y).
+        front = np.array([0.0, -OVERLAY_FRONT, 0.0]) if d == 2 else np.zeros(3)
+        n_est, x_est = estimated_surface(r, k)
+        centre = plant.to_world(x_est) + front
+        quat = frame_quat(-plant.to_world(n_est))
         mat = np.zeros(9)
         mj.mju_quat2Mat(mat, quat)
         self._add_geom(
@@ -313,21 +439,20 @@ class _MujocoView:
             mat,
             [0.1, 0.65, 0.2, 0.8 if d == 2 else 0.45],
         )
-        # Force arrow ending at the contact point, along n_s, length f * FORCE_SCALE.
-        contact = p + self.radius * ns
-        tail = contact - FORCE_SCALE * max(r.f[k], 0.0) * ns
+        # Force on the fingertip: from inside the material to the contact point, length f * FORCE_SCALE.
+        tail, head = force_arrow(r, k, self.radius)
         g = self._add_geom(
             mj.mjtGeom.mjGEOM_ARROW, [0.0, 0.0, 0.0], [0, 0, 0], np.eye(3), [0.85, 0.15, 0.1, 1.0]
         )
         if g is not None and r.f[k] > 0:
             mj.mjv_connector(
-                g,
-                mj.mjtGeom.mjGEOM_ARROW,
-                0.005,
-                plant.to_world(tail) + front,
-                plant.to_world(contact) + front,
+                g, mj.mjtGeom.mjGEOM_ARROW, 0.005, plant.to_world(tail) + front, plant.to_world(head) + front
             )
+            g.size[2] *= MUJOCO_ARROW_STRETCH
+        self._scale_bar(plant.to_world(true_point), plant.to_world(ns))
         self.pixels = self.renderer.render()
+        if self.artists:
+            self.image.set_data(self.pixels)
 
     def close(self):
         self.renderer.close()
@@ -429,6 +554,16 @@ def _writer(path: Path, fps: float):
     raise ValueError(f"animation file must end in .gif or .mp4, got {path.name!r}")
 
 
+def animation_title(result: SimulationResult, title: str | None = None, mujoco: bool = False) -> str:
+    """The heading's first line: ``title``, by default :func:`adaptive_contact.plots.run_title`
+    (scenario, plant, rate, friction where recorded), with " · drawn by MuJoCo" for that renderer
+    (the plant that produced the run is named separately: a MuJoCo drawing of an analytic run)."""
+    from .plots import run_title
+
+    label = title or run_title(result)
+    return f"{label} · drawn by MuJoCo" if mujoco else label
+
+
 # --- the entry point -------------------------------------------------------------------------------
 def animate(
     result: SimulationResult,
@@ -447,8 +582,11 @@ def animate(
     floor(duration * fps / speed) + 1. ``renderer``: "auto" (MuJoCo if an offscreen OpenGL
     context can be had, else matplotlib with a warning), "matplotlib" or "mujoco" (raises
     :class:`RendererUnavailable` when it cannot render). ``radius``: fingertip radius (m),
-    by default :func:`fingertip_radius` of the result. Returns the path written.
+    by default :func:`fingertip_radius` of the result. ``title``: the heading's first line, by
+    default :func:`adaptive_contact.plots.run_title` (scenario, plant, rate, friction where
+    recorded). Returns the path written.
     """
+
     if renderer not in RENDERERS:
         raise ValueError(f"renderer must be one of {RENDERERS}, got {renderer!r}")
     path = Path(path)
@@ -478,11 +616,14 @@ def animate(
         rect = [0.12, scene_bottom + 0.06, 0.84, scene_top - scene_bottom - 0.08]
         ax_top = fig.add_axes(rect, projection="3d" if spatial else None)
         view = (_MatplotlibSpatial if spatial else _MatplotlibPlanar)(ax_top, result, robot, radius)
+    else:
+        view.attach(fig.add_axes([0.0, scene_bottom, 1.0, scene_top - scene_bottom]))
     ax_f = fig.add_axes([0.12, 0.07, 0.84, scene_bottom - 0.12])
     cursor, dot = _force_panel(ax_f, result)
-    heading = fig.text(0.5, 1.0 - 0.5 * HEADING_ROWS / height, "", ha="center", va="center", fontsize=10)
+    label = animation_title(result, title, isinstance(view, _MujocoView))
+    fig.text(0.5, 1.0 - 0.3 * HEADING_ROWS / height, label, ha="center", va="center", fontsize=9)
+    heading = fig.text(0.5, 1.0 - 0.75 * HEADING_ROWS / height, "", ha="center", va="center", fontsize=8)
     ang = angle_between_deg(result.n_hat, result.n_s)
-    label = title or str(result.meta.get("scenario", ""))
     moving = [*view.artists, cursor, dot, heading]
     background = None
     if view.blit:
@@ -498,8 +639,9 @@ def animate(
             cursor.set_xdata([result.t[k], result.t[k]])
             dot.set_data([result.t[k]], [result.f[k]])
             heading.set_text(
-                f"{label}  t = {result.t[k]:5.2f} s   f = {result.f[k]:5.2f} N   "
-                f"f_d = {result.f_d[k]:5.2f} N   normal error {ang[k]:5.2f} deg"
+                f"t = {result.t[k]:5.2f} s   f = {result.f[k]:5.2f} N   f_d = {result.f_d[k]:5.2f} N   "
+                f"normal error {ang[k]:5.2f} deg   estimated surface "
+                f"{1e3 * estimate_offset(result, int(k)):+.1f} mm (inside +)"
             )
             if background is None:
                 fig.canvas.draw()
@@ -507,10 +649,7 @@ def animate(
                 fig.canvas.restore_region(background)
                 for artist in moving:
                     fig.draw_artist(artist)
-            frame = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
-            if isinstance(view, _MujocoView):
-                view.paste(frame)
-            writer.add(frame)
+            writer.add(np.asarray(fig.canvas.buffer_rgba())[..., :3].copy())
     finally:
         writer.close()
         if hasattr(view, "close"):
@@ -520,14 +659,30 @@ def animate(
 
 
 # --- analytic vs MuJoCo -----------------------------------------------------------------------------
+def _plant_text(r: SimulationResult, default: str) -> str:
+    """The plant of ``r`` with its friction where recorded: "MuJoCo plant (friction μ = 0.3)". The
+    analytic plant is frictionless by construction (the paper's contact model)."""
+    from .plots import friction_text
+
+    plant = str(r.meta.get("plant") or default)
+    name = "MuJoCo" if plant == "mujoco" else plant
+    if plant == "analytic":
+        return f"{name} plant (frictionless)"
+    return f"{name} plant ({friction_text(r) or 'friction not recorded'})"
+
+
 def overlay_figure(
     result_analytic: SimulationResult,
     result_mujoco: SimulationResult,
     path: str | Path | None = None,
-    title: str = "analytic plant vs MuJoCo",
+    title: str | None = None,
 ):
     """Figure overlaying two runs: force (with f_d), force difference, along-surface error and the
-    normal-estimate angle error. Saved to ``path`` (PNG) when given; returns the figure."""
+    normal-estimate angle error (signed for planar runs, linear axis). The title names the
+    scenario, both plants with their friction, and the rate; ``title`` replaces its first part.
+    Saved to ``path`` (PNG) when given; returns the figure."""
+    from .plots import angle_label, rate_text, signed_normal_angle_deg
+
     a, m = result_analytic, result_mujoco
     k = min(a.t.size, m.t.size)
     fig, ax = plt.subplots(2, 2, figsize=(11, 6.5), sharex=True, constrained_layout=True)
@@ -540,11 +695,10 @@ def overlay_figure(
     ax[1, 0].plot(a.t, 1e3 * a.e_tan, color="C0", label="analytic")
     ax[1, 0].plot(m.t, 1e3 * m.e_tan, "--", color="C3", label="MuJoCo")
     ax[1, 0].set_ylabel("along-surface error (mm)")
-    ax[1, 1].semilogy(a.t, np.maximum(angle_between_deg(a.n_hat, a.n_s), 1e-6), color="C0", label="analytic")
-    ax[1, 1].semilogy(
-        m.t, np.maximum(angle_between_deg(m.n_hat, m.n_s), 1e-6), "--", color="C3", label="MuJoCo"
-    )
-    ax[1, 1].set_ylabel(r"angle($\hat n$, $n_s$) (deg)")
+    ax[1, 1].plot(a.t, signed_normal_angle_deg(a), color="C0", label="analytic")
+    ax[1, 1].plot(m.t, signed_normal_angle_deg(m), "--", color="C3", label="MuJoCo")
+    ax[1, 1].axhline(0.0, color="0.3", lw=0.6)
+    ax[1, 1].set_ylabel(angle_label(a))
     for axis in ax.flat:
         axis.grid(True, alpha=0.3)
     for axis in (ax[0, 0], ax[1, 0], ax[1, 1]):
@@ -553,7 +707,12 @@ def overlay_figure(
         axis.set_xlabel("t (s)")
     df = np.max(np.abs(m.f[:k] - a.f[:k]))
     de = np.max(np.abs(m.e_tan[:k] - a.e_tan[:k]))
-    fig.suptitle(f"{title}: max |Δf| = {df:.3g} N, max |Δe_tan| = {1e3 * de:.3g} mm")
+    head = title or str(m.meta.get("scenario") or a.meta.get("scenario") or "run")
+    fig.suptitle(
+        f"{head}: {_plant_text(a, 'analytic')} vs {_plant_text(m, 'mujoco')} · {rate_text(m)}\n"
+        f"max |Δf| = {df:.3g} N, max |Δe_tan| = {1e3 * de:.3g} mm",
+        fontsize=10,
+    )
     if path is not None:
         fig.savefig(path, dpi=120)
         plt.close(fig)

@@ -319,7 +319,10 @@ def sweep(
 
 @app.command()
 def animate(
-    scenario: Annotated[str, typer.Argument(help="shipped scenario name or path to a .toml")],
+    scenario: Annotated[
+        str,
+        typer.Argument(help="shipped scenario name, path to a .toml, or a run folder (animates that run)"),
+    ],
     out: Annotated[Path, typer.Option("--out", help="output file, .gif or .mp4")] = Path(
         "results/animation.gif"
     ),
@@ -332,23 +335,37 @@ def animate(
     fps: Annotated[float, typer.Option(help="video frames per second")] = 20.0,
     speed: Annotated[float, typer.Option(help="simulated seconds per video second")] = 1.0,
     duration: Annotated[float | None, typer.Option(help="override duration (s)")] = None,
+    mode: Annotated[Mode | None, typer.Option(help="override the scenario's mode")] = None,
+    rate: Annotated[float | None, typer.Option(help="controller rate (Hz), sampled mode")] = None,
 ):
-    """Simulate a scenario and write an animation of the motion to OUT (.gif, or .mp4)."""
+    """Simulate a scenario, or read a run folder written by `run`, and write an animation of the
+    motion to OUT (.gif, or .mp4)."""
     from .animation import RendererUnavailable, VideoWriterUnavailable
     from .animation import animate as write_animation
+    from .result import read_run
     from .scenarios import build, load_scenario
 
     if out.suffix.lower() not in (".gif", ".mp4"):
         _fail(f"--out must end in .gif or .mp4, got {out.name!r}")
-    overrides = {} if duration is None else {"simulation.duration": duration}
-    _plant_overrides(plant, None, friction, overrides)
+    folder = Path(scenario)
+    ran = folder.is_dir() and (folder / "scenario.toml").is_file()
+    if ran and (mode, rate, duration, friction) != (None, None, None, 0.0):
+        _fail("a run folder is animated as it ran: drop --mode, --rate, --duration and --friction")
+    overrides = {} if ran else _run_overrides(mode, rate, duration)
+    if not ran:
+        _plant_overrides(plant, mode, friction, overrides)
     try:
-        setup = build(load_scenario(scenario, overrides))
+        setup = build(load_scenario(folder / "scenario.toml" if ran else scenario, overrides))
     except ScenarioError as exc:
         _fail(str(exc))
-    console.print(f"running [bold]{escape(setup.scenario.name)}[/] ({plant.value} plant) ...")
+    if ran:
+        console.print(f"reading the run in [bold]{escape(str(folder))}[/] ...")
+    else:
+        console.print(f"running [bold]{escape(setup.scenario.name)}[/] ({plant.value} plant) ...")
     try:
-        if plant is PlantKind.mujoco:
+        if ran:
+            result = read_run(folder)
+        elif plant is PlantKind.mujoco:
             from .plants.mujoco_plant import simulate_on_mujoco
 
             result = simulate_on_mujoco(setup, friction=friction)

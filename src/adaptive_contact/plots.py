@@ -1,7 +1,13 @@
-"""Figures read from a :class:`SimulationResult`: the paper's Figs 4-9, V(t), normal-angle error."""
+"""Figures read from a :class:`SimulationResult`: the paper's Figs 4-9, V(t), normal-angle error.
+
+Every figure carries the run's :func:`run_title` (scenario, plant, sampling rate, friction where
+the result records it) as its suptitle; :func:`figures` builds them, :func:`save_figures` writes
+them. ``fault_injection.png`` is written only for runs with something to show (:func:`has_faults`).
+"""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import matplotlib
@@ -12,6 +18,94 @@ import numpy as np  # noqa: E402
 
 from .metrics import normal_angle_error_deg  # noqa: E402
 from .result import SimulationResult  # noqa: E402
+
+
+# --- what the figures say about the run -----------------------------------------------------------
+def plant_name(r: SimulationResult) -> str:
+    """The plant that produced ``r``: meta["plant"], else "analytic" (the readable simulator's)."""
+    return str(r.meta.get("plant") or "analytic")
+
+
+def rate_text(r: SimulationResult) -> str:
+    """The sampling: "sampled 1000 Hz" for a sampled-data run, "continuous time" for the ODE."""
+    if r.mode == "sampled" and r.rate_hz:
+        return f"sampled {r.rate_hz:g} Hz"
+    return "continuous time" if r.mode == "continuous" else str(r.mode)
+
+
+def friction_text(r: SimulationResult) -> str:
+    """The friction, "friction μ = 0.3", where the result records a coefficient, else ""."""
+    mu = r.meta.get("friction")
+    if mu is None:
+        return ""
+    return "frictionless" if float(mu) == 0.0 else f"friction μ = {float(mu):g}"
+
+
+def run_title(r: SimulationResult) -> str:
+    """One line naming the run: "paper · analytic plant · sampled 1000 Hz" (· friction μ = 0.3)."""
+    plant = {"mujoco": "MuJoCo"}.get(plant_name(r), plant_name(r))
+    parts = [str(r.meta.get("scenario") or "run"), f"{plant} plant", rate_text(r)]
+    if friction_text(r):
+        parts.append(friction_text(r))
+    return " · ".join(parts)
+
+
+def joint_kinds(r: SimulationResult) -> str:
+    """The joints of the robot that produced ``r``: "prismatic", "revolute" or "unknown".
+
+    meta["robot"] (a robot type such as "cartesian" or "planar_2link", or a class name) decides
+    where present. Otherwise the kinematics do: only the Cartesian robot has its tip at
+    offset + q (J = I), so p - q stays constant while q moves."""
+    robot = str(r.meta.get("robot", "")).lower()
+    if "cartesian" in robot:
+        return "prismatic"
+    if "planar" in robot:
+        return "revolute"
+    n = r.n_joints
+    if r.t.size < 2 or r.p.shape[1] < n:
+        return "unknown"
+    if not np.any(np.ptp(r.q, axis=0) > 1e-9):
+        return "unknown"
+    rigid = np.ptp(r.p[:, :n] - r.q, axis=0)
+    return "prismatic" if np.all(rigid < 1e-9 * max(1.0, float(np.max(np.abs(r.p))))) else "revolute"
+
+
+def torque_unit(r: SimulationResult) -> str:
+    """The unit of u: N·m for revolute joints, N for prismatic ones (docs/conventions.md)."""
+    return {"prismatic": "N", "revolute": "N·m"}.get(joint_kinds(r), "N·m or N")
+
+
+def signed_normal_angle_deg(r: SimulationResult) -> np.ndarray:
+    """Angle error of the normal estimate (deg). Planar runs: signed, the counter-clockwise angle
+    from n_s to n_hat (phi_hat - phi_s); 3-D runs: the unsigned angle between them."""
+    if r.position_dim != 2:
+        return normal_angle_error_deg(r)
+    ns, nh = r.n_s, r.n_hat
+    cross = ns[:, 0] * nh[:, 1] - ns[:, 1] * nh[:, 0]
+    dot = np.sum(ns * nh, axis=1)
+    return np.degrees(np.arctan2(cross, dot))
+
+
+def angle_label(r: SimulationResult) -> str:
+    if r.position_dim == 2:
+        return r"$\hat\varphi - \varphi_s$ (deg)"
+    return r"angle($\hat n$, $n_s$) (deg)"
+
+
+def has_faults(r: SimulationResult) -> bool:
+    """Something for ``fault_injection.png`` to show: a supervisor state other than adapting, a
+    sensor reading that differs from the true force, or a loss of contact (f <= 0)."""
+    if np.any(np.asarray(r.status) != 0):
+        return True
+    if r.f_measured is not None and not np.array_equal(r.f_measured, r.f):
+        return True
+    return bool(np.any(np.asarray(r.f) <= 0.0))
+
+
+# --- figure builders ------------------------------------------------------------------------------
+def _titled(fig, r: SimulationResult):
+    fig.suptitle(run_title(r), fontsize=10)
+    return fig
 
 
 def _tangent_basis(n_s: np.ndarray) -> np.ndarray:
@@ -25,8 +119,8 @@ def _tangent_basis(n_s: np.ndarray) -> np.ndarray:
 
 
 def _new(title, ylabel):
-    fig, ax = plt.subplots(figsize=(6.4, 3.6), constrained_layout=True)
-    ax.set_title(title)
+    fig, ax = plt.subplots(figsize=(6.4, 3.8), constrained_layout=True)
+    ax.set_title(title, fontsize=10)
     ax.set_xlabel("t (s)")
     ax.set_ylabel(ylabel)
     ax.grid(True, alpha=0.3)
@@ -38,14 +132,14 @@ def fig_errors(r: SimulationResult):
     fig, ax = plt.subplots(2, 1, figsize=(6.4, 5.0), sharex=True, constrained_layout=True)
     ax[0].plot(r.t, r.f - r.f_d, color="C0")
     ax[0].set_ylabel(r"$\Delta f$ (N)")
-    ax[0].set_title("Force and position error response")
+    ax[0].set_title("Force and position error response", fontsize=10)
     lab = r"$o^T\Delta p$ (mm)" if r.position_dim == 2 else r"$\|Q_s\Delta p\|$ (mm)"
     ax[1].plot(r.t, 1e3 * r.e_tan, color="C1")
     ax[1].set_ylabel(lab)
     ax[1].set_xlabel("t (s)")
     for a in ax:
         a.grid(True, alpha=0.3)
-    return fig
+    return _titled(fig, r)
 
 
 def fig_force(r: SimulationResult):
@@ -56,7 +150,7 @@ def fig_force(r: SimulationResult):
     ax.plot(r.t, r.f, label=r"$f$")
     ax.plot(r.t, r.f_d, "--", label=r"$f_d$")
     ax.legend()
-    return fig
+    return _titled(fig, r)
 
 
 def fig_tangent(r: SimulationResult):
@@ -69,26 +163,27 @@ def fig_tangent(r: SimulationResult):
         ax.plot(r.t, r.p[:, :d] @ o, color=f"C{i}", label=rf"$o{sub}^T p$")
         ax.plot(r.t, r.p_d[:, :d] @ o, "--", color=f"C{i}", label=rf"$o{sub}^T p_d$")
     ax.legend()
-    return fig
+    return _titled(fig, r)
 
 
 def fig_normal(r: SimulationResult):
     """Fig 7: normal estimate components against the true normal."""
-    fig, ax = _new("Normal vector estimate", "component")
+    fig, ax = _new("Normal vector estimate", "component (unitless)")
     for i in range(r.position_dim):
         ax.plot(r.t, r.n_hat[:, i], color=f"C{i}", label=rf"$\hat n_{{{i + 1}}}$")
         ax.plot(r.t, r.n_s[:, i], ":", color=f"C{i}", label=rf"$n_{{s{i + 1}}}$")
     ax.legend(ncol=2)
-    return fig
+    return _titled(fig, r)
 
 
 def fig_parameters(r: SimulationResult):
     """Fig 8: theta_hat(t) with the true values."""
     fig, ax = plt.subplots(2, 1, figsize=(6.4, 5.0), sharex=True, constrained_layout=True)
-    ax[0].set_title(r"Parameters' response $\hat\theta(t)$")
+    ax[0].set_title(r"Parameters' response $\hat\theta(t)$", fontsize=10)
+    mu = float(r.meta.get("mu", 1.0) or 1.0)
     ax[0].plot(r.t, r.theta_hat[:, 0], label=r"$\hat\theta_0$")
     ax[0].plot(r.t, r.theta[:, 0], ":", label=r"$\theta_0$")
-    ax[0].set_ylabel(r"$\theta_0$ (m/N)")
+    ax[0].set_ylabel(r"$\theta_0$ (m/N)" if mu == 1.0 else rf"$\theta_0$ (m/N$^{{1/{mu:g}}}$)")
     ax[1].plot(r.t, r.theta_hat[:, 1], label=r"$\hat\theta_1$")
     ax[1].plot(r.t, r.theta[:, 1], ":", label=r"$\theta_1$")
     ax[1].set_ylabel(r"$\theta_1$ (m)")
@@ -96,34 +191,48 @@ def fig_parameters(r: SimulationResult):
     for a in ax:
         a.legend()
         a.grid(True, alpha=0.3)
-    return fig
+    return _titled(fig, r)
 
 
 def fig_torque(r: SimulationResult):
-    """Fig 9: control input."""
-    fig, ax = _new("Control input", "u (N m or N)")
+    """Fig 9: control input, N·m per revolute joint, N per prismatic joint."""
+    fig, ax = _new("Control input", f"u ({torque_unit(r)})")
     for i in range(r.n_joints):
         ax.plot(r.t, r.u[:, i], label=rf"$u_{i + 1}$")
     ax.legend()
-    return fig
+    return _titled(fig, r)
 
 
 def fig_lyapunov(r: SimulationResult):
-    """V(t) of eq (29), log scale, with V(0) - int W dt where the ODE integrated it."""
-    fig, ax = _new("Lyapunov function", "V")
-    ax.semilogy(r.t, np.maximum(r.V, 1e-16), label="V(t)")
-    if r.W_int is not None:
-        ax.semilogy(r.t, np.maximum(r.V[0] - r.W_int, 1e-16), "--", label=r"$V(0)-\int W\,dt$")
-    ax.legend()
-    return fig
+    """V(t) of eq (29) in J, log scale (V >= 0), with V(0) - int W dt where the ODE integrated it.
+
+    V(0) - int W dt can cross zero; where it does, it is drawn on a linear axis below."""
+    if r.W_int is None:
+        fig, ax = _new("Lyapunov function", "V (J)")
+        ax.semilogy(r.t, np.maximum(r.V, 1e-16), label="V(t)")
+        ax.legend()
+        return _titled(fig, r)
+    fig, ax = plt.subplots(2, 1, figsize=(6.4, 5.0), sharex=True, constrained_layout=True)
+    ax[0].set_title("Lyapunov function", fontsize=10)
+    ax[0].semilogy(r.t, np.maximum(r.V, 1e-16), label="V(t)")
+    ax[0].set_ylabel("V (J)")
+    ax[0].legend()
+    ax[1].plot(r.t, r.V - (r.V[0] - r.W_int), color="C1")
+    ax[1].set_ylabel(r"$V - (V(0)-\int W\,dt)$ (J)")
+    ax[1].set_xlabel("t (s)")
+    for a in ax:
+        a.grid(True, alpha=0.3)
+    return _titled(fig, r)
 
 
 def fig_normal_angle(r: SimulationResult):
-    """Angle between n_hat and the true normal."""
-    fig, ax = _new("Normal estimate error", "angle (deg)")
-    ax.plot(r.t, normal_angle_error_deg(r))
-    ax.axhline(1.0, color="0.5", ls=":", lw=1)
-    return fig
+    """Angle between n_hat and the true normal: signed for planar runs, linear axis, +-1 deg band."""
+    fig, ax = _new("Normal estimate error", angle_label(r))
+    ax.plot(r.t, signed_normal_angle_deg(r))
+    for level in (1.0, -1.0) if r.position_dim == 2 else (1.0,):
+        ax.axhline(level, color="0.5", ls=":", lw=1)
+    ax.axhline(0.0, color="0.3", lw=0.6)
+    return _titled(fig, r)
 
 
 def fig_fault(r: SimulationResult):
@@ -144,9 +253,9 @@ def fig_fault(r: SimulationResult):
     ax[0].plot(r.t, r.f_d, "--", color="C1", label="f_d")
     ax[0].set_ylabel("force (N)")
     ax[0].legend(loc="upper right")
-    ax[0].set_title(f"Fault injection: {r.meta.get('scenario', '')}")
-    ax[1].plot(r.t, normal_angle_error_deg(r), color="C2")
-    ax[1].set_ylabel("n_hat error (deg)")
+    ax[0].set_title("Fault injection: force, normal estimate, supervisor state", fontsize=10)
+    ax[1].plot(r.t, signed_normal_angle_deg(r), color="C2")
+    ax[1].set_ylabel(angle_label(r))
     ax[2].step(r.t, r.status, where="post", color="C3")
     ax[2].set_yticks(list(STATUS_NAMES), list(STATUS_NAMES.values()), fontsize=7)
     ax[2].set_ylim(-0.5, max(STATUS_NAMES) + 0.5)
@@ -154,7 +263,7 @@ def fig_fault(r: SimulationResult):
     ax[2].set_xlabel("t (s)")
     for a in ax:
         a.grid(True, alpha=0.3)
-    return fig
+    return _titled(fig, r)
 
 
 def fig_overview(r: SimulationResult, title: str = ""):
@@ -166,20 +275,22 @@ def fig_overview(r: SimulationResult, title: str = ""):
     ax[0, 0].legend()
     ax[0, 1].plot(r.t, 1e3 * r.e_tan, color="C1")
     ax[0, 1].set_ylabel("along-surface error (mm)")
-    ax[1, 0].plot(r.t, normal_angle_error_deg(r), color="C2")
-    ax[1, 0].set_ylabel("normal-estimate error (deg)")
+    ax[1, 0].plot(r.t, signed_normal_angle_deg(r), color="C2")
+    ax[1, 0].set_ylabel("normal-estimate error\n" + angle_label(r))
+    ax[1, 0].axhline(0.0, color="0.3", lw=0.6)
     ax[1, 1].semilogy(r.t, np.maximum(r.V, 1e-16), color="C3")
-    ax[1, 1].set_ylabel("V")
+    ax[1, 1].set_ylabel("V (J)")
     for a in ax.flat:
         a.grid(True, alpha=0.3)
     for a in ax[1]:
         a.set_xlabel("t (s)")
+    _titled(fig, r)
     if title:
-        fig.suptitle(title)
+        fig.suptitle(f"{title} · {run_title(r)}", fontsize=10)
     return fig
 
 
-FIGURES = {
+FIGURES: dict[str, Callable] = {
     "fig4_errors.png": fig_errors,
     "fig5_force.png": fig_force,
     "fig6_tangent_position.png": fig_tangent,
@@ -191,17 +302,31 @@ FIGURES = {
     "overview.png": fig_overview,
     "fault_injection.png": fig_fault,
 }
+# Figures drawn only when the run has something for them to show.
+CONDITIONS: dict[str, Callable[[SimulationResult], bool]] = {"fault_injection.png": has_faults}
+
+
+def figure_names(r: SimulationResult) -> list[str]:
+    """The file names of the figures :func:`save_figures` writes for ``r``."""
+    return [name for name in FIGURES if CONDITIONS.get(name, lambda _: True)(r)]
+
+
+def figures(r: SimulationResult) -> dict:
+    """The figures of ``r`` by file name (matplotlib Figures; close them with ``plt.close``)."""
+    return {name: FIGURES[name](r) for name in figure_names(r)}
 
 
 def save_figures(r: SimulationResult, outdir: str | Path) -> list[Path]:
-    """Write every figure of :data:`FIGURES` into ``outdir``; returns the paths."""
+    """Write the figures of :func:`figure_names` into ``outdir``; returns the paths."""
     outdir = Path(outdir)
     outdir.mkdir(parents=True, exist_ok=True)
     paths = []
-    for name, make in FIGURES.items():
-        fig = make(r)
+    for name in figure_names(r):
+        fig = FIGURES[name](r)
         path = outdir / name
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
+        try:
+            fig.savefig(path, dpi=110)
+        finally:
+            plt.close(fig)
         paths.append(path)
     return paths

@@ -181,3 +181,54 @@ def read_csv(path: str | Path) -> dict[str, np.ndarray]:
         names = fh.readline().strip().split(",")
     data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
     return {n: data[:, i] for i, n in enumerate(names)}
+
+
+def _stack(cols: dict, name: str) -> np.ndarray:
+    """The (T, k) block of the columns name_1 .. name_k (as :meth:`SimulationResult.columns`)."""
+    parts = []
+    while f"{name}_{len(parts) + 1}" in cols:
+        parts.append(np.asarray(cols[f"{name}_{len(parts) + 1}"], dtype=float))
+    return np.column_stack(parts)
+
+
+def read_run(folder: str | Path) -> SimulationResult:
+    """The SimulationResult written into ``folder`` by ``adaptive-contact run`` (its
+    timeseries.csv or timeseries.parquet, and run.json). A CSV keeps 10 significant digits, a
+    Parquet file every bit."""
+    folder = Path(folder)
+    if (folder / "timeseries.parquet").is_file():
+        import pandas as pd
+
+        cols = {k: v.to_numpy() for k, v in pd.read_parquet(folder / "timeseries.parquet").items()}
+    elif (folder / "timeseries.csv").is_file():
+        cols = read_csv(folder / "timeseries.csv")
+    else:
+        raise FileNotFoundError(f"{folder} holds no timeseries.csv or timeseries.parquet of a run")
+    info = json.loads((folder / "run.json").read_text()) if (folder / "run.json").is_file() else {}
+    known = {"mode", "rate_hz", "duration_s", "samples", "outcome", "reason", "stop_reason", "provenance"}
+    return SimulationResult(
+        t=np.asarray(cols["t"], dtype=float),
+        q=_stack(cols, "q"),
+        qd=_stack(cols, "qd"),
+        p=_stack(cols, "p"),
+        f=np.asarray(cols["f"], dtype=float),
+        f_d=np.asarray(cols["f_d"], dtype=float),
+        p_d=_stack(cols, "pd"),
+        e_tan=np.asarray(cols["e_tan"], dtype=float),
+        theta_hat=np.column_stack([cols["theta0_hat"], cols["theta1_hat"]]).astype(float),
+        n_hat=_stack(cols, "nhat"),
+        delta_F=np.asarray(cols["delta_F"], dtype=float),
+        u=_stack(cols, "u"),
+        V=np.asarray(cols["V"], dtype=float),
+        W=np.asarray(cols["W"], dtype=float),
+        n_s=_stack(cols, "ns"),
+        theta=np.column_stack([cols["theta0"], cols["theta1"]]).astype(float),
+        status=np.asarray(cols["status"], dtype=float),
+        W_int=np.asarray(cols["W_int"], dtype=float) if "W_int" in cols else None,
+        f_measured=np.asarray(cols["f_meas"], dtype=float) if "f_meas" in cols else None,
+        mode=info.get("mode", "sampled"),
+        rate_hz=info.get("rate_hz"),
+        duration=float(info.get("duration_s", cols["t"][-1])),
+        stop_reason=info.get("stop_reason", ""),
+        meta={k: v for k, v in info.items() if k not in known},
+    )

@@ -73,6 +73,37 @@ class MinimumJerk:
 
 
 @dataclass(frozen=True)
+class PiecewiseLinear:
+    """Straight lines through the knots (``times`` (K,) s, strictly increasing; ``values`` K
+    values or (K, m) vectors), held at the first and last value outside them. The rate is the
+    segment's slope (it jumps at the knots) and the second derivative is zero: a reference the
+    controller's feed-forward sees as a sequence of constant rates."""
+
+    times: tuple
+    values: tuple
+
+    def __post_init__(self):
+        t = np.asarray(self.times, dtype=float)
+        if t.ndim != 1 or t.size < 2 or not np.all(np.isfinite(t)):
+            raise ScenarioError(f"piecewise-linear times must be 2 or more finite numbers, got {self.times}")
+        if not np.all(np.diff(t) > 0):
+            raise ScenarioError(f"piecewise-linear times must increase strictly, got {list(t)}")
+        if len(self.values) != t.size:
+            raise ScenarioError(f"piecewise-linear reference: {t.size} times but {len(self.values)} values")
+
+    def at(self, t: float):
+        knots = np.asarray(self.times, dtype=float)
+        vals = np.asarray(self.values, dtype=float)
+        zero = vals[0] * 0.0
+        if t <= knots[0] or t >= knots[-1]:
+            y = vals[0] if t <= knots[0] else vals[-1]
+            return _arr(y), _arr(zero), _arr(zero)
+        i = int(np.searchsorted(knots, t, side="right")) - 1
+        slope = (vals[i + 1] - vals[i]) / (knots[i + 1] - knots[i])
+        return _arr(vals[i] + slope * (t - knots[i])), _arr(slope), _arr(zero)
+
+
+@dataclass(frozen=True)
 class Sum:
     """Sum of trajectories, e.g. a minimum-jerk ramp plus a sinusoid."""
 

@@ -256,7 +256,7 @@ def compile_setup(setup, mode=None, force_window_s: float = 1.0) -> FastProblem:
         divergence_speed=DIVERGENCE_SPEED,
     )
 
-    meta = {"scenario": setup.scenario.name, "mu": base.mu}
+    meta = {"scenario": setup.scenario.name, "mu": base.mu, "robot": setup.scenario.robot.type}
     limit = getattr(ctrl, "stiffness_limit_at", lambda r: None)(mode.rate_hz)
     if limit is not None:  # as simulation._simulate_sampled
         ks = [contact.stiffness] + [getattr(e, "stiffness", 0.0) for e in contact.events]

@@ -630,7 +630,12 @@ def simulate_on_mujoco(setup, mode=None, duration: float | None = None, **plant_
         setup.initial,
         setup.duration if duration is None else duration,
         mode,
-        meta={"scenario": setup.scenario.name, "plant": "mujoco"},
+        meta={
+            "scenario": setup.scenario.name,
+            "plant": "mujoco",
+            "robot": setup.scenario.robot.type,
+            "friction": float(plant_options.get("friction", 0.0)),
+        },
     )
 
 
@@ -688,7 +693,12 @@ def run_both(setup, mode=None, duration: float | None = None, **plant_options) -
         setup.initial,
         duration,
         mode,
-        meta={"scenario": setup.scenario.name, "plant": "analytic"},
+        meta={
+            "scenario": setup.scenario.name,
+            "plant": "analytic",
+            "robot": setup.scenario.robot.type,
+            "friction": 0.0,
+        },
     )
     t1, c1 = time.perf_counter(), time.process_time()
     rm = simulate_on_mujoco(setup, mode, duration, **plant_options)

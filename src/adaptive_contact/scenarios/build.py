@@ -53,7 +53,11 @@ class Setup:
             self.initial,
             self.duration,
             mode or self.mode,
-            meta={"scenario": self.scenario.name, "mu": self.controller.mu},
+            meta={
+                "scenario": self.scenario.name,
+                "mu": self.controller.mu,
+                "robot": self.scenario.robot.type,
+            },
         )
 
 
@@ -88,6 +92,17 @@ def make_trajectory(cfg, d, what):
         return traj.Sinusoid(
             conv(cfg.offset), conv(cfg.amplitude), cfg.omega, np.radians(conv(cfg.phase_deg))
         )
+    if isinstance(cfg, schema.StepRef):
+        return traj.MinimumJerk(conv(cfg.start), conv(cfg.end), cfg.rise_time, cfg.time)
+    if isinstance(cfg, schema.RampRef):
+        return traj.PiecewiseLinear((cfg.t0, cfg.t0 + cfg.duration), (conv(cfg.start), conv(cfg.end)))
+    if isinstance(cfg, schema.PiecewiseLinearRef):
+        if d == 0 and any(isinstance(v, list) for v in cfg.values):
+            raise ScenarioError(f"{what} values must be numbers, got a list")
+        return traj.PiecewiseLinear(tuple(cfg.times), tuple(conv(v) for v in cfg.values))
+    if isinstance(cfg, schema.SumRef):
+        terms = enumerate(cfg.terms)
+        return traj.Sum(tuple(make_trajectory(term, d, f"{what} term {i}") for i, term in terms))
     return traj.MinimumJerk(conv(cfg.start), conv(cfg.end), cfg.duration, cfg.t0)
 
 

@@ -134,7 +134,48 @@ class MinJerkRef(Strict):
     t0: Annotated[float, Field(ge=0)] = 0.0
 
 
-Trajectory = Annotated[ConstantRef | SinusoidRef | MinJerkRef, Field(discriminator="type")]
+class RampRef(Strict):
+    """A straight line from ``start`` to ``end`` over [t0, t0 + duration] s, held outside."""
+
+    type: Literal["ramp"]
+    start: float | Vec
+    end: float | Vec
+    duration: PositiveFloat
+    t0: Annotated[float, Field(ge=0)] = 0.0
+
+
+class StepRef(Strict):
+    """A step from ``start`` to ``end`` at ``time`` s, smoothed over ``rise_time`` s (a minimum-jerk
+    transition, so f_d' and f_d'' stay finite)."""
+
+    type: Literal["step"]
+    start: float | Vec
+    end: float | Vec
+    time: Annotated[float, Field(ge=0)]
+    rise_time: PositiveFloat = 0.01
+
+
+class PiecewiseLinearRef(Strict):
+    """Straight lines through (``times``, ``values``), held at the ends; ``times`` in s, strictly
+    increasing."""
+
+    type: Literal["piecewise_linear"]
+    times: Annotated[list[float], Field(min_length=2)]
+    values: Annotated[list[float | Vec], Field(min_length=2)]
+
+
+class SumRef(Strict):
+    """The sum of ``terms``, each a reference of any type (e.g. a step plus a sinusoid)."""
+
+    type: Literal["sum"]
+    terms: Annotated[list[Trajectory], Field(min_length=1)]
+
+
+Trajectory = Annotated[
+    ConstantRef | SinusoidRef | MinJerkRef | RampRef | StepRef | PiecewiseLinearRef | SumRef,
+    Field(discriminator="type"),
+]
+SumRef.model_rebuild()
 
 
 class References(Strict):
