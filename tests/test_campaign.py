@@ -350,6 +350,21 @@ def test_outcome_criteria(kw, status, reason):
         assert m["ok_force"] is None
 
 
+def test_a_quantity_that_keeps_moving_is_reported_with_its_spread_over_the_window():
+    """An estimate swinging through zero error at the last sample: the final value says 0 deg,
+    the window's max and RMS say how far it swings."""
+    res = synthetic(t_end=3.0)
+    swing = np.radians(5.0 * np.sin(2 * np.pi * res.t / 0.5))  # zero at t = 3 s
+    phi = np.radians(105.0) + swing
+    res.n_hat[:] = np.column_stack([np.sin(phi), -np.cos(phi)])
+    m = compute_metrics(res)
+    assert m["final_normal_angle_error_deg"] == pytest.approx(0.0, abs=1e-6)
+    assert m["normal_angle_error_window_max_deg"] == pytest.approx(5.0, rel=3e-3)  # samples miss the peak
+    assert m["normal_angle_error_window_rms_deg"] == pytest.approx(5.0 / np.sqrt(2), rel=1e-2)
+    assert m["tangential_error_window_max_m"] == pytest.approx(1e-4, rel=1e-12)
+    assert m["tangential_error_window_rms_m"] == pytest.approx(1e-4, rel=1e-12)
+
+
 def test_force_window_is_the_last_second_only():
     res = synthetic(t_end=3.0)
     res.f[: np.searchsorted(res.t, 1.9)] *= 1.5  # a large error before the last second
@@ -412,13 +427,8 @@ def test_a_metrics_only_engine_gives_the_same_rows():
         out = []
         judged = ("outcome", "reason", "ok_force", "ok_normal", "ok_tangential")
         for r in cases[: len(setups)]:
-            m = {k: v for k, v in compute_metrics(r).items() if k not in judged}
-            m["force_window_s"] = criteria.force_window_s
-            w = r.t >= r.t[-1] - criteria.force_window_s
-            m["max_rel_force_error_window"] = float(np.max(np.abs(r.f - r.f_d)[w] / r.f_d[w]))
-            lost = np.flatnonzero(r.f <= 0)
-            m["contact_lost_at_s"] = float(r.t[lost[0]]) if lost.size else None
-            out.append(m)
+            # the metrics over the criteria's window, not judged: the batch layer judges them
+            out.append({k: v for k, v in compute_metrics(r, criteria).items() if k not in judged})
         return out
 
     overrides = [{"controller.alpha": a} for a in (10.0, 11.0, 12.0, 13.0, 14.0)]

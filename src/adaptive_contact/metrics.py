@@ -118,11 +118,17 @@ def compute_metrics(result: SimulationResult, criteria: Criteria | None = None) 
         m["non_finite_force_readings"] = int(np.sum(~np.isfinite(fm)))
     with np.errstate(divide="ignore", invalid="ignore"):
         rel = np.abs(df[window]) / np.abs(result.f_d[window])
+    ang_w, tan_w = ang[window], np.abs(result.e_tan[window])
     m.update(
         samples=int(t.size),
         finite_series=all(bool(np.all(np.isfinite(a))) for a in series),
         force_window_s=float(criteria.force_window_s),
         max_rel_force_error_window=float(np.max(rel)),
+        # quantities that keep moving: their spread over the same window, not one instant
+        normal_angle_error_window_max_deg=float(np.max(ang_w)),
+        normal_angle_error_window_rms_deg=float(np.sqrt(np.mean(ang_w**2))),
+        tangential_error_window_max_m=float(np.max(tan_w)),
+        tangential_error_window_rms_m=float(np.sqrt(np.mean(tan_w**2))),
     )
     return with_outcome(settled_or_null(m), criteria)
 

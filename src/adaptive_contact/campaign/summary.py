@@ -14,7 +14,12 @@ from .. import batch
 from ..outcome import OUTCOMES, Outcome
 from .spec import HISTOGRAM_METRICS, Campaign
 
-SUMMARY_METRICS = (*HISTOGRAM_METRICS, "max_rel_force_error_window")
+SUMMARY_METRICS = (
+    *HISTOGRAM_METRICS,
+    "max_rel_force_error_window",
+    "normal_angle_error_window_max_deg",
+    "tangential_error_window_max_m",
+)
 
 
 def _finite(values) -> np.ndarray:

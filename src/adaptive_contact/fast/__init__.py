@@ -218,6 +218,10 @@ def _metrics(prob: FastProblem, met: np.ndarray, info: np.ndarray, criteria=None
         contact_lost_at_s=None if np.isnan(lost_t) else lost_t,
         force_window_s=float(prob.vector[L.H_FORCE_WINDOW]),
         max_rel_force_error_window=float(met[L.MT_MAX_REL_WINDOW]),
+        normal_angle_error_window_max_deg=float(met[L.MT_ANG_WIN_MAX]),
+        normal_angle_error_window_rms_deg=float(met[L.MT_ANG_WIN_RMS]),
+        tangential_error_window_max_m=float(met[L.MT_ETAN_WIN_MAX]),
+        tangential_error_window_rms_m=float(met[L.MT_ETAN_WIN_RMS]),
     )
     return with_outcome(settled_or_null(out), criteria)
 

@@ -161,10 +161,13 @@ N_PARAMS = P_REF + 3 * N_REF_TERMS * TERM_LEN
     Z_RT,
     Z_RDF,
     Z_RFD,
+    Z_RANG,
+    Z_RET,
     Z_REC,
-) = range(N_PARAMS, N_PARAMS + 21)
-# Z_RT, Z_RDF, Z_RFD, Z_REC: the sample's (t, f - f_d, f_d) for the ring, and whether it counts.
-Z_TERMS = N_PARAMS + 21  # the 14 robot terms at the sample (M00 ... J11), reused by the first RK4 stage
+) = range(N_PARAMS, N_PARAMS + 23)
+# Z_RT ... Z_RET, Z_REC: the sample's (t, f - f_d, f_d, cos of the normal-angle error, e_tan) for
+# the ring, and whether it counts.
+Z_TERMS = N_PARAMS + 23  # the 14 robot terms at the sample (M00 ... J11), reused by the first RK4 stage
 Z_MET = Z_TERMS + 14  # then the metrics vector of layout.MT_* (angles as cosines until the end)
 N_ROWS = Z_MET + L.N_METRICS  # then the ring: window * RING_COLS rows
 
@@ -369,6 +372,7 @@ def _control(Z, b, t, dt, cos1, last, power):
     _add(Z, mz + L.MT_NONFINITE_SERIES * LANES, record & (not finite))
     _add(Z, mz + L.MT_STATUS * LANES, record)  # the plain controller's status 0
     Z[Z_RT * LANES + b], Z[Z_RDF * LANES + b], Z[Z_RFD * LANES + b] = t, df, fd  # see _ring
+    Z[Z_RANG * LANES + b], Z[Z_RET * LANES + b] = cang, e_tan
     Z[Z_REC * LANES + b] = 1.0 if record else 0.0
     _add(Z, mz + L.MT_SAMPLES * LANES, record)
     # A singular Jacobian stops the plain controller before the sample counts (loop.closed_loop).
@@ -455,13 +459,15 @@ def _plant_step(Z, b, hs, first, final, t_next, power):
 
 @njit(inline="always")
 def _ring(Z, b, ring0):
-    """The sample's (t, f - f_d, f_d) into its ring row at ring0 (a loop of its own: an offset
-    known only at run time makes LLVM check overlaps, too many in the big loop)."""
+    """The sample's (t, f - f_d, f_d, cos angle, e_tan) into its ring row at ring0 (a loop of its
+    own: an offset known only at run time makes LLVM check overlaps, too many in the big loop)."""
     rec = Z[Z_REC * LANES + b] > 0.0
     i = np.uint64(ring0 + b)  # unsigned: no negative-index wraparound
     _set(Z, i, Z[Z_RT * LANES + b], rec)
     _set(Z, i + np.uint64(LANES), Z[Z_RDF * LANES + b], rec)
     _set(Z, i + np.uint64(2 * LANES), Z[Z_RFD * LANES + b], rec)
+    _set(Z, i + np.uint64(3 * LANES), Z[Z_RANG * LANES + b], rec)
+    _set(Z, i + np.uint64(4 * LANES), Z[Z_RET * LANES + b], rec)
 
 
 @njit(inline="always")
@@ -544,6 +550,7 @@ def finish_block(Z, window, force_window, met, info):
         for j in range(window):
             for c in range(L.RING_COLS):
                 ring[j, c] = Z[(N_ROWS + j * L.RING_COLS + c) * LANES + b]
+            ring[j, 3] = np.degrees(np.arccos(ring[j, 3]))  # the cosine as the loop's angle
         metrics_finish(m, ring, force_window)
         for i in range(L.N_METRICS):
             met[i, b] = m[i]

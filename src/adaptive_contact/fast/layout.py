@@ -83,12 +83,17 @@ def term_len(k):
     MT_RMS_LAST2,
     MT_MAX_REL_WINDOW,
     MT_RING_ROWS,
+    MT_ANG_WIN_MAX,
+    MT_ANG_WIN_RMS,
+    MT_ETAN_WIN_MAX,
+    MT_ETAN_WIN_RMS,
     MT_STATUS,
-) = range(31)
+) = range(35)
 N_STATUS = 6  # status codes 0..5 of controller.safety; MT_STATUS + 6 counts any other code
 N_METRICS = MT_STATUS + N_STATUS + 1
-# The ring buffer keeps (t, f - f_d, f_d) of the last samples for the windowed metrics.
-RING_COLS = 3
+# The ring buffer keeps (t, f - f_d, f_d, normal-angle error, e_tan) of the last samples for the
+# windowed metrics (the vectorised loop holds the angle as its cosine until the end).
+RING_COLS = 5
 RMS_WINDOW_S = 2.0  # compute_metrics' rms_force_error_last_2s_N
 
 # --- Info vector: how the run ended ----------------------------------------------------------

@@ -745,18 +745,20 @@ def metrics_update(pb, met, ring, r):
     code = int(r[c_status])
     met[L.MT_STATUS + (code if 0 <= code < L.N_STATUS else L.N_STATUS)] += 1.0
     j = k % ring.shape[0]
-    ring[j, 0], ring[j, 1], ring[j, 2] = t, df, fd
+    ring[j, 0], ring[j, 1], ring[j, 2], ring[j, 3], ring[j, 4] = t, df, fd, ang, e_tan
     met[L.MT_SAMPLES] = k + 1
 
 
 @njit(inline="always")
 def metrics_finish(met, ring, force_window):
     """The windowed metrics from the ring of the last samples: rms force error over the last
-    2 s, and the largest |f - f_d| / |f_d| over the last ``force_window`` s."""
+    2 s; over the last ``force_window`` s the largest |f - f_d| / |f_d|, and the largest and
+    the RMS normal-angle error and |e_tan|."""
     k = int(met[L.MT_SAMPLES])
     rows = min(k, ring.shape[0])
     t_last = met[L.MT_T_LAST]
     ss, cnt, rel = 0.0, 0, -np.inf
+    a_max, a_ss, e_max, e_ss, n_w = -np.inf, 0.0, -np.inf, 0.0, 0
     for j in range(rows):
         t, df, fd = ring[j, 0], ring[j, 1], ring[j, 2]
         if t >= t_last - L.RMS_WINDOW_S:
@@ -766,8 +768,18 @@ def metrics_finish(met, ring, force_window):
             v = abs(df) / abs(fd)
             if v > rel or np.isnan(v):
                 rel = v
+            ang, e = ring[j, 3], abs(ring[j, 4])
+            a_max = ang if ang > a_max or np.isnan(ang) else a_max
+            e_max = e if e > e_max or np.isnan(e) else e_max
+            a_ss += ang * ang
+            e_ss += e * e
+            n_w += 1
     met[L.MT_RMS_LAST2] = np.sqrt(ss / cnt) if cnt > 0 else np.nan
     met[L.MT_MAX_REL_WINDOW] = rel
+    met[L.MT_ANG_WIN_MAX] = a_max
+    met[L.MT_ANG_WIN_RMS] = np.sqrt(a_ss / n_w) if n_w > 0 else np.nan
+    met[L.MT_ETAN_WIN_MAX] = e_max
+    met[L.MT_ETAN_WIN_RMS] = np.sqrt(e_ss / n_w) if n_w > 0 else np.nan
     met[L.MT_RING_ROWS] = rows
 
 
