@@ -231,6 +231,10 @@ def test_animate_a_run_folder_as_it_ran(runner, tmp_path):
     assert "reading the run in" in res.output and gif.read_bytes()[:3] == b"GIF"
     res = runner.invoke(app, ["animate", str(run_dir), "--rate", "500", "--out", str(gif)])
     assert res.exit_code == 2 and "animated as it ran" in res.output
+    (run_dir / "timeseries.parquet").unlink()  # a folder that lost its time series
+    res = runner.invoke(app, ["animate", str(run_dir), "--out", str(gif)])
+    assert res.exit_code == 1 and "holds no timeseries.csv or timeseries.parquet" in res.output
+    assert "Traceback" not in res.output
     fresh = ["animate", "paper", "--rate", "250", "--duration", "0.2", "--renderer", "matplotlib"]
     res = runner.invoke(app, [*fresh, "--out", str(gif)])
     assert res.exit_code == 0, res.output

@@ -364,7 +364,10 @@ def animate(
         console.print(f"running [bold]{escape(setup.scenario.name)}[/] ({plant.value} plant) ...")
     try:
         if ran:
-            result = read_run(folder)
+            try:
+                result = read_run(folder)
+            except (OSError, KeyError, ValueError) as exc:  # a run folder that is incomplete
+                _fail(f"cannot read the run in {folder}: {exc}", 1)
         elif plant is PlantKind.mujoco:
             from .plants.mujoco_plant import simulate_on_mujoco
 
