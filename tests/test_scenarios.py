@@ -339,3 +339,24 @@ def test_an_error_in_an_inherited_key_names_the_file_that_set_it(tmp_path):
     assert "set in" not in str(err.value)  # its own key: no origin to name
     with pytest.raises(ScenarioError, match=r"got -2.0 \(set in an override\)"):
         load_scenario("paper", {"controller.alpha": -2.0})
+
+
+def test_an_extends_cycle_and_a_file_that_is_not_utf8_fail_in_one_line(tmp_path):
+    (tmp_path / "a.toml").write_text('extends = "b.toml"\n')
+    (tmp_path / "b.toml").write_text('extends = "c.toml"\n')
+    (tmp_path / "c.toml").write_text('extends = "a.toml"\n')
+    with pytest.raises(ScenarioError) as err:
+        load_scenario(tmp_path / "a.toml")
+    assert (
+        str(err.value)
+        == "'extends' goes round in a circle: a.toml -> b.toml -> c.toml -> a.toml; break the cycle"
+    )
+    latin = tmp_path / "latin.toml"
+    latin.write_bytes('extends = "paper"\n[controller]\nalpha = 11.0  # café\n'.encode("latin-1"))
+    with pytest.raises(ScenarioError, match=r"latin.toml' is not UTF-8 text \(byte 50\); save it as UTF-8"):
+        load_scenario(latin)
+    from adaptive_contact import campaign
+
+    (tmp_path / "camp.toml").write_bytes('base = "paper"  # é\n'.encode("latin-1"))
+    with pytest.raises(ScenarioError, match="campaign file .* is not UTF-8 text"):
+        campaign.load_campaign(tmp_path / "camp.toml")

@@ -35,7 +35,12 @@ def read_named(name_or_path: str | Path, kind: str, folder) -> tuple[str, str, P
     if p.suffix == ".toml" or p.is_file():  # a folder is never taken for a scenario
         if not p.is_file():
             raise ScenarioError(f"{kind} file {str(p)!r} does not exist")
-        return p.read_text(), p.name, p.resolve().parent
+        try:
+            return p.read_text(encoding="utf-8"), p.name, p.resolve().parent
+        except UnicodeDecodeError as exc:
+            raise ScenarioError(
+                f"{kind} file {str(p)!r} is not UTF-8 text (byte {exc.start}); save it as UTF-8 TOML"
+            ) from None
     names = shipped_files(folder)
     if str(name_or_path) not in names:
         hint = difflib.get_close_matches(str(name_or_path), names, n=1)
@@ -74,10 +79,15 @@ def resolve(name_or_path: str | Path) -> tuple[dict, str]:
     return raw, label
 
 
-def resolve_with_origins(name_or_path: str | Path) -> tuple[dict, str, dict]:
+def resolve_with_origins(name_or_path: str | Path, _chain: tuple = ()) -> tuple[dict, str, dict]:
     """:func:`resolve`, plus where each key came from: key path (a tuple of table keys) -> the
     label of the file that set it, through the ``extends`` chain."""
     p = Path(name_or_path)
+    here = str(p.resolve()) if p.is_file() else str(name_or_path)
+    if here in _chain:
+        names = [Path(c).name for c in (*_chain, here)]
+        raise ScenarioError(f"'extends' goes round in a circle: {' -> '.join(names)}; break the cycle")
+    _chain = (*_chain, here)
     text, label, _ = read_named(name_or_path, "scenario", _SHIPPED)
     try:
         raw = tomllib.loads(text)
@@ -91,7 +101,7 @@ def resolve_with_origins(name_or_path: str | Path) -> tuple[dict, str, dict]:
             raise ScenarioError(f"scenario {label} extends itself")
         if p.is_file() and base.endswith(".toml") and not Path(base).is_absolute():
             base = str(p.parent / base)  # a relative path is relative to this file
-        parent, _, origins = resolve_with_origins(base)
+        parent, _, origins = resolve_with_origins(base, _chain)
         own = {"name": Path(label).stem, **raw}
         return deep_merge(parent, own), label, _merge_origins(origins, parent, own, label)
     return raw, label, _merge_origins({}, {}, raw, label)
