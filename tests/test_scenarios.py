@@ -360,3 +360,20 @@ def test_an_extends_cycle_and_a_file_that_is_not_utf8_fail_in_one_line(tmp_path)
     (tmp_path / "camp.toml").write_bytes('base = "paper"  # é\n'.encode("latin-1"))
     with pytest.raises(ScenarioError, match="campaign file .* is not UTF-8 text"):
         campaign.load_campaign(tmp_path / "camp.toml")
+
+
+@pytest.mark.parametrize(
+    "duration, output_dt, n",
+    [(1.2, 0.003, 401), (0.5, 0.3, 3), (0.3, 100.0, 2), (0.6, 0.001, 601)],
+)
+def test_the_continuous_output_grid_is_every_output_dt_and_the_end(duration, output_dt, n):
+    """Whatever the solver's 0.5 s chunks: every k output_dt up to the duration, then the
+    duration itself where it falls between two grid points."""
+    grid = {"simulation.duration": duration, "simulation.output_dt": output_dt}
+    setup = build(load_scenario("paper", grid))
+    r = setup.simulate()
+    k = np.arange(int(np.floor(duration / output_dt + 1e-9)) + 1) * output_dt
+    want = k if abs(k[-1] - duration) < 1e-12 else np.append(k, duration)
+    assert r.t.size == n and r.completed
+    np.testing.assert_allclose(r.t, want, rtol=0, atol=1e-12)
+    assert ac.compute_metrics(r)["duration_s"] == pytest.approx(duration)

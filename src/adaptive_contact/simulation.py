@@ -382,15 +382,19 @@ def _simulate_continuous(plant, controller, references, initial, duration, mode,
         return np.concatenate([plant.derivative(x, u, t), rates.as_vector(), [W]])
 
     z = np.concatenate([plant.reset(initial.q, initial.qd), template.as_vector(), [0.0]])
-    n_out = int(round(duration / mode.output_dt))
+    # The output grid: every output_dt from 0 up to the duration, and the duration itself when it
+    # falls between two grid points; each chunk records the grid points it reaches, by index.
+    n_out = int(np.floor(duration / mode.output_dt + 1e-9))
     t_out = np.linspace(0.0, n_out * mode.output_dt, n_out + 1)
+    if t_out[-1] < duration - 1e-12:
+        t_out = np.append(t_out, duration)
     rec = _Recorder()
     stop = ""
     t0 = 0.0
     done = 0
     while done < t_out.size:
         t1 = min(t0 + mode.chunk, t_out[-1])
-        sel = t_out[(t_out >= t0) & (t_out <= t1 + 1e-12)][(1 if done else 0) :]
+        sel = t_out[done : int(np.searchsorted(t_out, t1 + 1e-12, side="right"))]
         try:
             sol = solve_ivp(
                 rhs,
