@@ -178,3 +178,24 @@ def test_run_takes_another_plant_and_auto_runs_it_on_the_reference_path():
     assert not np.array_equal(rec.result.f, ac.run(setup).result.f)  # MuJoCo's contact, not the model's
     strict = ac.run(setup, engine="compiled", plant=plant)
     assert strict.outcome == "failed" and "analytic plant" in strict.reason
+
+
+def test_metrics_json_is_strict_json_with_the_non_finite_values_named(tmp_path):
+    import math
+
+    from adaptive_contact.metrics import write_metrics
+
+    path = write_metrics(
+        {"a": 1.0, "b": math.inf, "c": math.nan, "d": np.float64(-np.inf), "e": "x"}, tmp_path / "m.json"
+    )
+    text = path.read_text()
+    assert "NaN" not in text and "Infinity" not in text
+    back = json.loads(text)
+    assert back == {
+        "a": 1.0,
+        "b": None,
+        "c": None,
+        "d": None,
+        "e": "x",
+        "non_finite": {"b": "inf", "c": "nan", "d": "-inf"},
+    }

@@ -171,7 +171,22 @@ def paper_comparison(metrics: dict) -> list[dict]:
     return rows
 
 
+def json_safe(metrics: dict) -> dict:
+    """``metrics`` as valid JSON: each NaN or infinite number becomes null, and ``non_finite``
+    names those keys with the value they had ("nan", "inf", "-inf")."""
+    out, bad = {}, {}
+    for key, value in metrics.items():
+        if isinstance(value, float | np.floating) and not np.isfinite(value):
+            out[key], bad[key] = None, str(float(value))
+        else:
+            out[key] = value
+    if bad:
+        out["non_finite"] = bad
+    return out
+
+
 def write_metrics(metrics: dict, path: str | Path) -> Path:
+    """``metrics`` as JSON (strict: non-finite numbers written as null, see :func:`json_safe`)."""
     path = Path(path)
-    path.write_text(json.dumps(metrics, indent=2, default=float))
+    path.write_text(json.dumps(json_safe(metrics), indent=2, default=float, allow_nan=False))
     return path
