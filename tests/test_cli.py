@@ -238,3 +238,27 @@ def test_animate_a_run_folder_as_it_ran(runner, tmp_path):
     fresh = ["animate", "paper", "--rate", "250", "--duration", "0.2", "--renderer", "matplotlib"]
     res = runner.invoke(app, [*fresh, "--out", str(gif)])
     assert res.exit_code == 0, res.output
+
+
+def test_an_out_that_cannot_be_used_fails_before_any_work(runner, tmp_path):
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    res = runner.invoke(app, ["run", "paper", "--out", str(afile)])
+    assert res.exit_code == 2 and "is a file, not a folder; give a folder" in res.output
+    assert "running" not in res.output and "Traceback" not in res.output
+    res = runner.invoke(app, ["run", "paper", "--out", str(afile / "sub")])
+    assert res.exit_code == 2 and "cannot be made" in res.output and "Traceback" not in res.output
+
+
+def test_two_runs_never_write_one_folder_at_once(runner, tmp_path):
+    from adaptive_contact.outdir import DirLock, OutputError
+
+    out = tmp_path / "o"
+    out.mkdir()
+    args = ["run", "paper", "--mode", "sampled", "--duration", "0.1", "--out", str(out)]
+    with DirLock(out, OutputError("held")):  # as another process writing it would hold it
+        res = runner.invoke(app, args)
+    assert res.exit_code == 1 and "another run is writing" in res.output
+    assert not (out / "timeseries.csv").exists()
+    res = runner.invoke(app, args)
+    assert res.exit_code == 0 and (out / "timeseries.csv").exists()  # released: the next run goes ahead

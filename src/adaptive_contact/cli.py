@@ -165,17 +165,33 @@ def run(
     ] = SeriesFormat.csv,
 ):
     """Simulate a scenario and write timeseries.csv (or .parquet), metrics.json and figures to OUT."""
-    from .report import provenance, write_run
+    from .outdir import DirLock, OutputError, prepare
     from .scenarios import build, load_scenario
-    from .scenarios.loader import scenario_toml
 
     overrides = _run_overrides(mode, rate, duration)
     _plant_overrides(plant, mode, friction, overrides)
     try:
         sc = load_scenario(scenario, overrides)
         setup = build(sc)
-    except ScenarioError as exc:
+        out = prepare(out)  # before any work: a file, or a folder that cannot be written, stops here
+    except (ScenarioError, OutputError) as exc:
         _fail(str(exc))
+    busy = OutputError(f"another run is writing {out}; wait for it or use another --out")
+    try:
+        lock = DirLock(out, busy).__enter__()
+    except OutputError as exc:
+        _fail(str(exc), 1)
+    try:
+        _run_into(setup, sc, out, plant, friction, figures, series_format)
+    finally:
+        lock.__exit__()
+
+
+def _run_into(setup, sc, out, plant, friction, figures, series_format):
+    """The simulation of ``run`` and its files, written into the prepared, locked ``out``."""
+    from .report import provenance, write_run
+    from .scenarios.loader import scenario_toml
+
     label = f"{plant.value} plant, {setup.mode.name}" + (
         f" at {setup.mode.rate_hz:g} Hz" if setup.mode.name == "sampled" else ""
     )

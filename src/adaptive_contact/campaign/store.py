@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import batch
+from ..outdir import DirLock
 from .expand import expand
 from .spec import FORMAT, Campaign, CampaignError
 
@@ -46,30 +47,12 @@ def atomic_write_table(table, path: Path) -> None:
     os.replace(tmp, path)
 
 
-class Lock:
-    """An exclusive lock on DIR/.lock held while a sweep writes DIR (released by the OS if the
-    process dies, so a kill -9 never leaves a stale lock)."""
+class Lock(DirLock):
+    """The lock a sweep holds on its output folder (see :class:`adaptive_contact.outdir.DirLock`)."""
 
     def __init__(self, out: Path):
-        self.path = out / ".lock"
-
-    def __enter__(self):
-        self.fh = open(self.path, "w")  # noqa: SIM115
-        try:
-            import fcntl
-
-            fcntl.flock(self.fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except ImportError:  # no flock on this OS: no protection against two writers
-            pass
-        except BlockingIOError:
-            self.fh.close()
-            raise CampaignError(
-                f"another sweep is writing {self.path.parent}; wait for it or use another --out"
-            ) from None
-        return self
-
-    def __exit__(self, *exc):
-        self.fh.close()
+        busy = CampaignError(f"another sweep is writing {out}; wait for it or use another --out")
+        super().__init__(out, busy)
 
 
 def manifest(campaign: Campaign, engine) -> dict:
