@@ -112,52 +112,17 @@ def _result(prob: FastProblem, rec: np.ndarray, info: np.ndarray) -> SimulationR
     stop = _stop_reason(prob, info)
     if rec.shape[1] == 0:
         raise SimulationError("the simulation stopped before its first sample: " + stop)
-    n, m, d = prob.n, prob.m, prob.d
-    (
-        c_t,
-        c_q,
-        c_qd,
-        c_p,
-        c_f,
-        c_fd,
-        c_pd,
-        c_etan,
-        c_th,
-        c_nh,
-        c_dF,
-        c_u,
-        c_V,
-        c_W,
-        c_ns,
-        c_theta,
-        c_status,
-        c_fmeas,
-        _,
-    ) = L.columns(n, m, d)
-
-    def col(c, k=None):
-        return rec[c] if k is None else rec[c : c + k].T
-
+    # The record row's table names the SimulationResult's series: a (1,) column is (T,), a
+    # wider one (T, k), both views of rec.
+    offsets = L.columns(prob.n, prob.m, prob.d)
+    series = {}
+    for (name, shape), c, end in zip(L.COLUMNS, offsets[:-1], offsets[1:], strict=True):
+        series[name] = rec[c] if shape == (1,) else rec[c:end].T
+    if not prob.sensed:
+        series["f_measured"] = None
     return SimulationResult(
-        t=col(c_t),
-        q=col(c_q, n),
-        qd=col(c_qd, n),
-        p=col(c_p, m),
-        f=col(c_f),
-        f_d=col(c_fd),
-        p_d=col(c_pd, m),
-        e_tan=col(c_etan),
-        theta_hat=col(c_th, 2),
-        n_hat=col(c_nh, d),
-        delta_F=col(c_dF),
-        u=col(c_u, n),
-        V=col(c_V),
-        W=col(c_W),
-        n_s=col(c_ns, d),
-        theta=col(c_theta, 2),
-        status=col(c_status),
+        **series,
         W_int=None,
-        f_measured=col(c_fmeas) if prob.sensed else None,
         mode="sampled",
         rate_hz=prob.rate_hz,
         duration=prob.duration,
