@@ -178,13 +178,10 @@ def run(
         _fail(str(exc))
     busy = OutputError(f"another run is writing {out}; wait for it or use another --out")
     try:
-        lock = DirLock(out, busy).__enter__()
-    except OutputError as exc:
+        with DirLock(out, busy):
+            _run_into(setup, sc, out, plant, friction, figures, series_format)
+    except OutputError as exc:  # the folder is another run's right now
         _fail(str(exc), 1)
-    try:
-        _run_into(setup, sc, out, plant, friction, figures, series_format)
-    finally:
-        lock.__exit__()
 
 
 def _run_into(setup, sc, out, plant, friction, figures, series_format):
