@@ -281,7 +281,7 @@ def test_problems_outside_the_lanes_run_per_run_and_are_told_why():
                 short.references.position,
             ),
         ),
-        "exact to |x|": paper({"reference.force.phase_deg": 1e9}, duration=0.5),
+        "exact to |x|": paper({"reference.force.omega": 1e5, "reference.force.amplitude": 0.0}, duration=1.5),
     }
     for what, setup in outside.items():
         reason = lanes.lane_support(compile_setup(setup))

@@ -20,6 +20,8 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+from . import cost
+from .errors import ScenarioError
 from .metrics import compute_metrics
 from .outcome import Criteria, Outcome
 from .result import SimulationResult
@@ -106,6 +108,7 @@ def run(
     *,
     plant=None,
     threads: int | None = None,
+    progress=None,
 ) -> RunRecord | list[RunRecord]:
     """Run one built :class:`~adaptive_contact.Setup` (returns a :class:`RunRecord`) or a
     sequence of them (returns a list, in order).
@@ -116,7 +119,12 @@ def run(
     compiled engines compute on the fly). criteria: what counts as converged (default
     :data:`~adaptive_contact.outcome.DEFAULT_CRITERIA`). plant: a plant to run instead of each
     set-up's own (e.g. a MuJoCo plant; reference engine). threads: the compiled engines'
-    threads (default: every core).
+    threads (default: every core). progress: called with the simulated time now and then, by
+    the reference engine (for a progress bar on a long run).
+
+    A set-up whose run would pass the bounds of :mod:`adaptive_contact.cost` (plant steps, or
+    memory for the samples kept) is an ``invalid`` record saying which keys to change; nothing
+    is simulated for it.
     """
     from .simulation import ContinuousTime, SampledData
 
@@ -137,13 +145,24 @@ def run(
         from dataclasses import replace
 
         batch = [replace(s, plant=plant) for s in batch]
-    records = _dispatch(batch, mode, engine, bool(record), criteria, threads)
+    records: list = [None] * len(batch)
+    for i, setup in enumerate(batch):
+        try:  # the reference engine keeps every sample, whatever ``record`` says
+            cost.check(cost.estimate(setup, mode, record or engine == "reference"))
+        except ScenarioError as exc:
+            records[i] = RunRecord.from_error(exc, engine, Outcome.INVALID)
+    todo = [i for i, r in enumerate(records) if r is None]
+    done = _dispatch([batch[i] for i in todo], mode, engine, bool(record), criteria, threads, progress)
+    for i, rec in zip(todo, done, strict=True):
+        records[i] = rec
     return records[0] if single else records
 
 
-def _dispatch(setups, mode, engine, record, criteria, threads) -> list[RunRecord]:
+def _dispatch(setups, mode, engine, record, criteria, threads, progress=None) -> list[RunRecord]:
+    if not setups:
+        return []
     if engine == "reference":
-        return [_reference(s, mode, record, criteria) for s in setups]
+        return [_reference(s, mode, record, criteria, progress) for s in setups]
     from .fast import FastUnsupported, compiled_records
 
     vectorize = engine in ("lanes", "auto") and not record
@@ -151,13 +170,13 @@ def _dispatch(setups, mode, engine, record, criteria, threads) -> list[RunRecord
     if engine == "auto":
         for i, rec in enumerate(out):
             if isinstance(rec.error, FastUnsupported):
-                out[i] = _reference(setups[i], mode, record, criteria)
+                out[i] = _reference(setups[i], mode, record, criteria, progress)
     return out
 
 
-def _reference(setup, mode, record: bool, criteria) -> RunRecord:
+def _reference(setup, mode, record: bool, criteria, progress=None) -> RunRecord:
     try:
-        result = setup.simulate(mode)
+        result = setup.simulate(mode, progress=progress)
         if record:
             return RunRecord.from_result(result, "reference", criteria)
         return RunRecord.from_metrics(compute_metrics(result, criteria), None, "reference")

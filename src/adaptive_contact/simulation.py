@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba.extending import register_jitable
 
+from . import cost
 from .contact import ContactModel
 from .controller import AdaptiveController, ControllerState, Measurement
 from .controller.law import force_shape
@@ -285,29 +286,36 @@ def simulate(
     duration: float,
     mode=None,
     meta: dict | None = None,
+    progress=None,
 ) -> SimulationResult:
     """Run plant and controller together for ``duration`` seconds.
 
     ``mode`` is :class:`ContinuousTime` (default) or :class:`SampledData`. A run that diverges,
     meets a singular Jacobian or fails in the solver stops early: the result keeps every sample
-    computed so far, with ``stop_reason`` saying why.
+    computed so far, with ``stop_reason`` saying why. A run past the bounds of
+    :mod:`adaptive_contact.cost` is refused before it starts (ScenarioError). ``progress``, if
+    given, is called with the simulated time now and then (about 200 times a run).
     """
     mode = ContinuousTime() if mode is None else mode
-    if not duration > 0:
-        raise ValueError(f"duration must be > 0 s, got {duration}")
+    if not (isinstance(duration, int | float) and np.isfinite(duration) and duration > 0):
+        raise ValueError(f"duration must be a finite number > 0 s, got {duration}")
+    if not isinstance(mode, ContinuousTime | SampledData):
+        raise TypeError(f"mode must be ContinuousTime or SampledData, got {type(mode).__name__}")
+    robot = plant.robot
+    substeps = int(getattr(getattr(plant, "unwrapped", plant), "substeps", 1))
+    cols = cost.columns(robot.n_joints, robot.position_dim, robot.task_dim)
+    cost.check(cost.cost_of(mode, duration, cols, substeps))
+    report = progress or (lambda t: None)
     if isinstance(mode, SampledData):
-        return _simulate_sampled(plant, controller, references, initial, duration, mode, meta or {})
-    if isinstance(mode, ContinuousTime):
-        if not (controller.continuous and plant.ideal):
-            raise TypeError(
-                "sensor models and supervised controllers run in sampled-data mode only; "
-                "use SampledData(rate_hz)"
-            )
-        return _simulate_continuous(plant, controller, references, initial, duration, mode, meta or {})
-    raise TypeError(f"mode must be ContinuousTime or SampledData, got {type(mode).__name__}")
+        return _simulate_sampled(plant, controller, references, initial, duration, mode, meta or {}, report)
+    if not (controller.continuous and plant.ideal):
+        raise TypeError(
+            "sensor models and supervised controllers run in sampled-data mode only; use SampledData(rate_hz)"
+        )
+    return _simulate_continuous(plant, controller, references, initial, duration, mode, meta or {}, report)
 
 
-def _simulate_sampled(plant, controller, references, initial, duration, mode, meta):
+def _simulate_sampled(plant, controller, references, initial, duration, mode, meta, report):
     dt = mode.dt
     x = plant.reset(initial.q, initial.qd)
     state = initial.controller
@@ -324,7 +332,10 @@ def _simulate_sampled(plant, controller, references, initial, duration, mode, me
             "stiffness_warn_fraction": controller.config.stiffness_warn_fraction,
         }
     t, k = 0.0, 0
+    every = max(1, int(duration * mode.rate_hz) // 200)
     while True:
+        if k % every == 0:
+            report(t)
         meas = plant.measure(x, t)
         truth = plant.truth(x, t) if sensed else meas
         ref = references.at(t)
@@ -357,7 +368,7 @@ def _simulate_sampled(plant, controller, references, initial, duration, mode, me
     return rec.result(mode="sampled", rate_hz=mode.rate_hz, duration=duration, stop_reason=stop, meta=meta)
 
 
-def _simulate_continuous(plant, controller, references, initial, duration, mode, meta):
+def _simulate_continuous(plant, controller, references, initial, duration, mode, meta, report):
     from scipy.integrate import solve_ivp  # here, not at import: the sampled paths never need scipy
 
     n = plant.n_joints
@@ -393,6 +404,7 @@ def _simulate_continuous(plant, controller, references, initial, duration, mode,
     t0 = 0.0
     done = 0
     while done < t_out.size:
+        report(t0)
         t1 = min(t0 + mode.chunk, t_out[-1])
         sel = t_out[done : int(np.searchsorted(t_out, t1 + 1e-12, side="right"))]
         try:

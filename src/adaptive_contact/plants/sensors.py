@@ -22,6 +22,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from numba.extending import overload, register_jitable
 
+from ..cost import MAX_DELAY_SAMPLES
 from ..errors import ScenarioError
 from .base import PlantWrapper
 
@@ -103,8 +104,10 @@ class ForceSensor:
         for name in ("dropout_prob", "spike_prob"):
             if not 0 <= getattr(self, name) <= 1:
                 raise ScenarioError(f"[sensors.force] {name} must be in [0, 1], got {getattr(self, name)}")
-        if self.delay_samples < 0:
-            raise ScenarioError(f"[sensors.force] delay_samples must be >= 0, got {self.delay_samples}")
+        if not 0 <= self.delay_samples <= MAX_DELAY_SAMPLES:
+            raise ScenarioError(
+                f"[sensors.force] delay_samples must be in [0, {MAX_DELAY_SAMPLES}], got {self.delay_samples}"
+            )
 
 
 @dataclass(frozen=True)

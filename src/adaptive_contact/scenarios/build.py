@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import contact as contact_mod
+from .. import cost
 from .. import trajectories as traj
 from ..controller import AdaptiveController, Gains
 from ..controller.law import SINGULARITY_TOL, jacobian_measure
@@ -41,9 +42,10 @@ class Setup:
 
         return run(self, mode, engine=engine, record=record, criteria=criteria)
 
-    def simulate(self, mode=None, plant=None):
+    def simulate(self, mode=None, plant=None, progress=None):
         """The readable simulator on this set-up (or on ``plant`` instead of its own): the
-        :class:`~adaptive_contact.SimulationResult` of :func:`adaptive_contact.simulate`."""
+        :class:`~adaptive_contact.SimulationResult` of :func:`adaptive_contact.simulate`
+        (``progress``: see there)."""
         from ..simulation import simulate
 
         return simulate(
@@ -58,6 +60,7 @@ class Setup:
                 "mu": self.controller.mu,
                 "robot": self.scenario.robot.type,
             },
+            progress=progress,
         )
 
 
@@ -71,12 +74,24 @@ def make_robot(cfg):
 
 
 def _vec(v, d, what):
-    a = np.atleast_1d(np.asarray(v, dtype=float))
-    if a.size == 1 and d > 1:
-        return float(a[0])
-    if a.shape != (d,) and a.size != 1:
+    """``v`` as a d-vector: a number stands for the same value on every axis."""
+    if not isinstance(v, list):
+        return np.full(d, float(v))
+    a = np.asarray(v, dtype=float)
+    if a.shape != (d,):
         raise ScenarioError(f"{what} needs {d} components for this robot, got {a.size}")
     return a
+
+
+def _direction(v, d, what):
+    """``v`` as a unit d-vector, or a ScenarioError naming ``what``."""
+    a = np.asarray(v, dtype=float)
+    if a.shape != (d,):
+        raise ScenarioError(f"{what} needs {d} components for this robot, got {a.size}")
+    norm = float(np.linalg.norm(a))
+    if not norm > 1e-9:
+        raise ScenarioError(f"{what} must be a non-zero vector, got {a.tolist()}")
+    return a / norm
 
 
 def make_trajectory(cfg, d, what):
@@ -114,11 +129,15 @@ def make_events(cfg: schema.Surface, d: int):
         elif isinstance(ev, schema.StiffnessEvent):
             events.append(contact_mod.StiffnessChange(ev.time, ev.stiffness))
         else:
+            what = "[surface.events] a rotation"
             if d == 3 and ev.axis is None:
-                raise ScenarioError("[surface.events] a rotation of a 3-D surface needs an axis")
-            pivot = None if ev.pivot is None else _vec(ev.pivot, d, "rotation pivot")
+                raise ScenarioError(f"{what} of a 3-D surface needs an axis = [x, y, z]")
+            if d == 2 and ev.axis is not None:
+                raise ScenarioError(f"{what} of a planar surface turns in the plane: drop its axis")
+            axis = None if ev.axis is None else _direction(ev.axis, d, f"{what}'s axis")
+            pivot = None if ev.pivot is None else _vec(ev.pivot, d, f"{what}'s pivot")
             events.append(
-                contact_mod.SurfaceRotation(ev.start, ev.duration, np.radians(ev.rate_deg_s), pivot, ev.axis)
+                contact_mod.SurfaceRotation(ev.start, ev.duration, np.radians(ev.rate_deg_s), pivot, axis)
             )
     return tuple(events)
 
@@ -130,11 +149,7 @@ def make_contact(sc: schema.Scenario, d: int) -> contact_mod.ContactModel:
             raise ScenarioError("[surface] angle_deg is for planar robots; give normal = [x, y, z]")
         n = normal_from_angle(np.radians(s.angle_deg))
     else:
-        n = np.asarray(s.normal, dtype=float)
-        if n.size != d:
-            raise ScenarioError(f"[surface] normal needs {d} components, got {n.size}")
-        if not np.linalg.norm(n) > 0:
-            raise ScenarioError("[surface] normal must be a non-zero vector")
+        n = _direction(s.normal, d, "[surface] normal")
     point = np.asarray(s.point, dtype=float)
     if point.size != d:
         raise ScenarioError(f"[surface] point needs {d} components, got {point.size}")
@@ -313,4 +328,6 @@ def _build(sc: schema.Scenario) -> Setup:
         mode = ContinuousTime(sim.rtol, sim.atol, sim.method, sim.output_dt)
     else:
         mode = SampledData(sim.rate_hz, sim.jitter, sim.seed)
-    return Setup(sc, robot, contact, refs, controller, plant, Initial(q0, qd0, state0), mode, sim.duration)
+    setup = Setup(sc, robot, contact, refs, controller, plant, Initial(q0, qd0, state0), mode, sim.duration)
+    cost.check(cost.estimate(setup, record=False))  # the run's length; its memory depends on the engine
+    return setup

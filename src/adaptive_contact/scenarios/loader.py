@@ -174,7 +174,8 @@ def validate(raw: dict, label: str = "<dict>", origins: dict | None = None) -> S
     try:
         return Scenario.model_validate(raw)
     except ValidationError as exc:
-        lines = [_describe(err) + _inherited(err["loc"], origins or {}, label) for err in exc.errors()]
+        errors = _relevant(exc.errors(), raw)
+        lines = [_describe(err) + _inherited(err["loc"], origins or {}, label) for err in errors]
         msg = "; ".join(dict.fromkeys(lines))
         raise ScenarioError(f"{msg} (scenario {label})") from None
 
@@ -195,6 +196,43 @@ def _inherited(loc: tuple, origins: dict, label: str) -> str:
         if origin is not None:
             return "" if origin == label else f" (set in {origin})"
     return ""
+
+
+def _is_branch(part) -> bool:
+    """A pydantic location part naming a member of an untagged union ('constrained-float',
+    'list[constrained-float]'), not a key or an index."""
+    return isinstance(part, str) and not part.isidentifier() and not part.isdigit()
+
+
+def _relevant(errors: list, raw) -> list:
+    """The errors of an untagged union (a number or a list) on the branch the input took: a
+    number that is too big is not also 'not a valid list'."""
+    out = []
+    for err in errors:
+        loc = list(err["loc"])
+        keep = True
+        for i, part in enumerate(loc):
+            if _is_branch(part):
+                value = _lookup(raw, [p for p in loc[:i] if not _is_branch(p)])
+                listy = part.startswith(("list[", "tuple["))
+                keep = isinstance(value, list | tuple) == listy
+                break
+        if keep:
+            out.append({**err, "loc": tuple(p for p in loc if not _is_branch(p))})
+    return out or errors
+
+
+def _lookup(node, path):
+    """The value at a pydantic location in the raw tree (union tags, which are no keys, skipped)."""
+    for part in path:
+        if isinstance(node, dict):
+            if part in node:
+                node = node[part]
+        elif isinstance(node, list) and str(part).isdigit() and int(part) < len(node):
+            node = node[int(part)]
+        else:
+            return None
+    return node
 
 
 def _where(loc: tuple) -> tuple[str, str]:
@@ -287,6 +325,8 @@ def _describe(err: dict) -> str:
         ]
         bound = next(iter(ctx.values()), "?")
         return f"{where} {key} must be {op} {bound}, got {given!r}"
+    if kind == "finite_number":
+        return f"{where} {key} must be a finite number, got {given!r}"
     if kind == "union_tag_invalid":
         return f"{where} {key}: unknown type {ctx.get('tag')!r}; expected one of {ctx.get('expected_tags')}"
     if kind == "union_tag_not_found":

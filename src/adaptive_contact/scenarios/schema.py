@@ -8,9 +8,38 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, PositiveFloat, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import Strict as _StrictType
 
-Vec = list[float]
+from ..cost import MAX_DELAY_SAMPLES, MAX_DURATION_S, MAX_RATE_HZ, MAX_SUBSTEPS, MIN_OUTPUT_DT_S
+
+# Every number is a finite TOML number (never a string, a boolean, nan or inf) within a
+# physical range: the bounds below are part of the file format (docs/scenarios.md lists them).
+Real = Annotated[float, _StrictType(), Field(allow_inf_nan=False)]
+Count = Annotated[int, _StrictType()]
+
+
+def real(lo=None, hi=None, *, gt=None, lt=None):
+    """A finite number in [lo, hi] (or (gt, ...), (..., lt))."""
+    return Annotated[Real, Field(ge=lo, le=hi, gt=gt, lt=lt)]
+
+
+Length = real(-1e3, 1e3)  # m: positions, offsets, distances
+PosLength = real(gt=0, hi=1e3)
+Time = real(0, 1e6)  # s: instants in a run
+Span = real(gt=0, hi=1e6)  # s: durations within a run
+Force = real(-1e6, 1e6)  # N
+Degrees = real(-1e4, 1e4)
+Gain = real(gt=0, hi=1e12)
+Rate = real(-1e5, 1e5)  # rad/s, deg/s
+Vec = list[Length]
+
+Mass = real(gt=0, hi=1e6)  # kg
+Gravity = real(-1e3, 1e3)  # m/s^2
+Stiffness = real(gt=0, hi=1e12)  # N/m (N/m^mu for the Hertz law)
+Exponent = real(gt=0, hi=10)
+Torque = real(gt=0, hi=1e9)  # N m or N
+Value = real(-1e6, 1e6) | list[real(-1e6, 1e6)]  # a reference's value: N, or m per axis
 
 
 class Strict(BaseModel):
@@ -21,43 +50,43 @@ class PlanarRobot(Strict):
     """The paper's planar two-link arm (vertical plane, gravity along -y)."""
 
     type: Literal["planar_2link"]
-    link_lengths: tuple[PositiveFloat, PositiveFloat] = (0.3, 0.2)
-    masses: tuple[PositiveFloat, PositiveFloat] = (0.8, 0.6)
-    com_distances: tuple[PositiveFloat, PositiveFloat] | None = None
-    inertias: tuple[Annotated[float, Field(ge=0)], Annotated[float, Field(ge=0)]] | None = None
-    gravity: float = 9.81
-    base: tuple[float, float] = (0.0, 0.0)
+    link_lengths: tuple[PosLength, PosLength] = (0.3, 0.2)
+    masses: tuple[Mass, Mass] = (0.8, 0.6)
+    com_distances: tuple[PosLength, PosLength] | None = None
+    inertias: tuple[real(0, 1e6), real(0, 1e6)] | None = None
+    gravity: Gravity = 9.81
+    base: tuple[Length, Length] = (0.0, 0.0)
 
 
 class CartesianRobot(Strict):
     """Prismatic axes along the base axes; constant M, J = I."""
 
     type: Literal["cartesian"]
-    masses: Annotated[list[PositiveFloat], Field(min_length=2, max_length=3)] = [2.0, 1.5, 1.0]
-    gravity: float = 9.81
+    masses: Annotated[list[Mass], Field(min_length=2, max_length=3)] = [2.0, 1.5, 1.0]
+    gravity: Gravity = 9.81
     offset: Vec | None = None
 
 
 class ShiftEvent(Strict):
     type: Literal["shift"]
-    start: Annotated[float, Field(ge=0)]
-    duration: PositiveFloat
-    distance: float
+    start: Time
+    duration: Span
+    distance: Length
 
 
 class RotationEvent(Strict):
     type: Literal["rotation"]
-    start: Annotated[float, Field(ge=0)]
-    duration: PositiveFloat
-    rate_deg_s: float
+    start: Time
+    duration: Span
+    rate_deg_s: Rate
     pivot: Vec | None = None
     axis: Vec | None = None
 
 
 class StiffnessEvent(Strict):
     type: Literal["stiffness"]
-    time: Annotated[float, Field(ge=0)]
-    stiffness: PositiveFloat
+    time: Time
+    stiffness: Stiffness
 
 
 Event = Annotated[ShiftEvent | RotationEvent | StiffnessEvent, Field(discriminator="type")]
@@ -67,7 +96,7 @@ class Surface(Strict):
     """A flat surface: ``angle_deg`` (planar slope, n_s = [sin, -cos]) or ``normal`` (inward),
     and a ``point`` on it. ``events`` change the true surface during the run."""
 
-    angle_deg: float | None = None
+    angle_deg: Degrees | None = None
     normal: Vec | None = None
     point: Vec
     events: list[Event] = []
@@ -82,24 +111,24 @@ class Surface(Strict):
 class Contact(Strict):
     """Force law f = stiffness * dx^exponent (N, m)."""
 
-    stiffness: PositiveFloat
-    exponent: PositiveFloat = 1.0
+    stiffness: Stiffness
+    exponent: Exponent = 1.0
 
 
 class Fingertip(Strict):
-    radius: PositiveFloat
+    radius: real(gt=0, hi=1.0)
 
 
 class InitialState(Strict):
     """Either ``joint_angles_deg`` / ``joints`` (SI), or a ``contact_point`` on the surface with
     an initial ``force`` (N), solved by inverse kinematics on the ``elbow`` branch."""
 
-    joint_angles_deg: Vec | None = None
+    joint_angles_deg: list[Degrees] | None = None
     joints: Vec | None = None
     contact_point: Vec | None = None
-    force: PositiveFloat | None = None
+    force: real(gt=0, hi=1e6) | None = None
     elbow: Literal["up", "down"] = "up"
-    joint_velocities: Vec | None = None
+    joint_velocities: list[Rate] | None = None
 
     @model_validator(mode="after")
     def _one_pose(self):
@@ -113,35 +142,35 @@ class InitialState(Strict):
 
 class ConstantRef(Strict):
     type: Literal["constant"]
-    value: float | Vec
+    value: Value
 
 
 class SinusoidRef(Strict):
     """offset + amplitude sin(omega t + phase_deg)."""
 
     type: Literal["sinusoid"]
-    offset: float | Vec
-    amplitude: float | Vec
-    omega: float = 1.0
-    phase_deg: float | Vec = 0.0
+    offset: Value
+    amplitude: Value
+    omega: Rate = 1.0
+    phase_deg: Degrees | list[Degrees] = 0.0
 
 
 class MinJerkRef(Strict):
     type: Literal["min_jerk"]
-    start: float | Vec
-    end: float | Vec
-    duration: PositiveFloat
-    t0: Annotated[float, Field(ge=0)] = 0.0
+    start: Value
+    end: Value
+    duration: Span
+    t0: Time = 0.0
 
 
 class RampRef(Strict):
     """A straight line from ``start`` to ``end`` over [t0, t0 + duration] s, held outside."""
 
     type: Literal["ramp"]
-    start: float | Vec
-    end: float | Vec
-    duration: PositiveFloat
-    t0: Annotated[float, Field(ge=0)] = 0.0
+    start: Value
+    end: Value
+    duration: Span
+    t0: Time = 0.0
 
 
 class StepRef(Strict):
@@ -149,10 +178,10 @@ class StepRef(Strict):
     transition, so f_d' and f_d'' stay finite)."""
 
     type: Literal["step"]
-    start: float | Vec
-    end: float | Vec
-    time: Annotated[float, Field(ge=0)]
-    rise_time: PositiveFloat = 0.01
+    start: Value
+    end: Value
+    time: Time
+    rise_time: Span = 0.01
 
 
 class PiecewiseLinearRef(Strict):
@@ -160,8 +189,8 @@ class PiecewiseLinearRef(Strict):
     increasing."""
 
     type: Literal["piecewise_linear"]
-    times: Annotated[list[float], Field(min_length=2)]
-    values: Annotated[list[float | Vec], Field(min_length=2)]
+    times: Annotated[list[Time], Field(min_length=2)]
+    values: Annotated[list[Value], Field(min_length=2)]
 
 
 class SumRef(Strict):
@@ -187,27 +216,27 @@ class Controller(Strict):
     """Gains of eqs (8), (22), (25)-(27); ``mu`` is the force-law exponent the controller
     assumes (default: the contact's)."""
 
-    alpha: PositiveFloat
-    beta: PositiveFloat
-    gamma: Annotated[float, Field(ge=0)]
-    k_f: Annotated[float, Field(ge=0)]
-    D: list[PositiveFloat]
-    Gamma: Annotated[list[PositiveFloat], Field(min_length=2, max_length=2)]
-    Gamma_n: list[PositiveFloat]
-    epsilon: PositiveFloat = 0.5
-    mu: PositiveFloat | None = None
+    alpha: Gain
+    beta: Gain
+    gamma: real(0, 1e12)
+    k_f: real(0, 1e12)
+    D: Annotated[list[Gain], Field(min_length=1)]
+    Gamma: Annotated[list[Gain], Field(min_length=2, max_length=2)]
+    Gamma_n: Annotated[list[Gain], Field(min_length=1)]
+    epsilon: real(gt=0, lt=1) = 0.5
+    mu: Exponent | None = None
 
 
 class Estimates(Strict):
     """Initial estimates: ``stiffness`` (k_s hat) or ``theta0``; ``theta1`` (m); the normal as
     ``normal_angle_deg`` (planar) or ``normal``; the force integral ``delta_F`` (N s)."""
 
-    stiffness: PositiveFloat | None = None
-    theta0: PositiveFloat | None = None
-    theta1: float
-    normal_angle_deg: float | None = None
+    stiffness: Stiffness | None = None
+    theta0: real(gt=0, hi=1e6) | None = None
+    theta1: Length
+    normal_angle_deg: Degrees | None = None
     normal: Vec | None = None
-    delta_F: float = 0.0
+    delta_F: real(-1e9, 1e9) = 0.0
 
     @model_validator(mode="after")
     def _choices(self):
@@ -222,25 +251,25 @@ class ForceSensorCfg(Strict):
     """Force-sensor model (N): white noise, bias, quantisation, delay (samples), NaN dropouts,
     spikes, and forced NaN bursts [[t_start_s, n_samples], ...]."""
 
-    noise_std: Annotated[float, Field(ge=0)] = 0.0
-    bias: float = 0.0
-    resolution: Annotated[float, Field(ge=0)] = 0.0
-    delay_samples: Annotated[int, Field(ge=0)] = 0
-    dropout_prob: Annotated[float, Field(ge=0, le=1)] = 0.0
-    spike_prob: Annotated[float, Field(ge=0, le=1)] = 0.0
-    spike_magnitude: Annotated[float, Field(ge=0)] = 0.0
-    nan_bursts: list[tuple[Annotated[float, Field(ge=0)], Annotated[int, Field(ge=1)]]] = []
+    noise_std: real(0, 1e6) = 0.0
+    bias: Force = 0.0
+    resolution: real(0, 1e6) = 0.0
+    delay_samples: Annotated[Count, Field(ge=0, le=MAX_DELAY_SAMPLES)] = 0
+    dropout_prob: real(0, 1) = 0.0
+    spike_prob: real(0, 1) = 0.0
+    spike_magnitude: real(0, 1e6) = 0.0
+    nan_bursts: list[tuple[Time, Annotated[Count, Field(ge=1, le=10**9)]]] = []
 
 
 class EncoderCfg(Strict):
-    resolution: Annotated[float, Field(ge=0)] = 0.0
-    velocity_noise_std: Annotated[float, Field(ge=0)] = 0.0
+    resolution: real(0, 1.0) = 0.0
+    velocity_noise_std: real(0, 1e3) = 0.0
 
 
 class Sensors(Strict):
     """Seeded sensor models (sampled-data mode only)."""
 
-    seed: int = 0
+    seed: Annotated[Count, Field(ge=0, lt=2**63)] = 0
     force: ForceSensorCfg = ForceSensorCfg()
     encoder: EncoderCfg = EncoderCfg()
 
@@ -248,43 +277,43 @@ class Sensors(Strict):
 class Actuators(Strict):
     """Torque limit of the real actuators (N m or N), scalar or one per joint."""
 
-    tau_max: PositiveFloat | list[PositiveFloat]
+    tau_max: Torque | list[Torque]
 
 
 class Safety(Strict):
     """The controller's defences (see adaptive_contact.controller.safety.SafetyConfig)."""
 
-    force_filter_hz: PositiveFloat | None = None
-    max_invalid: Annotated[int, Field(ge=1)] = 50
-    recover_samples: Annotated[int, Field(ge=1)] = 10
+    force_filter_hz: real(gt=0, hi=MAX_RATE_HZ) | None = None
+    max_invalid: Annotated[Count, Field(ge=1, le=10**9)] = 50
+    recover_samples: Annotated[Count, Field(ge=1, le=10**9)] = 10
     supervise_contact: bool = True
-    contact_lost_force: Annotated[float, Field(ge=0)] = 0.5
-    contact_lost_time: Annotated[float, Field(ge=0)] = 0.01
-    contact_force: PositiveFloat = 1.0
-    approach_speed: PositiveFloat = 0.002
-    approach_gain: PositiveFloat = 100.0
-    blend_time: PositiveFloat = 0.05
-    tau_max: PositiveFloat | list[PositiveFloat] | None = None
+    contact_lost_force: real(0, 1e6) = 0.5
+    contact_lost_time: Time = 0.01
+    contact_force: real(gt=0, hi=1e6) = 1.0
+    approach_speed: real(gt=0, hi=1e3) = 0.002
+    approach_gain: Gain = 100.0
+    blend_time: Span = 0.05
+    tau_max: Torque | list[Torque] | None = None
     anti_windup: bool = True
-    leakage: Annotated[float, Field(ge=0)] = 0.0
-    stiffness_limit: PositiveFloat | None = None
-    stiffness_limit_rate_hz: PositiveFloat = 1000.0
-    stiffness_warn_fraction: Annotated[float, Field(gt=0, le=1)] = 0.8
+    leakage: real(0, 1e12) = 0.0
+    stiffness_limit: Stiffness | None = None
+    stiffness_limit_rate_hz: real(gt=0, hi=MAX_RATE_HZ) = 1000.0
+    stiffness_warn_fraction: real(gt=0, hi=1) = 0.8
 
 
 class Simulation(Strict):
     """``continuous`` (solve_ivp) or ``sampled`` (controller at rate_hz, ZOH torque)."""
 
     mode: Literal["continuous", "sampled"] = "continuous"
-    duration: PositiveFloat = 10.0
-    rate_hz: PositiveFloat = 1000.0
-    rtol: PositiveFloat = 1e-9
-    atol: PositiveFloat = 1e-12
+    duration: real(gt=0, hi=MAX_DURATION_S) = 10.0
+    rate_hz: real(gt=0, hi=MAX_RATE_HZ) = 1000.0
+    rtol: real(1e-14, 1.0) = 1e-9
+    atol: real(1e-300, 1.0) = 1e-12
     method: Literal["DOP853", "RK45", "Radau", "LSODA", "BDF", "RK23"] = "DOP853"
-    output_dt: PositiveFloat = 1e-3
-    plant_substeps: Annotated[int, Field(ge=1)] = 1
-    jitter: Annotated[float, Field(ge=0, lt=1)] = 0.0
-    seed: int = 0
+    output_dt: real(MIN_OUTPUT_DT_S, MAX_DURATION_S) = 1e-3
+    plant_substeps: Annotated[Count, Field(ge=1, le=MAX_SUBSTEPS)] = 1
+    jitter: real(0, lt=1) = 0.0
+    seed: Annotated[Count, Field(ge=0, lt=2**63)] = 0
 
 
 class Scenario(Strict):
