@@ -1,11 +1,14 @@
 """A campaign on a real dask.distributed cluster (two worker processes on loopback) gives the
-same table as the local run, through the ``--scheduler`` option of ``adaptive-contact sweep``."""
+same table as the local run, through the ``--scheduler`` option of ``adaptive-contact sweep``;
+a scheduler address that is malformed or unreachable is one line, quickly, and leaves no folder."""
 
 from __future__ import annotations
 
 import math
 import os
+import socket
 import textwrap
+import time
 
 import pytest
 
@@ -15,7 +18,9 @@ distributed = pytest.importorskip("distributed")
 from typer.testing import CliRunner  # noqa: E402
 
 from adaptive_contact import campaign  # noqa: E402
+from adaptive_contact.batch import executors  # noqa: E402
 from adaptive_contact.cli import app  # noqa: E402
+from adaptive_contact.errors import ScenarioError  # noqa: E402
 
 CAMPAIGN = """
     base = "paper"
@@ -124,3 +129,94 @@ def test_lanes_engine_on_the_cluster_equals_local_whatever_the_batching(tmp_path
     campaign.run_campaign(campaign.load_campaign(path), tmp_path / "local", workers=1, engine="lanes")
     assert_same_table(tmp_path / "dask", tmp_path / "local", rows=8)
     assert len(campaign.read_log(tmp_path / "dask")) == 3
+
+
+def free_port() -> int:
+    """A loopback port nothing listens on."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def sweep(tmp_path, out, scheduler):
+    path = tmp_path / "c.toml"
+    path.write_text(textwrap.dedent(CAMPAIGN))
+    args = ["sweep", str(path), "--out", str(out), "--scheduler", scheduler, "--no-progress"]
+    start = time.monotonic()
+    res = CliRunner().invoke(app, args)
+    return res, time.monotonic() - start
+
+
+def assert_one_line_error(res, *fragments):
+    assert res.exit_code == 1 and isinstance(res.exception, SystemExit), res.output
+    assert "Traceback" not in res.output
+    errors = [line for line in res.output.splitlines() if "error:" in line]
+    assert len(errors) == 1 and res.output.rstrip().endswith(errors[0]), res.output
+    for fragment in fragments:
+        assert fragment in errors[0], res.output
+
+
+@pytest.mark.parametrize("existing", [False, True], ids=["fresh-out", "existing-out"])
+def test_an_unreachable_scheduler_is_one_line_within_the_timeout_and_leaves_no_manifest(
+    tmp_path, monkeypatch, existing
+):
+    monkeypatch.setenv("ADAPTIVE_CONTACT_SCHEDULER_TIMEOUT", "1")
+    out = tmp_path / "out"
+    if existing:  # a user's folder: kept as it was
+        out.mkdir()
+        (out / "notes.txt").write_text("mine")
+    address = f"tcp://127.0.0.1:{free_port()}"
+    res, took = sweep(tmp_path, out, address)
+    assert_one_line_error(res, f"no dask scheduler answered at {address} within 1 s", "leave out --scheduler")
+    assert took < 8, took
+    if existing:
+        assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
+    else:
+        assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    "address, why",
+    [
+        ("nonsense", "missing port number"),
+        ("tcp://host:notaport", "is not a number"),
+        ("tcp://:8786", "no host"),
+        ("tcp://127.0.0.1:0", "not in 1-65535"),
+        ("tcp://::1:8786", "brackets"),
+        ("http://127.0.0.1:8786", "unknown scheme http://"),
+    ],
+)
+def test_a_malformed_address_is_one_line_at_once(tmp_path, address, why):
+    res, took = sweep(tmp_path, tmp_path / "out", address)
+    assert_one_line_error(res, f"--scheduler {address!r} is not a dask scheduler address", why)
+    assert took < 5, took
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_port_that_accepts_and_never_answers_fails_within_the_timeout(monkeypatch):
+    """A listening socket that is not a scheduler (dask's own handshake would wait forever)."""
+    with socket.socket() as silent:
+        silent.bind(("127.0.0.1", 0))
+        silent.listen()
+        address = f"tcp://127.0.0.1:{silent.getsockname()[1]}"
+        start = time.monotonic()
+        with pytest.raises(executors.SchedulerUnreachable, match="no dask scheduler answered") as err:
+            executors.connect(address, timeout=1)
+    assert time.monotonic() - start < 5
+    assert isinstance(err.value, ScenarioError) and isinstance(err.value, ConnectionError)
+    monkeypatch.setenv("ADAPTIVE_CONTACT_SCHEDULER_TIMEOUT", "soon")
+    with pytest.raises(ScenarioError, match="ADAPTIVE_CONTACT_SCHEDULER_TIMEOUT must be seconds > 0"):
+        executors.connect(address)
+
+
+def test_a_client_passed_in_is_used_and_left_open(cluster):
+    with distributed.Client(cluster.scheduler_address, set_as_default=False) as client:
+        with executors.connected(client) as got:
+            assert got is client
+        with executors.executor(scheduler=client) as ex:
+            fut = ex.submit(os.getpid)
+            assert [f.result() for f in ex.as_completed([fut])] != [os.getpid()]
+        assert client.status == "running"
+        with executors.connected(cluster.scheduler_address) as own:
+            assert own is not client and own.status == "running"
+        assert own.status == "closed" and client.status == "running"

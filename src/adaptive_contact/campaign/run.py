@@ -10,6 +10,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from .. import batch
+from ..batch.executors import connected
 from ..outcome import OUTCOMES
 from .expand import expand
 from .plots import write_plots
@@ -48,8 +49,9 @@ def run_campaign(
 
     Finished batches are saved as they arrive; runs already saved under ``out/parts`` are not
     computed again. ``workers`` local processes (default: every core; 1 = this process), or a
-    dask.distributed ``scheduler`` ("tcp://HOST:PORT" or a Client). ``progress``: True for a
-    rich progress bar with an ETA, or a function ``(done, total, counts)``.
+    dask.distributed ``scheduler`` ("tcp://HOST:PORT" or a Client), reached before ``out`` is
+    made (see :func:`adaptive_contact.batch.executors.connect`). ``progress``: True for a rich
+    progress bar with an ETA, or a function ``(done, total, counts)``.
     """
     require_pyarrow()  # fail before any work if pyarrow is missing
     batch.get_engine(engine)  # an unknown engine is refused before the output folder is made
@@ -59,7 +61,12 @@ def run_campaign(
             f"the engine {batch.engine_name(engine)!r} computes metrics on the fly "
             "and keeps no trajectories; set trajectory_stride = 0 or use --engine compiled"
         )
-    out = Path(out)
+    with connected(scheduler) as client:  # an address that is wrong or unreachable leaves no folder
+        return _sweep(camp, Path(out), workers, client, engine, chunk_size, progress)
+
+
+def _sweep(camp: Campaign, out: Path, workers, scheduler, engine, chunk_size, progress) -> dict:
+    """The rest of :func:`run_campaign`, once the campaign is checked and the scheduler reached."""
     parts_dir, traj_dir = out / "parts", out / "trajectories"
     parts_dir.mkdir(parents=True, exist_ok=True)
     stride = camp.spec.trajectory_stride or None
