@@ -11,6 +11,7 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
+from . import cost
 from .errors import ScenarioError, SimulationError
 
 app = typer.Typer(
@@ -173,19 +174,38 @@ def run(
     try:
         sc = load_scenario(scenario, overrides)
         setup = build(sc)
+        run_cost = cost.check(cost.estimate(setup))
         out = prepare(out)  # before any work: a file, or a folder that cannot be written, stops here
     except (ScenarioError, OutputError) as exc:
         _fail(str(exc))
     busy = OutputError(f"another run is writing {out}; wait for it or use another --out")
     try:
         with DirLock(out, busy):
-            _run_into(setup, sc, out, plant, friction, figures, series_format)
+            _run_into(setup, sc, out, plant, friction, figures, series_format, run_cost)
     except OutputError as exc:  # the folder is another run's right now
         _fail(str(exc), 1)
 
 
-def _run_into(setup, sc, out, plant, friction, figures, series_format):
+def _progress_bar():
+    """A rich progress bar over simulated time (s), with the time left."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    return Progress(
+        TextColumn("simulating"),
+        BarColumn(),
+        TextColumn("{task.completed:.3g}/{task.total:g} s"),
+        TimeElapsedColumn(),
+        TextColumn("left"),
+        TimeRemainingColumn(),
+        console=console,
+        transient=True,
+    )
+
+
+def _run_into(setup, sc, out, plant, friction, figures, series_format, run_cost):
     """The simulation of ``run`` and its files, written into the prepared, locked ``out``."""
+    from contextlib import nullcontext
+
     from .report import provenance, write_run
     from .scenarios.loader import scenario_toml
 
@@ -193,6 +213,9 @@ def _run_into(setup, sc, out, plant, friction, figures, series_format):
         f" at {setup.mode.rate_hz:g} Hz" if setup.mode.name == "sampled" else ""
     )
     console.print(f"running [bold]{escape(sc.name)}[/] ({label}, {setup.duration:g} s) ...")
+    console.print(f"cost: {run_cost.describe()}", highlight=False)
+    long_run = run_cost.plant_steps > cost.PROGRESS_FROM
+    bar = _progress_bar() if long_run else nullcontext()
     comparison = computed = None
     if plant is PlantKind.mujoco:
         from .plants.mujoco_plant import run_both
@@ -204,7 +227,12 @@ def _run_into(setup, sc, out, plant, friction, figures, series_format):
     else:
         from .runner import run as run_setup
 
-        record = run_setup(setup)
+        with bar:
+            tick = None
+            if long_run:
+                task = bar.add_task("run", total=setup.duration)
+                tick = lambda t: bar.update(task, completed=t)  # noqa: E731
+            record = run_setup(setup, progress=tick)
         if record.result is None:  # the run raised: its record says why
             _fail(record.reason, 1)
         result, computed = record.result, record.metrics

@@ -70,9 +70,18 @@ def compute_metrics(result: SimulationResult, criteria: Criteria | None = None) 
     # V may not rise by more than round-off relative to its size (1e-9 max(1, max|V|)).
     tol = 1e-9 * max(1.0, float(np.max(np.abs(result.V)))) if result.V.size else 0.0
     finite_u = np.all(np.isfinite(result.u), axis=1)
-    lost = np.flatnonzero(result.f <= 0.0)
+    lost = np.flatnonzero(~(result.f > 0.0))  # a NaN force is no evidence of contact
     window = t >= t[-1] - criteria.force_window_s
-    series = (result.f, result.p, result.q, result.qd, result.n_hat, result.e_tan)
+    series = (
+        result.f,
+        result.p,
+        result.q,
+        result.qd,
+        result.n_hat,
+        result.e_tan,
+        result.theta_hat,
+        result.delta_F,
+    )
     m = {
         "outcome": None,
         "reason": "",
@@ -171,13 +180,23 @@ def paper_comparison(metrics: dict) -> list[dict]:
     return rows
 
 
+#: Why a metric can be non-finite, written beside it in ``non_finite``.
+NON_FINITE_MEANING = {
+    "max_estimated_stiffness": "theta0_hat reached 0 or below, so the stiffness estimate "
+    "theta0_hat^-mu is unbounded",
+}
+
+
 def json_safe(metrics: dict) -> dict:
     """``metrics`` as valid JSON: each NaN or infinite number becomes null, and ``non_finite``
-    names those keys with the value they had ("nan", "inf", "-inf")."""
+    names those keys with the value they had ("nan", "inf", "-inf"), followed by what it means
+    where :data:`NON_FINITE_MEANING` says ("inf: theta0_hat reached 0 ...")."""
     out, bad = {}, {}
     for key, value in metrics.items():
         if isinstance(value, float | np.floating) and not np.isfinite(value):
-            out[key], bad[key] = None, str(float(value))
+            meaning = NON_FINITE_MEANING.get(key)
+            out[key] = None
+            bad[key] = str(float(value)) + (f": {meaning}" if meaning else "")
         else:
             out[key] = value
     if bad:

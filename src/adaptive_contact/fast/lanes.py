@@ -342,7 +342,7 @@ def _control(Z, b, t, dt, cos1, last, power):
     _max(Z, mz + L.MT_MAX_DF * LANES, df, record)
     _max(Z, mz + L.MT_MAX_ABS_DF_05 * LANES, abs(df), record & (t >= 0.5))
     _set(Z, mz + L.MT_ETAN_LAST * LANES, e_tan, record)
-    lost = record & (f <= 0.0)
+    lost = record & (not f > 0.0)  # a NaN force is no evidence of contact
     _set(Z, mz + L.MT_FIRST_LOST_T * LANES, t, lost & (Z[mz + L.MT_CONTACT_LOST * LANES] == 0.0))
     _set(Z, mz + L.MT_CONTACT_LOST * LANES, 1.0, lost)
     old = Z[mz + L.MT_MIN_F * LANES]
@@ -368,6 +368,9 @@ def _control(Z, b, t, dt, cos1, last, power):
         & _finite(qd2)
         & _finite(nh0)
         & _finite(nh1)
+        & _finite(th0)
+        & _finite(th1)
+        & _finite(dF)
     )
     _add(Z, mz + L.MT_NONFINITE_SERIES * LANES, record & (not finite))
     _add(Z, mz + L.MT_STATUS * LANES, record)  # the plain controller's status 0

@@ -710,7 +710,7 @@ def metrics_update(pb, met, ring, r):
     if t >= 0.5 and abs(df) > met[L.MT_MAX_ABS_DF_05]:
         met[L.MT_MAX_ABS_DF_05] = abs(df)
     met[L.MT_ETAN_LAST] = e_tan
-    if f <= 0.0:
+    if not f > 0.0:  # a NaN force is no evidence of contact
         if met[L.MT_CONTACT_LOST] == 0.0:
             met[L.MT_FIRST_LOST_T] = t
         met[L.MT_CONTACT_LOST] = 1.0
@@ -740,6 +740,8 @@ def metrics_update(pb, met, ring, r):
         and sf.all_finite(r[c_p : c_p + m])
         and sf.all_finite(r[c_q : c_q + 2 * n])
         and sf.all_finite(r[c_nh : c_nh + d])
+        and sf.all_finite(r[c_th : c_th + 2])
+        and np.isfinite(r[c_dF])
     ):
         met[L.MT_NONFINITE_SERIES] += 1.0
     code = int(r[c_status])
