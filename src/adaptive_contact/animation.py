@@ -514,14 +514,17 @@ class _GifWriter:
     def close(self):
         if not self.frames:
             raise ValueError("no frames to write")
-        self.frames[0].save(
-            self.path,
-            save_all=True,
-            append_images=self.frames[1:],
-            duration=int(round(1000.0 / self.fps)),
-            loop=0,
-            disposal=1,
-        )
+        from .outdir import replacing
+
+        with replacing(self.path) as tmp:
+            self.frames[0].save(
+                tmp,
+                save_all=True,
+                append_images=self.frames[1:],
+                duration=int(round(1000.0 / self.fps)),
+                loop=0,
+                disposal=1,
+            )
 
 
 class _Mp4Writer:
@@ -714,6 +717,9 @@ def overlay_figure(
         fontsize=10,
     )
     if path is not None:
-        fig.savefig(path, dpi=120)
+        from .outdir import replacing
+
+        with replacing(path) as tmp:
+            fig.savefig(tmp, dpi=120)
         plt.close(fig)
     return fig

@@ -208,5 +208,6 @@ def run_benchmarks(
 def write_benchmarks(results: dict, path: str | Path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(results, indent=2))
-    return path
+    from .outdir import write_text
+
+    return write_text(path, json.dumps(results, indent=2))

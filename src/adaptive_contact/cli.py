@@ -73,6 +73,16 @@ def _fail(msg: str, code: int = 2):
     raise typer.Exit(code)
 
 
+def _write_failed(exc: OSError, where) -> None:
+    """One line for a write that the system refused (a full disk, a folder gone read-only)."""
+    what = exc.filename or where
+    _fail(
+        f"cannot write {what}: {exc.strerror or exc}; free some space or give another --out "
+        "(files already written are complete; none is left half-written)",
+        1,
+    )
+
+
 def _fmt(v):
     if v is None:
         return "never"
@@ -184,6 +194,8 @@ def run(
             _run_into(setup, sc, out, plant, friction, figures, series_format, run_cost)
     except OutputError as exc:  # the folder is another run's right now
         _fail(str(exc), 1)
+    except OSError as exc:
+        _write_failed(exc, out)
 
 
 def _progress_bar():
@@ -249,9 +261,10 @@ def _run_into(setup, sc, out, plant, friction, figures, series_format, run_cost)
         import json
 
         from .animation import overlay_figure
+        from .outdir import write_text
 
         overlay_figure(analytic, result, out / "analytic_vs_mujoco.png")
-        (out / "analytic_vs_mujoco.json").write_text(json.dumps(comparison, indent=2))
+        write_text(out / "analytic_vs_mujoco.json", json.dumps(comparison, indent=2))
         console.print(
             f"MuJoCo vs analytic: max |df| = {comparison['max_abs_force_diff_N']:.3g} N, "
             f"max |de_tan| = {1e3 * comparison['max_abs_e_tan_diff_m']:.3g} mm, "
@@ -346,6 +359,8 @@ def sweep(
         )
     except (ScenarioError, CampaignError) as exc:
         _fail(str(exc), 1)
+    except OSError as exc:
+        _write_failed(exc, out)
     table = Table(title=f"{camp.name}: {summary['runs']} runs")
     table.add_column("outcome")
     table.add_column("runs", justify="right")
@@ -395,9 +410,14 @@ def animate(
     overrides = {} if ran else _run_overrides(mode, rate, duration)
     if not ran:
         _plant_overrides(plant, mode, friction, overrides)
+    from .outdir import OutputError, prepare
+
     try:
         setup = build(load_scenario(folder / "scenario.toml" if ran else scenario, overrides))
-    except ScenarioError as exc:
+        if not ran:
+            cost.check(cost.estimate(setup))
+        prepare(out.parent, "--out's folder")
+    except (ScenarioError, OutputError) as exc:
         _fail(str(exc))
     if ran:
         console.print(f"reading the run in [bold]{escape(str(folder))}[/] ...")
@@ -426,6 +446,8 @@ def animate(
         )
     except (SimulationError, RendererUnavailable, VideoWriterUnavailable, ValueError) as exc:
         _fail(str(exc), 1)
+    except OSError as exc:
+        _write_failed(exc, out)
     console.print(f"wrote {out}")
 
 
@@ -465,7 +487,10 @@ def bench(
         f"({r['lanes_vs_per_run_batch_speedup']:.1f}x)"
     )
     if json_path is not None:
-        write_benchmarks(results, json_path)
+        try:
+            write_benchmarks(results, json_path)
+        except OSError as exc:
+            _write_failed(exc, json_path)
         console.print(f"wrote {json_path}")
 
 

@@ -61,7 +61,15 @@ def compute_metrics(result: SimulationResult, criteria: Criteria | None = None) 
     :data:`~adaptive_contact.outcome.DEFAULT_CRITERIA`). Settling times are the last time the
     error is outside its band: |f - f_d| >= 2 % of f_d(t) for the force, |e_tan| >= 1 mm along
     the surface, 1 deg for the normal estimate; None when the band was never entered for good,
-    with the reason in ``not_settled`` (see :func:`settled_or_null`)."""
+    with the reason in ``not_settled`` (see :func:`settled_or_null`).
+    A run that went non-finite yields NaN or infinite metrics, silently (no floating-point
+    warnings)."""
+    with np.errstate(all="ignore"):
+        return _compute_metrics(result, criteria)
+
+
+def _compute_metrics(result: SimulationResult, criteria: Criteria | None = None) -> dict:
+    """The body of :func:`compute_metrics`."""
     criteria = criteria or DEFAULT_CRITERIA
     t = result.t
     df = result.f - result.f_d
@@ -112,7 +120,7 @@ def compute_metrics(result: SimulationResult, criteria: Criteria | None = None) 
     }
     if result.W_int is not None:
         m["lyapunov_identity_max_error"] = float(np.max(np.abs(result.V - result.V[0] + result.W_int)))
-    codes, counts = np.unique(result.status.astype(int), return_counts=True)
+    codes, counts = np.unique(np.nan_to_num(result.status, nan=-1.0).astype(int), return_counts=True)
     m["status_counts"] = {
         STATUS_NAMES.get(int(c), str(int(c))): int(n) for c, n in zip(codes, counts, strict=True)
     }
@@ -206,6 +214,6 @@ def json_safe(metrics: dict) -> dict:
 
 def write_metrics(metrics: dict, path: str | Path) -> Path:
     """``metrics`` as JSON (strict: non-finite numbers written as null, see :func:`json_safe`)."""
-    path = Path(path)
-    path.write_text(json.dumps(json_safe(metrics), indent=2, default=float, allow_nan=False))
-    return path
+    from .outdir import write_text
+
+    return write_text(path, json.dumps(json_safe(metrics), indent=2, default=float, allow_nan=False))

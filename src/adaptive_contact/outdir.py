@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from contextlib import contextmanager
 from pathlib import Path
 
 
@@ -25,6 +26,34 @@ def prepare(out: str | Path, option: str = "--out") -> Path:
     if not os.access(out, os.W_OK | os.X_OK):
         raise OutputError(f"{option} {str(out)!r} is not writable; give a folder you can write to")
     return out
+
+
+@contextmanager
+def replacing(path: str | Path, sync: bool = False):
+    """A temporary path beside ``path`` (same suffix, so writers that go by it still work) that
+    replaces ``path`` when the block ends, or is removed if the block fails: a failed write (a
+    full disk, a crash) never leaves a half-written file under the final name. ``sync``: fsync
+    the file before the rename, for files a resumed run trusts."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.partial{path.suffix}")
+    try:
+        yield tmp
+        if sync:
+            with open(tmp, "rb") as fh:
+                os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException as exc:
+        tmp.unlink(missing_ok=True)
+        if isinstance(exc, OSError) and exc.filename is None:
+            exc.filename = str(path)  # the file it was for, not its temporary name
+        raise
+
+
+def write_text(path: str | Path, text: str) -> Path:
+    """``text`` into ``path`` through :func:`replacing`."""
+    with replacing(path) as tmp:
+        tmp.write_text(text)
+    return Path(path)
 
 
 class DirLock:

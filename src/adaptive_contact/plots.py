@@ -17,6 +17,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from .metrics import normal_angle_error_deg  # noqa: E402
+from .outdir import replacing  # noqa: E402
 from .result import SimulationResult  # noqa: E402
 
 
@@ -321,12 +322,14 @@ def save_figures(r: SimulationResult, outdir: str | Path) -> list[Path]:
     outdir = Path(outdir)
     outdir.mkdir(parents=True, exist_ok=True)
     paths = []
-    for name in figure_names(r):
-        fig = FIGURES[name](r)
-        path = outdir / name
-        try:
-            fig.savefig(path, dpi=110)
-        finally:
-            plt.close(fig)
-        paths.append(path)
+    with np.errstate(all="ignore"):  # a diverged run's non-finite values are plotted as gaps
+        for name in figure_names(r):
+            fig = FIGURES[name](r)
+            path = outdir / name
+            try:
+                with replacing(path) as tmp:
+                    fig.savefig(tmp, dpi=110)
+            finally:
+                plt.close(fig)
+            paths.append(path)
     return paths

@@ -10,6 +10,7 @@ from importlib import metadata
 from pathlib import Path
 
 from .metrics import compute_metrics, paper_comparison, write_metrics
+from .outdir import write_text
 from .result import SimulationResult
 
 
@@ -33,18 +34,19 @@ def write_run(
     outdir.mkdir(parents=True, exist_ok=True)
     if series_format not in ("csv", "parquet"):
         raise ValueError(f"series_format must be 'csv' or 'parquet', got {series_format!r}")
-    if series_format == "parquet":
-        result.to_parquet(outdir / "timeseries.parquet")
-    else:
-        result.to_csv(outdir / "timeseries.csv")
+    # the small files first: a disk that fills up still leaves the metrics and the provenance
     metrics = compute_metrics(result) if metrics is None else dict(metrics)
     if result.meta.get("scenario") == "paper":
         metrics["paper_comparison"] = paper_comparison(metrics)
     write_metrics(metrics, outdir / "metrics.json")
     meta = result.summary() if provenance is None else {**result.summary(), "provenance": provenance}
-    (outdir / "run.json").write_text(json.dumps(meta, indent=2, default=str))
+    write_text(outdir / "run.json", json.dumps(meta, indent=2, default=str))
     if scenario_text is not None:
-        (outdir / "scenario.toml").write_text(scenario_text)
+        write_text(outdir / "scenario.toml", scenario_text)
+    if series_format == "parquet":
+        result.to_parquet(outdir / "timeseries.parquet")
+    else:
+        result.to_csv(outdir / "timeseries.csv")
     if figures:
         from .plots import save_figures
 

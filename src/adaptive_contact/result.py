@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from .outcome import Outcome
+from .outdir import replacing, write_text
 
 SERIES = (
     "t",
@@ -146,14 +147,16 @@ class SimulationResult:
     def to_parquet(self, path: str | Path) -> Path:
         """The time series as Parquet (zstd), the types of :meth:`to_pandas` kept."""
         path = Path(path)
-        self.to_pandas().to_parquet(path, compression="zstd", index=False)
+        with replacing(path) as tmp:
+            self.to_pandas().to_parquet(tmp, compression="zstd", index=False)
         return path
 
     def to_csv(self, path: str | Path) -> Path:
         path = Path(path)
         cols = self.columns()
         data = np.column_stack([np.asarray(v, dtype=float) for v in cols.values()])
-        np.savetxt(path, data, delimiter=",", header=",".join(cols), comments="", fmt="%.10g")
+        with replacing(path) as tmp:
+            np.savetxt(tmp, data, delimiter=",", header=",".join(cols), comments="", fmt="%.10g")
         return path
 
     def summary(self) -> dict:
@@ -169,9 +172,7 @@ class SimulationResult:
         }
 
     def write_meta(self, path: str | Path) -> Path:
-        path = Path(path)
-        path.write_text(json.dumps(self.summary(), indent=2, default=str))
-        return path
+        return write_text(path, json.dumps(self.summary(), indent=2, default=str))
 
 
 def read_csv(path: str | Path) -> dict[str, np.ndarray]:

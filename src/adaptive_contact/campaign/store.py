@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import batch
-from ..outdir import DirLock
+from ..outdir import DirLock, replacing
 from .expand import expand
 from .spec import FORMAT, Campaign, CampaignError
 
@@ -28,23 +28,15 @@ def require_pyarrow():
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "wb") as fh:
-        fh.write(data)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    with replacing(path, sync=True) as tmp:
+        tmp.write_bytes(data)
 
 
 def atomic_write_table(table, path: Path) -> None:
     """Write to a temporary name, then rename: a reader sees the whole file or none of it."""
     _, pq = require_pyarrow()
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "wb") as fh:
-        pq.write_table(table, fh)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    with replacing(path, sync=True) as tmp:
+        pq.write_table(table, tmp)
 
 
 class Lock(DirLock):
