@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 
+from .. import cost
 from . import schema
 from .loader import shipped_scenarios
 from .schema import Scenario
@@ -430,6 +431,27 @@ validator's checks across the keys of one table (exactly one of two keys) are st
 text above that table; the checks that need the robot's dimension (vector lengths, entries per
 joint, a reachable initial contact point) are made when the scenario is built.
 
+Every number is a TOML integer or float: a string such as `"9.81"` or `"nan"`, a boolean, `nan`
+and `inf` are refused, and so is a float where a count (`plant_substeps`, `delay_samples`,
+`seed`) is asked for. Where a position is asked for, a number stands for the same value on every
+axis.
+
+## Limits of a run
+
+Before a run starts its cost is stated (`adaptive-contact run` prints it: control periods,
+plant steps, samples kept, memory) and a run past these bounds is refused with one line naming
+the keys to change ([`cost.py`](../src/adaptive_contact/cost.py)):
+
+| bound | value |
+|---|---|
+| plant steps, `duration` × `rate_hz` × `plant_substeps` (sampled) | {max_steps:.0e} |
+| output samples, `duration` / `output_dt` (continuous) | {max_steps:.0e} |
+| memory of the samples kept | {max_gib:g} GiB (about {per_sample:,} bytes a sample) |
+
+Runs that keep metrics only (`record=False`, or a campaign on the compiled engines) keep no
+samples, so only the first bound applies to them. `adaptive-contact run` shows a progress bar
+with the time left for runs of more than {progress_from:,} plant steps.
+
 ## Extending a scenario
 
 A file may begin with `extends = "name"`, naming a shipped scenario, or a path to another file
@@ -479,9 +501,13 @@ def scenario_reference() -> str:
         units=_units_convention(),
         contact_break=(_DATA / "contact-break.toml").read_text(),
         shipped=shipped,
+        max_steps=cost.MAX_PLANT_STEPS,
+        max_gib=cost.MAX_MEMORY_BYTES / 2**30,
+        per_sample=cost.REFERENCE_BYTES_PER_SAMPLE,
+        progress_from=cost.PROGRESS_FROM,
     )
     lines = intro.splitlines() + ["", "## Contents", ""]
-    headings = ["Scenario files", "Extending a scenario", "Contents"]
+    headings = ["Scenario files", "Limits of a run", "Extending a scenario", "Contents"]
     toc, body = [], []
     for sec in secs:
         toc.append(f"- [{sec.title}](#{slug(sec.title)})")
