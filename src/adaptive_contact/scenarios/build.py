@@ -65,6 +65,20 @@ class Setup:
 
 
 def make_robot(cfg):
+    if isinstance(cfg, schema.UrdfRobot):
+        from ..robots.urdf import UrdfRobot
+
+        return UrdfRobot(
+            cfg.urdf,
+            cfg.tip_frame,
+            tuple(cfg.tip_offset),
+            None if cfg.joints is None else tuple(cfg.joints),
+            tuple(cfg.locked.items()),
+            tuple(cfg.gravity),
+            tuple(cfg.base_xyz),
+            tuple(np.radians(cfg.base_rpy_deg)),
+            tuple("xyz".index(a) for a in cfg.plane),
+        )
     if isinstance(cfg, schema.PlanarRobot):
         return PlanarTwoLink(
             cfg.link_lengths, cfg.masses, cfg.com_distances, cfg.inertias, cfg.gravity, cfg.base
@@ -245,6 +259,12 @@ def build(sc: schema.Scenario) -> Setup:
 def _build(sc: schema.Scenario) -> Setup:
     robot = make_robot(sc.robot)
     d, n = robot.position_dim, robot.n_joints
+    if n != robot.task_dim:
+        raise ScenarioError(
+            f"[robot] the arm drives {n} joints but the task has {robot.task_dim} coordinates; the "
+            f"controller inverts J (eqs 19-21), so drive {robot.task_dim} joints ([robot] joints) and "
+            "lock the others ([robot] locked)"
+        )
     contact = make_contact(sc, d)
     q0 = initial_joints(sc, robot, contact)
     qd0 = (

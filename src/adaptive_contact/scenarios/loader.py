@@ -93,6 +93,11 @@ def resolve_with_origins(name_or_path: str | Path, _chain: tuple = ()) -> tuple[
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"scenario {label} is not valid TOML: {exc}") from None
+    robot = raw.get("robot")
+    if p.is_file() and isinstance(robot, dict) and isinstance(robot.get("urdf"), str):
+        urdf = Path(robot["urdf"])
+        if urdf.suffix == ".urdf" and not urdf.is_absolute():
+            robot["urdf"] = str(p.parent / urdf)  # a relative URDF path is relative to this file
     base = raw.pop("extends", None)
     if base is not None:
         if not isinstance(base, str):

@@ -67,6 +67,27 @@ class CartesianRobot(Strict):
     offset: Vec | None = None
 
 
+class UrdfRobot(Strict):
+    """Any serial arm from a URDF, through Pinocchio: ``urdf`` is a bundled model (planar_2link,
+    arm3, and with the robots extra ur5 and panda) or a path to a .urdf file (relative to the
+    scenario file). The rigid tip is ``tip_offset`` (m) in ``tip_frame``'s coordinates (the
+    fingertip centre). ``joints`` are the joints the controller drives (default: all); the
+    others are held at ``locked`` (rad or m, default 0). ``gravity`` (m/s^2) in world axes; the
+    base at ``base_xyz`` (m) turned by ``base_rpy_deg``; ``plane``: the world axes of the task
+    position (``xy`` for an arm that moves in the x-y plane)."""
+
+    type: Literal["urdf"]
+    urdf: Annotated[str, Field(min_length=1)]
+    tip_frame: Annotated[str, Field(min_length=1)]
+    tip_offset: tuple[Length, Length, Length] = (0.0, 0.0, 0.0)
+    joints: Annotated[list[str], Field(min_length=1)] | None = None
+    locked: dict[str, real(-1e3, 1e3)] = {}
+    gravity: tuple[Gravity, Gravity, Gravity] = (0.0, 0.0, -9.81)
+    base_xyz: tuple[Length, Length, Length] = (0.0, 0.0, 0.0)
+    base_rpy_deg: tuple[Degrees, Degrees, Degrees] = (0.0, 0.0, 0.0)
+    plane: Literal["xyz", "xy", "xz", "yz"] = "xyz"
+
+
 class ShiftEvent(Strict):
     type: Literal["shift"]
     start: Time
@@ -319,7 +340,7 @@ class Simulation(Strict):
 class Scenario(Strict):
     name: str = "unnamed"
     description: str = ""
-    robot: Annotated[PlanarRobot | CartesianRobot, Field(discriminator="type")]
+    robot: Annotated[PlanarRobot | CartesianRobot | UrdfRobot, Field(discriminator="type")]
     surface: Surface
     contact: Contact
     fingertip: Fingertip

@@ -1,0 +1,311 @@
+"""Any serial arm described by a URDF, through Pinocchio (``pip install 'adaptive-contact[urdf]'``).
+
+The rigid-body terms come from Pinocchio's algorithms: M(q) from ``crba`` (symmetrised), C(q, qd)
+from ``computeCoriolisMatrix`` (the Christoffel form, so Mdot - 2C is skew-symmetric), g(q)
+from ``computeGeneralizedGravity``. The rigid tip p(q) is a frame added at ``tip_offset`` in
+the ``tip_frame``'s coordinates (the fingertip centre), J(q) its ``computeFrameJacobian`` in
+LOCAL_WORLD_ALIGNED (linear rows: velocities in world axes), and Jdot(q, qd) the matrix of
+``computeJointJacobiansTimeVariation`` / ``getFrameJacobianTimeVariation`` in the same frame
+convention. Eq (21) needs Jdot times the reference velocity qd_r, so Jdot is a matrix here, not
+the vector Jdot qd of the frame's classical acceleration.
+
+The task position is the tip's world coordinates along ``axes`` (all three by default; a
+planar arm moving in the x-y plane uses ``axes = (0, 1)``).
+
+Named URDFs: the project's own (``planar_2link``, ``arm3``) and, with the ``example-robot-data``
+wheel installed, ``ur5`` and ``panda`` (:data:`BUNDLED`).
+"""
+
+from __future__ import annotations
+
+import difflib
+from dataclasses import dataclass, field
+from importlib import metadata, resources
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import ScenarioError
+
+_OWN = resources.files("adaptive_contact.robots") / "data"
+
+#: URDFs by name: the project's own, and those of the example-robot-data wheel (a path under
+#: its installed prefix, share/example-robot-data/robots).
+BUNDLED = {
+    "planar_2link": ("own", "planar_2link.urdf"),
+    "arm3": ("own", "arm3.urdf"),
+    "ur5": ("example-robot-data", "ur_description/urdf/ur5_robot.urdf"),
+    "panda": ("example-robot-data", "panda_description/urdf/panda.urdf"),
+}
+
+
+def _pinocchio():
+    try:
+        import pinocchio
+    except ImportError:
+        raise ScenarioError("URDF robots need Pinocchio: pip install 'adaptive-contact[urdf]'") from None
+    return pinocchio
+
+
+def example_robot_data_root() -> Path:
+    """The installed example-robot-data models (share/example-robot-data/robots), or a
+    ScenarioError saying how to install them."""
+    try:
+        dist = metadata.distribution("example-robot-data")
+    except metadata.PackageNotFoundError:
+        raise ScenarioError(
+            "the ur5 and panda models come with the example-robot-data wheel: "
+            "pip install 'adaptive-contact[robots]'"
+        ) from None
+    root = Path(str(dist.locate_file("cmeel.prefix/share/example-robot-data/robots")))
+    if not root.is_dir():
+        raise ScenarioError(f"example-robot-data is installed but {root} is missing; reinstall it")
+    return root
+
+
+def urdf_path(name_or_path: str, relative_to: Path | None = None) -> Path:
+    """The file of a bundled URDF name (:data:`BUNDLED`) or of a path (relative paths taken
+    from ``relative_to``, the scenario file's folder, when given)."""
+    if name_or_path in BUNDLED:
+        where, rel = BUNDLED[name_or_path]
+        if where == "own":
+            return Path(str(_OWN / rel))
+        return example_robot_data_root() / rel
+    p = Path(name_or_path)
+    if not p.is_absolute() and relative_to is not None:
+        p = relative_to / p
+    if not p.is_file():
+        hint = difflib.get_close_matches(name_or_path, list(BUNDLED), n=1)
+        did = f" (did you mean {hint[0]!r}?)" if hint else ""
+        raise ScenarioError(
+            f"[robot] urdf {name_or_path!r} is neither a bundled model ({', '.join(BUNDLED)}) nor a file{did}"
+        )
+    return p
+
+
+def _rpy_matrix(rpy) -> np.ndarray:
+    r, p, y = rpy
+    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+    return np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class UrdfRobot:
+    """A serial arm from ``urdf`` (a bundled name or a path) with the rigid tip ``tip_offset``
+    (m, in the ``tip_frame``'s coordinates). ``joints``: the joints the controller drives (default:
+    every joint); the others are locked at ``locked`` (rad or m, default 0). ``gravity_world`` (m/s^2,
+    world axes); the base placed at ``base_xyz`` (m) turned by ``base_rpy`` (rad, URDF
+    roll-pitch-yaw). ``axes``: the world axes of the task position."""
+
+    urdf: str
+    tip_frame: str
+    tip_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    joints: tuple[str, ...] | None = None
+    locked: tuple[tuple[str, float], ...] = ()
+    gravity_world: tuple[float, float, float] = (0.0, 0.0, -9.81)
+    base_xyz: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    base_rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    axes: tuple[int, ...] = (0, 1, 2)
+    relative_to: Path | None = None
+    model: object = field(init=False, repr=False)
+    data: object = field(init=False, repr=False)
+    tip_id: int = field(init=False, repr=False)
+    joint_names: tuple[str, ...] = field(init=False)
+    effort_limit: np.ndarray = field(init=False, repr=False)
+    position_limits: tuple[np.ndarray, np.ndarray] = field(init=False, repr=False)
+
+    def __post_init__(self):
+        pin = _pinocchio()
+        path = urdf_path(self.urdf, self.relative_to)
+        try:
+            full = pin.buildModelFromUrdf(str(path))
+        except (RuntimeError, ValueError) as exc:
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            raise ScenarioError(f"[robot] urdf {str(path)!r} does not parse: {first}") from None
+        names = list(full.names)[1:]
+        for jname in [*(self.joints or ()), *(n for n, _ in self.locked)]:
+            if jname not in names:
+                hint = difflib.get_close_matches(jname, names, n=1)
+                did = f" (did you mean {hint[0]!r}?)" if hint else ""
+                raise ScenarioError(f"[robot] unknown joint {jname!r}{did}; the URDF has {', '.join(names)}")
+        for jid in range(1, full.njoints):
+            if full.joints[jid].nq != 1:
+                raise ScenarioError(
+                    f"[robot] joint {names[jid - 1]!r} has {full.joints[jid].nq} coordinates; only "
+                    "revolute and prismatic joints are supported"
+                )
+        driven = list(self.joints) if self.joints is not None else names
+        q_ref = pin.neutral(full)
+        values = dict(self.locked)
+        for jname in names:
+            if jname not in driven:
+                q_ref[full.idx_qs[full.getJointId(jname)]] = float(values.get(jname, 0.0))
+        lock_ids = [full.getJointId(j) for j in names if j not in driven]
+        model = pin.buildReducedModel(full, lock_ids, q_ref) if lock_ids else full
+        base = pin.SE3(_rpy_matrix(self.base_rpy), np.asarray(self.base_xyz, dtype=float))
+        for jid in range(1, model.njoints):
+            if model.parents[jid] == 0:
+                model.jointPlacements[jid] = base * model.jointPlacements[jid]
+        for frame in model.frames:
+            if frame.parentJoint == 0 and frame.name != "universe":
+                frame.placement = base * frame.placement
+        frames = [f.name for f in model.frames]
+        if not model.existFrame(self.tip_frame):
+            hint = difflib.get_close_matches(self.tip_frame, frames, n=1)
+            did = f" (did you mean {hint[0]!r}?)" if hint else ""
+            raise ScenarioError(f"[robot] unknown tip_frame {self.tip_frame!r}{did}")
+        parent = model.frames[model.getFrameId(self.tip_frame)]
+        offset = pin.SE3(np.eye(3), np.asarray(self.tip_offset, dtype=float))
+        tip = pin.Frame(
+            "adaptive_contact_tip",
+            parent.parentJoint,
+            model.getFrameId(self.tip_frame),
+            parent.placement * offset,
+            pin.FrameType.OP_FRAME,
+        )
+        tip_id = model.addFrame(tip)
+        model.gravity.linear = np.asarray(self.gravity_world, dtype=float)
+        axes = tuple(int(a) for a in self.axes)
+        if not axes or len(set(axes)) != len(axes) or not set(axes) <= {0, 1, 2}:
+            raise ScenarioError(f"[robot] axes must be distinct world axes among 0, 1, 2, got {list(axes)}")
+        set_ = object.__setattr__
+        set_(self, "axes", axes)
+        set_(self, "model", model)
+        set_(self, "data", model.createData())
+        set_(self, "tip_id", tip_id)
+        set_(self, "joint_names", tuple(model.names[1:]))
+        set_(self, "effort_limit", np.array(model.effortLimit, dtype=float))
+        set_(
+            self, "position_limits", (np.array(model.lowerPositionLimit), np.array(model.upperPositionLimit))
+        )
+
+    # ---------------------------------------------------------------------------- dimensions
+
+    @property
+    def n_joints(self) -> int:
+        return int(self.model.nv)
+
+    @property
+    def task_dim(self) -> int:
+        return len(self.axes)
+
+    @property
+    def position_dim(self) -> int:
+        return len(self.axes)
+
+    # ------------------------------------------------------------------------------- terms
+
+    def terms(self, q, qd):
+        """(M, C, g, p, J, Jdot) at (q, qd)."""
+        pin = _pinocchio()
+        model, data = self.model, self.data
+        q = np.asarray(q, dtype=float)
+        qd = np.asarray(qd, dtype=float)
+        M = pin.crba(model, data, q)
+        M = np.triu(M) + np.triu(M, 1).T
+        C = np.array(pin.computeCoriolisMatrix(model, data, q, qd))
+        g = np.array(pin.computeGeneralizedGravity(model, data, q))
+        pin.computeJointJacobians(model, data, q)
+        pin.updateFramePlacements(model, data)
+        rf = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+        rows = list(self.axes)
+        p = np.array(data.oMf[self.tip_id].translation)[rows]
+        J = pin.getFrameJacobian(model, data, self.tip_id, rf)[rows]
+        pin.computeJointJacobiansTimeVariation(model, data, q, qd)
+        Jdot = pin.getFrameJacobianTimeVariation(model, data, self.tip_id, rf)[rows]
+        return M, C, g, p, np.array(J), np.array(Jdot)
+
+    def mass_matrix(self, q):
+        pin = _pinocchio()
+        M = pin.crba(self.model, self.data, np.asarray(q, dtype=float))
+        return np.triu(M) + np.triu(M, 1).T
+
+    def coriolis(self, q, qd):
+        pin = _pinocchio()
+        return np.array(
+            pin.computeCoriolisMatrix(self.model, self.data, np.asarray(q, float), np.asarray(qd, float))
+        )
+
+    def gravity(self, q):
+        pin = _pinocchio()
+        return np.array(pin.computeGeneralizedGravity(self.model, self.data, np.asarray(q, dtype=float)))
+
+    def fk(self, q):
+        pin = _pinocchio()
+        pin.framesForwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
+        return np.array(self.data.oMf[self.tip_id].translation)[list(self.axes)]
+
+    def jacobian(self, q):
+        pin = _pinocchio()
+        rf = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+        J = pin.computeFrameJacobian(self.model, self.data, np.asarray(q, dtype=float), self.tip_id, rf)
+        return np.array(J)[list(self.axes)]
+
+    def jacobian_dot(self, q, qd):
+        return self.terms(q, qd)[5]
+
+    def jdot_qdot(self, q, qd):
+        return self.jacobian_dot(q, qd) @ np.asarray(qd, dtype=float)
+
+    def classical_acceleration(self, q, qd):
+        """The tip's classical acceleration at zero joint acceleration, from Pinocchio's frame
+        acceleration (equal to Jdot qd: a check of :meth:`jacobian_dot`)."""
+        pin = _pinocchio()
+        q, qd = np.asarray(q, dtype=float), np.asarray(qd, dtype=float)
+        pin.forwardKinematics(self.model, self.data, q, qd, np.zeros_like(qd))
+        pin.updateFramePlacements(self.model, self.data)
+        rf = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+        a = pin.getFrameClassicalAcceleration(self.model, self.data, self.tip_id, rf).linear
+        return np.array(a)[list(self.axes)]
+
+    def forward_dynamics(self, q, qd, tau):
+        """qdd = M^-1 (tau - C qd - g), by Pinocchio's ``aba``."""
+        pin = _pinocchio()
+        return np.array(pin.aba(self.model, self.data, np.asarray(q, float), np.asarray(qd, float), tau))
+
+    def kinetic_energy(self, q, qd):
+        qd = np.asarray(qd, dtype=float)
+        return 0.5 * qd @ self.mass_matrix(q) @ qd
+
+    def inverse_kinematics(self, p_t, seed=None, tol: float = 1e-10, iterations: int = 200) -> np.ndarray:
+        """Joint values placing the rigid tip at ``p_t`` (m, task axes), by damped least squares
+        from ``seed`` (default: mid-range of the joint limits where they are finite, else 0).
+
+        Raises ScenarioError when no iterate comes within 1e-6 m (the point is out of reach)."""
+        target = np.asarray(p_t, dtype=float)
+        if seed is None or isinstance(seed, str):
+            lo, hi = self.position_limits
+            finite = np.isfinite(lo) & np.isfinite(hi) & (hi - lo < 1e3)
+            seed = np.where(finite, 0.5 * (lo + hi), 0.0)
+        q = np.array(seed, dtype=float)
+        err = target - self.fk(q)
+        for _ in range(iterations):
+            if np.linalg.norm(err) < tol:
+                break
+            J = self.jacobian(q)
+            lam = 1e-6 + 1e-2 * min(1.0, float(np.linalg.norm(err)))
+            step = J.T @ np.linalg.solve(J @ J.T + lam**2 * np.eye(J.shape[0]), err)
+            q = q + step * min(1.0, 0.5 / max(float(np.max(np.abs(step))), 1e-300))
+            err = target - self.fk(q)
+        revolute = np.array([j.shortname().startswith("JointModelR") for j in self.model.joints[1:]])
+        q = np.where(revolute, (q + np.pi) % (2 * np.pi) - np.pi, q)
+        if np.linalg.norm(err) > 1e-6:
+            raise ScenarioError(
+                f"rigid-tip point {np.round(target, 5).tolist()} is out of reach of the {self.urdf} "
+                f"arm (closest {np.linalg.norm(err) * 1e3:.2f} mm away); move the contact point or "
+                "the surface, or give [initial] joints"
+            )
+        lo, hi = self.position_limits
+        outside = [self.joint_names[i] for i in np.flatnonzero((q < lo - 1e-9) | (q > hi + 1e-9))]
+        if outside:
+            raise ScenarioError(
+                f"the pose that places the rigid tip at {np.round(target, 5).tolist()} puts "
+                f"{', '.join(outside)} outside the URDF's joint limits; give [initial] joints"
+            )
+        return q

@@ -1,0 +1,158 @@
+"""Arms from URDF through Pinocchio: the same robot interface as the analytic models."""
+
+import numpy as np
+import pytest
+
+from adaptive_contact import SampledData
+from adaptive_contact.errors import ScenarioError
+from adaptive_contact.robots import PlanarTwoLink
+from adaptive_contact.robots.urdf import UrdfRobot, example_robot_data_root, urdf_path
+from adaptive_contact.scenarios import build, load_scenario
+
+pytest.importorskip("pinocchio")
+
+RNG = np.random.default_rng(12)
+WRISTS = (("wrist_1_joint", -np.pi / 2), ("wrist_2_joint", -np.pi / 2))
+
+
+def states(n, count=10, scale=2.5):
+    for _ in range(count):
+        yield RNG.uniform(-scale, scale, n), RNG.uniform(-scale, scale, n)
+
+
+def test_the_planar_urdf_is_the_analytic_planar_arm():
+    """M, C, g, p, J and Jdot of the project's planar URDF equal PlanarTwoLink's to 1e-10."""
+    analytic = PlanarTwoLink()
+    urdf = UrdfRobot("planar_2link", "tip", gravity_world=(0.0, -9.81, 0.0), axes=(0, 1))
+    assert (urdf.n_joints, urdf.task_dim, urdf.position_dim) == (2, 2, 2)
+    for q, qd in states(2, 25):
+        for name, a, b in zip(
+            ("M", "C", "g", "p", "J", "Jdot"), analytic.terms(q, qd), urdf.terms(q, qd), strict=True
+        ):
+            np.testing.assert_allclose(b, a, atol=1e-10, err_msg=name)
+        np.testing.assert_allclose(urdf.jdot_qdot(q, qd), analytic.jdot_qdot(q, qd), atol=1e-10)
+
+
+@pytest.fixture(scope="module")
+def arms():
+    example_robot_data_root()  # the robots extra is installed by make test
+    return {
+        "ur5": UrdfRobot("ur5", "tool0", tip_offset=(0.0, 0.0, 0.03)),
+        "panda": UrdfRobot(
+            "panda",
+            "panda_hand",
+            tip_offset=(0.0, 0.0, 0.1),
+            joints=tuple(f"panda_joint{i}" for i in range(1, 8)),
+        ),
+        "arm3": UrdfRobot("arm3", "tool"),
+    }
+
+
+@pytest.mark.parametrize("name", ["ur5", "panda", "arm3"])
+def test_mdot_minus_2c_is_skew_and_jdot_is_the_derivative_of_j(arms, name):
+    """Mdot - 2C skew-symmetric (the property the proof uses), Jdot the time derivative of J
+    along qd (central differences), and Jdot qd the tip's classical acceleration."""
+    robot = arms[name]
+    h = 1e-6
+    for q, qd in states(robot.n_joints, 6, 1.5):
+        M, C, g, p, J, Jdot = robot.terms(q, qd)
+        np.testing.assert_allclose(M, M.T, atol=1e-12)
+        assert np.all(np.linalg.eigvalsh(M) > 0)
+        Mdot = (robot.mass_matrix(q + h * qd) - robot.mass_matrix(q - h * qd)) / (2 * h)
+        S = Mdot - 2 * C
+        assert np.max(np.abs(S + S.T)) < 1e-7 * max(1.0, np.max(np.abs(M)))
+        J_fd = (robot.jacobian(q + h * qd) - robot.jacobian(q - h * qd)) / (2 * h)
+        np.testing.assert_allclose(Jdot, J_fd, atol=1e-7)
+        np.testing.assert_allclose(Jdot @ qd, robot.classical_acceleration(q, qd), atol=1e-10)
+        tau = RNG.normal(size=robot.n_joints)
+        np.testing.assert_allclose(
+            robot.forward_dynamics(q, qd, tau), np.linalg.solve(M, tau - C @ qd - g), atol=1e-8
+        )
+
+
+def test_the_panda_fingers_are_locked_and_limits_come_from_the_urdf(arms):
+    panda = arms["panda"]
+    assert panda.n_joints == 7 and not any("finger" in j for j in panda.joint_names)
+    assert np.all(panda.effort_limit > 0) and panda.effort_limit.size == 7
+
+
+def test_inverse_kinematics_places_the_tip_within_the_limits(arms):
+    robot = UrdfRobot(
+        "ur5", "tool0", joints=("shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint"), locked=WRISTS
+    )
+    q = robot.inverse_kinematics(np.array([0.4, 0.2, 0.15]))
+    np.testing.assert_allclose(robot.fk(q), [0.4, 0.2, 0.15], atol=1e-9)
+    with pytest.raises(ScenarioError, match="out of reach"):
+        robot.inverse_kinematics(np.array([3.0, 0.0, 0.0]))
+
+
+def test_a_3d_arm_keeps_the_lyapunov_identity_along_a_continuous_run(tmp_path):
+    """The 3-joint arm (non-redundant, J square) under the paper's controller: V(t) - V(0) +
+    int W dt = 0 to the integrator's tolerance, and the run converges."""
+    f = tmp_path / "arm3.toml"
+    f.write_text(
+        'extends = "cartesian3d"\n[robot]\ntype = "urdf"\nurdf = "arm3"\ntip_frame = "tool"\n'
+        "[controller]\nD = [12.0, 10.0, 8.0]\n"
+    )
+    record = build(load_scenario(f, {"simulation.duration": 3.0})).run()
+    m = record.metrics
+    assert m["lyapunov_identity_max_error"] < 1e-8
+    assert m["V_non_increasing"] and record.outcome == "converged", record.reason
+
+
+@pytest.mark.parametrize("mode", [None, SampledData(1000.0)], ids=["continuous", "1kHz"])
+def test_the_ur5_on_the_tilted_table_converges(mode):
+    record = build(load_scenario("ur5-tilted-table")).run(mode)
+    assert record.outcome == "converged", record.reason
+    m = record.metrics
+    assert not m["contact_lost"] and m["final_normal_angle_error_deg"] < 1.0
+    assert m["max_abs_torque_Nm"] < 150.0  # the UR5 URDF's effort limit of its three driven joints
+
+
+def test_a_urdf_scenario_runs_on_the_reference_engine_when_asked_for_auto():
+    setup = build(
+        load_scenario("ur5-tilted-table", {"simulation.duration": 0.05, "simulation.mode": "sampled"})
+    )
+    from adaptive_contact import run
+
+    record = run(setup, engine="auto")
+    assert record.engine == "reference" and record.outcome.completed
+    failed = run(setup, engine="compiled")
+    assert failed.outcome == "failed" and "UrdfRobot" in failed.reason
+
+
+@pytest.mark.parametrize(
+    ("robot", "says"),
+    [
+        ({"urdf": "ur6"}, "did you mean 'ur5'"),
+        ({"urdf": "ur5", "tip_frame": "tool1"}, "unknown tip_frame 'tool1' (did you mean 'tool0'?)"),
+        ({"urdf": "ur5", "joints": ["elbow"]}, "unknown joint 'elbow' (did you mean 'elbow_joint'?)"),
+        (
+            {"urdf": "ur5", "joints": None, "locked": {}},
+            "the arm drives 6 joints but the task has 3 coordinates",
+        ),
+    ],
+)
+def test_bad_urdf_input_is_one_line(robot, says):
+    overrides = {f"robot.{k}": v for k, v in robot.items() if v is not None}
+    if robot.get("joints", 1) is None:
+        overrides["robot"] = {
+            "type": "urdf",
+            "urdf": "ur5",
+            "tip_frame": "tool0",
+            "tip_offset": [0.0, 0.0, 0.03],
+        }
+    with pytest.raises(ScenarioError) as exc:
+        build(load_scenario("ur5-tilted-table", overrides))
+    assert says in str(exc.value) and "\n" not in str(exc.value)
+
+
+def test_a_urdf_that_does_not_parse_says_so(tmp_path):
+    bad = tmp_path / "bad.urdf"
+    bad.write_text("<robot name='x'><link name='a'></robot>")
+    f = tmp_path / "s.toml"
+    f.write_text('extends = "ur5-tilted-table"\n[robot]\nurdf = "bad.urdf"\n')  # relative to s.toml
+    with pytest.raises(ScenarioError, match="does not parse") as exc:
+        build(load_scenario(f))
+    assert "\n" not in str(exc.value)
+    assert urdf_path("arm3").is_file()
