@@ -399,7 +399,7 @@ def test_a_bad_run_is_a_row_not_a_crash():
     status = [(r["outcome"], r["reason"]) for r in out.rows]
     assert status[0][0] == "not_converged"  # retried alone after the batch failed
     assert status[1] == ("failed", "ValueError: this engine cannot do alpha = 13")
-    assert status[2][0] == "invalid" and status[2][1].startswith("[contact] stiffness must be > 0")
+    assert status[2][0] == "invalid" and status[2][1].startswith("[contact] stiffness must be >= 1e-06")
     assert out.table().column_names[:5] == [
         "run_id",
         "index",

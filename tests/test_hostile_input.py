@@ -71,6 +71,18 @@ def test_a_bad_value_is_one_line_naming_its_key(name, overrides, says):
     assert says in one_line_error(name, overrides)
 
 
+def test_a_reference_nested_too_deeply_is_one_line(tmp_path):
+    """A sum of sums 200 levels deep used to overflow the stack in the TOML parser."""
+    term = '{ type = "constant", value = 9.0 }'
+    for _ in range(200):
+        term = f'{{ type = "sum", terms = [{term}] }}'
+    f = tmp_path / "deep.toml"
+    f.write_text(f'extends = "paper"\n[reference]\nforce = {term}\n')
+    with pytest.raises(ScenarioError, match="nests tables or arrays too deeply") as exc:
+        load_scenario(f)
+    assert "\n" not in str(exc.value)
+
+
 def test_a_number_for_a_position_stands_for_every_axis():
     """``[reference.position] offset = 0.3`` used to build and then fail with an IndexError in
     the law: it is the position [0.3, 0.3], and the run has finite torques."""
@@ -92,6 +104,11 @@ def test_a_number_for_a_position_stands_for_every_axis():
         ({"simulation.output_dt": float("inf")}, "[simulation] output_dt must be a finite number"),
         ({"simulation.output_dt": 1e-9}, "[simulation] output_dt must be >= 1e-06"),
         ({"simulation.plant_substeps": 10**9}, "[simulation] plant_substeps must be <= 10000"),
+        ({"simulation.rate_hz": 5e-324}, "[simulation] rate_hz must be >= 1"),
+        (
+            {"reference.force": {"type": "step", "start": 1.0, "end": 6.0, "time": 0.1, "rise_time": 1e-300}},
+            "[reference.force] rise_time must be >= 1e-06",
+        ),
         ({"sensors.force.delay_samples": 10**12}, "[sensors.force] delay_samples must be <= 100000"),
         (
             {"simulation.mode": "sampled", "simulation.rate_hz": 1e6, "simulation.duration": 1e5},

@@ -140,9 +140,9 @@ def test_negative_gain_names_the_gain_and_the_bound():
         ("controller.D.1", 0.0, "[controller] D[1] must be > 0.0, got 0.0"),
         ("controller.Gamma_n.0", -2.5, "[controller] Gamma_n[0] must be > 0.0, got -2.5"),
         ("controller.epsilon", 0.0, "[controller] epsilon must be > 0.0, got 0.0"),
-        ("contact.stiffness", -1e4, "[contact] stiffness must be > 0.0, got -10000.0"),
-        ("fingertip.radius", 0.0, "[fingertip] radius must be > 0.0, got 0.0"),
-        ("simulation.duration", 0.0, "[simulation] duration must be > 0.0, got 0.0"),
+        ("contact.stiffness", -1e4, "[contact] stiffness must be >= 1e-06, got -10000.0"),
+        ("fingertip.radius", 0.0, "[fingertip] radius must be >= 1e-06, got 0.0"),
+        ("simulation.duration", 0.0, "[simulation] duration must be >= 1e-06, got 0.0"),
         ("initial.force", -4.0, "[initial] force must be > 0.0, got -4.0"),
     ],
 )

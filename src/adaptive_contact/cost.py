@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from .errors import ScenarioError
 
 #: Bounds of single scenario keys ([simulation] and [sensors.force]).
+MIN_RATE_HZ = 1.0
 MAX_RATE_HZ = 1e6
 MAX_DURATION_S = 1e5
 MIN_OUTPUT_DT_S = 1e-6
@@ -93,8 +94,10 @@ def cost_of(mode, duration: float, cols: int, substeps: int = 1, record: bool = 
         raise ScenarioError(f"[simulation] duration must be a finite number > 0 s, got {duration}")
     if mode.name == "sampled":
         rate = float(mode.rate_hz)
-        if not (math.isfinite(rate) and 0 < rate <= MAX_RATE_HZ):
-            raise ScenarioError(f"[simulation] rate_hz must be in (0, {MAX_RATE_HZ:g}] Hz, got {rate}")
+        if not (math.isfinite(rate) and MIN_RATE_HZ <= rate <= MAX_RATE_HZ):
+            raise ScenarioError(
+                f"[simulation] rate_hz must be in [{MIN_RATE_HZ:g}, {MAX_RATE_HZ:g}] Hz, got {rate}"
+            )
         periods = _grid_points(duration, 1.0 / rate) if duration * rate < 1e15 else math.inf
         steps = periods * max(1, substeps)
     else:

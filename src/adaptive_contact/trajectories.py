@@ -86,8 +86,10 @@ class PiecewiseLinear:
         t = np.asarray(self.times, dtype=float)
         if t.ndim != 1 or t.size < 2 or not np.all(np.isfinite(t)):
             raise ScenarioError(f"piecewise-linear times must be 2 or more finite numbers, got {self.times}")
-        if not np.all(np.diff(t) > 0):
-            raise ScenarioError(f"piecewise-linear times must increase strictly, got {list(t)}")
+        if not np.all(np.diff(t) >= 1e-6):
+            raise ScenarioError(
+                f"piecewise-linear times must increase strictly, by 1e-6 s at least, got {list(t)}"
+            )
         if len(self.values) != t.size:
             raise ScenarioError(f"piecewise-linear reference: {t.size} times but {len(self.values)} values")
 

@@ -4,7 +4,6 @@ axes, criteria, plots) and the :class:`Campaign` built from it."""
 from __future__ import annotations
 
 import difflib
-import tomllib
 from collections import Counter
 from dataclasses import dataclass
 from importlib import resources
@@ -287,10 +286,7 @@ def load_campaign(name_or_path: str | Path, overrides: dict | None = None) -> Ca
     """Load and validate a campaign by shipped name ("paper_angles") or path. ``overrides``
     (dotted field -> value) are added to the campaign's [overrides], e.g. a shorter duration."""
     text, label, here = loader.read_named(name_or_path, "campaign", _SHIPPED)
-    try:
-        raw = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"campaign {label} is not valid TOML: {exc}") from None
+    raw = loader.parse_toml(text, f"campaign {label}")
     return campaign_from_dict(raw, label, here, overrides)
 
 

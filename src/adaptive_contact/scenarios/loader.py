@@ -79,6 +79,34 @@ def resolve(name_or_path: str | Path) -> tuple[dict, str]:
     return raw, label
 
 
+#: Tables and arrays nest at most this deep in a scenario or campaign file.
+MAX_NESTING = 32
+
+
+def _depth(node, level: int = 0) -> int:
+    if level > MAX_NESTING:
+        return level
+    if isinstance(node, dict):
+        return max((_depth(v, level + 1) for v in node.values()), default=level + 1)
+    if isinstance(node, list):
+        return max((_depth(v, level + 1) for v in node), default=level + 1)
+    return level
+
+
+def parse_toml(text: str, what: str) -> dict:
+    """The TOML document ``text`` (``what`` names it in errors), nested at most
+    :data:`MAX_NESTING` deep, or a ScenarioError in one line."""
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{what} is not valid TOML: {exc}") from None
+    except RecursionError:
+        raise ScenarioError(f"{what} nests tables or arrays too deeply (at most {MAX_NESTING})") from None
+    if _depth(raw) > MAX_NESTING:
+        raise ScenarioError(f"{what} nests tables or arrays too deeply (at most {MAX_NESTING})")
+    return raw
+
+
 def resolve_with_origins(name_or_path: str | Path, _chain: tuple = ()) -> tuple[dict, str, dict]:
     """:func:`resolve`, plus where each key came from: key path (a tuple of table keys) -> the
     label of the file that set it, through the ``extends`` chain."""
@@ -89,10 +117,7 @@ def resolve_with_origins(name_or_path: str | Path, _chain: tuple = ()) -> tuple[
         raise ScenarioError(f"'extends' goes round in a circle: {' -> '.join(names)}; break the cycle")
     _chain = (*_chain, here)
     text, label, _ = read_named(name_or_path, "scenario", _SHIPPED)
-    try:
-        raw = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"scenario {label} is not valid TOML: {exc}") from None
+    raw = parse_toml(text, f"scenario {label}")
     robot = raw.get("robot")
     if p.is_file() and isinstance(robot, dict) and isinstance(robot.get("urdf"), str):
         urdf = Path(robot["urdf"])

@@ -11,7 +11,7 @@ from typing import Annotated, Literal
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 from pydantic import Strict as _StrictType
 
-from ..cost import MAX_DELAY_SAMPLES, MAX_DURATION_S, MAX_RATE_HZ, MAX_SUBSTEPS, MIN_OUTPUT_DT_S
+from ..cost import MAX_DELAY_SAMPLES, MAX_DURATION_S, MAX_RATE_HZ, MAX_SUBSTEPS, MIN_OUTPUT_DT_S, MIN_RATE_HZ
 
 # Every number is a finite TOML number (never a string, a boolean, nan or inf) within a
 # physical range: the bounds below are part of the file format (docs/scenarios.md lists them).
@@ -25,19 +25,19 @@ def real(lo=None, hi=None, *, gt=None, lt=None):
 
 
 Length = real(-1e3, 1e3)  # m: positions, offsets, distances
-PosLength = real(gt=0, hi=1e3)
+PosLength = real(1e-6, 1e3)
 Time = real(0, 1e6)  # s: instants in a run
-Span = real(gt=0, hi=1e6)  # s: durations within a run
+Span = real(1e-6, 1e6)  # s: durations within a run
 Force = real(-1e6, 1e6)  # N
 Degrees = real(-1e4, 1e4)
 Gain = real(gt=0, hi=1e12)
 Rate = real(-1e5, 1e5)  # rad/s, deg/s
 Vec = list[Length]
 
-Mass = real(gt=0, hi=1e6)  # kg
+Mass = real(1e-6, 1e6)  # kg
 Gravity = real(-1e3, 1e3)  # m/s^2
-Stiffness = real(gt=0, hi=1e12)  # N/m (N/m^mu for the Hertz law)
-Exponent = real(gt=0, hi=10)
+Stiffness = real(1e-6, 1e12)  # N/m (N/m^mu for the Hertz law)
+Exponent = real(0.1, 10)
 Torque = real(gt=0, hi=1e9)  # N m or N
 Value = real(-1e6, 1e6) | list[real(-1e6, 1e6)]  # a reference's value: N, or m per axis
 
@@ -137,7 +137,7 @@ class Contact(Strict):
 
 
 class Fingertip(Strict):
-    radius: real(gt=0, hi=1.0)
+    radius: real(1e-6, 1.0)
 
 
 class InitialState(Strict):
@@ -253,7 +253,7 @@ class Estimates(Strict):
     ``normal_angle_deg`` (planar) or ``normal``; the force integral ``delta_F`` (N s)."""
 
     stiffness: Stiffness | None = None
-    theta0: real(gt=0, hi=1e6) | None = None
+    theta0: real(1e-12, 1e6) | None = None
     theta1: Length
     normal_angle_deg: Degrees | None = None
     normal: Vec | None = None
@@ -304,7 +304,7 @@ class Actuators(Strict):
 class Safety(Strict):
     """The controller's defences (see adaptive_contact.controller.safety.SafetyConfig)."""
 
-    force_filter_hz: real(gt=0, hi=MAX_RATE_HZ) | None = None
+    force_filter_hz: real(1e-3, MAX_RATE_HZ) | None = None
     max_invalid: Annotated[Count, Field(ge=1, le=10**9)] = 50
     recover_samples: Annotated[Count, Field(ge=1, le=10**9)] = 10
     supervise_contact: bool = True
@@ -318,7 +318,7 @@ class Safety(Strict):
     anti_windup: bool = True
     leakage: real(0, 1e12) = 0.0
     stiffness_limit: Stiffness | None = None
-    stiffness_limit_rate_hz: real(gt=0, hi=MAX_RATE_HZ) = 1000.0
+    stiffness_limit_rate_hz: real(MIN_RATE_HZ, MAX_RATE_HZ) = 1000.0
     stiffness_warn_fraction: real(gt=0, hi=1) = 0.8
 
 
@@ -326,8 +326,8 @@ class Simulation(Strict):
     """``continuous`` (solve_ivp) or ``sampled`` (controller at rate_hz, ZOH torque)."""
 
     mode: Literal["continuous", "sampled"] = "continuous"
-    duration: real(gt=0, hi=MAX_DURATION_S) = 10.0
-    rate_hz: real(gt=0, hi=MAX_RATE_HZ) = 1000.0
+    duration: real(1e-6, MAX_DURATION_S) = 10.0
+    rate_hz: real(MIN_RATE_HZ, MAX_RATE_HZ) = 1000.0
     rtol: real(1e-14, 1.0) = 1e-9
     atol: real(1e-300, 1.0) = 1e-12
     method: Literal["DOP853", "RK45", "Radau", "LSODA", "BDF", "RK23"] = "DOP853"
