@@ -26,6 +26,11 @@ MAX_DELAY_SAMPLES = 100_000
 MAX_PLANT_STEPS = 10**9
 MAX_MEMORY_BYTES = 4 * 2**30
 
+#: The continuous-time solver's budget of right-hand-side evaluations per simulated second (the
+#: paper's scenario needs about 7,000 with DOP853): past it the run stops as ``solver_failed``,
+#: since an ODE that stiff is better run in sampled-data mode or with an implicit method.
+MAX_SOLVER_EVALS_PER_S = 100_000
+
 #: Peak memory per sample of the readable simulator's recorder (measured: about 1.6 kB for the
 #: planar arm and 1.7 kB for the 3-axis Cartesian robot in sampled mode); the kept arrays then
 #: take 8 bytes per column.

@@ -368,6 +368,14 @@ def _simulate_sampled(plant, controller, references, initial, duration, mode, me
     return rec.result(mode="sampled", rate_hz=mode.rate_hz, duration=duration, stop_reason=stop, meta=meta)
 
 
+class _OverBudget(Exception):
+    """The continuous-time solver used up its evaluation budget (cost.MAX_SOLVER_EVALS_PER_S)."""
+
+    def __init__(self, t: float):
+        super().__init__(t)
+        self.t = t
+
+
 def _simulate_continuous(plant, controller, references, initial, duration, mode, meta, report):
     from scipy.integrate import solve_ivp  # here, not at import: the sampled paths never need scipy
 
@@ -387,7 +395,13 @@ def _simulate_continuous(plant, controller, references, initial, duration, mode,
         u, rates, info = controller.evaluate(state, meas, ref)
         return x, state, meas, ref, u, rates, info
 
+    budget = cost.MAX_SOLVER_EVALS_PER_S * max(duration, 1.0)
+    evals = [0]
+
     def rhs(t, z):
+        evals[0] += 1
+        if evals[0] > budget:
+            raise _OverBudget(t)
         x, state, meas, ref, u, rates, info = evaluate(t, z)
         _, W = lyapunov(plant, controller, state, meas, ref, info["s"], info["p"], False)
         return np.concatenate([plant.derivative(x, u, t), rates.as_vector(), [W]])
@@ -402,7 +416,9 @@ def _simulate_continuous(plant, controller, references, initial, duration, mode,
     rec = _Recorder()
     stop = ""
     t0 = 0.0
-    done = 0
+    x, state, meas, ref, u, rates, info = evaluate(0.0, z)  # the initial state, whatever follows
+    _record(rec, plant, controller, state, meas, ref, u, info, W_int=0.0)
+    done = 1
     while done < t_out.size:
         report(t0)
         t1 = min(t0 + mode.chunk, t_out[-1])
@@ -420,6 +436,13 @@ def _simulate_continuous(plant, controller, references, initial, duration, mode,
             )
         except SingularityError as exc:
             stop = f"singular: {exc}"
+            break
+        except _OverBudget as exc:
+            stop = (
+                f"solver_failed: solve_ivp needed more than {cost.MAX_SOLVER_EVALS_PER_S:,} evaluations "
+                f"per simulated second near t = {exc.t:.4f} s (the ODE is stiff here); run it in "
+                'sampled-data mode, or with method = "Radau"'
+            )
             break
         if sol.status != 0:
             stop = f"solver_failed: solve_ivp: {sol.message} near t = {sol.t[-1]:.4f} s"
