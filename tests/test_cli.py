@@ -182,14 +182,14 @@ def test_unknown_scenario_name_fails_cleanly(runner, tmp_path):
 
 def test_bad_override_fails_cleanly(runner, tmp_path):
     result = runner.invoke(app, ["run", "paper", "--duration", "-1", "--out", str(tmp_path / "out")])
-    _assert_clean_failure(result, "duration must be > 0.0, got -1.0")
+    _assert_clean_failure(result, "duration must be >= 1e-06, got -1.0")
 
 
 @pytest.mark.parametrize(
     ("args", "section"),
     [
-        (["run", "paper", "--duration", "-1"], "[simulation] duration must be > 0"),
-        (["run", "paper", "--rate", "-5"], "[simulation] rate_hz must be > 0"),
+        (["run", "paper", "--duration", "-1"], "[simulation] duration must be >= 1e-06"),
+        (["run", "paper", "--rate", "-5"], "[simulation] rate_hz must be >= 1"),
     ],
 )
 def test_error_messages_keep_their_section_names(runner, tmp_path, args, section):

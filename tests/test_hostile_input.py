@@ -139,7 +139,8 @@ def test_the_continuous_solver_has_a_budget_and_keeps_what_it_computed(monkeypat
     """A stiff ODE makes solve_ivp take ever smaller steps: past its evaluation budget the run
     stops as diverged with a reason, keeping the samples computed (here the budget is lowered
     so that the paper's own run meets it)."""
-    monkeypatch.setattr(cost, "MAX_SOLVER_EVALS_PER_S", 3000)
+    monkeypatch.setattr(cost, "MAX_SOLVER_EVALS_PER_S", 1000)
+    monkeypatch.setattr(cost, "SOLVER_EVALS_START", 1000)
     record = run(build(load_scenario("paper", {"simulation.duration": 2.0})))
     assert record.outcome is Outcome.DIVERGED and "evaluations per simulated second" in record.reason
     assert 1 <= record.result.t.size < 2001 and record.result.t[0] == 0.0

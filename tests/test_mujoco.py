@@ -263,7 +263,8 @@ def test_time_varying_surface_runs_on_mujoco(event, max_df):
 def _robustness_scenarios():
     from adaptive_contact.scenarios import shipped_scenarios
 
-    return sorted(set(shipped_scenarios()) - {"paper", "cartesian3d"})
+    # URDF arms are not on the MuJoCo plant yet (docs/urdf.md)
+    return sorted(set(shipped_scenarios()) - {"paper", "cartesian3d", "ur5-tilted-table"})
 
 
 @pytest.mark.parametrize("name", _robustness_scenarios())

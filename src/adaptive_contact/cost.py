@@ -30,6 +30,7 @@ MAX_MEMORY_BYTES = 4 * 2**30
 #: paper's scenario needs about 7,000 with DOP853): past it the run stops as ``solver_failed``,
 #: since an ODE that stiff is better run in sampled-data mode or with an implicit method.
 MAX_SOLVER_EVALS_PER_S = 100_000
+SOLVER_EVALS_START = 10_000  # and this many more for the solver's start
 
 #: Peak memory per sample of the readable simulator's recorder (measured: about 1.6 kB for the
 #: planar arm and 1.7 kB for the 3-axis Cartesian robot in sampled mode); the kept arrays then

@@ -357,7 +357,7 @@ def _simulate_sampled(plant, controller, references, initial, duration, mode, me
         state = new_state
         x = plant.advance(x, u, t, h)
         k += 1
-        t = k * dt if mode.jitter == 0 else t + h
+        t = k * dt if mode.jitter == 0 and h == dt else t + h  # a clipped last period ends at the duration
         q, qd = plant.joint_state(x)
         if not (np.all(np.isfinite(x)) and np.max(np.abs(qd)) < DIVERGENCE_SPEED):
             stop = (
@@ -395,7 +395,7 @@ def _simulate_continuous(plant, controller, references, initial, duration, mode,
         u, rates, info = controller.evaluate(state, meas, ref)
         return x, state, meas, ref, u, rates, info
 
-    budget = cost.MAX_SOLVER_EVALS_PER_S * max(duration, 1.0)
+    budget = cost.MAX_SOLVER_EVALS_PER_S * duration + cost.SOLVER_EVALS_START
     evals = [0]
 
     def rhs(t, z):

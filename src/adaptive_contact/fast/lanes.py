@@ -513,11 +513,12 @@ def _run(Z, dt, duration, substeps, window, cos1, power):
         if last:
             break
         hs = h / substeps
+        t_next = (k + 1) * dt if h == dt else t + h  # a clipped last period ends at the duration
         for step in range(substeps):
             for b in range(LANES):
-                _plant_step(Z, b, hs, step == 0, step == substeps - 1, (k + 1) * dt, power)
+                _plant_step(Z, b, hs, step == 0, step == substeps - 1, t_next, power)
         k += 1
-        t = k * dt
+        t = t_next
         if k % 64 == 0:  # every lane stopped early: nothing left to run
             alive = 0.0
             for b in range(LANES):

@@ -867,7 +867,7 @@ def closed_loop(pb, w, S, x, delay_line, ring, rec, stride, met, info):
             w.ua[i] = lim if w.u[i] > lim else (-lim if w.u[i] < -lim else w.u[i])
         rk4_advance(pb, w, x, w.ua, t, h)
         k += 1
-        t = k * dt if jitter == 0 else t + h
+        t = k * dt if jitter == 0 and h == dt else t + h  # a clipped last period ends at the duration
         fast = False
         for i in range(n):
             if not abs(x[n + i]) < pb.divergence_speed:
