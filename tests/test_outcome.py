@@ -122,7 +122,8 @@ def test_invalid_and_failed_runs_are_records_not_crashes(paper_setup):
         [{"contact.stiffness": -1.0}, {"simulation.mode": "sampled", "simulation.duration": 0.01}],
         workers=1,
     ).rows
-    assert rows[0]["outcome"] == "invalid" and rows[0]["reason"].startswith("[contact] stiffness must be >= 1e-06")
+    assert rows[0]["outcome"] == "invalid"
+    assert rows[0]["reason"].startswith("[contact] stiffness must be >= 1e-06")
     assert rows[1]["outcome"] in ("converged", "not_converged")
 
     def broken(setups):
