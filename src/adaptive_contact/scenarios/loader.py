@@ -93,17 +93,53 @@ def _depth(node, level: int = 0) -> int:
     return level
 
 
+def _bracket_depth(text: str) -> int:
+    """The deepest nesting of [ and { in ``text``, outside strings and comments: what the TOML
+    parser will recurse into (it is checked before parsing, since the parser's recursion can
+    fail in ways that are no RecursionError)."""
+    depth = best = i = 0
+    quote = ""
+    while i < len(text):
+        c = text[i]
+        if quote:
+            if c == "\\" and quote[0] == '"':
+                i += 2
+                continue
+            if text.startswith(quote, i):
+                i += len(quote)
+                quote = ""
+                continue
+        elif c == "#":
+            end = text.find("\n", i)
+            i = len(text) if end < 0 else end
+            continue
+        elif c in "\"'":
+            quote = c * 3 if text.startswith(c * 3, i) else c
+            i += len(quote)
+            continue
+        elif c in "[{":
+            depth += 1
+            best = max(best, depth)
+        elif c in "]}":
+            depth -= 1
+        i += 1
+    return best
+
+
 def parse_toml(text: str, what: str) -> dict:
     """The TOML document ``text`` (``what`` names it in errors), nested at most
     :data:`MAX_NESTING` deep, or a ScenarioError in one line."""
+    too_deep = ScenarioError(f"{what} nests tables or arrays too deeply (at most {MAX_NESTING})")
+    if _bracket_depth(text) > MAX_NESTING:
+        raise too_deep
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{what} is not valid TOML: {exc}") from None
-    except RecursionError:
-        raise ScenarioError(f"{what} nests tables or arrays too deeply (at most {MAX_NESTING})") from None
+    except (RecursionError, SystemError):
+        raise too_deep from None
     if _depth(raw) > MAX_NESTING:
-        raise ScenarioError(f"{what} nests tables or arrays too deeply (at most {MAX_NESTING})")
+        raise too_deep
     return raw
 
 
