@@ -26,6 +26,7 @@ def _load_tool():
 
 
 fz = _load_tool()
+fz.warm_up()  # compiled code before the fuzzer forks its workers
 BASES = fz.load_bases()
 CAP_S = 0.08
 TIMEOUT_S = 10.0

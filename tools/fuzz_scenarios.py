@@ -144,6 +144,19 @@ class Base:
     settled: dict
 
 
+def warm_up() -> None:
+    """Compile (or load from numba's cache) every jitted function a run uses, in this process,
+    before any worker is forked: the workers then inherit compiled code and never compile or
+    read the cache concurrently, which on a cold cache can fail inside numba."""
+    for name in sorted(loader.shipped_scenarios()):
+        for mode in ("sampled", "continuous"):
+            try:
+                sc = ac.load_scenario(name, {"simulation.duration": 0.01, "simulation.mode": mode})
+                ac.build(sc).simulate()
+            except Exception:  # a shipped set-up that has no such mode
+                continue
+
+
 def load_bases() -> dict[str, Base]:
     """The shipped scenarios, by name."""
     folder = loader._SHIPPED
@@ -1135,6 +1148,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     t_start = time.monotonic()
+    warm_up()
     bases = load_bases()
     rng = random.Random(args.seed)
     mutator = Mutator(bases, rng)
