@@ -26,7 +26,15 @@ def _load_tool():
 
 
 fz = _load_tool()
-fz.warm_up()  # compiled code before the fuzzer forks its workers
+
+
+def examined(case, root: Path) -> dict:
+    """The fuzzer's verdict on ``case``, examined in this process (the runs are bounded by the
+    project's own limits; the full fuzzer isolates each case in a forked worker)."""
+    root.mkdir(parents=True, exist_ok=True)
+    return fz.examine(str(case.write(root)), CAP_S, True)
+
+
 BASES = fz.load_bases()
 CAP_S = 0.08
 TIMEOUT_S = 10.0
@@ -52,7 +60,7 @@ def test_a_mutated_scenario_fails_cleanly_or_runs_truthfully(base, settled, kind
     converge and the converged checks are exercised too."""
     kinds = ["settled", *kinds] if settled else kinds
     case = fz.Mutator(BASES, random.Random(seed)).case("case", base, kinds)
-    verdict = fz.check_case(case, tmp_path_factory.getbasetemp() / "fuzz", CAP_S, timeout=TIMEOUT_S)
+    verdict = examined(case, tmp_path_factory.getbasetemp() / "fuzz")
     assert verdict["class"] in GOOD, fz.explain(case, verdict)
 
 
@@ -88,5 +96,5 @@ FOUND = {
 @pytest.mark.parametrize("name", sorted(FOUND))
 def test_a_file_the_fuzzer_found_fails_cleanly_or_runs_truthfully(name, tmp_path):
     case = fz.Case(name, "paper", [f"found: {name}"], files={fz.MAIN: FOUND[name].encode()})
-    verdict = fz.check_case(case, tmp_path, CAP_S, timeout=TIMEOUT_S)
+    verdict = examined(case, tmp_path)
     assert verdict["class"] in GOOD, fz.explain(case, verdict)
