@@ -263,7 +263,7 @@ def test_time_varying_surface_runs_on_mujoco(event, max_df):
 def _robustness_scenarios():
     from adaptive_contact.scenarios import shipped_scenarios
 
-    # URDF arms are not on the MuJoCo plant yet (docs/urdf.md)
+    # the UR5 has its own MuJoCo test (tests/test_urdf.py)
     return sorted(set(shipped_scenarios()) - {"paper", "cartesian3d", "ur5-tilted-table"})
 
 

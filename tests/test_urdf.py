@@ -156,3 +156,35 @@ def test_a_urdf_that_does_not_parse_says_so(tmp_path):
         build(load_scenario(f))
     assert "\n" not in str(exc.value)
     assert urdf_path("arm3").is_file()
+
+
+@pytest.mark.parametrize("name", ["ur5", "panda", "arm3"])
+def test_the_mujoco_plant_of_a_urdf_arm_is_the_pinocchio_model(arms, name):
+    """The MuJoCo model is written from the same URDF (through Pinocchio's model of it): its
+    mass matrix, bias force C qd + g and fingertip position equal Pinocchio's to 1e-12
+    (measured: about 1e-15 relative) at random states."""
+    from adaptive_contact.contact import ContactModel, FlatSurface
+    from adaptive_contact.plants.mujoco_plant import MujocoPlant
+
+    robot = arms[name]
+    contact = ContactModel(FlatSurface(np.array([0.0, 0.0, -1.0]), np.array([0.4, 0.1, 0.1])), 0.02, 1e4)
+    plant = MujocoPlant(robot, contact)
+    for q, qd in states(robot.n_joints, 8, 2.0):
+        M, C, g, p, _, _ = robot.terms(q, qd)
+        np.testing.assert_allclose(plant.mass_matrix(q), M, rtol=0, atol=1e-12 * np.max(np.abs(M)))
+        bias = C @ qd + g
+        np.testing.assert_allclose(
+            plant.bias_force(q, qd), bias, rtol=0, atol=1e-12 * max(1.0, np.max(np.abs(bias)))
+        )
+        np.testing.assert_allclose(plant.tip_position(q), p, atol=1e-12)
+
+
+def test_the_ur5_on_the_tilted_table_converges_on_mujoco():
+    from adaptive_contact.metrics import compute_metrics
+    from adaptive_contact.plants.mujoco_plant import simulate_on_mujoco
+
+    result = simulate_on_mujoco(build(load_scenario("ur5-tilted-table", {"simulation.mode": "sampled"})))
+    assert result.meta.get("plant") == "mujoco"
+    m = compute_metrics(result)
+    assert m["outcome"] == "converged", m["reason"]
+    assert not m["contact_lost"] and m["max_abs_torque_Nm"] < 150.0

@@ -194,15 +194,25 @@ def mjcf(robot, contact: ContactModel, options: MujocoOptions = MujocoOptions())
     The solref written here is a placeholder: :class:`MujocoPlant` sets it from the compiled
     model's A_hat and from ``contact.stiffness_at(t)`` before every step.
     """
-    if not isinstance(robot, PlanarTwoLink | CartesianRobot):
+    from ..robots.urdf import UrdfRobot
+
+    if not isinstance(robot, PlanarTwoLink | CartesianRobot | UrdfRobot):
         raise ScenarioError(
-            f"the MuJoCo plant supports PlanarTwoLink and CartesianRobot, got {type(robot).__name__}"
+            "the MuJoCo plant supports PlanarTwoLink, CartesianRobot and UrdfRobot, got "
+            f"{type(robot).__name__}"
         )
     d = robot.position_dim
     if d != contact.dim:
         raise ScenarioError(f"robot positions are {d}-D but the surface is {contact.dim}-D")
+    if isinstance(robot, UrdfRobot) and robot.axes != (0, 1, 2):
+        raise ScenarioError('the MuJoCo plant takes URDF arms with 3-D tasks (plane = "xyz")')
     E = embedding(d)
-    g0 = float(robot.params[8] if isinstance(robot, PlanarTwoLink) else robot.g0)
+    if isinstance(robot, UrdfRobot):
+        gravity = np.asarray(robot.gravity_world, dtype=float)
+    else:
+        gravity = np.array(
+            [0.0, 0.0, -float(robot.params[8] if isinstance(robot, PlanarTwoLink) else robot.g0)]
+        )
     o = options
     r = contact.radius
     imp = o.impedance
@@ -218,7 +228,7 @@ def mjcf(robot, contact: ContactModel, options: MujocoOptions = MujocoOptions())
     camera = _camera(robot, contact)
     return f"""<mujoco model="adaptive_contact">
   <compiler angle="radian" inertiafromgeom="false" autolimits="true"/>
-  <option timestep="{o.timestep:.17g}" gravity="0 0 {-g0:.17g}" integrator="{_INTEGRATORS[o.integrator]}"
+  <option timestep="{o.timestep:.17g}" gravity="{_fmt(gravity)}" integrator="{_INTEGRATORS[o.integrator]}"
           cone="elliptic" impratio="{o.impratio:.17g}">
     <flag warmstart="disable"/>
   </option>
@@ -248,8 +258,62 @@ def mjcf(robot, contact: ContactModel, options: MujocoOptions = MujocoOptions())
 """
 
 
+_AXES = {"X": "1 0 0", "Y": "0 1 0", "Z": "0 0 1"}
+
+
+def _urdf_bodies(robot, r: float) -> str:
+    """The <body> tree of a URDF arm, written from the Pinocchio model that :class:`UrdfRobot`
+    built from the URDF (locked joints already folded into their parents): each joint's
+    placement, axis and the inertia of the links it carries, and the fingertip sphere at the tip
+    frame. MuJoCo and Pinocchio then hold the same rigid-body model (no meshes are needed)."""
+    import pinocchio as pin
+
+    model = robot.model
+    children: dict[int, list[int]] = {}
+    for j in range(1, model.njoints):
+        children.setdefault(int(model.parents[j]), []).append(j)
+    tip = model.frames[robot.tip_id]
+
+    def body(j: int, indent: str) -> list[str]:
+        place = model.jointPlacements[j]
+        quat = pin.Quaternion(place.rotation).coeffs()  # x, y, z, w
+        kind = model.joints[j].shortname()
+        if kind[-2:-1] not in ("R", "P") or kind[-1] not in _AXES:
+            raise ScenarioError(f"the MuJoCo plant takes joints about a frame axis; {kind} is not one")
+        jtype = "hinge" if kind[-2] == "R" else "slide"
+        inertia = model.inertias[j]
+        mass = max(float(inertia.mass), 1e-9)
+        I = np.asarray(inertia.inertia, dtype=float) + (1e-12 if inertia.mass < 1e-9 else 0.0) * np.eye(3)
+        full = f"{I[0, 0]:.17g} {I[1, 1]:.17g} {I[2, 2]:.17g} {I[0, 1]:.17g} {I[0, 2]:.17g} {I[1, 2]:.17g}"
+        out = [
+            f'{indent}<body name="{model.names[j]}" pos="{_fmt(place.translation)}" '
+            f'quat="{quat[3]:.17g} {quat[0]:.17g} {quat[1]:.17g} {quat[2]:.17g}">',
+            f'{indent}  <joint name="q{j}" type="{jtype}" axis="{_AXES[kind[-1]]}"/>',
+            f'{indent}  <inertial pos="{_fmt(inertia.lever)}" mass="{mass:.17g}" fullinertia="{full}"/>',
+            f'{indent}  <geom type="sphere" size="0.03" rgba="0.85 0.45 0.2 1" contype="0" conaffinity="0"/>',
+        ]
+        if tip.parentJoint == j:
+            out.append(
+                f'{indent}  <geom name="fingertip" type="sphere" pos="{_fmt(tip.placement.translation)}" '
+                f'size="{r:.17g}" rgba="0.2 0.2 0.2 0.45" contype="0" conaffinity="0"/>'
+            )
+        for c in children.get(j, []):
+            out.extend(body(c, indent + "  "))
+        out.append(f"{indent}</body>")
+        return out
+
+    lines = []
+    for j in children.get(0, []):
+        lines.extend(body(j, "    "))
+    return "\n".join(lines)
+
+
 def _robot_bodies(robot, r: float) -> str:
     """The robot's <body> tree, in MuJoCo's world frame."""
+    from ..robots.urdf import UrdfRobot
+
+    if isinstance(robot, UrdfRobot):
+        return _urdf_bodies(robot, r)
     if isinstance(robot, PlanarTwoLink):
         l1, l2, m1, m2, lc1, lc2, I1, I2 = (float(v) for v in robot.params[:8])
         bx, by = (float(v) for v in robot.params[9:11])
