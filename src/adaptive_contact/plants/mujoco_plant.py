@@ -292,6 +292,15 @@ def _urdf_bodies(robot, r: float) -> str:
             f'{indent}  <inertial pos="{_fmt(inertia.lever)}" mass="{mass:.17g}" fullinertia="{full}"/>',
             f'{indent}  <geom type="sphere" size="0.03" rgba="0.85 0.45 0.2 1" contype="0" conaffinity="0"/>',
         ]
+        links = [model.jointPlacements[c].translation for c in children.get(j, [])]
+        if tip.parentJoint == j:
+            links.append(tip.placement.translation)
+        for end in links:  # the link drawn as a capsule from this joint to the next (or the tip)
+            if np.linalg.norm(end) > 1e-6:
+                out.append(
+                    f'{indent}  <geom type="capsule" fromto="0 0 0 {_fmt(end)}" size="0.022" '
+                    'rgba="0.85 0.45 0.2 1" contype="0" conaffinity="0"/>'
+                )
         if tip.parentJoint == j:
             out.append(
                 f'{indent}  <geom name="fingertip" type="sphere" pos="{_fmt(tip.placement.translation)}" '
@@ -390,8 +399,15 @@ def _camera(robot, contact: ContactModel) -> str:
             f'<camera name="side" pos="{_fmt(pos)}" xyaxes="1 0 0 0 0 1" projection="orthographic" '
             f'fovy="{1.5 * max(reach, 0.2):.6g}"/>'
         )
+    from ..robots.urdf import UrdfRobot
+
     centre = E @ contact.surface.point
-    eye = centre + 1.1 * np.array([0.45, -0.75, 0.5])
+    distance = 1.1
+    if isinstance(robot, UrdfRobot):  # an arm: frame its base and the surface together
+        base = np.asarray(robot.model.jointPlacements[1].translation, dtype=float)
+        distance = 1.1 + 1.6 * float(np.linalg.norm(centre - base))
+        centre = 0.5 * (centre + base)
+    eye = centre + distance * np.array([0.45, -0.75, 0.5])
     z_cam = (eye - centre) / np.linalg.norm(eye - centre)  # the camera looks along -z_cam
     x_cam = np.cross([0.0, 0.0, 1.0], z_cam)
     x_cam /= np.linalg.norm(x_cam)
