@@ -16,6 +16,10 @@ Figures (keys of :func:`run_benchmarks`):
 * ``controller_step_us`` -- one :meth:`~adaptive_contact.fast.FastController.step` called from
   Python, as inside a real 1 kHz loop (timeit over many calls; the reference controller's
   ``step`` is timed beside it).
+* ``urdf_controller_step_us`` -- one step of the readable controller on the UR5 of
+  ``ur5-tilted-table`` (its M, C, g, p, J, Jdot from Pinocchio; ``urdf_terms_us`` is the
+  Pinocchio terms alone), and ``urdf_run_s`` that scenario's 10-s run at 1 kHz on the
+  analytic plant (reference engine). None where Pinocchio or the UR5 model is not installed.
 * ``warm_first_result_s`` -- a fresh ``python -c`` process with the cache warm, from its launch
   to its first finished paper run on the fast path (best of three; the interpreter's teardown
   after the result is not counted); ``cold_first_result_s`` the same with an empty cache (numba
@@ -41,7 +45,40 @@ TARGETS = {
     "batch_periods_per_s": (">=", 10e6),
     "controller_step_us": ("<=", 5.0),
     "warm_first_result_s": ("<=", 1.0),
+    "urdf_controller_step_us": ("<=", 15.0),
+    "urdf_run_s": ("<=", 2.0),
 }
+
+
+def _urdf_figures() -> dict:
+    """The URDF figures of the module docstring (None each when the arm cannot be built)."""
+    from .errors import ScenarioError
+    from .scenarios import build, load_scenario
+    from .simulation import SampledData
+
+    try:
+        setup = build(load_scenario("ur5-tilted-table", {"simulation.mode": "sampled"}))
+    except ScenarioError:
+        return {"urdf_controller_step_us": None, "urdf_terms_us": None, "urdf_run_s": None}
+    mode = SampledData(1000.0)
+    x = setup.plant.reset(setup.initial.q, setup.initial.qd)
+    meas = setup.plant.measure(x, 0.0)
+    ref = setup.references.at(0.5)
+    state0 = setup.initial.controller
+    n = 2000
+    step = min(timeit.repeat(lambda: setup.controller.step(state0, meas, ref, mode.dt), number=n, repeat=3))
+    terms = min(timeit.repeat(lambda: setup.robot.terms(meas.q, meas.qd), number=n, repeat=3))
+    runs = []
+    for _ in range(2):
+        t0 = time.perf_counter()
+        setup.simulate(mode)
+        runs.append(time.perf_counter() - t0)
+    return {
+        "urdf_controller_step_us": step / n * 1e6,
+        "urdf_terms_us": terms / n * 1e6,
+        "urdf_run_s": min(runs),
+    }
+
 
 _FIRST_RUN = (
     "import adaptive_contact as ac\n"
@@ -160,6 +197,7 @@ def run_benchmarks(
         * 1e6
     )
 
+    urdf = _urdf_figures()
     warm = min(_first_result_s() for _ in range(3))
     cold_s = None
     if cold:
@@ -172,6 +210,7 @@ def run_benchmarks(
         "controller_step_us": step_us,
         "warm_first_result_s": warm,
         "cold_first_result_s": cold_s,
+        **urdf,
         "reference_run_s": reference_s,
         "fast_run_s": fast_s,
         "reference_runs_s": reference_times,
@@ -200,7 +239,8 @@ def run_benchmarks(
         "targets": {k: f"{op} {v:g}" for k, (op, v) in TARGETS.items()},
     }
     out["targets_met"] = {
-        k: bool(out[k] >= v if op == ">=" else out[k] <= v) for k, (op, v) in TARGETS.items()
+        k: None if out[k] is None else bool(out[k] >= v if op == ">=" else out[k] <= v)
+        for k, (op, v) in TARGETS.items()
     }
     return out
 

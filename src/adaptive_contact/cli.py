@@ -471,7 +471,7 @@ def bench(
     for col in ("figure", "measured", "target", "met"):
         table.add_column(col)
     for key, (op, target) in TARGETS.items():
-        met = "[green]yes[/]" if results["targets_met"][key] else "[red]no[/]"
+        met = {True: "[green]yes[/]", False: "[red]no[/]", None: "not measured"}[results["targets_met"][key]]
         table.add_row(key, _fmt(results[key]), f"{op} {target:g}", met)
     console.print(table)
     r = results
