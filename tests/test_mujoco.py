@@ -307,7 +307,7 @@ def test_bad_options_say_what_to_change():
 
 
 def test_unsupported_robot_and_mode(paper):
-    with pytest.raises(ScenarioError, match="supports PlanarTwoLink and CartesianRobot"):
+    with pytest.raises(ScenarioError, match="supports PlanarTwoLink, CartesianRobot and UrdfRobot"):
         mjcf(object(), paper.contact)
     with pytest.raises(ScenarioError, match="sampled-data mode only"):
         simulate_on_mujoco(paper, ContinuousTime(), 0.1)

@@ -188,3 +188,22 @@ def test_the_ur5_on_the_tilted_table_converges_on_mujoco():
     m = compute_metrics(result)
     assert m["outcome"] == "converged", m["reason"]
     assert not m["contact_lost"] and m["max_abs_torque_Nm"] < 150.0
+
+
+def test_the_ur5_tilts_campaign_runs_every_draw_on_the_reference_engine(tmp_path):
+    """The shipped 64-run campaign (table tilts 0 to 40 deg about random axes x stiffness), each
+    run cut to 50 ms: every draw builds (the tilted contact point stays on the surface, the
+    normal inside S) and runs on the reference engine, which engine auto picks for URDF arms."""
+    import pyarrow.parquet as pq
+
+    from adaptive_contact import campaign
+
+    camp = campaign.load_campaign("ur5_tilts", overrides={"simulation.duration": 0.05})
+    summary = campaign.run_campaign(camp, tmp_path / "ut", workers=2, engine="auto")
+    table = pq.read_table(tmp_path / "ut" / "results.parquet").to_pandas()
+    assert summary["runs"] == len(table) == 64
+    assert set(table["engine"]) == {"reference"}
+    assert not set(table["outcome"]) & {"invalid", "failed", "diverged"}, table["reason"].tolist()
+    normals = table[["surface.normal.0", "surface.normal.1"]].to_numpy()
+    tilt = np.degrees(np.arctan(np.hypot(normals[:, 0], normals[:, 1])))
+    assert tilt.max() <= 40.4 and tilt.min() < 10.0

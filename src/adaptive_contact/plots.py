@@ -196,10 +196,43 @@ def fig_parameters(r: SimulationResult):
 
 
 def fig_torque(r: SimulationResult):
-    """Fig 9: control input, N·m per revolute joint, N per prismatic joint."""
+    """Fig 9: control input, N·m per revolute joint, N per prismatic joint; the arm's effort
+    limits (``meta["effort_limit"]``, from a URDF) dashed, in each joint's colour."""
     fig, ax = _new("Control input", f"u ({torque_unit(r)})")
+    limits = r.meta.get("effort_limit")
     for i in range(r.n_joints):
-        ax.plot(r.t, r.u[:, i], label=rf"$u_{i + 1}$")
+        ax.plot(r.t, r.u[:, i], color=f"C{i}", label=rf"$u_{i + 1}$")
+        if limits is not None and np.isfinite(limits[i]) and limits[i] > 0:
+            for sign in (1.0, -1.0):
+                ax.axhline(sign * limits[i], color=f"C{i}", ls="--", lw=0.8, alpha=0.6)
+    if limits is not None:
+        ax.plot([], [], "k--", lw=0.8, label="effort limits")
+    ax.legend()
+    return _titled(fig, r)
+
+
+def is_spatial(r: SimulationResult) -> bool:
+    """A run in 3-D (the surface is a plane, not a line)."""
+    return r.n_s.shape[1] == 3
+
+
+def fig_surface_path(r: SimulationResult):
+    """The fingertip's path and the desired path on the true surface, in the plane's own axes
+    (two unit vectors orthogonal to n_s(0)), in mm about the first sample."""
+    n = r.n_s[0] / np.linalg.norm(r.n_s[0])
+    a = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+    a /= np.linalg.norm(a)
+    b = np.cross(n, a)
+    origin = r.p_d[0, :3]
+    fig, ax = plt.subplots(figsize=(5.2, 5.0), constrained_layout=True)
+    for data, style, label in ((r.p_d, "--", "desired $p_d$"), (r.p, "-", "fingertip $p$")):
+        rel = (data[:, :3] - origin) * 1e3
+        ax.plot(rel @ a, rel @ b, style, label=label)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("along the surface, axis 1 (mm)")
+    ax.set_ylabel("along the surface, axis 2 (mm)")
+    ax.set_title("Path on the surface (projected on its plane at t = 0)", fontsize=10)
+    ax.grid(True, alpha=0.3)
     ax.legend()
     return _titled(fig, r)
 
@@ -302,9 +335,13 @@ FIGURES: dict[str, Callable] = {
     "normal_angle_error.png": fig_normal_angle,
     "overview.png": fig_overview,
     "fault_injection.png": fig_fault,
+    "surface_path.png": fig_surface_path,
 }
 # Figures drawn only when the run has something for them to show.
-CONDITIONS: dict[str, Callable[[SimulationResult], bool]] = {"fault_injection.png": has_faults}
+CONDITIONS: dict[str, Callable[[SimulationResult], bool]] = {
+    "fault_injection.png": has_faults,
+    "surface_path.png": is_spatial,
+}
 
 
 def figure_names(r: SimulationResult) -> list[str]:

@@ -689,6 +689,13 @@ def mujoco_plant_for(setup, **plant_options):
     return rewrap(setup.plant, MujocoPlant.from_setup(setup, **plant_options))
 
 
+def effort_limit(robot) -> dict:
+    """The robot's effort limits for the run's meta (see scenarios.build.effort_limit)."""
+    from ..scenarios.build import effort_limit as limits
+
+    return limits(robot)
+
+
 def simulate_on_mujoco(setup, mode=None, duration: float | None = None, **plant_options):
     """Run a setup's controller, references and initial state against MuJoCo (sampled data).
 
@@ -715,6 +722,7 @@ def simulate_on_mujoco(setup, mode=None, duration: float | None = None, **plant_
             "plant": "mujoco",
             "robot": setup.scenario.robot.type,
             "friction": float(plant_options.get("friction", 0.0)),
+            **effort_limit(setup.robot),
         },
     )
 
@@ -778,6 +786,7 @@ def run_both(setup, mode=None, duration: float | None = None, **plant_options) -
             "plant": "analytic",
             "robot": setup.scenario.robot.type,
             "friction": 0.0,
+            **effort_limit(setup.robot),
         },
     )
     t1, c1 = time.perf_counter(), time.process_time()

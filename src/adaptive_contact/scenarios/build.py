@@ -59,9 +59,17 @@ class Setup:
                 "scenario": self.scenario.name,
                 "mu": self.controller.mu,
                 "robot": self.scenario.robot.type,
+                **effort_limit(self.robot),
             },
             progress=progress,
         )
+
+
+def effort_limit(robot) -> dict:
+    """``{"effort_limit": [...]}`` for a robot whose model states its joints' effort limits (a
+    URDF's), else empty: the figures draw them beside the torques."""
+    limits = getattr(robot, "effort_limit", None)
+    return {} if limits is None else {"effort_limit": [float(v) for v in limits]}
 
 
 def make_robot(cfg):
