@@ -207,3 +207,21 @@ def test_the_ur5_tilts_campaign_runs_every_draw_on_the_reference_engine(tmp_path
     normals = table[["surface.normal.0", "surface.normal.1"]].to_numpy()
     tilt = np.degrees(np.arctan(np.hypot(normals[:, 0], normals[:, 1])))
     assert tilt.max() <= 40.4 and tilt.min() < 10.0
+
+
+def test_the_paper_run_on_the_planar_urdf_is_the_paper_run(tmp_path):
+    """One controller for every robot: the paper's scenario with its arm given as the project's
+    planar URDF (through Pinocchio) follows the analytic arm's run to round-off."""
+    f = tmp_path / "paper_urdf.toml"
+    f.write_text(
+        'extends = "paper"\n[robot]\ntype = "urdf"\nurdf = "planar_2link"\ntip_frame = "tip"\n'
+        'plane = "xy"\ngravity = [0.0, -9.81, 0.0]\n'
+    )
+    overrides = {"simulation.mode": "sampled", "simulation.duration": 1.0}
+    paper = build(load_scenario("paper", overrides))
+    analytic = paper.simulate()
+    same_start = {**overrides, "initial": {"joints": paper.initial.q.tolist()}}  # the elbow-up branch
+    urdf = build(load_scenario(f, same_start)).simulate()
+    np.testing.assert_allclose(urdf.q, analytic.q, atol=1e-9)
+    np.testing.assert_allclose(urdf.f, analytic.f, atol=1e-7)
+    np.testing.assert_allclose(urdf.u, analytic.u, atol=1e-7)
