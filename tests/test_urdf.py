@@ -225,3 +225,27 @@ def test_the_paper_run_on_the_planar_urdf_is_the_paper_run(tmp_path):
     np.testing.assert_allclose(urdf.q, analytic.q, atol=1e-9)
     np.testing.assert_allclose(urdf.f, analytic.f, atol=1e-7)
     np.testing.assert_allclose(urdf.u, analytic.u, atol=1e-7)
+
+
+def test_a_redundant_arm_holds_its_extra_joints_in_the_task(tmp_path):
+    """All six UR5 joints driven for a 3-D position task: the three wrist joints join the task
+    as posture rows (n = [n_s; 0] is zero on them), J is square, and along a continuous run
+    dV/dt = -W holds to the integrator's tolerance while the wrists stay near their posture."""
+    f = tmp_path / "ur5_6.toml"
+    f.write_text(
+        'extends = "ur5-tilted-table"\n[robot]\n'
+        'joints = ["shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint", '
+        '"wrist_2_joint", "wrist_3_joint"]\nlocked = {}\n'
+        'posture = ["wrist_1_joint", "wrist_2_joint", "wrist_3_joint"]\n'
+        "[controller]\nD = [80.0, 80.0, 40.0, 10.0, 10.0, 5.0]\n"
+    )
+    setup = build(load_scenario(f, {"simulation.duration": 1.0}))
+    assert (setup.robot.n_joints, setup.robot.task_dim, setup.robot.position_dim) == (6, 6, 3)
+    np.testing.assert_array_equal(setup.references.at(0.3).pd[3:], setup.initial.q[3:])
+    record = setup.run()
+    m = record.metrics
+    assert record.outcome.completed and not m["contact_lost"]
+    assert m["lyapunov_identity_max_error"] < 1e-8 and m["V_non_increasing"]
+    assert np.max(np.abs(record.result.q[:, 3:] - setup.initial.q[3:])) < 0.05
+    with pytest.raises(ScenarioError, match="posture joint 'wrist_4_joint' is not a driven joint"):
+        build(load_scenario(f, {"robot.posture": ["wrist_4_joint"]}))

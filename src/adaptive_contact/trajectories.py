@@ -117,6 +117,18 @@ class Sum:
 
 
 @dataclass(frozen=True)
+class Stacked:
+    """Trajectories one after the other in one vector: e.g. a 3-D position and the posture of
+    a redundant arm's extra joints."""
+
+    parts: tuple
+
+    def at(self, t: float):
+        vals = [p.at(t) for p in self.parts]
+        return tuple(np.concatenate([np.atleast_1d(v[i]) for v in vals]) for i in range(3))
+
+
+@dataclass(frozen=True)
 class References:
     """Desired force magnitude f_d(t) and rigid-tip position p_d(t) together."""
 

@@ -10,7 +10,12 @@ convention. Eq (21) needs Jdot times the reference velocity qd_r, so Jdot is a m
 the vector Jdot qd of the frame's classical acceleration.
 
 The task position is the tip's world coordinates along ``axes`` (all three by default; a
-planar arm moving in the x-y plane uses ``axes = (0, 1)``).
+planar arm moving in the x-y plane uses ``axes = (0, 1)``). An arm with more driven joints than
+that serves a square task by ``posture``: those joints' own coordinates are appended to the task
+(p = [tip; q_posture], J = [J_tip; selection rows], Jdot = [Jdot_tip; 0]), rows on which the
+generalised normal n = [n_s; 0] is zero, so the controller regulates them to a posture
+reference exactly as the paper's theory treats the non-force rows of a pose task, and the
+Lyapunov argument holds unchanged.
 
 Named URDFs: the project's own (``planar_2link``, ``arm3``) and, with the ``example-robot-data``
 wheel installed, ``ur5`` and ``panda`` (:data:`BUNDLED`).
@@ -112,11 +117,13 @@ class UrdfRobot:
     base_xyz: tuple[float, float, float] = (0.0, 0.0, 0.0)
     base_rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
     axes: tuple[int, ...] = (0, 1, 2)
+    posture: tuple[str, ...] = ()
     relative_to: Path | None = None
     model: object = field(init=False, repr=False)
     data: object = field(init=False, repr=False)
     tip_id: int = field(init=False, repr=False)
     joint_names: tuple[str, ...] = field(init=False)
+    posture_index: tuple[int, ...] = field(init=False, repr=False)
     effort_limit: np.ndarray = field(init=False, repr=False)
     position_limits: tuple[np.ndarray, np.ndarray] = field(init=False, repr=False)
 
@@ -180,6 +187,12 @@ class UrdfRobot:
         set_(self, "data", model.createData())
         set_(self, "tip_id", tip_id)
         set_(self, "joint_names", tuple(model.names[1:]))
+        for jname in self.posture:
+            if jname not in self.joint_names:
+                hint = difflib.get_close_matches(jname, list(self.joint_names), n=1)
+                did = f" (did you mean {hint[0]!r}?)" if hint else ""
+                raise ScenarioError(f"[robot] posture joint {jname!r} is not a driven joint{did}")
+        set_(self, "posture_index", tuple(self.joint_names.index(j) for j in self.posture))
         set_(self, "effort_limit", np.array(model.effortLimit, dtype=float))
         set_(
             self, "position_limits", (np.array(model.lowerPositionLimit), np.array(model.upperPositionLimit))
@@ -193,7 +206,7 @@ class UrdfRobot:
 
     @property
     def task_dim(self) -> int:
-        return len(self.axes)
+        return len(self.axes) + len(self.posture_index)
 
     @property
     def position_dim(self) -> int:
@@ -219,7 +232,16 @@ class UrdfRobot:
         J = pin.getFrameJacobian(model, data, self.tip_id, rf)[rows]
         pin.computeJointJacobiansTimeVariation(model, data, q, qd)
         Jdot = pin.getFrameJacobianTimeVariation(model, data, self.tip_id, rf)[rows]
-        return M, C, g, p, np.array(J), np.array(Jdot)
+        return (M, C, g, *self._with_posture(q, p, np.array(J), np.array(Jdot)))
+
+    def _with_posture(self, q, p, J, Jdot=None):
+        """p, J (and Jdot) with the posture rows appended (none without ``posture``)."""
+        if not self.posture_index:
+            return (p, J) if Jdot is None else (p, J, Jdot)
+        idx = list(self.posture_index)
+        sel = np.eye(self.n_joints)[idx]
+        p, J = np.concatenate([p, np.asarray(q, dtype=float)[idx]]), np.vstack([J, sel])
+        return (p, J) if Jdot is None else (p, J, np.vstack([Jdot, np.zeros_like(sel)]))
 
     def mass_matrix(self, q):
         pin = _pinocchio()
@@ -236,16 +258,24 @@ class UrdfRobot:
         pin = _pinocchio()
         return np.array(pin.computeGeneralizedGravity(self.model, self.data, np.asarray(q, dtype=float)))
 
-    def fk(self, q):
+    def tip_position(self, q):
+        """The rigid tip's task-axis coordinates (m), without posture rows."""
         pin = _pinocchio()
         pin.framesForwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
         return np.array(self.data.oMf[self.tip_id].translation)[list(self.axes)]
 
-    def jacobian(self, q):
+    def tip_jacobian(self, q):
+        """The rigid tip's linear Jacobian on the task axes, without posture rows."""
         pin = _pinocchio()
         rf = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
         J = pin.computeFrameJacobian(self.model, self.data, np.asarray(q, dtype=float), self.tip_id, rf)
         return np.array(J)[list(self.axes)]
+
+    def fk(self, q):
+        return self._with_posture(q, self.tip_position(q), self.tip_jacobian(q))[0]
+
+    def jacobian(self, q):
+        return self._with_posture(q, self.tip_position(q), self.tip_jacobian(q))[1]
 
     def jacobian_dot(self, q, qd):
         return self.terms(q, qd)[5]
@@ -261,8 +291,8 @@ class UrdfRobot:
         pin.forwardKinematics(self.model, self.data, q, qd, np.zeros_like(qd))
         pin.updateFramePlacements(self.model, self.data)
         rf = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
-        a = pin.getFrameClassicalAcceleration(self.model, self.data, self.tip_id, rf).linear
-        return np.array(a)[list(self.axes)]
+        a = np.array(pin.getFrameClassicalAcceleration(self.model, self.data, self.tip_id, rf).linear)
+        return np.concatenate([a[list(self.axes)], np.zeros(len(self.posture_index))])
 
     def forward_dynamics(self, q, qd, tau):
         """qdd = M^-1 (tau - C qd - g), by Pinocchio's ``aba``."""
@@ -278,21 +308,21 @@ class UrdfRobot:
         from ``seed`` (default: mid-range of the joint limits where they are finite, else 0).
 
         Raises ScenarioError when no iterate comes within 1e-6 m (the point is out of reach)."""
-        target = np.asarray(p_t, dtype=float)
+        target = np.asarray(p_t, dtype=float)[: self.position_dim]
         if seed is None or isinstance(seed, str):
             lo, hi = self.position_limits
             finite = np.isfinite(lo) & np.isfinite(hi) & (hi - lo < 1e3)
             seed = np.where(finite, 0.5 * (lo + hi), 0.0)
         q = np.array(seed, dtype=float)
-        err = target - self.fk(q)
+        err = target - self.tip_position(q)
         for _ in range(iterations):
             if np.linalg.norm(err) < tol:
                 break
-            J = self.jacobian(q)
+            J = self.tip_jacobian(q)
             lam = 1e-6 + 1e-2 * min(1.0, float(np.linalg.norm(err)))
             step = J.T @ np.linalg.solve(J @ J.T + lam**2 * np.eye(J.shape[0]), err)
             q = q + step * min(1.0, 0.5 / max(float(np.max(np.abs(step))), 1e-300))
-            err = target - self.fk(q)
+            err = target - self.tip_position(q)
         revolute = np.array([j.shortname().startswith("JointModelR") for j in self.model.joints[1:]])
         q = np.where(revolute, (q + np.pi) % (2 * np.pi) - np.pi, q)
         if np.linalg.norm(err) > 1e-6:

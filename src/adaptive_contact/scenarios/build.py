@@ -72,6 +72,13 @@ def effort_limit(robot) -> dict:
     return {} if limits is None else {"effort_limit": [float(v) for v in limits]}
 
 
+def posture_reference(position, robot, q0):
+    """The position reference, followed by the posture joints' initial values for an arm that
+    holds some joints in its task (UrdfRobot ``posture``)."""
+    idx = list(getattr(robot, "posture_index", ()))
+    return traj.Stacked((position, traj.Constant(q0[idx]))) if idx else position
+
+
 def make_robot(cfg):
     if isinstance(cfg, schema.UrdfRobot):
         from ..robots.urdf import UrdfRobot
@@ -86,6 +93,7 @@ def make_robot(cfg):
             tuple(cfg.base_xyz),
             tuple(np.radians(cfg.base_rpy_deg)),
             tuple("xyz".index(a) for a in cfg.plane),
+            tuple(cfg.posture),
         )
     if isinstance(cfg, schema.PlanarRobot):
         return PlanarTwoLink(
@@ -270,8 +278,10 @@ def _build(sc: schema.Scenario) -> Setup:
     if n != robot.task_dim:
         raise ScenarioError(
             f"[robot] the arm drives {n} joints but the task has {robot.task_dim} coordinates; the "
-            f"controller inverts J (eqs 19-21), so drive {robot.task_dim} joints ([robot] joints) and "
-            "lock the others ([robot] locked)"
+            f"controller inverts J (eqs 19-21): lock {n - robot.task_dim} joints ([robot] locked) or "
+            "hold them in the task ([robot] posture)"
+            if n > robot.task_dim
+            else f"[robot] the arm drives {n} joints but the task has {robot.task_dim} coordinates"
         )
     contact = make_contact(sc, d)
     q0 = initial_joints(sc, robot, contact)
@@ -334,7 +344,7 @@ def _build(sc: schema.Scenario) -> Setup:
 
     refs = traj.References(
         make_trajectory(sc.reference.force, 0, "[reference.force]"),
-        make_trajectory(sc.reference.position, robot.task_dim, "[reference.position]"),
+        posture_reference(make_trajectory(sc.reference.position, d, "[reference.position]"), robot, q0),
     )
     sim = sc.simulation
     grid = np.linspace(0.0, sim.duration, 2001)

@@ -74,7 +74,9 @@ class UrdfRobot(Strict):
     fingertip centre). ``joints`` are the joints the controller drives (default: all); the
     others are held at ``locked`` (rad or m, default 0). ``gravity`` (m/s^2) in world axes; the
     base at ``base_xyz`` (m) turned by ``base_rpy_deg``; ``plane``: the world axes of the task
-    position (``xy`` for an arm that moves in the x-y plane)."""
+    position (``xy`` for an arm that moves in the x-y plane). ``posture``: driven joints whose
+    own coordinates join the task, held at their initial values, so that an arm with more
+    driven joints than task axes (a UR5 or a Panda for a 3-D position) serves a square task."""
 
     type: Literal["urdf"]
     urdf: Annotated[str, Field(min_length=1)]
@@ -86,6 +88,7 @@ class UrdfRobot(Strict):
     base_xyz: tuple[Length, Length, Length] = (0.0, 0.0, 0.0)
     base_rpy_deg: tuple[Degrees, Degrees, Degrees] = (0.0, 0.0, 0.0)
     plane: Literal["xyz", "xy", "xz", "yz"] = "xyz"
+    posture: list[str] = []
 
 
 class ShiftEvent(Strict):
