@@ -88,18 +88,6 @@ def urdf_path(name_or_path: str, relative_to: Path | None = None) -> Path:
     return p
 
 
-def _rpy_matrix(rpy) -> np.ndarray:
-    r, p, y = rpy
-    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
-    return np.array(
-        [
-            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-            [-sp, cp * sr, cp * cr],
-        ]
-    )
-
-
 @dataclass(frozen=True, eq=False)
 class UrdfRobot:
     """A serial arm from ``urdf`` (a bundled name or a path) with the rigid tip ``tip_offset``
@@ -155,7 +143,7 @@ class UrdfRobot:
                 q_ref[full.idx_qs[full.getJointId(jname)]] = float(values.get(jname, 0.0))
         lock_ids = [full.getJointId(j) for j in names if j not in driven]
         model = pin.buildReducedModel(full, lock_ids, q_ref) if lock_ids else full
-        base = pin.SE3(_rpy_matrix(self.base_rpy), np.asarray(self.base_xyz, dtype=float))
+        base = pin.SE3(pin.rpy.rpyToMatrix(*self.base_rpy), np.asarray(self.base_xyz, dtype=float))
         for jid in range(1, model.njoints):
             if model.parents[jid] == 0:
                 model.jointPlacements[jid] = base * model.jointPlacements[jid]
@@ -220,30 +208,30 @@ class UrdfRobot:
         model, data = self.model, self.data
         q = np.asarray(q, dtype=float)
         qd = np.asarray(qd, dtype=float)
-        M = pin.crba(model, data, q)
-        M = np.triu(M) + np.triu(M, 1).T
+        M = self.mass_matrix(q)
         C = np.array(pin.computeCoriolisMatrix(model, data, q, qd))
         g = np.array(pin.computeGeneralizedGravity(model, data, q))
-        pin.computeJointJacobians(model, data, q)
+        pin.computeJointJacobiansTimeVariation(model, data, q, qd)  # the joint Jacobians too
         pin.updateFramePlacements(model, data)
         rf = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
         rows = list(self.axes)
         p = np.array(data.oMf[self.tip_id].translation)[rows]
-        J = pin.getFrameJacobian(model, data, self.tip_id, rf)[rows]
-        pin.computeJointJacobiansTimeVariation(model, data, q, qd)
-        Jdot = pin.getFrameJacobianTimeVariation(model, data, self.tip_id, rf)[rows]
-        return (M, C, g, *self._with_posture(q, p, np.array(J), np.array(Jdot)))
+        J = np.array(pin.getFrameJacobian(model, data, self.tip_id, rf))[rows]
+        Jdot = np.array(pin.getFrameJacobianTimeVariation(model, data, self.tip_id, rf))[rows]
+        return M, C, g, self._posture_p(q, p), self._posture_J(J), self._posture_J(Jdot, moving=False)
 
-    def _with_posture(self, q, p, J, Jdot=None):
-        """p, J (and Jdot) with the posture rows appended (none without ``posture``)."""
-        if not self.posture_index:
-            return (p, J) if Jdot is None else (p, J, Jdot)
-        idx = list(self.posture_index)
-        sel = np.eye(self.n_joints)[idx]
-        p, J = np.concatenate([p, np.asarray(q, dtype=float)[idx]]), np.vstack([J, sel])
-        return (p, J) if Jdot is None else (p, J, np.vstack([Jdot, np.zeros_like(sel)]))
+    def _posture_p(self, q, p):
+        """p with the posture joints' coordinates appended (``posture``)."""
+        return np.concatenate([p, np.asarray(q, dtype=float)[list(self.posture_index)]])
+
+    def _posture_J(self, J, moving: bool = True):
+        """J with the posture rows appended: rows of the identity (``moving``), or zero rows for
+        their time derivative."""
+        rows = np.eye(self.n_joints)[list(self.posture_index)]
+        return np.vstack([J, rows if moving else np.zeros_like(rows)])
 
     def mass_matrix(self, q):
+        """M(q) from ``crba``, whose upper triangle is mirrored."""
         pin = _pinocchio()
         M = pin.crba(self.model, self.data, np.asarray(q, dtype=float))
         return np.triu(M) + np.triu(M, 1).T
@@ -272,10 +260,10 @@ class UrdfRobot:
         return np.array(J)[list(self.axes)]
 
     def fk(self, q):
-        return self._with_posture(q, self.tip_position(q), self.tip_jacobian(q))[0]
+        return self._posture_p(q, self.tip_position(q))
 
     def jacobian(self, q):
-        return self._with_posture(q, self.tip_position(q), self.tip_jacobian(q))[1]
+        return self._posture_J(self.tip_jacobian(q))
 
     def jacobian_dot(self, q, qd):
         return self.terms(q, qd)[5]
