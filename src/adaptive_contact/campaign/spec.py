@@ -3,7 +3,6 @@ axes, criteria, plots) and the :class:`Campaign` built from it."""
 
 from __future__ import annotations
 
-import difflib
 from collections import Counter
 from dataclasses import dataclass
 from importlib import resources
@@ -14,7 +13,7 @@ import numpy as np
 from pydantic import Field, NonNegativeInt, PositiveFloat, PositiveInt, ValidationError, model_validator
 
 from .. import batch
-from ..errors import ScenarioError
+from ..errors import ScenarioError, did_you_mean
 from ..outcome import DEFAULT_CRITERIA, Criteria
 from ..scenarios import loader
 from ..scenarios.schema import Strict
@@ -209,8 +208,7 @@ class CampaignSpec(Strict):
             names = [a.column for a in self.grid]
             for h in self.plots.heatmap:
                 if h not in names:
-                    hint = difflib.get_close_matches(h, names, n=1)
-                    did = f" (did you mean {hint[0]!r}?)" if hint else ""
+                    did = did_you_mean(h, names)
                     raise ValueError(
                         f"[plots] heatmap column {h!r} is not a [[grid]] axis{did}; "
                         f"grid axes: {', '.join(names) or 'none'}"
@@ -370,8 +368,7 @@ def _describe(err: dict) -> str:
     kind = err["type"]
     if kind == "extra_forbidden":
         names = list(model.model_fields)
-        hint = difflib.get_close_matches(key, names, n=1)
-        did = f" (did you mean {hint[0]!r}?)" if hint else ""
+        did = did_you_mean(key, names)
         return f"unknown key {key!r} in {where}{did}; allowed: {', '.join(names)}"
     if kind == "missing":
         return f"missing key {key!r} in {where}"

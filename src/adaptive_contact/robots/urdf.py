@@ -23,14 +23,13 @@ wheel installed, ``ur5`` and ``panda`` (:data:`BUNDLED`).
 
 from __future__ import annotations
 
-import difflib
 from dataclasses import dataclass, field
 from importlib import metadata, resources
 from pathlib import Path
 
 import numpy as np
 
-from ..errors import ScenarioError
+from ..errors import ScenarioError, did_you_mean
 
 _OWN = resources.files("adaptive_contact.robots") / "data"
 
@@ -80,8 +79,7 @@ def urdf_path(name_or_path: str, relative_to: Path | None = None) -> Path:
     if not p.is_absolute() and relative_to is not None:
         p = relative_to / p
     if not p.is_file():
-        hint = difflib.get_close_matches(name_or_path, list(BUNDLED), n=1)
-        did = f" (did you mean {hint[0]!r}?)" if hint else ""
+        did = did_you_mean(name_or_path, list(BUNDLED))
         raise ScenarioError(
             f"[robot] urdf {name_or_path!r} is neither a bundled model ({', '.join(BUNDLED)}) nor a file{did}"
         )
@@ -126,8 +124,7 @@ class UrdfRobot:
         names = list(full.names)[1:]
         for jname in [*(self.joints or ()), *(n for n, _ in self.locked)]:
             if jname not in names:
-                hint = difflib.get_close_matches(jname, names, n=1)
-                did = f" (did you mean {hint[0]!r}?)" if hint else ""
+                did = did_you_mean(jname, names)
                 raise ScenarioError(f"[robot] unknown joint {jname!r}{did}; the URDF has {', '.join(names)}")
         for jid in range(1, full.njoints):
             if full.joints[jid].nq != 1:
@@ -152,8 +149,7 @@ class UrdfRobot:
                 frame.placement = base * frame.placement
         frames = [f.name for f in model.frames]
         if not model.existFrame(self.tip_frame):
-            hint = difflib.get_close_matches(self.tip_frame, frames, n=1)
-            did = f" (did you mean {hint[0]!r}?)" if hint else ""
+            did = did_you_mean(self.tip_frame, frames)
             raise ScenarioError(f"[robot] unknown tip_frame {self.tip_frame!r}{did}")
         parent = model.frames[model.getFrameId(self.tip_frame)]
         offset = pin.SE3(np.eye(3), np.asarray(self.tip_offset, dtype=float))
@@ -177,8 +173,7 @@ class UrdfRobot:
         set_(self, "joint_names", tuple(model.names[1:]))
         for jname in self.posture:
             if jname not in self.joint_names:
-                hint = difflib.get_close_matches(jname, list(self.joint_names), n=1)
-                did = f" (did you mean {hint[0]!r}?)" if hint else ""
+                did = did_you_mean(jname, list(self.joint_names))
                 raise ScenarioError(f"[robot] posture joint {jname!r} is not a driven joint{did}")
         set_(self, "posture_index", tuple(self.joint_names.index(j) for j in self.posture))
         set_(self, "effort_limit", np.array(model.effortLimit, dtype=float))

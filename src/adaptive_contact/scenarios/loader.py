@@ -12,7 +12,7 @@ from pathlib import Path
 
 from pydantic import BaseModel, ValidationError
 
-from ..errors import ScenarioError
+from ..errors import ScenarioError, did_you_mean
 from .schema import Scenario
 
 _SHIPPED = resources.files("adaptive_contact.scenarios") / "data"
@@ -43,8 +43,7 @@ def read_named(name_or_path: str | Path, kind: str, folder) -> tuple[str, str, P
             ) from None
     names = shipped_files(folder)
     if str(name_or_path) not in names:
-        hint = difflib.get_close_matches(str(name_or_path), names, n=1)
-        extra = f" (did you mean {hint[0]!r}?)" if hint else ""
+        extra = did_you_mean(str(name_or_path), names)
         raise ScenarioError(
             f"no shipped {kind} named {str(name_or_path)!r}{extra}; shipped: "
             f"{', '.join(names)}; or give a path to a .toml file"
@@ -379,8 +378,7 @@ def _describe(err: dict) -> str:
     if kind == "extra_forbidden":
         parent = _model_at(loc[:-1])
         names = list(parent.model_fields) if parent else []
-        hint = difflib.get_close_matches(key, names, n=1)
-        did = f" (did you mean {hint[0]!r}?)" if hint else ""
+        did = did_you_mean(key, names)
         allowed = f"; allowed: {', '.join(names)}" if names else ""
         return f"unknown key {key!r} in {where}{did}{allowed}"
     if kind == "missing":
