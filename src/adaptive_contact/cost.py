@@ -77,21 +77,28 @@ def _grid_points(duration: float, step: float) -> int:
     return n + 1 + (1 if n * step < duration - 1e-12 else 0)
 
 
-def columns(n_joints: int, position_dim: int, task_dim: int) -> int:
-    """Numbers per kept sample: t, q, qd, p, f, f_d, p_d, e_tan, theta_hat, n_hat, delta_F, u,
-    V, W, n_s, theta, status, W_int, f_measured."""
-    return 3 * n_joints + 3 * position_dim + task_dim + 12
+def columns(n_joints: int, task_dim: int, position_dim: int) -> int:
+    """Numbers per kept sample: those of a recorded row (:data:`adaptive_contact.fast.layout.COLUMNS`)
+    and W_int."""
+    from .fast.layout import COLUMNS
+
+    size = {"n": n_joints, "m": task_dim, "d": position_dim}
+    return sum(size.get(dim, dim) for _, (dim,) in COLUMNS) + 1
 
 
-def estimate(setup, mode=None, record: bool = True, substeps: int | None = None) -> Cost:
+def of_plant(plant, mode, duration: float, record: bool = True) -> Cost:
+    """The :class:`Cost` of running ``plant`` for ``duration`` s in ``mode``: its robot's
+    dimensions and its (innermost) plant's sub-steps."""
+    robot = plant.robot
+    substeps = int(getattr(getattr(plant, "unwrapped", plant), "substeps", 1))
+    cols = columns(robot.n_joints, robot.task_dim, robot.position_dim)
+    return cost_of(mode, duration, cols, substeps, record)
+
+
+def estimate(setup, mode=None, record: bool = True) -> Cost:
     """The :class:`Cost` of running ``setup`` in ``mode`` (default: its own). ``record``: the
     samples are kept (False: metrics only, the compiled engines' metrics-only records)."""
-    mode = mode or setup.mode
-    robot = setup.robot
-    cols = columns(robot.n_joints, robot.position_dim, robot.task_dim)
-    if substeps is None:
-        substeps = int(getattr(getattr(setup.plant, "unwrapped", setup.plant), "substeps", 1))
-    return cost_of(mode, setup.duration, cols, substeps, record)
+    return of_plant(setup.plant, mode or setup.mode, setup.duration, record)
 
 
 def cost_of(mode, duration: float, cols: int, substeps: int = 1, record: bool = True) -> Cost:

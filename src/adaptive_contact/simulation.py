@@ -301,10 +301,7 @@ def simulate(
         raise ValueError(f"duration must be a finite number > 0 s, got {duration}")
     if not isinstance(mode, ContinuousTime | SampledData):
         raise TypeError(f"mode must be ContinuousTime or SampledData, got {type(mode).__name__}")
-    robot = plant.robot
-    substeps = int(getattr(getattr(plant, "unwrapped", plant), "substeps", 1))
-    cols = cost.columns(robot.n_joints, robot.position_dim, robot.task_dim)
-    cost.check(cost.cost_of(mode, duration, cols, substeps))
+    cost.check(cost.of_plant(plant, mode, duration))
     report = progress or (lambda t: None)
     if isinstance(mode, SampledData):
         return _simulate_sampled(plant, controller, references, initial, duration, mode, meta or {}, report)
