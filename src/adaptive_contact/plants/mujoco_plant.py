@@ -73,7 +73,7 @@ from ..contact import (  # noqa: E402
 )
 from ..controller import Measurement  # noqa: E402
 from ..errors import ScenarioError  # noqa: E402
-from ..robots import CartesianRobot, PlanarTwoLink  # noqa: E402
+from ..robots import CartesianRobot, PlanarTwoLink, effort_limit  # noqa: E402
 from .base import PlantWrapper  # noqa: E402
 
 # Default impedance d of the contact (solimp[0] = solimp[1] = d). Smaller d makes MuJoCo's contact
@@ -687,13 +687,6 @@ def mujoco_plant_for(setup, **plant_options):
 
     ``plant_options`` go to :meth:`MujocoPlant.from_setup` (friction, timestep, ...)."""
     return rewrap(setup.plant, MujocoPlant.from_setup(setup, **plant_options))
-
-
-def effort_limit(robot) -> dict:
-    """The robot's effort limits for the run's meta (see scenarios.build.effort_limit)."""
-    from ..scenarios.build import effort_limit as limits
-
-    return limits(robot)
 
 
 def simulate_on_mujoco(setup, mode=None, duration: float | None = None, **plant_options):

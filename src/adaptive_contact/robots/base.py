@@ -7,6 +7,13 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 
+def effort_limit(robot) -> dict:
+    """``{"effort_limit": [...]}`` for a robot whose model states its joints' effort limits (a
+    URDF's), else empty: a run's meta carries it, and the figures draw it beside the torques."""
+    limits = getattr(robot, "effort_limit", None)
+    return {} if limits is None else {"effort_limit": [float(v) for v in limits]}
+
+
 @runtime_checkable
 class RobotModel(Protocol):
     """An immutable rigid-body description. State (q, qd) travels as arguments.

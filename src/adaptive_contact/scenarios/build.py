@@ -17,7 +17,7 @@ from ..errors import ScenarioError
 from ..geometry import normal_from_angle
 from ..plants import AnalyticPlant
 from ..plants.sensors import Encoder, ForceSensor, Saturated, Sensed
-from ..robots import CartesianRobot, PlanarTwoLink
+from ..robots import CartesianRobot, PlanarTwoLink, effort_limit
 from ..simulation import ContinuousTime, Initial, SampledData
 from . import schema
 
@@ -63,13 +63,6 @@ class Setup:
             },
             progress=progress,
         )
-
-
-def effort_limit(robot) -> dict:
-    """``{"effort_limit": [...]}`` for a robot whose model states its joints' effort limits (a
-    URDF's), else empty: the figures draw them beside the torques."""
-    limits = getattr(robot, "effort_limit", None)
-    return {} if limits is None else {"effort_limit": [float(v) for v in limits]}
 
 
 def posture_reference(position, robot, q0):
