@@ -96,21 +96,22 @@ def make_robot(cfg):
     return CartesianRobot(tuple(cfg.masses), cfg.gravity, offset)
 
 
-def _vec(v, d, what):
-    """``v`` as a d-vector: a number stands for the same value on every axis."""
-    if not isinstance(v, list):
-        return np.full(d, float(v))
+def _components(v, d, what):
+    """The list ``v`` as a d-vector, or a ScenarioError naming ``what``."""
     a = np.asarray(v, dtype=float)
     if a.shape != (d,):
         raise ScenarioError(f"{what} needs {d} components for this robot, got {a.size}")
     return a
 
 
+def _vec(v, d, what):
+    """``v`` as a d-vector: a number stands for the same value on every axis."""
+    return _components(v, d, what) if isinstance(v, list) else np.full(d, float(v))
+
+
 def _direction(v, d, what):
     """``v`` as a unit d-vector, or a ScenarioError naming ``what``."""
-    a = np.asarray(v, dtype=float)
-    if a.shape != (d,):
-        raise ScenarioError(f"{what} needs {d} components for this robot, got {a.size}")
+    a = _components(v, d, what)
     norm = float(np.linalg.norm(a))
     if not norm > 1e-9:
         raise ScenarioError(f"{what} must be a non-zero vector, got {a.tolist()}")
