@@ -545,8 +545,8 @@ def test_gains_accept_zero_k_f_and_gamma_and_a_full_D():
     np.testing.assert_array_equal(gains().D, np.diag([7.5, 0.9]))
 
 
-class _Redundant:
-    n_joints, task_dim, position_dim = 3, 2, 2
+class _Underactuated:
+    n_joints, task_dim, position_dim = 2, 3, 3
 
 
 @pytest.mark.parametrize(
@@ -554,7 +554,11 @@ class _Redundant:
     [
         (PlanarTwoLink(), {"D": [1.0, 2.0, 3.0]}, r"gain D must be 2x2 for this robot, got shape \(3, 3\)"),
         (PlanarTwoLink(), {"Gamma_n": [1.0, 1.0, 1.0]}, r"gain Gamma_n needs 2 entries, got 3"),
-        (_Redundant(), {"D": [1.0, 2.0, 3.0]}, r"non-redundant robot .* 3 joints vs 2 task coordinates"),
+        (
+            _Underactuated(),
+            {"D": [1.0, 2.0], "Gamma_n": [1.0, 1.0, 1.0]},
+            r"2 driven joints for 3 task coordinates: it cannot serve this task",
+        ),
     ],
 )
 def test_controller_validation(model, kw, match):

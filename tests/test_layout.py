@@ -178,7 +178,7 @@ def test_the_planar_kernels_compute_what_the_array_kernels_compute(seed):
     work = np.empty(law.law_work_shape(2, 2))
     args = (x["theta"], x["nh"], x["dF"], x["n0"], x["gains"], x["D"], x["Gamma"], x["Gamma_n"])
     dF_dot, jm = law.adaptive_law_into(
-        out, work, x["terms"], x["qd"], x["f"], x["refs"], *args, 1.0, 1.0, 0.0
+        out, work, x["terms"], x["qd"], x["f"], x["refs"], *args, 1.0, 1.0, 0.0, law.square_resolution(2)
     )
     assert jm >= law.SINGULARITY_TOL
     terms = (M[0, 0], M[0, 1], M[1, 1], C[0, 0], C[0, 1], C[1, 0], *g, *p, *_t(J), *_t(Jdot))

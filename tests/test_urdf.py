@@ -128,20 +128,13 @@ def test_a_urdf_scenario_runs_on_the_reference_engine_when_asked_for_auto():
         ({"urdf": "ur5", "tip_frame": "tool1"}, "unknown tip_frame 'tool1' (did you mean 'tool0'?)"),
         ({"urdf": "ur5", "joints": ["elbow"]}, "unknown joint 'elbow' (did you mean 'elbow_joint'?)"),
         (
-            {"urdf": "ur5", "joints": None, "locked": {}},
-            "the arm drives 6 joints but the task has 3 coordinates",
+            {"urdf": "ur5", "orientation_rpy_deg": [180.0, 0.0, 0.0]},
+            "the arm drives 3 joints but the task has 6 coordinates: it cannot serve this task",
         ),
     ],
 )
 def test_bad_urdf_input_is_one_line(robot, says):
-    overrides = {f"robot.{k}": v for k, v in robot.items() if v is not None}
-    if robot.get("joints", 1) is None:
-        overrides["robot"] = {
-            "type": "urdf",
-            "urdf": "ur5",
-            "tip_frame": "tool0",
-            "tip_offset": [0.0, 0.0, 0.03],
-        }
+    overrides = {f"robot.{k}": v for k, v in robot.items()}
     with pytest.raises(ScenarioError) as exc:
         build(load_scenario("ur5-tilted-table", overrides))
     assert says in str(exc.value) and "\n" not in str(exc.value)
@@ -249,3 +242,118 @@ def test_a_redundant_arm_holds_its_extra_joints_in_the_task(tmp_path):
     assert np.max(np.abs(record.result.q[:, 3:] - setup.initial.q[3:])) < 0.05
     with pytest.raises(ScenarioError, match="posture joint 'wrist_4_joint' is not a driven joint"):
         build(load_scenario(f, {"robot.posture": ["wrist_4_joint"]}))
+
+
+PANDA_ARM = tuple(f"panda_joint{i}" for i in range(1, 8))
+
+
+@pytest.mark.parametrize("name", ["ur5", "panda"])
+def test_a_pose_task_appends_true_orientation_coordinates(name):
+    """A pose task (m = 6, d = 3): p = [tip; log(R_ref^T R)], whose Jacobian (central
+    differences of fk) is J and whose time derivative along qd is Jdot, for the square UR5 and
+    the redundant Panda; Jr^-1 is Pinocchio's Jlog3."""
+    import pinocchio as pin
+
+    from adaptive_contact.robots.urdf import right_jacobian_inverse
+
+    tip = ("tool0", None) if name == "ur5" else ("panda_hand", PANDA_ARM)
+    robot = UrdfRobot(name, tip[0], (0.0, 0.0, 0.05), tip[1], orientation=(3.0, 0.2, 0.4))
+    assert (robot.task_dim, robot.position_dim) == (6, 3)
+    n, h = robot.n_joints, 1e-6
+    for q, qd in states(n, 5, 1.2):
+        _, _, _, p, J, Jdot = robot.terms(q, qd)
+        np.testing.assert_array_equal(p, robot.fk(q))
+        J_fd = np.column_stack([(robot.fk(q + h * e) - robot.fk(q - h * e)) / (2 * h) for e in np.eye(n)])
+        np.testing.assert_allclose(J, J_fd, atol=1e-7)
+        Jdot_fd = (robot.jacobian(q + h * qd) - robot.jacobian(q - h * qd)) / (2 * h)
+        np.testing.assert_allclose(Jdot, Jdot_fd, atol=1e-7)
+    for phi in RNG.normal(size=(5, 3)):
+        np.testing.assert_allclose(right_jacobian_inverse(phi), pin.Jlog3(pin.exp3(phi)), atol=1e-12)
+
+
+@pytest.mark.parametrize("rho", [0.0, 0.4])
+def test_the_redundant_rates_are_a_weighted_pseudo_inverse_with_their_exact_derivative(rho):
+    """law.resolve_into along J(t), z(t), v(t) linear in t: J qr' = v (without damping), and the
+    second call with b = z' + W Jdot^T lam, v' - Jdot qr' gives d/dt qr' (central differences),
+    damped or not."""
+    from adaptive_contact.controller import law
+
+    m, n = 3, 5
+    J0, J1 = RNG.normal(size=(m, n)), RNG.normal(size=(m, n))
+    z0, z1, v0, v1 = RNG.normal(size=n), RNG.normal(size=n), RNG.normal(size=m), RNG.normal(size=m)
+    w = RNG.uniform(0.5, 2.0, n)
+
+    def rates(t):
+        J, A, lu = J0 + t * J1, np.empty((m, m)), np.empty((m, m))
+        law.weighted_gram_into(J, w, A, lu)
+        A += rho**2 * np.eye(m)
+        lam, out = np.empty(m), np.empty(n)
+        law.resolve_into(J, w, A, lu, z0 + t * z1, v0 + t * v1, lam, np.empty(m), out)
+        return out, lam, J, A
+
+    t, h = 0.3, 1e-6
+    qr, lam, J, A = rates(t)
+    if rho == 0.0:
+        np.testing.assert_allclose(J @ qr, v0 + t * v1, atol=1e-12)
+    b = z1 + w * (J1.T @ lam)
+    qr_dot = np.empty(n)
+    law.resolve_into(J, w, A, np.empty((m, m)), b, v1 - J1 @ qr, np.empty(m), np.empty(m), qr_dot)
+    np.testing.assert_allclose(qr_dot, (rates(t + h)[0] - rates(t - h)[0]) / (2 * h), atol=1e-8)
+
+
+def test_the_panda_pose_task_keeps_the_lyapunov_identity_while_redundant():
+    """The Panda (7 joints) on its 6-D pose task, resolved by the weighted pseudo-inverse with a
+    null-space return to the initial posture: along a continuous run V(t) - V(0) + int W dt = 0
+    to the integrator's tolerance, V never rises, and the tool holds its orientation."""
+    setup = build(load_scenario("panda-wipe", {"simulation.duration": 1.0}))
+    assert (setup.robot.n_joints, setup.robot.task_dim) == (7, 6)
+    record = setup.run()
+    m = record.metrics
+    assert record.outcome.completed and not m["contact_lost"], record.reason
+    assert m["lyapunov_identity_max_error"] < 1e-8 and m["V_non_increasing"]
+    assert np.degrees(np.max(np.abs(record.result.p[:, 3:]))) < 2.0
+    assert set(np.unique(record.result.status)) == {0.0}
+
+
+def test_the_panda_wipes_the_tilted_board_at_1khz():
+    record = build(load_scenario("panda-wipe")).run(SampledData(1000.0))
+    assert record.outcome == "converged", record.reason
+    m = record.metrics
+    assert not m["contact_lost"] and m["final_normal_angle_error_deg"] < 1.0
+    tau = np.max(np.abs(record.result.u), axis=0)
+    assert np.all(tau < record.result.meta["effort_limit"])  # 87 N m, and 12 N m at the wrist
+
+
+def test_the_panda_wipes_the_tilted_board_on_mujoco():
+    from adaptive_contact.metrics import compute_metrics
+    from adaptive_contact.plants.mujoco_plant import simulate_on_mujoco
+
+    result = simulate_on_mujoco(build(load_scenario("panda-wipe", {"simulation.mode": "sampled"})))
+    m = compute_metrics(result)
+    assert m["outcome"] == "converged", m["reason"]
+    assert not m["contact_lost"] and np.all(np.max(np.abs(result.u), axis=0) < result.meta["effort_limit"])
+
+
+def test_near_a_singularity_damped_least_squares_keeps_the_run_going(tmp_path):
+    """The planar URDF arm sent along the surface past its reach: it stretches out. With the
+    URDF default damping the run goes on to its end, the steps where damped least squares acted
+    are marked damped_singular in the time series, and the torques stay finite and bounded;
+    undamped, the same run blows up before its end."""
+    f = tmp_path / "stretch.toml"
+    f.write_text(
+        'extends = "paper"\n[robot]\ntype = "urdf"\nurdf = "planar_2link"\ntip_frame = "tip"\n'
+        'plane = "xy"\ngravity = [0.0, -9.81, 0.0]\n'
+        '[reference.position]\ntype = "sinusoid"\noffset = [0.3915, 0.2001]\n'
+        "amplitude = [0.0932, -0.3477]\nomega = 1.0\n"
+        '[simulation]\nmode = "sampled"\nrate_hz = 1000.0\nduration = 6.0\n'
+    )
+    from adaptive_contact.controller.adaptive import DAMPED
+
+    damped = build(load_scenario(f)).run()
+    res = damped.result
+    assert res.t[-1] == pytest.approx(6.0) and not res.stop_reason
+    assert np.sum(res.status == DAMPED) > 100 and damped.metrics["status_counts"]["damped_singular"] > 100
+    assert np.all(np.isfinite(res.u)) and np.max(np.abs(res.u)) < 100.0
+    assert damped.outcome == "contact_lost"  # the surface is out of reach there
+    undamped = build(load_scenario(f, {"controller.damping": 0.0})).run()
+    assert undamped.outcome == "diverged" and undamped.result.t[-1] < 6.0

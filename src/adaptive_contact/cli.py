@@ -138,6 +138,16 @@ def _print_metrics(metrics: dict):
     if set(counts) - {"adapting"}:
         table.add_row("status_counts", ", ".join(f"{k}: {v}" for k, v in counts.items()))
     console.print(table)
+    damped = counts.get("damped_singular", 0)
+    if damped:
+        err_console.print(
+            f"[bold yellow]warning:[/] the arm came near a singularity: damped least squares acted "
+            f"at {damped} samples (status damped_singular in the time series), where the "
+            "reference is followed only approximately and dV/dt = -W does not hold; move the "
+            "task away from stretched or folded poses",
+            highlight=False,
+            soft_wrap=True,
+        )
     if metrics.get("stiffness_near_limit") or metrics.get("true_stiffness_near_limit"):
         which = "the estimated" if metrics.get("stiffness_near_limit") else "the surface's true"
         k = metrics[

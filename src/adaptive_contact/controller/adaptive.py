@@ -11,6 +11,20 @@ from ..robots.base import RobotModel
 from ..trajectories import Reference
 from . import law
 
+#: The time series' status code of a step at which damped least squares acted (the codes of
+#: :data:`.safety.STATUS_NAMES`).
+DAMPED = 6
+
+
+def singular_reason(t: float, q, jm: float | None = None) -> str:
+    """The one line of a run stopped at a singular Jacobian (every engine says it so)."""
+    measure = "" if jm is None else f" (|det J|/prod||J_i|| = {jm:.2e} < {law.SINGULARITY_TOL})"
+    return (
+        f"rigid-tip Jacobian is singular at t = {t:.4f} s, q = {np.round(q, 4).tolist()}{measure}; "
+        "keep the arm away from stretched or folded poses, or set [controller] damping > 0 for "
+        "damped least squares"
+    )
+
 
 @dataclass(frozen=True)
 class Measurement:
@@ -25,7 +39,13 @@ class Measurement:
 
 @dataclass(frozen=True)
 class Gains:
-    """Gains of eqs (8), (22), (25), (26), (27). D is (n, n); Gamma (2,); Gamma_n (d,)."""
+    """Gains of eqs (8), (22), (25), (26), (27). D is (n, n); Gamma (2,); Gamma_n (d,).
+
+    For the joint rates of eqs (19), (21) (:func:`.law.adaptive_law_into`): ``damping`` rho (m)
+    of damped least squares near a singularity (0: a singular Jacobian stops the run);
+    ``weights`` w (n,, default 1) of the weighted pseudo-inverse of a redundant arm (a joint
+    with a larger weight moves more); ``null_gain`` k0 (1/s) of its null-space posture rate
+    z = -k0 (q - q_rest)."""
 
     alpha: float
     beta: float
@@ -35,6 +55,9 @@ class Gains:
     Gamma: np.ndarray
     Gamma_n: np.ndarray
     epsilon: float = 0.5
+    damping: float = 0.0
+    weights: np.ndarray | None = None
+    null_gain: float = 1.0
 
     def __post_init__(self):
         for name in ("alpha", "beta"):
@@ -57,6 +80,15 @@ class Gains:
             raise ScenarioError(f"gain Gamma needs 2 entries, got {self.Gamma.size}")
         if not 0 < self.epsilon:
             raise ScenarioError(f"epsilon must be > 0, got {self.epsilon}")
+        if not (self.damping >= 0 and self.null_gain >= 0):
+            raise ScenarioError(
+                f"damping and null_gain must be >= 0, got {self.damping} and {self.null_gain}"
+            )
+        if self.weights is not None:
+            w = np.atleast_1d(np.asarray(self.weights, dtype=float))
+            if np.any(~(w > 0)):
+                raise ScenarioError(f"joint weights must be > 0, got {w.tolist()}")
+            object.__setattr__(self, "weights", w)
 
 
 @dataclass(frozen=True)
@@ -93,14 +125,17 @@ class AdaptiveController:
     """The adaptive force/position controller of Karayiannidis & Doulgeri, any task dimension.
 
     ``model`` is the controller's own model of the robot (eq 22 is model based); ``radius`` the
-    fingertip radius r (m); ``mu`` the exponent of the assumed force law (Remark 2).
+    fingertip radius r (m); ``mu`` the exponent of the assumed force law (Remark 2); ``rest``
+    the posture (n,) a redundant arm's null-space motion returns to (None: no null-space motion).
     """
 
     model: RobotModel
     gains: Gains
     radius: float
     mu: float = 1.0
+    rest: np.ndarray | None = None
     _gvec: np.ndarray = field(init=False, repr=False)
+    _weights: np.ndarray = field(init=False, repr=False)
     continuous = True  # evaluate() gives the rates of continuous time
 
     def __post_init__(self):
@@ -113,11 +148,21 @@ class AdaptiveController:
             raise ScenarioError(
                 f"gain Gamma_n needs {self.model.position_dim} entries, got {self.gains.Gamma_n.size}"
             )
-        if self.model.n_joints != self.model.task_dim:
+        n, m = self.model.n_joints, self.model.task_dim
+        if n < m:
             raise ScenarioError(
-                "the controller needs a non-redundant robot (eqs 19-21 invert J): "
-                f"{self.model.n_joints} joints vs {self.model.task_dim} task coordinates"
+                f"the arm has {n} driven joints for {m} task coordinates: it cannot serve this "
+                "task; drive more joints or drop task axes"
             )
+        w = self.gains.weights
+        if w is not None and w.size != n:
+            raise ScenarioError(f"joint weights need {n} entries, one per driven joint, got {w.size}")
+        object.__setattr__(self, "_weights", np.ones(n) if w is None else w)
+        if self.rest is not None:
+            rest = np.asarray(self.rest, dtype=float)
+            if rest.shape != (n,) or not np.all(np.isfinite(rest)):
+                raise ScenarioError(f"rest posture needs {n} finite joint values, got {rest.tolist()}")
+            object.__setattr__(self, "rest", rest)
         g = self.gains
         gvec = np.zeros(law.N_GAINS)
         gvec[[law.ALPHA, law.BETA, law.GAMMA, law.K_F, law.EPSILON, law.MU, law.RADIUS]] = (
@@ -130,6 +175,27 @@ class AdaptiveController:
             self.radius,
         )
         object.__setattr__(self, "_gvec", gvec)
+
+    @property
+    def redundant(self) -> bool:
+        return self.model.n_joints > self.model.task_dim
+
+    def resolution(self, q, qd) -> tuple:
+        """(w, z, z_dot, rho) of :func:`.law.adaptive_law_into` at (q, qd): the null-space
+        posture rate z = -k0 (q - rest) of a redundant arm (zero without ``rest`` or
+        redundancy) and the damping rho."""
+        n = self.model.n_joints
+        if self.redundant and self.rest is not None:
+            k0 = self.gains.null_gain
+            z = -k0 * (np.asarray(q, dtype=float) - self.rest)
+            z_dot = -k0 * np.asarray(qd, dtype=float)
+        else:
+            z, z_dot = np.zeros(n), np.zeros(n)
+        return self._weights, z, z_dot, float(self.gains.damping)
+
+    def damped(self, jm: float) -> bool:
+        """Whether damped least squares acted at this Jacobian measure."""
+        return self.gains.damping > 0 and jm < law.DAMPING_FROM
 
     def stiffness_limit_at(self, rate_hz: float) -> None:
         """No stiffness limit is configured for the plain controller (see SupervisedController)."""
@@ -162,8 +228,9 @@ class AdaptiveController:
     def evaluate(self, state: ControllerState, meas: Measurement, ref: Reference, adapt=True):
         """Torque and estimate rates at one instant: (u, StateRates, info dict).
 
-        info holds s (n,), p_r_dot, p_r_ddot (m,), and jac_measure.
-        Raises SingularityError near a singular Jacobian.
+        info holds s (n,), p_r_dot, p_r_ddot (m,), and jac_measure, and status = DAMPED where
+        damped least squares acted. Raises SingularityError at a singular Jacobian when the
+        damping is 0.
         """
         M, C, g, p, J, Jdot = self.model.terms(meas.q, meas.qd)
         g_ = self.gains
@@ -191,14 +258,13 @@ class AdaptiveController:
             g_.Gamma,
             g_.Gamma_n,
             1.0 if adapt else 0.0,
+            self.resolution(meas.q, meas.qd),
         )
-        if jm < law.SINGULARITY_TOL:
-            raise SingularityError(
-                f"rigid-tip Jacobian is singular at t = {meas.t:.4f} s, q = "
-                f"{np.round(meas.q, 4).tolist()} (|det J|/prod||J_i|| = {jm:.2e} < "
-                f"{law.SINGULARITY_TOL}); keep the arm away from stretched or folded poses"
-            )
+        if jm < law.SINGULARITY_TOL and self.gains.damping == 0:
+            raise SingularityError(singular_reason(meas.t, meas.q, jm))
         info = {"s": s, "p_r_dot": pr_dot, "p_r_ddot": pr_ddot, "jac_measure": jm, "p": p}
+        if self.damped(jm):
+            info["status"] = DAMPED
         return u, StateRates(th_dot, n_dot, dF_dot), info
 
     def step(self, state: ControllerState, meas: Measurement, ref: Reference, dt: float, adapt=True):

@@ -23,6 +23,10 @@ N_GAINS = 7
 # |det J| / prod ||J_i|| below this is treated as a singular Jacobian.
 SINGULARITY_TOL = 1e-6
 
+# Damped least squares (a ``resolution`` with rho > 0) starts below this measure of the
+# (weighted) Jacobian: the damping is rho^2 (1 - jm / DAMPING_FROM)^2, zero above it.
+DAMPING_FROM = 0.05
+
 
 @register_jitable(inline="always")
 def force_shape(fd, fd_dot, fd_ddot, mu):
@@ -40,15 +44,29 @@ def force_shape(fd, fd_dot, fd_ddot, mu):
     return h, h_dot, h_ddot
 
 
-# Rows of the scratch array ``work`` that :func:`adaptive_law_into` uses; its last n rows are
-# the LU scratch of the n > 3 solves. Shape: :func:`law_work_shape`.
+# Rows of the scratch array ``work`` that :func:`adaptive_law_into` uses; its last n + m rows
+# are the m x m matrix J W J^T of the resolved rates and the LU scratch of the solves (the
+# last n). Shape: :func:`law_work_shape`.
 W_NHAT, W_NOVER, W_PDOT, W_VTAN, W_ACC, W_QRD, W_QRDD, W_NDOT, W_RHS = range(9)
-LAW_WORK_ROWS = 9
+W_LAM, W_LAMD, W_B = range(9, 12)
+LAW_WORK_ROWS = 12
+
+
+@register_jitable
+def tail_rows(n, m):
+    return n + m
 
 
 @register_jitable
 def law_work_shape(n, m):
-    return LAW_WORK_ROWS + n, max(m, n)
+    return LAW_WORK_ROWS + tail_rows(n, m), max(m, n)
+
+
+@register_jitable
+def square_resolution(n):
+    """The ``resolution`` of a square J inverted as the paper does: unit weights, no null-space
+    motion, no damping."""
+    return np.ones(n), np.zeros(n), np.zeros(n), 0.0
 
 
 @register_jitable(inline="always")
@@ -201,6 +219,16 @@ def jacobian_measure(J):
     return jacobian_measure_into(J, np.empty((n, n)))
 
 
+@register_jitable
+def task_measure(J, w):
+    """The law's measure of distance from singularity for J (m, n) with joint weights w:
+    :func:`jacobian_measure` of a square J, else that of :func:`weighted_gram_into`."""
+    m, n = J.shape
+    if m == n:
+        return jacobian_measure(J)
+    return weighted_gram_into(J, w, np.empty((m, m)), np.empty((m, m)))
+
+
 @register_jitable(inline="always")
 def project_rate_into(n_hat_s, tau_n, n0, Gamma_n, epsilon):
     """:func:`project_rate` in place: tau_n becomes P(tau_n)."""
@@ -256,6 +284,51 @@ def apply_Q_hat(n_hat, nn, v, out):
         out[i] = v[i] - n_hat[i] * c
 
 
+@register_jitable(inline="always")
+def weighted_gram_into(J, w, A, lu):
+    """A = J diag(w) J^T (m x m) and its normalised measure sqrt(det A / prod_i A_ii) in [0, 1]
+    (1 for orthogonal rows, 0 at a singularity); lu: (m, m) scratch, used for m > 3."""
+    m, n = J.shape
+    scale = 1.0
+    for i in range(m):
+        for k in range(i, m):
+            acc = 0.0
+            for j in range(n):
+                acc += J[i, j] * w[j] * J[k, j]
+            A[i, k] = acc
+            A[k, i] = acc
+        scale *= A[i, i]
+    if scale <= 0.0:
+        return 0.0
+    det = determinant(A, lu)
+    return np.sqrt(det / scale) if det > 0.0 else 0.0
+
+
+@register_jitable(inline="always")
+def damping_at(jm, rho):
+    """The damped-least-squares term rho^2 (1 - jm / DAMPING_FROM)^2 below DAMPING_FROM, else 0."""
+    if rho <= 0.0 or jm >= DAMPING_FROM:
+        return 0.0
+    c = 1.0 - jm / DAMPING_FROM
+    return rho * rho * c * c
+
+
+@register_jitable(inline="always")
+def resolve_into(J, w, A, lu, base, v, lam, rhs, out):
+    """out = base + W J^T A^-1 (v - J base), W = diag(w): the joint rate whose task rate is v
+    (exactly, when A = J W J^T) and whose null-space part is that of ``base``. lam (m,) keeps
+    A^-1 (v - J base); rhs (m,) is scratch."""
+    matvec_into(J, base, rhs)
+    for i in range(J.shape[0]):
+        rhs[i] = v[i] - rhs[i]
+    solve_into(A, rhs, lam, lu)
+    for j in range(J.shape[1]):
+        acc = 0.0
+        for i in range(J.shape[0]):
+            acc += J[i, j] * lam[i]
+        out[j] = base[j] + w[j] * acc
+
+
 @register_jitable
 def adaptive_law(
     M,
@@ -281,13 +354,16 @@ def adaptive_law(
     Gamma,
     Gamma_n,
     adapt,
+    resolution=None,
 ):
     """Control torque and estimate rates at one instant: the paper's law.
 
     Inputs: robot terms (M, C, g, p, J, Jdot) at the measured (q, qd); measured force magnitude
     f (N); references f_d, p_d and derivatives; estimates theta_hat = [theta0_hat, theta1_hat],
     n_hat_s (d,), delta_F (N s); n0 = n_hat_s(0) defining S; gains (see ``ALPHA``...);
-    D (n, n); Gamma (2,); Gamma_n (d,); adapt = 1.0 to adapt, 0.0 to freeze the estimates.
+    D (n, n); Gamma (2,); Gamma_n (d,); adapt = 1.0 to adapt, 0.0 to freeze the estimates;
+    resolution = (w (n,), z (n,), z_dot (n,), rho) how joint rates are resolved from task rates
+    (see :func:`adaptive_law_into`; default: J^-1 of a square J, :func:`square_resolution`).
 
     Returns (u, theta_hat_dot, n_hat_s_dot, delta_F_dot, s, p_r_dot, p_r_ddot, jac_measure).
     """
@@ -317,6 +393,7 @@ def adaptive_law(
         adapt,
         1.0,
         0.0,
+        resolution,
     )
 
 
@@ -347,6 +424,7 @@ def adaptive_law_blended(
     adapt,
     engage,
     v_approach,
+    resolution=None,
 ):
     """The law of :func:`adaptive_law` with the normal channel blended for contact recovery.
 
@@ -356,6 +434,8 @@ def adaptive_law_blended(
     Same returns as :func:`adaptive_law`; the arithmetic is :func:`adaptive_law_into`'s.
     """
     n, m, d = qd.shape[0], p.shape[0], n_hat_s.shape[0]
+    if resolution is None:
+        resolution = square_resolution(n)
     out = (np.empty(n), np.empty(2), np.empty(d), np.empty(n), np.empty(m), np.empty(m))
     work = np.empty(law_work_shape(n, m))
     delta_F_dot, jm = adaptive_law_into(
@@ -376,6 +456,7 @@ def adaptive_law_blended(
         adapt,
         engage,
         v_approach,
+        resolution,
     )
     u, theta_hat_dot, n_hat_s_dot, s, p_r_dot, p_r_ddot = out
     return u, theta_hat_dot, n_hat_s_dot, delta_F_dot, s, p_r_dot, p_r_ddot, jm
@@ -400,15 +481,27 @@ def adaptive_law_into(
     adapt,
     engage,
     v_approach,
+    resolution,
 ):
     """The blended law written into caller-owned arrays: the one place its arithmetic lives.
 
     out = (u (n,), theta_hat_dot (2,), n_hat_s_dot (d,), s (n,), p_r_dot (m,), p_r_ddot (m,)) is
     written; terms = (M, C, g, p, J, Jdot) as ``robot.terms`` returns them; refs = (f_d,
     f_d', f_d'', p_d, p_d', p_d''); ``work`` is a scratch array of at least
-    :func:`law_work_shape` (rows 0..LAW_WORK_ROWS-1 and the last n rows are touched). Returns
-    (delta_F_dot, jac_measure). The other inputs as for :func:`adaptive_law_blended`.
+    :func:`law_work_shape` (rows 0..LAW_WORK_ROWS-1 and the last n + m rows are touched).
+    Returns (delta_F_dot, jac_measure). The other inputs as for :func:`adaptive_law_blended`.
     Allocation-free, so the compiled loop runs it without numba's reference counting.
+
+    resolution = (w, z, z_dot, rho) says how the joint reference rates follow from the task's,
+    eqs (19) and (21). A square J with rho = 0 is inverted as the paper does, and jac_measure is
+    |det J| / prod ||J_i||. Otherwise (more joints than task coordinates, or rho > 0) with
+    W = diag(w) and A = J W J^T + rho_eff^2 I:
+        q_r' = z + W J^T A^-1 (p_r' - J z),
+        q_r'' = b + W J^T A^-1 (p_r'' - Jdot q_r' - J b),  b = z' + W Jdot^T A^-1 (p_r' - J z),
+    the weighted pseudo-inverse with the null-space rate z (a posture term; z' its time
+    derivative), and q_r'' is then the exact time derivative of q_r' (docs/derivation.md).
+    jac_measure is sqrt(det(J W J^T) / prod_i (J W J^T)_ii), and below DAMPING_FROM a rho > 0
+    damps A by :func:`damping_at` (damped least squares; J q_r' = p_r' no longer holds there).
     """
     u, theta_hat_dot, n_hat_s_dot, s, p_r_dot, p_r_ddot = out
     M, C, g, p, J, Jdot = terms
@@ -446,13 +539,27 @@ def adaptive_law_into(
     for i in range(m):
         p_r_dot[i] += n_over[i] * bracket  # eq (8), docs/errata.md §1
 
-    jm = jacobian_measure_into(J, lu)
-    singular = jm < SINGULARITY_TOL
+    w_res, z_null, z_null_dot, rho = resolution
+    square = n == m and rho == 0.0
+    A = work[work.shape[0] - n - m : work.shape[0] - n, :m]
+    lu_m = lu[:m, :m]
+    lam, lam_dot, b_null = work[W_LAM, :m], work[W_LAMD, :m], work[W_B, :n]
+    if square:
+        jm = jacobian_measure_into(J, lu)
+        singular = jm < SINGULARITY_TOL
+    else:
+        jm = weighted_gram_into(J, w_res, A, lu_m)
+        rho2 = damping_at(jm, rho)
+        for i in range(m):
+            A[i, i] += rho2
+        singular = rho2 == 0.0 and jm < SINGULARITY_TOL
     if singular:
         for i in range(n):
             q_r_dot[i] = 0.0
-    else:
+    elif square:
         solve_into(J, p_r_dot, q_r_dot, lu)  # eq (19)
+    else:
+        resolve_into(J, w_res, A, lu_m, z_null, p_r_dot, lam, rhs, q_r_dot)  # eq (19), W-weighted
     for i in range(n):
         s[i] = qd[i] - q_r_dot[i]  # eq (20)
 
@@ -488,11 +595,21 @@ def adaptive_law_into(
     if singular:
         for i in range(n):
             q_r_ddot[i] = 0.0
-    else:
+    elif square:
         matvec_into(Jdot, q_r_dot, rhs)
         for i in range(m):
             rhs[i] = p_r_ddot[i] - rhs[i]
         solve_into(J, rhs, q_r_ddot, lu)  # eq (21)
+    else:
+        for j in range(n):  # b = z' + W Jdot^T lam
+            acc_j = 0.0
+            for i in range(m):
+                acc_j += Jdot[i, j] * lam[i]
+            b_null[j] = z_null_dot[j] + w_res[j] * acc_j
+        matvec_into(Jdot, q_r_dot, acc)  # acc: Jdot q_r'
+        for i in range(m):
+            acc[i] = p_r_ddot[i] - acc[i]
+        resolve_into(J, w_res, A, lu_m, b_null, acc, lam_dot, rhs, q_r_ddot)  # eq (21)
 
     # Control law, eq (22), with the Christoffel C (docs/errata.md §12).
     f_term = engage * (fd - k_f * df)

@@ -15,7 +15,7 @@ from numba.extending import register_jitable
 
 from ..errors import ScenarioError
 from . import law
-from .adaptive import AdaptiveController, ControllerState
+from .adaptive import DAMPED, AdaptiveController, ControllerState
 
 # Status codes recorded at every step (one per step; the highest-priority condition wins).
 ADAPTING, HOLD, APPROACH, REENGAGE, SATURATED, FAULT = 0, 1, 2, 3, 4, 5
@@ -26,6 +26,7 @@ STATUS_NAMES = {
     REENGAGE: "reengage",
     SATURATED: "saturated",
     FAULT: "fault",
+    DAMPED: "damped_singular",
 }
 
 # Supervisor modes.
@@ -140,14 +141,14 @@ class SafetyConfig:
 
 
 # Rows of the supervised step's work array (:func:`step_work_shape`): the law's rows, these,
-# then the law's LU scratch (its last n rows).
+# then the law's scratch matrices (its last n + m rows).
 W_TH_DOT, W_N_DOT, W_PRD, W_PRDD = range(law.LAW_WORK_ROWS, law.LAW_WORK_ROWS + 4)
 STEP_WORK_ROWS = law.LAW_WORK_ROWS + 4
 
 
 @register_jitable
 def step_work_shape(n, m):
-    return STEP_WORK_ROWS + n, max(m, n, 2)
+    return STEP_WORK_ROWS + law.tail_rows(n, m), max(m, n, 2)
 
 
 @register_jitable(inline="always")
@@ -291,6 +292,7 @@ def supervised_step(
     fault,
     held,
     dt,
+    resolution=None,
 ):
     """One supervised sampled-data step after :func:`screen`: torque, next estimates, status.
 
@@ -298,10 +300,13 @@ def supervised_step(
     ``approach_speed`` from where contact was lost, so it advances at that speed in free space
     and presses harder the longer it is blocked, until the force re-engages the law; the force
     terms of eq (22) scale by engage. Returns (u, theta_hat, n_hat_s, delta_F, status, s, sup).
+    ``resolution`` as for :func:`.law.adaptive_law_into` (default: the square J^-1).
     The arithmetic is :func:`supervised_step_into`'s.
     """
     sup = sup.copy()
     n, m, d = qd.shape[0], p.shape[0], n_hat_s.shape[0]
+    if resolution is None:
+        resolution = law.square_resolution(n)
     out = (np.empty(n), np.empty(2), np.empty(d), np.empty(n))
     work = np.empty(step_work_shape(n, m))
     dF, status = supervised_step_into(
@@ -325,6 +330,7 @@ def supervised_step(
         tau_max,
         (adapt, engage, approach, fault, held),
         dt,
+        resolution,
     )
     u, th, n_new, s = out
     return u, th, n_new, dF, status, s, sup
@@ -417,6 +423,7 @@ def supervised_step_into(
     tau_max,
     screened,
     dt,
+    resolution,
 ):
     """:func:`supervised_step` into caller-owned arrays: out = (u (n,), theta_out (2,),
     n_out (d,), s (n,)) is written (theta_out, n_out may alias theta_hat, n_hat_s); ``sup``
@@ -448,10 +455,16 @@ def supervised_step_into(
         adapt,
         engage,
         v_app,
+        resolution,
     )
+    damped = resolution[3] > 0.0 and jm < law.DAMPING_FROM
+    # Damped least squares keeps J W J^T + rho^2 I invertible: a small measure is no fault then.
+    jm_fault = 1.0 if resolution[3] > 0.0 else jm
     status, dF_dot = supervise_output(
-        u, th_dot, n_dot, dF_dot, jm, terms[2], D, qd, theta_hat, theta_ref, cfg, tau_max, screened
+        u, th_dot, n_dot, dF_dot, jm_fault, terms[2], D, qd, theta_hat, theta_ref, cfg, tau_max, screened
     )
+    if damped and status == ADAPTING:
+        status = DAMPED
     dF = law.euler_update_into(
         theta_hat,
         n_hat_s,
@@ -582,6 +595,7 @@ class SupervisedController:
             fault,
             held,
             dt,
+            ctrl.resolution(q_use, qd_use),
         )
         new_inner = replace(inner, theta_hat=th, n_hat=n_new, delta_F=float(dF))
         info = {"s": s, "p": p, "status": int(status), "f_used": f_use}

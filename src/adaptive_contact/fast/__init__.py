@@ -34,7 +34,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from ..controller.law import SINGULARITY_TOL
+from ..controller.adaptive import singular_reason
 from ..controller.safety import STATUS_NAMES
 from ..errors import SimulationError, SingularityError
 from ..metrics import settled_or_null, stiffness_report
@@ -96,11 +96,7 @@ def _stop_reason(prob: FastProblem, info: np.ndarray) -> str:
     if code == L.OUT_SINGULAR:
         q = info[L.I_Q : L.I_Q + prob.n]
         jm = float(info[L.I_JM])
-        return (
-            f"singular: rigid-tip Jacobian is singular at t = {t:.4f} s, q = {np.round(q, 4).tolist()} "
-            f"(|det J|/prod||J_i|| = {jm:.2e} < {SINGULARITY_TOL}); keep the arm away from "
-            "stretched or folded poses"
-        )
+        return "singular: " + singular_reason(t, q, jm)
     if code == L.OUT_DIVERGED:
         return f"diverged: joint state became non-finite or faster than {DIVERGENCE_SPEED:g} at t = {t:.4f} s"
     return ""
@@ -357,11 +353,7 @@ class FastController:
             qd = np.asarray(qd, dtype=float)
         status = self._step(self._P, self.state, self._scr, q, qd, float(f), float(t), self._u)
         if status < 0:
-            raise SingularityError(
-                f"rigid-tip Jacobian is singular at t = {t:.4f} s, q = "
-                f"{np.round(q, 4).tolist()}; keep the arm away from stretched or "
-                "folded poses"
-            )
+            raise SingularityError(singular_reason(t, q))
         self.status = status
         return self._u.copy()
 

@@ -438,6 +438,9 @@ def controller_update(pb, w, S, q, qd, f, t, u):
         adapt,
         engage,
         v_app,
+        # The compiled loop's robots are square and undamped (rho = 0): the law inverts J and
+        # reads none of the resolution's arrays.
+        (w.qd_use, w.qd_use, w.qd_use, 0.0),
     )
     w.flags[F_JM] = jm
     status = 0

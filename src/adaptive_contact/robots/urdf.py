@@ -10,12 +10,18 @@ convention. Eq (21) needs Jdot times the reference velocity qd_r, so Jdot is a m
 the vector Jdot qd of the frame's classical acceleration.
 
 The task position is the tip's world coordinates along ``axes`` (all three by default; a
-planar arm moving in the x-y plane uses ``axes = (0, 1)``). An arm with more driven joints than
-that serves a square task by ``posture``: those joints' own coordinates are appended to the task
-(p = [tip; q_posture], J = [J_tip; selection rows], Jdot = [Jdot_tip; 0]), rows on which the
-generalised normal n = [n_s; 0] is zero, so the controller regulates them to a posture
-reference exactly as the paper's theory treats the non-force rows of a pose task, and the
-Lyapunov argument holds unchanged.
+planar arm moving in the x-y plane uses ``axes = (0, 1)``). A pose task (``orientation``, the
+held orientation R_ref as URDF roll-pitch-yaw) appends three orientation coordinates, the
+rotation vector phi = log(R_ref^T R) of the tip frame's orientation R relative to R_ref, so
+that p = [tip; phi] (m = 6, d = 3) is a true coordinate: its Jacobian is the analytic one,
+J_phi = Jr^-1(phi) R^T J_omega (Jr the right Jacobian of SO(3), J_omega the angular rows), and
+Jdot its exact time derivative. An arm with more driven joints than task coordinates is
+redundant (the controller's weighted pseudo-inverse resolves it) or serves a square task by
+``posture``: those joints' own coordinates are appended to the task (p = [...; q_posture],
+J = [...; selection rows], Jdot = [...; 0]). On orientation and posture rows the generalised
+normal n = [n_s; 0] is zero, so the controller regulates them to their reference as the
+paper's theory treats the non-force rows of a pose task, and the Lyapunov argument holds
+unchanged.
 
 Named URDFs: the project's own (``planar_2link``, ``arm3``) and, with the ``example-robot-data``
 wheel installed, ``ur5`` and ``panda`` (:data:`BUNDLED`).
@@ -86,13 +92,35 @@ def urdf_path(name_or_path: str, relative_to: Path | None = None) -> Path:
     return p
 
 
+def _skew(v):
+    return np.array(
+        [[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]], dtype=np.result_type(v, float)
+    )
+
+
+def right_jacobian_inverse(phi):
+    """Jr(phi)^-1 of SO(3): d/dt log(R) = Jr^-1(phi) omega_b for R = exp([phi]x) turning at the
+    body rate omega_b (Pinocchio's ``Jlog3``). Written to take a complex phi, so that its
+    derivative along a direction follows by the complex step."""
+    K = _skew(phi)
+    th2 = phi @ phi
+    if abs(th2) < 1e-8:
+        c = 1.0 / 12.0 + th2 / 720.0
+    else:
+        th = np.sqrt(th2)
+        c = 1.0 / th2 - (1.0 + np.cos(th)) / (2.0 * th * np.sin(th))
+    return np.eye(3) + 0.5 * K + c * (K @ K)
+
+
 @dataclass(frozen=True, eq=False)
 class UrdfRobot:
     """A serial arm from ``urdf`` (a bundled name or a path) with the rigid tip ``tip_offset``
     (m, in the ``tip_frame``'s coordinates). ``joints``: the joints the controller drives (default:
     every joint); the others are locked at ``locked`` (rad or m, default 0). ``gravity_world`` (m/s^2,
     world axes); the base placed at ``base_xyz`` (m) turned by ``base_rpy`` (rad, URDF
-    roll-pitch-yaw). ``axes``: the world axes of the task position."""
+    roll-pitch-yaw). ``axes``: the world axes of the task position. ``orientation``: the tip
+    frame's held orientation (rad, world roll-pitch-yaw) of a pose task (None: a position task).
+    ``posture``: driven joints whose coordinates join the task."""
 
     urdf: str
     tip_frame: str
@@ -104,6 +132,7 @@ class UrdfRobot:
     base_rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
     axes: tuple[int, ...] = (0, 1, 2)
     posture: tuple[str, ...] = ()
+    orientation: tuple[float, float, float] | None = None
     relative_to: Path | None = None
     model: object = field(init=False, repr=False)
     data: object = field(init=False, repr=False)
@@ -112,6 +141,7 @@ class UrdfRobot:
     posture_index: tuple[int, ...] = field(init=False, repr=False)
     effort_limit: np.ndarray = field(init=False, repr=False)
     position_limits: tuple[np.ndarray, np.ndarray] = field(init=False, repr=False)
+    R_ref: np.ndarray | None = field(init=False, repr=False)
 
     def __post_init__(self):
         pin = _pinocchio()
@@ -166,6 +196,11 @@ class UrdfRobot:
         if not axes or len(set(axes)) != len(axes) or not set(axes) <= {0, 1, 2}:
             raise ScenarioError(f"[robot] axes must be distinct world axes among 0, 1, 2, got {list(axes)}")
         set_ = object.__setattr__
+        if self.orientation is not None and axes != (0, 1, 2):
+            raise ScenarioError(
+                "[robot] a pose task (orientation_rpy_deg) needs the 3-D position: plane = 'xyz'"
+            )
+        set_(self, "R_ref", None if self.orientation is None else pin.rpy.rpyToMatrix(*self.orientation))
         set_(self, "axes", axes)
         set_(self, "model", model)
         set_(self, "data", model.createData())
@@ -188,8 +223,12 @@ class UrdfRobot:
         return int(self.model.nv)
 
     @property
+    def pose(self) -> bool:
+        return self.R_ref is not None
+
+    @property
     def task_dim(self) -> int:
-        return len(self.axes) + len(self.posture_index)
+        return len(self.axes) + (3 if self.pose else 0) + len(self.posture_index)
 
     @property
     def position_dim(self) -> int:
@@ -209,21 +248,51 @@ class UrdfRobot:
         pin.computeJointJacobiansTimeVariation(model, data, q, qd)  # the joint Jacobians too
         pin.updateFramePlacements(model, data)
         rf = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+        J6 = np.array(pin.getFrameJacobian(model, data, self.tip_id, rf))
+        dJ6 = np.array(pin.getFrameJacobianTimeVariation(model, data, self.tip_id, rf))
+        p, J, Jdot = self._task_rows(q, qd, J6, dJ6)
+        return M, C, g, p, J, Jdot
+
+    def _task_rows(self, q, qd, J6, dJ6=None):
+        """(p, J, Jdot) of the task from the tip frame's placement (``data.oMf``, updated) and
+        its 6 x n Jacobian J6 (LOCAL_WORLD_ALIGNED) and time variation dJ6 (None: Jdot None):
+        the position rows, the orientation rows of a pose task, the posture rows."""
         rows = list(self.axes)
-        p = np.array(data.oMf[self.tip_id].translation)[rows]
-        J = np.array(pin.getFrameJacobian(model, data, self.tip_id, rf))[rows]
-        Jdot = np.array(pin.getFrameJacobianTimeVariation(model, data, self.tip_id, rf))[rows]
-        return M, C, g, self._posture_p(q, p), self._posture_J(J), self._posture_J(Jdot, moving=False)
+        tip = self.data.oMf[self.tip_id]
+        p, J = [np.array(tip.translation)[rows]], [J6[rows]]
+        Jdot = None if dJ6 is None else [dJ6[rows]]
+        if self.pose:
+            phi, Jo, dJo = self._orientation_rows(
+                np.array(tip.rotation), J6[3:], qd, None if dJ6 is None else dJ6[3:]
+            )
+            p.append(phi)
+            J.append(Jo)
+            if Jdot is not None:
+                Jdot.append(dJo)
+        if self.posture_index:
+            idx = list(self.posture_index)
+            sel = np.eye(self.n_joints)[idx]
+            p.append(np.asarray(q, dtype=float)[idx])
+            J.append(sel)
+            if Jdot is not None:
+                Jdot.append(np.zeros_like(sel))
+        return np.concatenate(p), np.vstack(J), None if Jdot is None else np.vstack(Jdot)
 
-    def _posture_p(self, q, p):
-        """p with the posture joints' coordinates appended (``posture``)."""
-        return np.concatenate([p, np.asarray(q, dtype=float)[list(self.posture_index)]])
-
-    def _posture_J(self, J, moving: bool = True):
-        """J with the posture rows appended: rows of the identity (``moving``), or zero rows for
-        their time derivative."""
-        rows = np.eye(self.n_joints)[list(self.posture_index)]
-        return np.vstack([J, rows if moving else np.zeros_like(rows)])
+    def _orientation_rows(self, R, Jw, qd, dJw):
+        """phi = log(R_ref^T R), J_phi = Jr^-1(phi) R^T Jw and its time derivative (None
+        without dJw). Jw, dJw: the world angular rows of the Jacobian and their derivative."""
+        pin = _pinocchio()
+        phi = np.array(pin.log3(self.R_ref.T @ R))
+        Jb = R.T @ Jw  # body angular rows: omega_b = Jb qd
+        A = right_jacobian_inverse(phi)
+        Jo = A @ Jb
+        if dJw is None:
+            return phi, Jo, None
+        omega_b = Jb @ np.asarray(qd, dtype=float)
+        dJb = -_skew(omega_b) @ Jb + R.T @ dJw  # d/dt (R^T Jw), with dR/dt = R [omega_b]x
+        h = 1e-30  # complex step: dA/dt = Im A(phi + i h phi_dot) / h, exact to rounding
+        A_dot = right_jacobian_inverse(phi + 1j * h * (A @ omega_b)).imag / h
+        return phi, Jo, A_dot @ Jb + A @ dJb
 
     def mass_matrix(self, q):
         """M(q) from ``crba``, whose upper triangle is mirrored."""
@@ -255,10 +324,17 @@ class UrdfRobot:
         return np.array(J)[list(self.axes)]
 
     def fk(self, q):
-        return self._posture_p(q, self.tip_position(q))
+        pin = _pinocchio()
+        pin.framesForwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
+        return self._task_rows(q, np.zeros(self.n_joints), np.zeros((6, self.n_joints)))[0]
 
     def jacobian(self, q):
-        return self._posture_J(self.tip_jacobian(q))
+        pin = _pinocchio()
+        rf = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+        q = np.asarray(q, dtype=float)
+        J6 = np.array(pin.computeFrameJacobian(self.model, self.data, q, self.tip_id, rf))
+        pin.updateFramePlacements(self.model, self.data)
+        return self._task_rows(q, np.zeros(self.n_joints), J6)[1]
 
     def jacobian_dot(self, q, qd):
         return self.terms(q, qd)[5]
@@ -275,6 +351,8 @@ class UrdfRobot:
         pin.updateFramePlacements(self.model, self.data)
         rf = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
         a = np.array(pin.getFrameClassicalAcceleration(self.model, self.data, self.tip_id, rf).linear)
+        if self.pose:
+            raise ValueError("classical_acceleration checks position tasks only")
         return np.concatenate([a[list(self.axes)], np.zeros(len(self.posture_index))])
 
     def forward_dynamics(self, q, qd, tau):
@@ -287,8 +365,10 @@ class UrdfRobot:
         return 0.5 * qd @ self.mass_matrix(q) @ qd
 
     def inverse_kinematics(self, p_t, seed=None, tol: float = 1e-10, iterations: int = 200) -> np.ndarray:
-        """Joint values placing the rigid tip at ``p_t`` (m, task axes), by damped least squares
-        from ``seed`` (default: mid-range of the joint limits where they are finite, else 0).
+        """Joint values placing the rigid tip at ``p_t`` (m, task axes), and for a pose task
+        turning the tip frame to the held orientation, by damped least squares from ``seed``
+        (default: mid-range of the joint limits where they are finite, else 0); a redundant
+        arm's self-motion keeps it near the seed.
 
         Raises ScenarioError when no iterate comes within 1e-6 m (the point is out of reach)."""
         target = np.asarray(p_t, dtype=float)[: self.position_dim]
@@ -297,22 +377,32 @@ class UrdfRobot:
             finite = np.isfinite(lo) & np.isfinite(hi) & (hi - lo < 1e3)
             seed = np.where(finite, 0.5 * (lo + hi), 0.0)
         q = np.array(seed, dtype=float)
-        err = target - self.tip_position(q)
+        q_seed = q.copy()
+        k = self.position_dim + (3 if self.pose else 0)  # position and orientation rows
+
+        def error(q):
+            p = self.fk(q)[:k]
+            return np.concatenate([target - p[: self.position_dim], -p[self.position_dim : k]])
+
+        err = error(q)
         for _ in range(iterations):
             if np.linalg.norm(err) < tol:
                 break
-            J = self.tip_jacobian(q)
+            J = self.jacobian(q)[:k]
             lam = 1e-6 + 1e-2 * min(1.0, float(np.linalg.norm(err)))
-            step = J.T @ np.linalg.solve(J @ J.T + lam**2 * np.eye(J.shape[0]), err)
+            J_pinv = J.T @ np.linalg.inv(J @ J.T + lam**2 * np.eye(k))
+            # a redundant arm's null-space motion stays near the seed
+            step = J_pinv @ err + 0.5 * (q_seed - q - J_pinv @ (J @ (q_seed - q)))
             q = q + step * min(1.0, 0.5 / max(float(np.max(np.abs(step))), 1e-300))
-            err = target - self.tip_position(q)
+            err = error(q)
         revolute = np.array([j.shortname().startswith("JointModelR") for j in self.model.joints[1:]])
         q = np.where(revolute, (q + np.pi) % (2 * np.pi) - np.pi, q)
         if np.linalg.norm(err) > 1e-6:
+            what = "rigid-tip point" if not self.pose else "rigid-tip pose (point and orientation_rpy_deg)"
             raise ScenarioError(
-                f"rigid-tip point {np.round(target, 5).tolist()} is out of reach of the {self.urdf} "
-                f"arm (closest {np.linalg.norm(err) * 1e3:.2f} mm away); move the contact point or "
-                "the surface, or give [initial] joints"
+                f"{what} {np.round(target, 5).tolist()} is out of reach of the {self.urdf} "
+                f"arm (closest {np.linalg.norm(err) * 1e3:.2f} mm or mrad away); move the contact "
+                "point or the surface, or give [initial] joints"
             )
         lo, hi = self.position_limits
         outside = [self.joint_names[i] for i in np.flatnonzero((q < lo - 1e-9) | (q > hi + 1e-9))]

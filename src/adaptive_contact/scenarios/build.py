@@ -11,7 +11,7 @@ from .. import contact as contact_mod
 from .. import cost
 from .. import trajectories as traj
 from ..controller import AdaptiveController, Gains
-from ..controller.law import SINGULARITY_TOL, jacobian_measure
+from ..controller.law import SINGULARITY_TOL, task_measure
 from ..controller.safety import SafetyConfig, SupervisedController
 from ..errors import ScenarioError
 from ..geometry import normal_from_angle
@@ -65,11 +65,21 @@ class Setup:
         )
 
 
-def posture_reference(position, robot, q0):
-    """The position reference, followed by the posture joints' initial values for an arm that
-    holds some joints in its task (UrdfRobot ``posture``)."""
+#: [controller] damping (m) of URDF arms when the scenario does not give it.
+URDF_DAMPING = 0.05
+
+
+def task_reference(position, robot, q0):
+    """The position reference, followed by the rows a URDF arm appends to its task: a pose
+    task's orientation coordinates (held at 0, the orientation R_ref) and the posture joints'
+    initial values (UrdfRobot ``posture``)."""
+    parts = [position]
+    if getattr(robot, "pose", False):
+        parts.append(traj.Constant(np.zeros(3)))
     idx = list(getattr(robot, "posture_index", ()))
-    return traj.Stacked((position, traj.Constant(q0[idx]))) if idx else position
+    if idx:
+        parts.append(traj.Constant(q0[idx]))
+    return traj.Stacked(tuple(parts)) if len(parts) > 1 else position
 
 
 def make_robot(cfg):
@@ -87,6 +97,7 @@ def make_robot(cfg):
             tuple(np.radians(cfg.base_rpy_deg)),
             tuple("xyz".index(a) for a in cfg.plane),
             tuple(cfg.posture),
+            None if cfg.orientation_rpy_deg is None else tuple(np.radians(cfg.orientation_rpy_deg)),
         )
     if isinstance(cfg, schema.PlanarRobot):
         return PlanarTwoLink(
@@ -207,7 +218,14 @@ def initial_joints(sc: schema.Scenario, robot, contact) -> np.ndarray:
                 f"than the fingertip radius {contact.radius * 1e3:.2f} mm"
             )
         p_t = pc - (contact.radius - dx0) * surf.normal
-        q0 = robot.inverse_kinematics(p_t, ini.elbow)
+        seed = ini.elbow
+        if ini.ik_seed_deg is not None:
+            if len(ini.ik_seed_deg) != n or sc.robot.type != "urdf":
+                raise ScenarioError(
+                    f"[initial] ik_seed_deg is for URDF arms, one value per driven joint ({n})"
+                )
+            seed = np.radians(ini.ik_seed_deg)
+        q0 = robot.inverse_kinematics(p_t, seed)
     elif ini.joint_angles_deg is not None:
         q0 = np.radians(np.asarray(ini.joint_angles_deg, dtype=float))
     else:
@@ -269,13 +287,10 @@ def build(sc: schema.Scenario) -> Setup:
 def _build(sc: schema.Scenario) -> Setup:
     robot = make_robot(sc.robot)
     d, n = robot.position_dim, robot.n_joints
-    if n != robot.task_dim:
+    if n < robot.task_dim:
         raise ScenarioError(
-            f"[robot] the arm drives {n} joints but the task has {robot.task_dim} coordinates; the "
-            f"controller inverts J (eqs 19-21): lock {n - robot.task_dim} joints ([robot] locked) or "
-            "hold them in the task ([robot] posture)"
-            if n > robot.task_dim
-            else f"[robot] the arm drives {n} joints but the task has {robot.task_dim} coordinates"
+            f"[robot] the arm drives {n} joints but the task has {robot.task_dim} coordinates: it "
+            "cannot serve this task; drive more joints ([robot] joints) or use a position task"
         )
     contact = make_contact(sc, d)
     q0 = initial_joints(sc, robot, contact)
@@ -294,10 +309,17 @@ def _build(sc: schema.Scenario) -> Setup:
             f"the fingertip is not in contact at t = 0: deformation {dx0 * 1e3:.3f} mm <= 0 "
             f"(tip at {np.round(p0, 5).tolist()}); move the initial pose or the surface"
         )
-    if jacobian_measure(robot.jacobian(q0)) < SINGULARITY_TOL:
-        raise ScenarioError(f"the initial pose q = {np.round(q0, 4).tolist()} is singular")
-
     c = sc.controller
+    weights = np.ones(n) if c.joint_weights is None else np.asarray(c.joint_weights, dtype=float)
+    if weights.size != n:
+        raise ScenarioError(f"[controller] joint_weights needs {n} entries, one per driven joint")
+    jm0 = task_measure(robot.jacobian(q0), weights)
+    if jm0 < SINGULARITY_TOL:
+        raise ScenarioError(
+            f"the initial pose q = {np.round(q0, 4).tolist()} is singular (Jacobian measure "
+            f"{jm0:.2e}); start away from stretched or folded poses ([initial] joints)"
+        )
+
     if len(c.D) != n:
         raise ScenarioError(f"[controller] D needs {n} entries (diagonal), got {len(c.D)}")
     if len(c.Gamma_n) != d:
@@ -311,9 +333,13 @@ def _build(sc: schema.Scenario) -> Setup:
         np.asarray(c.Gamma),
         np.asarray(c.Gamma_n),
         c.epsilon,
+        c.damping if c.damping is not None else (URDF_DAMPING if sc.robot.type == "urdf" else 0.0),
+        weights,
+        c.null_gain,
     )
     mu = c.mu if c.mu is not None else sc.contact.exponent
-    controller = base_controller = AdaptiveController(robot, gains, sc.fingertip.radius, mu)
+    rest = q0.copy() if n > robot.task_dim else None
+    controller = base_controller = AdaptiveController(robot, gains, sc.fingertip.radius, mu, rest)
 
     e = sc.estimates
     if e.normal_angle_deg is not None:
@@ -338,7 +364,7 @@ def _build(sc: schema.Scenario) -> Setup:
 
     refs = traj.References(
         make_trajectory(sc.reference.force, 0, "[reference.force]"),
-        posture_reference(make_trajectory(sc.reference.position, d, "[reference.position]"), robot, q0),
+        task_reference(make_trajectory(sc.reference.position, d, "[reference.position]"), robot, q0),
     )
     sim = sc.simulation
     grid = np.linspace(0.0, sim.duration, 2001)

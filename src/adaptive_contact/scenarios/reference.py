@@ -68,9 +68,6 @@ SEE_ALSO = {("sensors",): _MODELS, ("actuators",): _MODELS, ("safety",): _DEFENC
 # on top of paper.toml (tests/test_scenario_reference.py checks it).
 EXTRA_EXAMPLES = {
     (("reference", "force"), "constant"): '[reference.force]\ntype = "constant"\nvalue = 9.0\n',
-    (("reference", "force"), "min_jerk"): (
-        '[reference.force]\ntype = "min_jerk"\nstart = 4.0\nend = 9.0\nduration = 2.0\nt0 = 0.5\n'
-    ),
     (("reference", "force"), "ramp"): (
         '[reference.force]\ntype = "ramp"\nstart = 4.0\nend = 9.0\nduration = 2.0\nt0 = 0.5\n'
     ),

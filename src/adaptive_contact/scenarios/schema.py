@@ -76,7 +76,10 @@ class UrdfRobot(Strict):
     base at ``base_xyz`` (m) turned by ``base_rpy_deg``; ``plane``: the world axes of the task
     position (``xy`` for an arm that moves in the x-y plane). ``posture``: driven joints whose
     own coordinates join the task, held at their initial values, so that an arm with more
-    driven joints than task axes (a UR5 or a Panda for a 3-D position) serves a square task."""
+    driven joints than task axes (a UR5 or a Panda for a 3-D position) serves a square task;
+    without it such an arm is redundant and the controller resolves it by its weighted
+    pseudo-inverse. ``orientation_rpy_deg``: the tip frame's held orientation (world
+    roll-pitch-yaw, deg), which makes the task a pose task (m = 6)."""
 
     type: Literal["urdf"]
     urdf: Annotated[str, Field(min_length=1)]
@@ -89,6 +92,7 @@ class UrdfRobot(Strict):
     base_rpy_deg: tuple[Degrees, Degrees, Degrees] = (0.0, 0.0, 0.0)
     plane: Literal["xyz", "xy", "xz", "yz"] = "xyz"
     posture: list[str] = []
+    orientation_rpy_deg: tuple[Degrees, Degrees, Degrees] | None = None
 
 
 class ShiftEvent(Strict):
@@ -145,13 +149,15 @@ class Fingertip(Strict):
 
 class InitialState(Strict):
     """Either ``joint_angles_deg`` / ``joints`` (SI), or a ``contact_point`` on the surface with
-    an initial ``force`` (N), solved by inverse kinematics on the ``elbow`` branch."""
+    an initial ``force`` (N), solved by inverse kinematics on the ``elbow`` branch (planar arm)
+    or, for URDF arms, from ``ik_seed_deg`` (default: mid-range of the joint limits)."""
 
     joint_angles_deg: list[Degrees] | None = None
     joints: Vec | None = None
     contact_point: Vec | None = None
     force: real(gt=0, hi=1e6) | None = None
     elbow: Literal["up", "down"] = "up"
+    ik_seed_deg: list[Degrees] | None = None
     joint_velocities: list[Rate] | None = None
 
     @model_validator(mode="after")
@@ -238,7 +244,11 @@ class References(Strict):
 
 class Controller(Strict):
     """Gains of eqs (8), (22), (25)-(27); ``mu`` is the force-law exponent the controller
-    assumes (default: the contact's)."""
+    assumes (default: the contact's). Joint rates (eqs 19, 21): ``damping`` rho (m) of damped
+    least squares near a singularity (default 0 for the analytic robots, where a singular
+    Jacobian stops the run, and 0.05 for URDF arms); a redundant arm's ``joint_weights`` (one per
+    driven joint, default 1; a larger weight lets that joint move more) and ``null_gain`` k0 (1/s)
+    of its null-space return to the initial posture."""
 
     alpha: Gain
     beta: Gain
@@ -249,6 +259,9 @@ class Controller(Strict):
     Gamma_n: Annotated[list[Gain], Field(min_length=1)]
     epsilon: real(gt=0, lt=1) = 0.5
     mu: Exponent | None = None
+    damping: real(0, 10) | None = None
+    joint_weights: Annotated[list[Gain], Field(min_length=1)] | None = None
+    null_gain: real(0, 1e4) = 1.0
 
 
 class Estimates(Strict):
