@@ -357,3 +357,48 @@ def test_near_a_singularity_damped_least_squares_keeps_the_run_going(tmp_path):
     assert damped.outcome == "contact_lost"  # the surface is out of reach there
     undamped = build(load_scenario(f, {"controller.damping": 0.0})).run()
     assert undamped.outcome == "diverged" and undamped.result.t[-1] < 6.0
+
+
+def test_the_compiled_law_of_a_urdf_arm_is_the_plain_python_law():
+    """URDF arms run the law's kernels compiled by numba (AdaptiveController(compiled=True)):
+    the same source as the plain-Python law, so the torque, the next estimates and the rates
+    agree to round-off on the redundant pose task of panda-wipe."""
+    import dataclasses
+
+    setup = build(load_scenario("panda-wipe", {"simulation.mode": "sampled"}))
+    compiled = setup.controller
+    assert compiled.compiled
+    plain = dataclasses.replace(compiled, compiled=False)
+    state = setup.initial.controller
+    for q, qd in states(7, 4, 0.3):
+        q = setup.initial.q + q
+        meas = setup.plant.measure(setup.plant.reset(q, qd), 0.7)
+        ref = setup.references.at(0.7)
+        (u1, s1, i1), (u2, s2, i2) = (c.step(state, meas, ref, 1e-3) for c in (plain, compiled))
+        np.testing.assert_allclose(u2, u1, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(s2.as_vector(), s1.as_vector(), rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(i2["s"], i1["s"], rtol=1e-12, atol=1e-12)
+        r1, r2 = (c.evaluate(state, meas, ref)[1].as_vector() for c in (plain, compiled))
+        np.testing.assert_allclose(r2, r1, rtol=1e-11, atol=1e-13)
+
+
+@pytest.mark.parametrize("name", ["ur5", "panda"])
+def test_the_analytic_plant_of_a_urdf_arm_integrates_aba(arms, name):
+    """The analytic plant advances a URDF arm with Pinocchio's aba; its state derivative is
+    eq (3) solved with M, C, g, J from the robot's terms."""
+    from adaptive_contact.contact import ContactModel, FlatSurface
+    from adaptive_contact.plants import AnalyticPlant
+
+    robot = arms[name]
+    q0 = RNG.uniform(-1, 1, robot.n_joints)
+    p0 = robot.tip_position(q0)
+    contact = ContactModel(FlatSurface(np.array([0.0, 0.6, -0.8]), p0 + [0.0, 0.006, -0.008]), 0.02, 3e3)
+    plant = AnalyticPlant(robot, contact)
+    assert plant._aba
+    for q, qd in states(robot.n_joints, 4, 1.0):
+        u = RNG.normal(size=robot.n_joints)
+        x = np.concatenate([q0 + 0.005 * q, qd])  # the fingertip stays pressed
+        M, C, g, p, J, _ = robot.terms(x[: robot.n_joints], qd)
+        f = contact.force(p, 0.0)
+        qdd = np.linalg.solve(M, u - C @ qd - g - J[:3].T @ contact.surface.normal * f)
+        np.testing.assert_allclose(plant.derivative(x, u, 0.0)[robot.n_joints :], qdd, rtol=1e-9, atol=1e-9)

@@ -16,6 +16,25 @@ from . import law
 DAMPED = 6
 
 
+_COMPILED_STEP = []
+
+
+def compiled_law_step():
+    """:func:`.law.law_step_into` compiled by numba (cached on disk; compiled on first use for
+    each argument layout). Inlining the kernels makes numba's pedantic IR checks warn
+    (NumbaIRAssumptionWarning, numba's own category); the result is pinned to the plain-Python
+    law by the tests, so that category is silenced."""
+    if not _COMPILED_STEP:
+        import warnings
+
+        from numba import njit
+        from numba.core.errors import NumbaIRAssumptionWarning
+
+        warnings.filterwarnings("ignore", category=NumbaIRAssumptionWarning)
+        _COMPILED_STEP.append(njit(cache=True)(law.law_step_into))
+    return _COMPILED_STEP[0]
+
+
 def singular_reason(t: float, q, jm: float | None = None) -> str:
     """The one line of a run stopped at a singular Jacobian (every engine says it so)."""
     measure = "" if jm is None else f" (|det J|/prod||J_i|| = {jm:.2e} < {law.SINGULARITY_TOL})"
@@ -127,6 +146,8 @@ class AdaptiveController:
     ``model`` is the controller's own model of the robot (eq 22 is model based); ``radius`` the
     fingertip radius r (m); ``mu`` the exponent of the assumed force law (Remark 2); ``rest``
     the posture (n,) a redundant arm's null-space motion returns to (None: no null-space motion).
+    ``compiled``: run the law's kernels compiled by numba (the same source, :func:`compiled_law_step`)
+    instead of as plain Python; the results agree to round-off.
     """
 
     model: RobotModel
@@ -134,8 +155,13 @@ class AdaptiveController:
     radius: float
     mu: float = 1.0
     rest: np.ndarray | None = None
+    compiled: bool = False
     _gvec: np.ndarray = field(init=False, repr=False)
     _weights: np.ndarray = field(init=False, repr=False)
+    _fixed_resolution: tuple = field(init=False, repr=False)
+    _dims: tuple = field(init=False, repr=False)
+    _null_motion: bool = field(init=False, repr=False)
+    _work_shape: tuple = field(init=False, repr=False)
     continuous = True  # evaluate() gives the rates of continuous time
 
     def __post_init__(self):
@@ -158,6 +184,13 @@ class AdaptiveController:
         if w is not None and w.size != n:
             raise ScenarioError(f"joint weights need {n} entries, one per driven joint, got {w.size}")
         object.__setattr__(self, "_weights", np.ones(n) if w is None else w)
+        object.__setattr__(self, "_dims", (n, m, self.model.position_dim))
+        object.__setattr__(self, "_null_motion", n > m and self.rest is not None)
+        object.__setattr__(self, "_work_shape", law.law_work_shape(n, m))
+        zeros = np.zeros(n)
+        object.__setattr__(
+            self, "_fixed_resolution", (self._weights, zeros, zeros, float(self.gains.damping))
+        )
         if self.rest is not None:
             rest = np.asarray(self.rest, dtype=float)
             if rest.shape != (n,) or not np.all(np.isfinite(rest)):
@@ -178,20 +211,18 @@ class AdaptiveController:
 
     @property
     def redundant(self) -> bool:
-        return self.model.n_joints > self.model.task_dim
+        return self._dims[0] > self._dims[1]
 
     def resolution(self, q, qd) -> tuple:
         """(w, z, z_dot, rho) of :func:`.law.adaptive_law_into` at (q, qd): the null-space
         posture rate z = -k0 (q - rest) of a redundant arm (zero without ``rest`` or
         redundancy) and the damping rho."""
-        n = self.model.n_joints
-        if self.redundant and self.rest is not None:
+        if self._null_motion:
             k0 = self.gains.null_gain
             z = -k0 * (np.asarray(q, dtype=float) - self.rest)
             z_dot = -k0 * np.asarray(qd, dtype=float)
-        else:
-            z, z_dot = np.zeros(n), np.zeros(n)
-        return self._weights, z, z_dot, float(self.gains.damping)
+            return self._weights, z, z_dot, float(self.gains.damping)
+        return self._fixed_resolution  # read-only to the law
 
     def damped(self, jm: float) -> bool:
         """Whether damped least squares acted at this Jacobian measure."""
@@ -225,33 +256,23 @@ class AdaptiveController:
             raise ScenarioError(f"initial theta_hat must be [theta0 > 0, theta1], got {theta_hat.tolist()}")
         return ControllerState(theta_hat.copy(), n_hat.copy(), float(delta_F), n_hat.copy())
 
-    def evaluate(self, state: ControllerState, meas: Measurement, ref: Reference, adapt=True):
-        """Torque and estimate rates at one instant: (u, StateRates, info dict).
-
-        info holds s (n,), p_r_dot, p_r_ddot (m,), and jac_measure, and status = DAMPED where
-        damped least squares acted. Raises SingularityError at a singular Jacobian when the
-        damping is 0.
-        """
-        M, C, g, p, J, Jdot = self.model.terms(meas.q, meas.qd)
+    def _law(self, state: ControllerState, meas: Measurement, ref: Reference, adapt: bool, dt: float):
+        """:func:`.law.law_step_into` at this measurement (compiled when ``compiled``): the law's
+        outputs, and the estimates after a step of dt (dt = 0: none)."""
+        terms = self.model.terms(meas.q, meas.qd)
+        n, m, d = self._dims
+        out = (np.empty(n), np.empty(2), np.empty(d), np.empty(n), np.empty(m), np.empty(m))
+        nxt = (np.empty(2), np.empty(d))
         g_ = self.gains
-        u, th_dot, n_dot, dF_dot, s, pr_dot, pr_ddot, jm = law.adaptive_law(
-            M,
-            C,
-            g,
-            p,
-            J,
-            Jdot,
+        fn = compiled_law_step() if self.compiled else law.law_step_into
+        dF_dot, jm, dF_next = fn(
+            out,
+            np.empty(self._work_shape),
+            terms,
             np.asarray(meas.qd, dtype=float),
             float(meas.f),
-            ref.fd,
-            ref.fd_dot,
-            ref.fd_ddot,
-            ref.pd,
-            ref.pd_dot,
-            ref.pd_ddot,
-            state.theta_hat,
-            state.n_hat,
-            state.delta_F,
+            (float(ref.fd), float(ref.fd_dot), float(ref.fd_ddot), ref.pd, ref.pd_dot, ref.pd_ddot),
+            (state.theta_hat, state.n_hat, float(state.delta_F)),
             state.n0,
             self._gvec,
             g_.D,
@@ -259,27 +280,31 @@ class AdaptiveController:
             g_.Gamma_n,
             1.0 if adapt else 0.0,
             self.resolution(meas.q, meas.qd),
+            float(dt),
+            nxt,
         )
         if jm < law.SINGULARITY_TOL and self.gains.damping == 0:
             raise SingularityError(singular_reason(meas.t, meas.q, jm))
-        info = {"s": s, "p_r_dot": pr_dot, "p_r_ddot": pr_ddot, "jac_measure": jm, "p": p}
-        if self.damped(jm):
+        u, th_dot, n_dot, s, pr_dot, pr_ddot = out
+        info = {"s": s, "p_r_dot": pr_dot, "p_r_ddot": pr_ddot, "jac_measure": jm, "p": terms[3]}
+        if jm < law.DAMPING_FROM and self.gains.damping > 0:
             info["status"] = DAMPED
-        return u, StateRates(th_dot, n_dot, dF_dot), info
+        return u, (th_dot, n_dot, dF_dot), info, (nxt[0], nxt[1], dF_next)
+
+    def evaluate(self, state: ControllerState, meas: Measurement, ref: Reference, adapt=True):
+        """Torque and estimate rates at one instant: (u, StateRates, info dict).
+
+        info holds s (n,), p_r_dot, p_r_ddot (m,), and jac_measure, and status = DAMPED where
+        damped least squares acted. Raises SingularityError at a singular Jacobian when the
+        damping is 0.
+        """
+        u, rates, info, _ = self._law(state, meas, ref, adapt, 0.0)
+        return u, StateRates(*rates), info
 
     def step(self, state: ControllerState, meas: Measurement, ref: Reference, dt: float, adapt=True):
-        """One sampled-data step: (u, next state, info). The torque is held for dt seconds."""
-        u, rates, info = self.evaluate(state, meas, ref, adapt)
-        th, n_new, dF = law.euler_update(
-            state.theta_hat,
-            state.n_hat,
-            state.delta_F,
-            rates.theta_hat,
-            rates.n_hat,
-            rates.delta_F,
-            dt,
-            state.n0,
-            self.gains.Gamma_n,
-            self.gains.epsilon,
-        )
-        return u, replace(state, theta_hat=th, n_hat=n_new, delta_F=float(dF)), info
+        """One sampled-data step: (u, next state, info). The torque is held for dt seconds; the
+        estimates advance by forward Euler and return onto S (:func:`.law.euler_update_into`)."""
+        if not dt > 0:
+            raise ScenarioError(f"the controller's step needs a period dt > 0, got {dt}")
+        u, _, info, (th, n_new, dF) = self._law(state, meas, ref, adapt, dt)
+        return u, ControllerState(th, n_new, float(dF), state.n0), info

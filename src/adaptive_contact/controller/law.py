@@ -623,6 +623,56 @@ def adaptive_law_into(
     return delta_F_dot, jm
 
 
+@register_jitable
+def law_step_into(
+    out, work, terms, qd, f, refs, estimates, n0, gains, D, Gamma, Gamma_n, adapt, resolution, dt, next_out
+):
+    """The plain law (engage = 1) and, for dt > 0, the Euler update of the estimates, in one
+    call: the entry point the compiled controller step of :class:`AdaptiveController` calls.
+
+    estimates = (theta_hat, n_hat_s, delta_F); next_out = (theta_next (2,), n_next (d,)), written
+    when dt > 0. Returns (delta_F_dot, jac_measure, next delta_F)."""
+    theta_hat, n_hat_s, delta_F = estimates
+    dF_dot, jm = adaptive_law_into(
+        out,
+        work,
+        terms,
+        qd,
+        f,
+        refs,
+        theta_hat,
+        n_hat_s,
+        delta_F,
+        n0,
+        gains,
+        D,
+        Gamma,
+        Gamma_n,
+        adapt,
+        1.0,
+        0.0,
+        resolution,
+    )
+    dF_next = delta_F
+    if dt > 0.0:
+        theta_next, n_next = next_out
+        dF_next = euler_update_into(
+            theta_hat,
+            n_hat_s,
+            delta_F,
+            out[1],
+            out[2],
+            dF_dot,
+            dt,
+            n0,
+            Gamma_n,
+            gains[EPSILON],
+            theta_next,
+            n_next,
+        )
+    return dF_dot, jm, dF_next
+
+
 @register_jitable(inline="always")
 def euler_update_into(
     theta_hat,

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -22,6 +22,11 @@ class AnalyticPlant:
     contact: ContactModel
     substeps: int = 1
     ideal = True  # measure() is the truth, advance() applies u as given
+    _aba: bool = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self):
+        fd = hasattr(self.robot, "forward_dynamics") and hasattr(self.robot, "tip_point_jacobian")
+        object.__setattr__(self, "_aba", fd)
 
     @property
     def n_joints(self) -> int:
@@ -53,10 +58,17 @@ class AnalyticPlant:
         return J.T @ n * f, f
 
     def derivative(self, x, u, t):
-        """x_dot = [qd, qdd] with qdd from eq (3)."""
+        """x_dot = [qd, qdd] with qdd from eq (3); by the robot's own forward dynamics (a URDF
+        arm's ``aba``) where it has them, else M^-1 (u - C qd - g - J^T n f)."""
         q, qd = self.joint_state(x)
-        M, C, g, p, J, _ = self.robot.terms(q, qd)
         s = self.contact.surface_at(t)
+        if self._aba:
+            p, J = self.robot.tip_point_jacobian(q)
+            dx = self.contact.radius - s.normal @ (s.point - p)
+            f = self.contact.force_of_deformation(dx, t)
+            qdd = self.robot.forward_dynamics(q, qd, u - J.T @ s.normal * f)
+            return np.concatenate([qd, qdd])
+        M, C, g, p, J, _ = self.robot.terms(q, qd)
         dx = self.contact.radius - s.normal @ (s.point - p[: s.normal.size])
         f = self.contact.force_of_deformation(dx, t)
         n = np.zeros(p.size)

@@ -142,6 +142,9 @@ class UrdfRobot:
     effort_limit: np.ndarray = field(init=False, repr=False)
     position_limits: tuple[np.ndarray, np.ndarray] = field(init=False, repr=False)
     R_ref: np.ndarray | None = field(init=False, repr=False)
+    _rows: object = field(init=False, repr=False)
+    _lower: np.ndarray = field(init=False, repr=False)
+    _lwa: object = field(init=False, repr=False)
 
     def __post_init__(self):
         pin = _pinocchio()
@@ -202,6 +205,9 @@ class UrdfRobot:
             )
         set_(self, "R_ref", None if self.orientation is None else pin.rpy.rpyToMatrix(*self.orientation))
         set_(self, "axes", axes)
+        set_(self, "_rows", list(axes) if axes != (0, 1, 2) else slice(0, 3))
+        set_(self, "_lower", np.tril(np.ones((model.nv, model.nv), dtype=bool), -1))
+        set_(self, "_lwa", pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
         set_(self, "model", model)
         set_(self, "data", model.createData())
         set_(self, "tip_id", tip_id)
@@ -237,19 +243,18 @@ class UrdfRobot:
     # ------------------------------------------------------------------------------- terms
 
     def terms(self, q, qd):
-        """(M, C, g, p, J, Jdot) at (q, qd)."""
+        """(M, C, g, p, J, Jdot) at (q, qd), as C-ordered arrays."""
         pin = _pinocchio()
         model, data = self.model, self.data
         q = np.asarray(q, dtype=float)
         qd = np.asarray(qd, dtype=float)
         M = self.mass_matrix(q)
-        C = np.array(pin.computeCoriolisMatrix(model, data, q, qd))
+        C = np.ascontiguousarray(pin.computeCoriolisMatrix(model, data, q, qd))
         g = np.array(pin.computeGeneralizedGravity(model, data, q))
         pin.computeJointJacobiansTimeVariation(model, data, q, qd)  # the joint Jacobians too
         pin.updateFramePlacements(model, data)
-        rf = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
-        J6 = np.array(pin.getFrameJacobian(model, data, self.tip_id, rf))
-        dJ6 = np.array(pin.getFrameJacobianTimeVariation(model, data, self.tip_id, rf))
+        J6 = pin.getFrameJacobian(model, data, self.tip_id, self._lwa)
+        dJ6 = pin.getFrameJacobianTimeVariation(model, data, self.tip_id, self._lwa)
         p, J, Jdot = self._task_rows(q, qd, J6, dJ6)
         return M, C, g, p, J, Jdot
 
@@ -257,14 +262,17 @@ class UrdfRobot:
         """(p, J, Jdot) of the task from the tip frame's placement (``data.oMf``, updated) and
         its 6 x n Jacobian J6 (LOCAL_WORLD_ALIGNED) and time variation dJ6 (None: Jdot None):
         the position rows, the orientation rows of a pose task, the posture rows."""
-        rows = list(self.axes)
+        rows = self._rows
         tip = self.data.oMf[self.tip_id]
-        p, J = [np.array(tip.translation)[rows]], [J6[rows]]
-        Jdot = None if dJ6 is None else [dJ6[rows]]
+        p = np.array(tip.translation[rows])
+        J = np.ascontiguousarray(J6[rows])
+        Jdot = None if dJ6 is None else np.ascontiguousarray(dJ6[rows])
+        if not (self.pose or self.posture_index):
+            return p, J, Jdot
+        p, J, Jdot = [p], [J], None if Jdot is None else [Jdot]
         if self.pose:
-            phi, Jo, dJo = self._orientation_rows(
-                np.array(tip.rotation), J6[3:], qd, None if dJ6 is None else dJ6[3:]
-            )
+            dJw = None if dJ6 is None else dJ6[3:]
+            phi, Jo, dJo = self._orientation_rows(np.array(tip.rotation), J6[3:], qd, dJw)
             p.append(phi)
             J.append(Jo)
             if Jdot is not None:
@@ -297,8 +305,10 @@ class UrdfRobot:
     def mass_matrix(self, q):
         """M(q) from ``crba``, whose upper triangle is mirrored."""
         pin = _pinocchio()
-        M = pin.crba(self.model, self.data, np.asarray(q, dtype=float))
-        return np.triu(M) + np.triu(M, 1).T
+        upper = pin.crba(self.model, self.data, np.asarray(q, dtype=float))
+        M = np.array(upper, order="C")
+        np.copyto(M, upper.T, where=self._lower)
+        return M
 
     def coriolis(self, q, qd):
         pin = _pinocchio()
@@ -322,6 +332,16 @@ class UrdfRobot:
         rf = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
         J = pin.computeFrameJacobian(self.model, self.data, np.asarray(q, dtype=float), self.tip_id, rf)
         return np.array(J)[list(self.axes)]
+
+    def tip_point_jacobian(self, q):
+        """(p, J): the rigid tip's task-axis position (m) and its linear Jacobian, without the
+        orientation and posture rows: what the contact force needs, in one Pinocchio pass."""
+        pin = _pinocchio()
+        J6 = pin.computeFrameJacobian(
+            self.model, self.data, np.asarray(q, dtype=float), self.tip_id, self._lwa
+        )
+        rows = self._rows
+        return np.array(self.data.oMf[self.tip_id].translation[rows]), np.ascontiguousarray(J6[rows])
 
     def fk(self, q):
         pin = _pinocchio()

@@ -339,7 +339,10 @@ def _build(sc: schema.Scenario) -> Setup:
     )
     mu = c.mu if c.mu is not None else sc.contact.exponent
     rest = q0.copy() if n > robot.task_dim else None
-    controller = base_controller = AdaptiveController(robot, gains, sc.fingertip.radius, mu, rest)
+    # A URDF arm's terms come from Pinocchio in a few microseconds; its law runs compiled (the
+    # same kernels), so that the plain-Python law does not dominate its step.
+    compiled = sc.robot.type == "urdf"
+    controller = base_controller = AdaptiveController(robot, gains, sc.fingertip.radius, mu, rest, compiled)
 
     e = sc.estimates
     if e.normal_angle_deg is not None:
