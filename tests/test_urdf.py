@@ -364,11 +364,12 @@ def test_the_compiled_law_of_a_urdf_arm_is_the_plain_python_law():
     the same source as the plain-Python law, so the torque, the next estimates and the rates
     agree to round-off on the redundant pose task of panda-wipe."""
     import dataclasses
+    import pickle
 
     setup = build(load_scenario("panda-wipe", {"simulation.mode": "sampled"}))
     compiled = setup.controller
     assert compiled.compiled
-    plain = dataclasses.replace(compiled, compiled=False)
+    plain = dataclasses.replace(pickle.loads(pickle.dumps(compiled)), compiled=False)  # as a worker gets it
     state = setup.initial.controller
     for q, qd in states(7, 4, 0.3):
         q = setup.initial.q + q

@@ -16,10 +16,11 @@ Figures (keys of :func:`run_benchmarks`):
 * ``controller_step_us`` -- one :meth:`~adaptive_contact.fast.FastController.step` called from
   Python, as inside a real 1 kHz loop (timeit over many calls; the reference controller's
   ``step`` is timed beside it).
-* ``urdf_controller_step_us`` -- one step of the readable controller on the UR5 of
-  ``ur5-tilted-table`` (its M, C, g, p, J, Jdot from Pinocchio; ``urdf_terms_us`` is the
-  Pinocchio terms alone), and ``urdf_run_s`` that scenario's 10-s run at 1 kHz on the
-  analytic plant (reference engine). None where Pinocchio or the UR5 model is not installed.
+* ``urdf_controller_step_us`` -- one ``step`` of the scenario's controller on the UR5 of
+  ``ur5-tilted-table`` (its M, C, g, p, J, Jdot from Pinocchio, the law compiled as URDF arms
+  run it; ``urdf_terms_us`` is the Pinocchio terms alone; best of seven timings), and
+  ``urdf_run_s`` that scenario's 10-s run at 1 kHz on the analytic plant (reference engine,
+  Pinocchio's ``aba``). None where Pinocchio or the UR5 model is not installed.
 * ``warm_first_result_s`` -- a fresh ``python -c`` process with the cache warm, from its launch
   to its first finished paper run on the fast path (best of three; the interpreter's teardown
   after the result is not counted); ``cold_first_result_s`` the same with an empty cache (numba
@@ -66,8 +67,8 @@ def _urdf_figures() -> dict:
     ref = setup.references.at(0.5)
     state0 = setup.initial.controller
     n = 2000
-    step = min(timeit.repeat(lambda: setup.controller.step(state0, meas, ref, mode.dt), number=n, repeat=3))
-    terms = min(timeit.repeat(lambda: setup.robot.terms(meas.q, meas.qd), number=n, repeat=3))
+    step = min(timeit.repeat(lambda: setup.controller.step(state0, meas, ref, mode.dt), number=n, repeat=7))
+    terms = min(timeit.repeat(lambda: setup.robot.terms(meas.q, meas.qd), number=n, repeat=7))
     runs = []
     for _ in range(2):
         t0 = time.perf_counter()

@@ -49,12 +49,18 @@ BUNDLED = {
 }
 
 
+_PIN = []
+
+
 def _pinocchio():
-    try:
-        import pinocchio
-    except ImportError:
-        raise ScenarioError("URDF robots need Pinocchio: pip install 'adaptive-contact[urdf]'") from None
-    return pinocchio
+    """The pinocchio module, imported on first use (a ScenarioError when it is not installed)."""
+    if not _PIN:
+        try:
+            import pinocchio
+        except ImportError:
+            raise ScenarioError("URDF robots need Pinocchio: pip install 'adaptive-contact[urdf]'") from None
+        _PIN.append(pinocchio)
+    return _PIN[0]
 
 
 def example_robot_data_root() -> Path:
