@@ -403,3 +403,24 @@ def test_the_analytic_plant_of_a_urdf_arm_integrates_aba(arms, name):
         f = contact.force(p, 0.0)
         qdd = np.linalg.solve(M, u - C @ qd - g - J[:3].T @ contact.surface.normal * f)
         np.testing.assert_allclose(plant.derivative(x, u, 0.0)[robot.n_joints :], qdd, rtol=1e-9, atol=1e-9)
+
+
+def test_a_square_pose_task_keeps_the_lyapunov_identity(tmp_path):
+    """The UR5 with all six joints driven and its tool held pointing down: a non-redundant pose
+    task (n = m = 6, J inverted as the paper does). Along a continuous run dV/dt = -W holds to
+    the integrator's tolerance and V never rises."""
+    f = tmp_path / "ur5_pose.toml"
+    f.write_text(
+        'extends = "ur5-tilted-table"\n[robot]\n'
+        'joints = ["shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint", '
+        '"wrist_2_joint", "wrist_3_joint"]\nlocked = {}\norientation_rpy_deg = [180.0, 0.0, 0.0]\n'
+        "[initial]\ncontact_point = [0.45, 0.15, 0.1]\nforce = 5.0\n"
+        "ik_seed_deg = [0.0, -90.0, 90.0, -90.0, -90.0, 0.0]\n"
+        "[controller]\nD = [80.0, 80.0, 40.0, 10.0, 10.0, 5.0]\n"
+    )
+    setup = build(load_scenario(f, {"simulation.duration": 1.0}))
+    assert (setup.robot.n_joints, setup.robot.task_dim, setup.controller.redundant) == (6, 6, False)
+    record = setup.run()
+    m = record.metrics
+    assert record.outcome.completed and not m["contact_lost"], record.reason
+    assert m["lyapunov_identity_max_error"] < 1e-8 and m["V_non_increasing"]
