@@ -120,7 +120,7 @@ def test_stiffness_jump_and_rise_reconverge():
 
 def test_stiffness_limit_is_reported_near_the_sampled_loop_limit():
     _, m = run("stiffness-rise")
-    assert m["stiffness_limit"] == pytest.approx(1.05e5)
+    assert 3e4 < m["stiffness_limit"] < 7e4  # the analysis at 1 kHz (docs/robustness.md)
     assert not m["true_stiffness_near_limit"]
     ov = {
         "surface.events": [{"type": "stiffness", "time": 1.0, "stiffness": 9.0e4}],

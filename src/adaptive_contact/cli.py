@@ -315,6 +315,93 @@ def show(
 
 
 @app.command()
+def margins(
+    scenario: Annotated[str, typer.Argument(help="shipped scenario name or path to a .toml")],
+    rate: Annotated[float | None, typer.Option(help="controller rate (Hz); default the scenario's")] = None,
+    delay: Annotated[
+        int | None, typer.Option(help="force-sensor delay (samples); default the scenario's")
+    ] = None,
+    json_out: Annotated[Path | None, typer.Option("--json", help="write the analysis as JSON here")] = None,
+    figure: Annotated[
+        Path | None, typer.Option(help="write the stability region over rate x k_s and delay (PNG)")
+    ] = None,
+):
+    """The sampled loop's stability from its linearised one-period map: spectral radius, contact
+    mode, force-loop margins, the stiffness limit at this rate and delay, and (--figure) the
+    stability region."""
+    import json
+
+    import numpy as np
+    from rich.progress import Progress
+
+    from . import margins as mg
+    from .outdir import write_text
+    from .scenarios import build, load_scenario
+
+    try:
+        overrides = {"simulation.mode": "sampled", **({"simulation.rate_hz": rate} if rate else {})}
+        sc = load_scenario(scenario, overrides)
+        setup = build(sc)
+        rate_hz = float(sc.simulation.rate_hz)
+        analysis = mg.analyse(setup, rate_hz, delay)
+        with console.status("bisecting the stiffness limit ..."):
+            limit = mg.stiffness_limit(sc, rate_hz, delay)
+    except (ScenarioError, SimulationError) as exc:
+        _fail(str(exc))
+    w = analysis.worst
+    table = Table(title=f"{sc.name}: sampled loop at {rate_hz:g} Hz, delay {analysis.delay} samples")
+    table.add_column("figure")
+    table.add_column("value", justify="right")
+    table.add_row("spectral radius rho (worst frozen time)", f"{analysis.rho:.6f} at t = {w.t:g} s")
+    table.add_row("stable (rho < 1 at every frozen time)", "yes" if analysis.stable else "no")
+    table.add_row("neutral modes (z = 1, unexcited estimates)", str(w.neutral))
+    table.add_row(
+        "contact mode",
+        f"|z| = {abs(w.contact_z):.5f}, {w.contact_hz:.1f} Hz, damping {w.contact_damping:.3f}",
+    )
+    gm, pm = analysis.gain_margin, analysis.phase_margin_deg
+    table.add_row("force-loop gain margin", "none" if gm is None else f"{gm:.3g}x")
+    table.add_row("force-loop phase margin", "none" if pm is None else f"{pm:.1f} deg")
+    table.add_row("continuous-time loop: max Re(eig)", f"{float(np.max(analysis.continuous.real)):.3g} 1/s")
+    table.add_row("stiffness k_s of the scenario", f"{sc.contact.stiffness:.4g} N/m")
+    table.add_row("stiffness limit (rho crosses 1)", "none in range" if limit is None else f"{limit:.4g} N/m")
+    console.print(table)
+    out = {
+        "scenario": sc.name,
+        **analysis.as_dict(),
+        "stiffness": sc.contact.stiffness,
+        "stiffness_limit": limit,
+    }
+    if figure is not None:
+        k0 = sc.contact.stiffness
+        ks = np.geomspace(k0 / 10, k0 * 30, 11) if limit is None else np.geomspace(limit / 8, limit * 4, 11)
+        rates = np.geomspace(rate_hz / 4, rate_hz * 4, 7)
+        delays = list(range(0, 5))
+        with Progress(console=err_console, transient=True) as bar:
+            task = bar.add_task("stability region", total=ks.size * rates.size + len(delays))
+            grid = mg.stability_region(sc, rates, ks, delay, progress=lambda: bar.advance(task))
+            delay_limits = []
+            for dl in delays:
+                delay_limits.append(mg.stiffness_limit(sc, rate_hz, dl))
+                bar.advance(task)
+        mg.region_figure(figure, sc, rate_hz, rates, ks, grid, delays, delay_limits, limit)
+        out["region"] = {
+            "rates_hz": rates.tolist(),
+            "stiffnesses": ks.tolist(),
+            "rho": [[None if not np.isfinite(v) else float(v) for v in row] for row in grid],
+            "delay_samples": delays,
+            "stiffness_limit_by_delay": delay_limits,
+        }
+        console.print(f"wrote {figure}")
+    if json_out is not None:
+        try:
+            write_text(json_out, json.dumps(out, indent=2, default=float))
+        except OSError as exc:
+            _write_failed(exc, json_out)
+        console.print(f"wrote {json_out}")
+
+
+@app.command()
 def scenarios():
     """List the shipped scenarios."""
     from .scenarios import shipped_scenarios

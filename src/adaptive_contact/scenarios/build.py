@@ -266,6 +266,11 @@ def wrap_real_loop(sc: schema.Scenario, plant, controller, n: int):
             if len(cfg["tau_max"]) != n:
                 raise ScenarioError(f"[safety] tau_max needs {n} entries, got {len(cfg['tau_max'])}")
             cfg["tau_max"] = tuple(cfg["tau_max"])
+        if cfg["stiffness_limit"] == "analysis":
+            from ..margins import cached_stiffness_limit
+
+            cfg["stiffness_limit"] = cached_stiffness_limit(sc)
+            cfg["stiffness_limit_rate_hz"] = sc.simulation.rate_hz
         controller = SupervisedController(controller, SafetyConfig(**cfg))
     return plant, controller
 

@@ -318,7 +318,11 @@ class Actuators(Strict):
 
 
 class Safety(Strict):
-    """The controller's defences (see adaptive_contact.controller.safety.SafetyConfig)."""
+    """The controller's defences (see adaptive_contact.controller.safety.SafetyConfig).
+    ``stiffness_limit`` (N/m at ``stiffness_limit_rate_hz``), or ``"analysis"``: the limit that
+    the linearised sampled loop predicts at the scenario's own rate and sensor delay
+    (``adaptive-contact margins``; computed when the scenario is built, once per scenario in a
+    process)."""
 
     force_filter_hz: real(1e-3, MAX_RATE_HZ) | None = None
     max_invalid: Annotated[Count, Field(ge=1, le=10**9)] = 50
@@ -333,7 +337,7 @@ class Safety(Strict):
     tau_max: Torque | list[Torque] | None = None
     anti_windup: bool = True
     leakage: real(0, 1e12) = 0.0
-    stiffness_limit: Stiffness | None = None
+    stiffness_limit: Stiffness | Literal["analysis"] | None = None
     stiffness_limit_rate_hz: real(MIN_RATE_HZ, MAX_RATE_HZ) = 1000.0
     stiffness_warn_fraction: real(gt=0, hi=1) = 0.8
 
