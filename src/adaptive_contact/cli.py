@@ -402,6 +402,67 @@ def margins(
 
 
 @app.command()
+def tune(
+    scenario: Annotated[str, typer.Argument(help="shipped scenario name or path to a .toml")],
+    over: Annotated[list[str], typer.Option(help="a field's range, field=lo..hi[:log]; repeat for several")],
+    out: Annotated[Path, typer.Option("--out", help="output directory (resumed when it exists)")] = Path(
+        "results/tune"
+    ),
+    rate: Annotated[float | None, typer.Option(help="controller rate (Hz); default the scenario's")] = None,
+    budget: Annotated[int, typer.Option(help="candidate gain sets to evaluate")] = 60,
+    draws: Annotated[int, typer.Option(help="draws of the --over distribution per candidate")] = 8,
+    seed: Annotated[int, typer.Option(help="seed of the draws and of CMA-ES")] = 0,
+    score: Annotated[
+        str, typer.Option(help="worst (the worst draw) or tail (mean of the worst quarter)")
+    ] = "worst",
+    rho_max: Annotated[float, typer.Option(help="largest spectral radius allowed at any draw")] = 0.98,
+):
+    """Tune the gains by CMA-ES, robust over a distribution of scenario fields: writes tuned.toml
+    (extends the scenario), history.csv, summary.json, before_after.png and margins.png."""
+    import numpy as np
+    from rich.progress import Progress
+
+    from . import margins as mg
+    from . import tune as tn
+    from .scenarios import load_scenario
+
+    try:
+        overs = [tn.parse_over(o) for o in over]
+        sc = load_scenario(
+            scenario, {"simulation.mode": "sampled", **({"simulation.rate_hz": rate} if rate else {})}
+        )
+        source = str(Path(scenario).resolve()) if Path(scenario).suffix == ".toml" else scenario
+        tuning = tn.Tuning(sc, overs, rate, draws, seed, score, rho_max, source)
+        with Progress(console=err_console, transient=True) as bar:
+            task = bar.add_task("tuning", total=budget)
+            summary = tn.tune(
+                tuning, out, budget, progress=lambda done, total: bar.update(task, completed=done)
+            )
+        tuned = load_scenario(out / "tuned.toml")
+        rate_hz = tuning.rate_hz
+        k0 = tuned.contact.stiffness
+        ks = np.geomspace(k0 / 10, k0 * 30, 7)
+        rates = np.geomspace(rate_hz / 4, rate_hz * 4, 5)
+        grid = mg.stability_region(tuned, rates, ks)
+        limit = mg.stiffness_limit(tuned, rate_hz)
+        mg.region_figure(out / "margins.png", tuned, rate_hz, rates, ks, grid, [], [], limit)
+    except ScenarioError as exc:
+        _fail(str(exc))
+    except OSError as exc:
+        _write_failed(exc, out)
+    table = Table(title=f"{sc.name}: tuned over {', '.join(over)} ({summary['evaluations']} candidates)")
+    table.add_column("gain")
+    table.add_column("before", justify="right")
+    table.add_column("after", justify="right")
+    for k, v in summary["gains_before"].items():
+        fmt = (lambda a: ", ".join(f"{b:.4g}" for b in a)) if isinstance(v, list) else (lambda a: f"{a:.4g}")
+        table.add_row(k, fmt(v), fmt(summary["gains_after"][k]))
+    table.add_row(f"score ({score})", f"{summary['score_before']:.4g}", f"{summary['score_after']:.4g}")
+    console.print(table)
+    console.print(f"wrote {out}/ (tuned.toml, history.csv, summary.json, before_after.png, margins.png)")
+
+
+@app.command()
 def scenarios():
     """List the shipped scenarios."""
     from .scenarios import shipped_scenarios

@@ -392,9 +392,10 @@ def _at_stiffness(sc, k: float):
     return validate(raw, f"{sc.name} at k_s = {k:.4g} N/m")
 
 
-def rho_at_stiffness(sc, k: float, rate_hz: float, delay: int | None = None, times=FROZEN_TIMES) -> float:
-    """The spectral radius of the scenario's sampled loop at true stiffness k (inf where its
-    nominal trajectory diverges or loses contact before the last frozen time)."""
+def radii_at_stiffness(sc, k: float, rate_hz: float, delay: int | None = None, times=FROZEN_TIMES):
+    """(rho, |z| of the contact mode), the worst over the frozen times, of the scenario's sampled
+    loop at true stiffness k; (inf, inf) where its nominal trajectory diverges or loses contact
+    before the last frozen time."""
     from .scenarios import build
 
     setup = build(_at_stiffness(sc, k))
@@ -402,8 +403,15 @@ def rho_at_stiffness(sc, k: float, rate_hz: float, delay: int | None = None, tim
     wanted = _frozen(setup.duration, times)
     points = [(t, *loop.point(t, *rest)) for t, *rest in nominal_points(setup, rate_hz, wanted)]
     if len(points) < len(wanted):
-        return float("inf")
-    return max(modes_of(loop.jacobian(z, t, like), loop.dt, t).rho for t, z, like in points)
+        return float("inf"), float("inf")
+    modes = [modes_of(loop.jacobian(z, t, like), loop.dt, t) for t, z, like in points]
+    return max(m.rho for m in modes), max(abs(m.contact_z) for m in modes)
+
+
+def rho_at_stiffness(sc, k: float, rate_hz: float, delay: int | None = None, times=FROZEN_TIMES) -> float:
+    """The spectral radius of the scenario's sampled loop at true stiffness k (inf where its
+    nominal trajectory diverges or loses contact before the last frozen time)."""
+    return radii_at_stiffness(sc, k, rate_hz, delay, times)[0]
 
 
 def stiffness_limit(sc, rate_hz: float, delay: int | None = None, times=FROZEN_TIMES, rtol: float = 0.01):

@@ -1,0 +1,58 @@
+"""Gain tuning by CMA-ES over a distribution of scenario fields (adaptive_contact.tune)."""
+
+import json
+
+import pytest
+from typer.testing import CliRunner
+
+from adaptive_contact import load_scenario
+from adaptive_contact import tune as tn
+from adaptive_contact.cli import app
+from adaptive_contact.errors import ScenarioError
+
+
+@pytest.mark.parametrize(
+    ("text", "says"),
+    [
+        ("contact.stiffness", "write field=lo..hi"),
+        ("contact.stiffness=3..1", "finite lo < hi"),
+        ("contact.stiffness=0..1e4:log", "lo > 0"),
+        ("contact.stifness=1..2", "did you mean"),
+    ],
+)
+def test_a_bad_range_says_what_is_wrong(text, says):
+    with pytest.raises(ScenarioError, match=says):
+        tn.Tuning(load_scenario("paper"), [tn.parse_over(text)])
+
+
+def test_tuning_lowers_the_worst_case_and_resumes(tmp_path):
+    """One generation over two stiffness draws: the tuned gains score no worse than the
+    scenario's (the start is a candidate too), the search is reproducible from its seed, and a
+    second call with a larger budget goes on from the saved state."""
+    sc = load_scenario("paper", {"simulation.mode": "sampled", "simulation.duration": 3.0})
+    overs = [tn.parse_over("contact.stiffness=5e3..2e4:log")]
+    tuning = tn.Tuning(sc, overs, 1000.0, draws=2, seed=3)
+    first = tn.tune(tuning, tmp_path / "a", budget=10)
+    assert first["evaluations"] == 10 and first["score_after"] <= first["score_before"]
+    again = tn.tune(tn.Tuning(sc, overs, 1000.0, draws=2, seed=3), tmp_path / "b", budget=10)
+    assert again["gains_after"] == first["gains_after"]
+    more = tn.tune(tuning, tmp_path / "a", budget=20)
+    assert more["evaluations"] == 20
+    assert (tmp_path / "a" / "history.csv").read_text().count("\n") == 21
+    tuned = load_scenario(tmp_path / "a" / "tuned.toml")
+    assert tuned.controller.alpha == pytest.approx(more["gains_after"]["alpha"])
+    with pytest.raises(ScenarioError, match="holds a different tuning"):
+        tn.tune(tn.Tuning(sc, overs, 1000.0, draws=2, seed=4), tmp_path / "a", budget=20)
+
+
+def test_tune_cli_writes_its_files(tmp_path):
+    out = tmp_path / "t"
+    args = ["tune", "paper", "--over", "contact.stiffness=5e3..2e4:log", "--budget", "10", "--draws", "2"]
+    result = CliRunner().invoke(app, [*args, "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    for name in ("tuned.toml", "history.csv", "summary.json", "before_after.png", "margins.png"):
+        assert (out / name).stat().st_size > 0, name
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["score_after"] <= summary["score_before"]
+    bad = CliRunner().invoke(app, ["tune", "paper", "--over", "contact.stiffness=2..1", "--out", str(out)])
+    assert bad.exit_code == 2 and "lo < hi" in bad.output
