@@ -34,6 +34,9 @@ def test_tuning_lowers_the_worst_case_and_resumes(tmp_path):
     tuning = tn.Tuning(sc, overs, 1000.0, draws=2, seed=3)
     first = tn.tune(tuning, tmp_path / "a", budget=10)
     assert first["evaluations"] == 10 and first["score_after"] <= first["score_before"]
+    ks = [d["draw"]["contact.stiffness"] for d in first["before"]]
+    assert 5e3 <= min(ks) < max(ks) <= 2e4
+    assert len({d["cost"] for d in first["before"]}) == 2  # each draw ran at its own stiffness
     again = tn.tune(tn.Tuning(sc, overs, 1000.0, draws=2, seed=3), tmp_path / "b", budget=10)
     assert again["gains_after"] == first["gains_after"]
     more = tn.tune(tuning, tmp_path / "a", budget=20)

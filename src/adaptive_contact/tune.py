@@ -140,7 +140,7 @@ class Tuning:
         raw = json.loads(json.dumps(self.raw))
         raw["controller"].update(gains)
         for field, value in draw.items():
-            set_field(raw, field, value)
+            raw = set_field(raw, field, value)
         return validate(raw, f"{self.sc.name} (tuning)")
 
     def evaluate(self, x) -> tuple[float, list[dict]]:
