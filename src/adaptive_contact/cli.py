@@ -353,7 +353,8 @@ def margins(
     table.add_column("figure")
     table.add_column("value", justify="right")
     table.add_row("spectral radius rho (worst frozen time)", f"{analysis.rho:.6f} at t = {w.t:g} s")
-    table.add_row("stable (rho < 1 at every frozen time)", "yes" if analysis.stable else "no")
+    table.add_row("rho < 1 at every frozen time", "yes" if analysis.stable else "no")
+    table.add_row("contact mode |z| < 1 at every frozen time", "yes" if analysis.contact_abs_z < 1 else "no")
     table.add_row("neutral modes (z = 1, unexcited estimates)", str(w.neutral))
     table.add_row(
         "contact mode",
@@ -364,7 +365,10 @@ def margins(
     table.add_row("force-loop phase margin", "none" if pm is None else f"{pm:.1f} deg")
     table.add_row("continuous-time loop: max Re(eig)", f"{float(np.max(analysis.continuous.real)):.3g} 1/s")
     table.add_row("stiffness k_s of the scenario", f"{sc.contact.stiffness:.4g} N/m")
-    table.add_row("stiffness limit (rho crosses 1)", "none in range" if limit is None else f"{limit:.4g} N/m")
+    table.add_row(
+        "stiffness limit (contact mode crosses |z| = 1)",
+        "none found in 10..1e9 N/m" if limit is None else f"{limit:.4g} N/m",
+    )
     console.print(table)
     out = {
         "scenario": sc.name,

@@ -12,8 +12,8 @@ At a frozen time t_j on the nominal trajectory (the map iterated from the initia
 Jacobian A_j = dz_{k+1}/dz_k (central differences) has eigenvalues z_i. Directions of the
 estimates that the trajectory does not excite leave the map unchanged: they sit at z = 1 to
 round-off and are counted as ``neutral``, not as instability. The spectral radius rho over the
-other modes decides stability (< 1), and the contact mode (the oscillatory mode of highest
-frequency, |Im log z| / dt) gives a frequency and a damping ratio. The stiffness limit at a
+other modes decides stability (< 1), and the contact mode (of the modes oscillating at 2 Hz or
+more, the one with the largest |z|) gives a frequency and a damping ratio. The stiffness limit at a
 rate and delay is where rho crosses 1 (bracketed, then bisected in log k_s, with the estimate
 k_s_hat(0) kept at the scenario's ratio).
 
@@ -39,6 +39,8 @@ from .errors import ScenarioError
 
 #: Eigenvalues within this distance of z = 1 are neutral (unexcited estimate directions).
 NEUTRAL_TOL = 1e-6
+#: The contact mode oscillates at least this fast (Hz); the estimates' modes are slower.
+CONTACT_MIN_HZ = 2.0
 #: Frozen times (s) on the nominal trajectory at which the map is linearised: every quarter
 #: second up to the run's duration (at most 30 s).
 FROZEN_TIMES = tuple(0.25 * i for i in range(121))
@@ -82,13 +84,13 @@ def modes_of(A: np.ndarray, dt: float, t: float = 0.0) -> Modes:
     if moving.size == 0:
         return Modes(t, 0.0, int(neutral.sum()), 0j, 0.0, 1.0, z)
     s = np.log(moving.astype(complex)) / dt  # the continuous-time equivalent of each mode
-    # the contact mode: the oscillatory mode of highest frequency (else the fastest real one)
-    oscillatory = np.abs(moving.imag) > 1e-12
-    fast = (
-        int(np.argmax(np.where(oscillatory, np.abs(s.imag), -1.0)))
-        if oscillatory.any()
-        else int(np.argmax(np.abs(s)))
-    )
+    # the contact mode: of the modes oscillating at CONTACT_MIN_HZ or more, the least damped per
+    # period (largest |z|); without any, the fastest mode
+    fast_osc = np.abs(s.imag) >= 2 * np.pi * CONTACT_MIN_HZ
+    if fast_osc.any():
+        fast = int(np.argmax(np.where(fast_osc, np.abs(moving), -1.0)))
+    else:
+        fast = int(np.argmax(np.abs(s)))
     wn = abs(s[fast])
     return Modes(
         t,
@@ -311,7 +313,13 @@ class Analysis:
 
     @property
     def stable(self) -> bool:
+        """rho < 1 at every frozen time reached (a sufficient condition)."""
         return self.reached and self.rho < 1.0
+
+    @property
+    def contact_abs_z(self) -> float:
+        """The contact mode's largest |z| over the frozen times."""
+        return max(abs(m.contact_z) for m in self.modes)
 
     def as_dict(self) -> dict:
         c = self.continuous
@@ -320,6 +328,7 @@ class Analysis:
             "delay_samples": self.delay,
             "rho": self.rho,
             "stable": self.stable,
+            "contact_mode_max_abs_z": self.contact_abs_z,
             "trajectory_reached_every_frozen_time": self.reached,
             "worst": self.worst.as_dict(),
             "frozen_times": [m.as_dict() for m in self.modes],
@@ -415,14 +424,16 @@ def rho_at_stiffness(sc, k: float, rate_hz: float, delay: int | None = None, tim
 
 
 def stiffness_limit(sc, rate_hz: float, delay: int | None = None, times=FROZEN_TIMES, rtol: float = 0.01):
-    """The stiffness (N/m) at which the spectral radius of the scenario's sampled loop crosses 1
-    at ``rate_hz`` and ``delay``: bracketed from the scenario's own stiffness by factors of 2,
+    """The stiffness (N/m) at which the contact mode of the scenario's sampled loop crosses
+    |z| = 1 (the worst over the frozen times) at ``rate_hz`` and ``delay``, a nominal run that
+    diverges or loses contact counting as beyond it: bracketed from the scenario's own stiffness
+    by factors of 2,
     then bisected in log k_s to ``rtol``. None when no crossing lies in [K_LO, K_HI] (or no
     stiffness there gives a set-up that builds)."""
 
     def stable(k):
         try:
-            return rho_at_stiffness(sc, k, rate_hz, delay, times) < 1.0
+            return radii_at_stiffness(sc, k, rate_hz, delay, times)[1] < 1.0
         except ScenarioError:
             return None
 
@@ -457,14 +468,15 @@ def stiffness_limit(sc, rate_hz: float, delay: int | None = None, times=FROZEN_T
 
 
 def stability_region(sc, rates, stiffnesses, delay: int | None = None, times=FROZEN_TIMES, progress=None):
-    """rho (len(rates), len(stiffnesses)) of the scenario's sampled loop over a grid of rates
-    (Hz) and true stiffnesses (N/m); inf where the nominal trajectory diverges or loses contact,
-    nan where no set-up builds. ``progress`` is called after each cell."""
+    """The contact mode's |z| (the worst over the frozen times; len(rates) x len(stiffnesses))
+    of the scenario's sampled loop over a grid of rates (Hz) and true stiffnesses (N/m); inf
+    where the nominal trajectory diverges or loses contact, nan where no set-up builds.
+    ``progress`` is called after each cell."""
     grid = np.full((len(rates), len(stiffnesses)), np.nan)
     for i, rate in enumerate(rates):
         for j, k in enumerate(stiffnesses):
             try:
-                grid[i, j] = rho_at_stiffness(sc, k, rate, delay, times)
+                grid[i, j] = radii_at_stiffness(sc, k, rate, delay, times)[1]
             except ScenarioError:
                 pass
             if progress is not None:
@@ -473,8 +485,9 @@ def stability_region(sc, rates, stiffnesses, delay: int | None = None, times=FRO
 
 
 def region_figure(path, sc, rate_hz, rates, stiffnesses, grid, delays, delay_limits, limit):
-    """The stability region over rate x k_s (rho's colour, its contour at 1, the scenario and its
-    predicted limit marked) beside the stiffness limit against the force-sensor delay."""
+    """The stability region over rate x k_s (the contact mode's |z| as colour, its contour at 1,
+    the scenario and its predicted limit marked) beside the stiffness limit against the
+    force-sensor delay."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -497,12 +510,12 @@ def region_figure(path, sc, rate_hz, rates, stiffnesses, grid, delays, delay_lim
         np.where(np.isfinite(grid), grid, 2.0)
     ):
         ax[0].contour(stiffnesses, rates, np.where(np.isfinite(grid), grid, 2.0), levels=[1.0], colors="k")
-    fig.colorbar(mesh, ax=ax[0], label="spectral radius rho (frozen time, worst)")
+    fig.colorbar(mesh, ax=ax[0], label="contact mode |z| (worst frozen time)")
     ax[0].plot([sc.contact.stiffness], [rate_hz], "o", mfc="w", mec="k", ms=8, label="this scenario")
     if limit is not None:
         ax[0].plot([limit], [rate_hz], "D", color="k", ms=6, label=f"limit {limit:.3g} N/m")
     ax[0].set(xscale="log", yscale="log", xlabel="true stiffness k_s (N/m)", ylabel="controller rate (Hz)")
-    ax[0].set_title("stability of the sampled loop (rho < 1: green)")
+    ax[0].set_title("the sampled loop's contact mode (|z| < 1: green)")
     ax[0].legend(loc="upper left", fontsize=8)
     finite = [(d, v) for d, v in zip(delays, delay_limits, strict=True) if v is not None]
     if finite:
@@ -511,7 +524,7 @@ def region_figure(path, sc, rate_hz, rates, stiffnesses, grid, delays, delay_lim
     ax[1].set(yscale="log", xlabel="force-sensor delay (samples)", ylabel="stiffness limit (N/m)")
     ax[1].set_title(f"stiffness limit against delay at {rate_hz:g} Hz")
     ax[1].legend(fontsize=8)
-    fig.suptitle(f"{sc.name}: where rho of the linearised one-period map crosses 1")
+    fig.suptitle(f"{sc.name}: where the contact mode of the linearised one-period map crosses |z| = 1")
     with replacing(path) as tmp:
         fig.savefig(tmp, dpi=110, format="png")
     plt.close(fig)

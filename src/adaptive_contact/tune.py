@@ -9,9 +9,9 @@ the mean of the worst quarter (``tail``). A draw's cost adds the force error (RM
 the normal estimate's settling time (as a fraction of the run; 2 when it never settles). The
 constraints are penalties that dominate any cost: contact lost, a run that diverged or failed,
 torques past the arm's limits, and, at that draw, a linearised loop
-(:mod:`adaptive_contact.margins`, frozen times every second) with a spectral radius of 1 or more
-or a contact mode with |z| above ``rho_max`` (the slow estimate modes sit just below 1 at any
-rate, so the bound on the decay per period applies to the contact mode).
+(:mod:`adaptive_contact.margins`, frozen times every second) whose contact mode has |z| above
+``rho_max`` (the slow estimate modes sit just below 1 at any rate, so the bound on the decay per
+period applies to the contact mode, the one the stiffness limit is about).
 
 The search is reproducible from its seed and resumable: the optimiser's state and the history
 are saved after every generation, and a run into the same folder with the same settings goes on
@@ -210,9 +210,9 @@ class Tuning:
             rho, contact = margins.radii_at_stiffness(sc, sc.contact.stiffness, self.rate_hz, times=RHO_TIMES)
         except ScenarioError:
             rho = contact = float("inf")
-        if not (rho < 1.0 and contact <= self.rho_max):
-            cost += PENALTY_RHO * (1.0 + min(max(rho - 1.0, contact - self.rho_max), 1.0))
-            why.append(f"rho {rho:.4f}, contact mode |z| {contact:.4f} (limit {self.rho_max})")
+        if not contact <= self.rho_max:
+            cost += PENALTY_RHO * (1.0 + min(contact - self.rho_max, 1.0))
+            why.append(f"contact mode |z| {contact:.4f} > {self.rho_max}")
         return {"cost": float(cost), "rho": float(rho), "contact_z": float(contact), "why": "; ".join(why)}
 
 
