@@ -194,42 +194,34 @@ class Loop:
 
     def jacobian(self, z, t, like, rel=1e-6):
         """dz_{k+1}/dz_k at (z, t) by central differences."""
-        A = np.empty((z.size, z.size))
-        for i in range(z.size):
-            h = rel * max(1.0, abs(z[i]))
-            zp, zm = z.copy(), z.copy()
-            zp[i] += h
-            zm[i] -= h
-            A[:, i] = (self.step(zp, t, like)[0] - self.step(zm, t, like)[0]) / (2 * h)
-        return A
+        return central_jacobian(lambda v: self.step(v, t, like)[0], z, rel)
 
     def broken_at_force(self, z, t, like, rel=1e-6):
         """(A, B, C) of the loop broken at the force measurement: z_{k+1} = A z_k + B f_meas,
-        f_true = C z_k (the delay line fed by f_true, read by nobody)."""
-        f0 = self.plant.measure(z[: 2 * self.n], t).f
-        A = np.empty((z.size, z.size))
-        for i in range(z.size):
-            h = rel * max(1.0, abs(z[i]))
-            zp, zm = z.copy(), z.copy()
-            zp[i] += h
-            zm[i] -= h
-            A[:, i] = (self.step(zp, t, like, f0)[0] - self.step(zm, t, like, f0)[0]) / (2 * h)
-        h = rel * max(1.0, abs(f0))
-        B = (self.step(z, t, like, f0 + h)[0] - self.step(z, t, like, f0 - h)[0]) / (2 * h)
-        C = np.empty(z.size)
-        for i in range(2 * self.n):
-            hi = rel * max(1.0, abs(z[i]))
-            zp, zm = z.copy(), z.copy()
-            zp[i] += hi
-            zm[i] -= hi
-            C[i] = (self.plant.measure(zp[: 2 * self.n], t).f - self.plant.measure(zm[: 2 * self.n], t).f) / (
-                2 * hi
-            )
-        C[2 * self.n :] = 0.0
-        if self.delay:  # what the controller would read is the oldest entry of the delay line
-            C = np.zeros(z.size)
-            C[-1] = 1.0
-        return A, B[:, None], C[None, :]
+        and what the controller would read is C z_k (f_true of the joint state, or the oldest
+        entry of the delay line)."""
+        n2 = 2 * self.n
+        f0 = self.plant.measure(z[:n2], t).f
+        A = central_jacobian(lambda v: self.step(v, t, like, f0)[0], z, rel)
+        B = central_jacobian(lambda f: self.step(z, t, like, f[0])[0], np.array([f0]), rel)
+        C = np.zeros((1, z.size))
+        if self.delay:
+            C[0, -1] = 1.0
+        else:
+            C[0, :n2] = central_jacobian(lambda x: np.array([self.plant.measure(x, t).f]), z[:n2], rel)[0]
+        return A, B, C
+
+
+def central_jacobian(f, z, rel=1e-6) -> np.ndarray:
+    """df/dz at z by central differences, the step in each coordinate rel * max(1, |z_i|)."""
+    cols = []
+    for i in range(z.size):
+        h = rel * max(1.0, abs(z[i]))
+        zp, zm = z.copy(), z.copy()
+        zp[i] += h
+        zm[i] -= h
+        cols.append((f(zp) - f(zm)) / (2 * h))
+    return np.column_stack(cols)
 
 
 def nominal_points(setup, rate_hz: float, times):
@@ -279,13 +271,7 @@ def continuous_eigenvalues(setup, t: float = 0.0, rel: float = 1e-6) -> np.ndarr
         u, rates, _ = ctrl.evaluate(state, plant.measure(x, t), setup.references.at(t))
         return np.concatenate([plant.derivative(x, u, t), rates.as_vector()])
 
-    A = np.empty((z0.size, z0.size))
-    for i in range(z0.size):
-        h = rel * max(1.0, abs(z0[i]))
-        zp, zm = z0.copy(), z0.copy()
-        zp[i] += h
-        zm[i] -= h
-        A[:, i] = (field(zp) - field(zm)) / (2 * h)
+    A = central_jacobian(field, z0, rel)
     return np.linalg.eigvals(A)
 
 
