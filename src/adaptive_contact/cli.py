@@ -361,8 +361,9 @@ def margins(
         f"|z| = {abs(w.contact_z):.5f}, {w.contact_hz:.1f} Hz, damping {w.contact_damping:.3f}",
     )
     gm, pm = analysis.gain_margin, analysis.phase_margin_deg
-    table.add_row("force-loop gain margin", "none" if gm is None else f"{gm:.3g}x")
-    table.add_row("force-loop phase margin", "none" if pm is None else f"{pm:.1f} deg")
+    # indicative: the loop broken at the force reading has open-loop poles on |z| = 1
+    table.add_row("force-loop gain margin (indicative)", "none" if gm is None else f"{gm:.3g}x")
+    table.add_row("force-loop phase margin (indicative)", "none" if pm is None else f"{pm:.1f} deg")
     table.add_row("continuous-time loop: max Re(eig)", f"{float(np.max(analysis.continuous.real)):.3g} 1/s")
     table.add_row("stiffness k_s of the scenario", f"{sc.contact.stiffness:.4g} N/m")
     table.add_row(
