@@ -112,3 +112,15 @@ def test_margins_cli_prints_and_writes_the_analysis(tmp_path):
     assert d["worst"]["contact_mode"]["frequency_hz"] > 10
     bad = CliRunner().invoke(app, ["margins", "paper", "--rate", "0.5"])
     assert bad.exit_code == 2 and "rate_hz" in bad.output
+
+
+def test_the_supervisors_filter_is_part_of_the_loop():
+    """noisy-sensor's 30 Hz force filter (in the supervisor) is a state of the map and lowers
+    the limit: at 3e4 N/m and 1 kHz the filtered loop's contact mode is unstable, the paper's
+    unfiltered one stable."""
+    filtered = load_scenario("noisy-sensor")
+    loop = margins.Loop(build(filtered), 1000.0)
+    assert loop.supervised and loop.filtered and loop.delay == 0
+    assert margins.radii_at_stiffness(filtered, 3e4, 1000.0)[1] > 1.0
+    plain = load_scenario("paper", SAMPLED)
+    assert margins.radii_at_stiffness(plain, 3e4, 1000.0)[1] < 1.0

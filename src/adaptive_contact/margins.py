@@ -103,6 +103,16 @@ def modes_of(A: np.ndarray, dt: float, t: float = 0.0) -> Modes:
     )
 
 
+def _sensor_delay(plant) -> int:
+    """The force sensor's delay (samples) among the plant's wrappers (0 without one)."""
+    while plant is not None:
+        force = getattr(plant, "force", None)
+        if force is not None and hasattr(force, "delay_samples"):
+            return int(force.delay_samples)
+        plant = getattr(plant, "plant", None)
+    return 0
+
+
 class Loop:
     """The one-period map of a built set-up's sampled loop at ``rate_hz`` with ``delay`` samples
     of force-sensor delay (None: the set-up's own). State z = [q, qd, theta_hat, n_hat, delta_F,
@@ -114,7 +124,7 @@ class Loop:
         from .controller.safety import S_FFILT, SupervisedController
 
         plant = setup.plant
-        base = plant.unwrapped() if hasattr(plant, "unwrapped") else plant
+        base = getattr(plant, "unwrapped", plant)
         if (
             not hasattr(base, "advance")
             or not hasattr(base, "contact")
@@ -123,8 +133,7 @@ class Loop:
             raise ScenarioError(
                 "the stability analysis linearises the analytic plant; build the scenario's analytic plant"
             )
-        sensed = getattr(plant, "force", None)
-        self.delay = int(delay if delay is not None else getattr(sensed, "delay_samples", 0))
+        self.delay = int(delay if delay is not None else _sensor_delay(plant))
         self.plant, self.controller, self.references = base, setup.controller, setup.references
         self.dt = 1.0 / float(rate_hz)
         self.n = base.n_joints
@@ -232,7 +241,7 @@ def nominal_points(setup, rate_hz: float, times):
     from .runner import run
     from .simulation import SampledData
 
-    plant = setup.plant.unwrapped() if hasattr(setup.plant, "unwrapped") else setup.plant
+    plant = getattr(setup.plant, "unwrapped", setup.plant)
     clean = replace(setup, plant=plant)
     record = run(clean, SampledData(rate_hz), engine="auto")
     res = record.result
@@ -258,7 +267,7 @@ def nominal_points(setup, rate_hz: float, times):
 def continuous_eigenvalues(setup, t: float = 0.0, rel: float = 1e-6) -> np.ndarray:
     """Eigenvalues (1/s) of the continuous-time closed loop's Jacobian at the initial state and
     time t: z' = [qd, qdd, theta_hat', n_hat', delta_F'] with the plain controller."""
-    plant = setup.plant.unwrapped() if hasattr(setup.plant, "unwrapped") else setup.plant
+    plant = getattr(setup.plant, "unwrapped", setup.plant)
     ctrl = getattr(setup.controller, "controller", setup.controller)
     template = setup.initial.controller
     template = getattr(template, "inner", template)
