@@ -111,14 +111,15 @@ def _compute_metrics(result: SimulationResult, criteria: Criteria | None = None)
         "min_force_N": float(np.min(result.f)),
         "V_initial": float(result.V[0]),
         "V_final": float(result.V[-1]),
-        "V_non_increasing": bool(np.all(dV <= tol)),
+        # None: the controller has no Lyapunov function (a baseline records V as NaN)
+        "V_non_increasing": None if np.all(np.isnan(result.V)) else bool(np.all(dV <= tol)),
         "max_V_increase": float(max(0.0, np.max(dV, initial=0.0))),
         "max_abs_torque_Nm": float(np.max(np.abs(result.u[finite_u]), initial=0.0)),
         "non_finite_torques": int(np.sum(~finite_u)),
         "final_theta0_hat": float(result.theta_hat[-1, 0]),
         "final_theta1_hat": float(result.theta_hat[-1, 1]),
     }
-    if result.W_int is not None:
+    if result.W_int is not None and not np.all(np.isnan(result.V)):
         m["lyapunov_identity_max_error"] = float(np.max(np.abs(result.V - result.V[0] + result.W_int)))
     codes, counts = np.unique(np.nan_to_num(result.status, nan=-1.0).astype(int), return_counts=True)
     m["status_counts"] = {

@@ -95,6 +95,8 @@ def lyapunov(
     With ``with_V=False`` only W is computed (V is returned as NaN). The arithmetic is
     :func:`lyapunov_terms`, shared with the compiled path.
     """
+    if not getattr(controller, "has_lyapunov", True):  # a baseline: no V of eq (29)
+        return float("nan"), float("nan")
     contact: ContactModel = plant.contact
     g = controller.gains
     kp = g.k_f + 1.0
@@ -392,6 +394,7 @@ def _simulate_continuous(plant, controller, references, initial, duration, mode,
         u, rates, info = controller.evaluate(state, meas, ref)
         return x, state, meas, ref, u, rates, info
 
+    has_lyapunov = getattr(controller, "has_lyapunov", True)
     budget = cost.MAX_SOLVER_EVALS_PER_S * duration + cost.SOLVER_EVALS_START
     evals = [0]
 
@@ -401,6 +404,8 @@ def _simulate_continuous(plant, controller, references, initial, duration, mode,
             raise _OverBudget(t)
         x, state, meas, ref, u, rates, info = evaluate(t, z)
         _, W = lyapunov(plant, controller, state, meas, ref, info["s"], info["p"], False)
+        if not has_lyapunov:
+            W = 0.0  # nothing to integrate; the recorded V and W stay NaN
         return np.concatenate([plant.derivative(x, u, t), rates.as_vector(), [W]])
 
     z = np.concatenate([plant.reset(initial.q, initial.qd), template.as_vector(), [0.0]])

@@ -82,6 +82,27 @@ def task_reference(position, robot, q0):
     return traj.Stacked(tuple(parts)) if len(parts) > 1 else position
 
 
+def _pick_controller(sc, adaptive: AdaptiveController, contact):
+    """The scenario's ``[controller] type``: the adaptive law itself, or a baseline beside it."""
+    from ..controller.baselines import KINDS, BaselineController, BaselineGains, FrozenController
+
+    c = sc.controller
+    if c.type == "adaptive":
+        return adaptive
+    if c.type == "frozen":
+        return FrozenController(adaptive)
+    assert c.type in KINDS
+    e = sc.estimates
+    if c.assumed_normal == "true":
+        normal = contact.surface.normal
+    elif e.normal_angle_deg is not None:
+        normal = normal_from_angle(np.radians(e.normal_angle_deg))
+    else:
+        normal = np.asarray(e.normal, dtype=float)
+    gains = BaselineGains(c.k_p, c.k_d, c.k_fp, c.k_fi, np.asarray(c.D), c.k_dn)
+    return BaselineController(c.type, adaptive.model, gains, normal, adaptive.radius, adaptive.mu)
+
+
 def make_robot(cfg):
     if isinstance(cfg, schema.UrdfRobot):
         from ..robots.urdf import UrdfRobot
@@ -347,7 +368,8 @@ def _build(sc: schema.Scenario) -> Setup:
     # A URDF arm's terms come from Pinocchio in a few microseconds; its law runs compiled (the
     # same kernels), so that the plain-Python law does not dominate its step.
     compiled = sc.robot.type == "urdf"
-    controller = base_controller = AdaptiveController(robot, gains, sc.fingertip.radius, mu, rest, compiled)
+    controller = AdaptiveController(robot, gains, sc.fingertip.radius, mu, rest, compiled)
+    controller = base_controller = _pick_controller(sc, controller, contact)
 
     e = sc.estimates
     if e.normal_angle_deg is not None:

@@ -248,7 +248,12 @@ class Controller(Strict):
     least squares near a singularity (default 0 for the analytic robots, where a singular
     Jacobian stops the run, and 0.05 for URDF arms); a redundant arm's ``joint_weights`` (one per
     driven joint, default 1; a larger weight lets that joint move more) and ``null_gain`` k0 (1/s)
-    of its null-space return to the initial posture."""
+    of its null-space return to the initial posture. ``type`` picks the controller: the paper's
+    ``adaptive`` law, ``frozen`` (the same law, estimates held), or a classic baseline
+    (``hybrid``, ``parallel``, ``impedance``; adaptive_contact.controller.baselines) with the
+    position gains ``k_p`` (N/m), ``k_d`` (N s/m), ``k_dn`` (N s/m, the hybrid's damping along the
+    normal), the force gains ``k_fp`` (1), ``k_fi`` (1/s), D as joint damping, and the normal it
+    assumes: the initial ``estimate`` or, as an oracle, the ``true`` one."""
 
     alpha: Gain
     beta: Gain
@@ -262,6 +267,13 @@ class Controller(Strict):
     damping: real(0, 10) | None = None
     joint_weights: Annotated[list[Gain], Field(min_length=1)] | None = None
     null_gain: real(0, 1e4) = 1.0
+    type: Literal["adaptive", "frozen", "hybrid", "parallel", "impedance"] = "adaptive"
+    k_p: real(gt=0, hi=1e9) = 500.0
+    k_d: real(0, 1e9) = 40.0
+    k_dn: real(0, 1e9) = 20.0
+    k_fp: real(0, 1e6) = 0.5
+    k_fi: real(0, 1e6) = 10.0
+    assumed_normal: Literal["estimate", "true"] = "estimate"
 
 
 class Estimates(Strict):

@@ -1,0 +1,79 @@
+"""The classic force controllers beside the adaptive one (adaptive_contact.controller.baselines)."""
+
+import numpy as np
+import pytest
+
+from adaptive_contact import SampledData, build, load_scenario, run
+from adaptive_contact.controller.baselines import BaselineController, FrozenController
+from adaptive_contact.errors import ScenarioError
+
+SAMPLED = {"simulation.mode": "sampled", "simulation.duration": 3.0}
+
+
+def setup_of(kind, normal="estimate", **extra):
+    return build(
+        load_scenario(
+            "paper", {**SAMPLED, "controller.type": kind, "controller.assumed_normal": normal, **extra}
+        )
+    )
+
+
+@pytest.mark.parametrize("kind", ["hybrid", "parallel", "impedance"])
+def test_a_baseline_runs_on_the_reference_engine_and_has_no_lyapunov_function(kind):
+    setup = setup_of(kind)
+    assert isinstance(setup.controller, BaselineController)
+    record = run(setup, SampledData(1000.0), engine="auto")
+    assert record.engine == "reference" and record.outcome.completed, record.reason
+    m = record.metrics
+    assert m["V_non_increasing"] is None and np.all(np.isnan(record.result.V))
+    assert not m["contact_lost"] and m["finite_series"]
+    refused = run(setup, SampledData(1000.0), engine="compiled")
+    assert refused.outcome == "failed" and "BaselineController" in refused.reason
+
+
+def test_a_baseline_holds_the_normal_it_assumes():
+    """The estimate variant keeps the paper's 15 deg error in n_hat; the oracle has the true
+    normal; neither changes it."""
+    for normal, angle in (("estimate", 15.0), ("true", 0.0)):
+        res = setup_of("hybrid", normal).simulate(SampledData(1000.0))
+        assert np.ptp(res.n_hat, axis=0).max() == 0.0
+        ang = np.degrees(np.arccos(np.clip(np.sum(res.n_hat * res.n_s, axis=1), -1, 1)))
+        assert ang[-1] == pytest.approx(angle, abs=1e-6)
+
+
+def test_the_oracle_hybrid_controller_tracks_better_than_the_one_with_the_wrong_normal():
+    """With the true normal the hybrid controller's along-surface error is smaller than with the
+    15 deg wrong estimate, and the adaptive controller, which learns the normal, beats both."""
+    e_tan = {}
+    for kind, normal in (("hybrid", "true"), ("hybrid", "estimate"), ("adaptive", "estimate")):
+        r = run(setup_of(kind, normal, **{"simulation.duration": 10.0}), SampledData(1000.0), engine="auto")
+        e_tan[kind, normal] = r.metrics["final_abs_tangential_error_m"]
+    assert e_tan["hybrid", "true"] < 0.6 * e_tan["hybrid", "estimate"]
+    assert e_tan["adaptive", "estimate"] < 0.1 * e_tan["hybrid", "true"]
+
+
+def test_frozen_is_the_adaptive_law_with_its_estimates_held():
+    frozen = setup_of("frozen")
+    assert isinstance(frozen.controller, FrozenController)
+    res = frozen.simulate(SampledData(1000.0))
+    assert np.ptp(res.theta_hat, axis=0).max() == 0.0 and np.ptp(res.n_hat, axis=0).max() == 0.0
+    adaptive = setup_of("adaptive")
+    state, meas = (
+        adaptive.initial.controller,
+        adaptive.plant.measure(adaptive.plant.reset(adaptive.initial.q, adaptive.initial.qd), 0.0),
+    )
+    ref = adaptive.references.at(0.0)
+    u_frozen = frozen.controller.step(state, meas, ref, 1e-3)[0]
+    u_held = adaptive.controller.step(state, meas, ref, 1e-3, adapt=False)[0]
+    np.testing.assert_array_equal(u_frozen, u_held)
+
+
+def test_a_baseline_runs_in_continuous_time():
+    setup = build(load_scenario("paper", {"controller.type": "parallel", "simulation.duration": 1.0}))
+    record = setup.run()
+    assert record.outcome.completed and "lyapunov_identity_max_error" not in record.metrics
+
+
+def test_an_unknown_controller_type_names_the_choices():
+    with pytest.raises(ScenarioError, match="hybrid"):
+        load_scenario("paper", {"controller.type": "pid"})
