@@ -59,3 +59,21 @@ def test_tune_cli_writes_its_files(tmp_path):
     assert summary["score_after"] <= summary["score_before"]
     bad = CliRunner().invoke(app, ["tune", "paper", "--over", "contact.stiffness=2..1", "--out", str(out)])
     assert bad.exit_code == 2 and "lo < hi" in bad.output
+
+
+def test_a_baseline_is_tuned_by_the_same_procedure(tmp_path):
+    """The hybrid controller's own gains (k_p, k_d, k_dn, k_fp, k_fi, D) are the search vector,
+    and its tuned scenario sets them."""
+    sc = load_scenario(
+        "paper",
+        {"simulation.mode": "sampled", "simulation.duration": 2.0, "controller.type": "hybrid"},
+    )
+    tuning = tn.Tuning(sc, [tn.parse_over("contact.stiffness=5e3..2e4:log")], 1000.0, draws=1, seed=1)
+    assert tuning.names == tn.GAINS["hybrid"] and tuning.x0.size == 7
+    summary = tn.tune(tuning, tmp_path / "h", budget=9)
+    assert set(summary["gains_after"]) == set(tn.GAINS["hybrid"])
+    assert summary["score_after"] <= summary["score_before"]
+    tuned = load_scenario(tmp_path / "h" / "tuned.toml")
+    assert tuned.controller.type == "hybrid" and tuned.controller.k_p == pytest.approx(
+        summary["gains_after"]["k_p"]
+    )

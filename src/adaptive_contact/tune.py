@@ -1,8 +1,10 @@
 """Gain tuning by CMA-ES, robust over a distribution of scenario fields (``adaptive-contact tune``).
 
-The gains (alpha, beta, gamma, k_f, D, Gamma, Gamma_n) are searched in log space by CMA-ES (the
-``cmaes`` package) from the scenario's own. Each candidate runs the scenario at every draw of
-the ``--over`` distribution (the same seeded draws for every candidate) on the fastest engine
+The gains of the scenario's controller (the adaptive law's alpha, beta, gamma, k_f, D, Gamma,
+Gamma_n, or a baseline's, :data:`GAINS`) are searched in log space by CMA-ES (the ``cmaes``
+package) from the scenario's own, so that every controller is tuned by the same procedure.
+Each candidate runs the scenario at every draw of the ``--over`` distribution (the same seeded
+draws for every candidate) on the fastest engine
 (the compiled batch path where it covers the set-up), and scores the worst draw (``worst``) or
 the mean of the worst quarter (``tail``). A draw's cost adds the force error (RMS over the last
 2 s, and the largest error after 0.5 s over 10 N), the final along-surface error (per mm) and
@@ -32,8 +34,16 @@ import numpy as np
 
 from .errors import ScenarioError
 
-#: The tuned gains, in the order of the search vector (D, Gamma, Gamma_n expand to their entries).
-GAINS = ("alpha", "beta", "gamma", "k_f", "D", "Gamma", "Gamma_n")
+#: The tuned gains of each ``[controller] type``, in the order of the search vector (D, Gamma,
+#: Gamma_n expand to their entries): the adaptive law's; the frozen law's (its adaptation gains
+#: do nothing); the baselines' (adaptive_contact.controller.baselines).
+GAINS = {
+    "adaptive": ("alpha", "beta", "gamma", "k_f", "D", "Gamma", "Gamma_n"),
+    "frozen": ("alpha", "beta", "gamma", "k_f", "D"),
+    "hybrid": ("k_p", "k_d", "k_dn", "k_fp", "k_fi", "D"),
+    "parallel": ("k_p", "k_d", "k_fp", "k_fi", "D"),
+    "impedance": ("k_p", "k_d", "k_fi", "D"),
+}
 #: A gain allowed to be zero (gamma, k_f) is searched from this floor when it starts at zero.
 ZERO_FLOOR = 1e-3
 #: Penalties (cost units) of the constraints.
@@ -105,9 +115,10 @@ class Tuning:
         rng = np.random.default_rng(seed)
         self.draws = [{o.field: o.draw(rng) for o in self.overs} for _ in range(draws)]
         c = sc.controller
+        self.names = GAINS[c.type]
         self.shape = {"D": len(c.D), "Gamma": 2, "Gamma_n": len(c.Gamma_n)}
         start = []
-        for name in GAINS:
+        for name in self.names:
             v = getattr(c, name)
             start.extend(v if isinstance(v, list) else [v])
         start = np.asarray(start, dtype=float)
@@ -117,7 +128,7 @@ class Tuning:
         """The [controller] values of a search vector."""
         v = np.exp(np.asarray(x, dtype=float))
         out, i = {}, 0
-        for name in GAINS:
+        for name in self.names:
             k = self.shape.get(name, 1)
             out[name] = [float(a) for a in v[i : i + k]] if name in self.shape else float(v[i])
             i += k
@@ -303,7 +314,8 @@ def _write_results(tuning: Tuning, state: dict, out: Path) -> dict:
         "name": f"{sc.name}-tuned",
         "description": f"{sc.name} with gains tuned by CMA-ES over "
         + ", ".join(f"{o.field} in [{o.lo:g}, {o.hi:g}]{' (log)' if o.log else ''}" for o in tuning.overs),
-        "controller": gains,
+        # the whole table: one that sets another type replaces the parent's
+        "controller": {**sc.controller.model_dump(exclude_none=True), **gains},
         "simulation": {"mode": "sampled", "rate_hz": tuning.rate_hz},
     }
     write_text(out / "tuned.toml", tomli_w.dumps(toml))

@@ -284,7 +284,7 @@ def apply_Q_hat(n_hat, nn, v, out):
         out[i] = v[i] - n_hat[i] * c
 
 
-@register_jitable(inline="always")
+@register_jitable
 def weighted_gram_into(J, w, A, lu):
     """A = J diag(w) J^T (m x m) and its normalised measure sqrt(det A / prod_i A_ii) in [0, 1]
     (1 for orthogonal rows, 0 at a singularity); lu: (m, m) scratch, used for m > 3."""
@@ -304,7 +304,7 @@ def weighted_gram_into(J, w, A, lu):
     return np.sqrt(det / scale) if det > 0.0 else 0.0
 
 
-@register_jitable(inline="always")
+@register_jitable
 def damping_at(jm, rho):
     """The damped-least-squares term rho^2 (1 - jm / DAMPING_FROM)^2 below DAMPING_FROM, else 0."""
     if rho <= 0.0 or jm >= DAMPING_FROM:
@@ -313,7 +313,7 @@ def damping_at(jm, rho):
     return rho * rho * c * c
 
 
-@register_jitable(inline="always")
+@register_jitable
 def resolve_into(J, w, A, lu, base, v, lam, rhs, out):
     """out = base + W J^T A^-1 (v - J base), W = diag(w): the joint rate whose task rate is v
     (exactly, when A = J W J^T) and whose null-space part is that of ``base``. lam (m,) keeps
