@@ -133,7 +133,11 @@ def _print_metrics(metrics: dict):
         "stiffness_margin",
     ):
         if key in metrics:
-            table.add_row(key, _fmt(metrics[key]))
+            value = metrics[key]
+            # a settling time that never came is "never"; a baseline has no V at all
+            table.add_row(
+                key, "no V (baseline)" if key == "V_non_increasing" and value is None else _fmt(value)
+            )
     counts = metrics.get("status_counts", {})
     if set(counts) - {"adapting"}:
         table.add_row("status_counts", ", ".join(f"{k}: {v}" for k, v in counts.items()))
