@@ -343,8 +343,7 @@ def margins(
     from .scenarios import build, load_scenario
 
     try:
-        overrides = {"simulation.mode": "sampled", **({"simulation.rate_hz": rate} if rate else {})}
-        sc = load_scenario(scenario, overrides)
+        sc = load_scenario(scenario, _run_overrides(Mode.sampled, rate, None))
         setup = build(sc)
         rate_hz = float(sc.simulation.rate_hz)
         analysis = mg.analyse(setup, rate_hz, delay)
@@ -382,25 +381,13 @@ def margins(
         "stiffness_limit": limit,
     }
     if figure is not None:
-        k0 = sc.contact.stiffness
-        ks = np.geomspace(k0 / 10, k0 * 30, 11) if limit is None else np.geomspace(limit / 8, limit * 4, 11)
-        rates = np.geomspace(rate_hz / 4, rate_hz * 4, 7)
-        delays = list(range(0, 5))
+        n_k, n_rates, delays = 11, 7, tuple(range(5))
         with Progress(console=err_console, transient=True) as bar:
-            task = bar.add_task("stability region", total=ks.size * rates.size + len(delays))
-            grid = mg.stability_region(sc, rates, ks, delay, progress=lambda: bar.advance(task))
-            delay_limits = []
-            for dl in delays:
-                delay_limits.append(mg.stiffness_limit(sc, rate_hz, dl))
-                bar.advance(task)
-        mg.region_figure(figure, sc, rate_hz, rates, ks, grid, delays, delay_limits, limit)
-        out["region"] = {
-            "rates_hz": rates.tolist(),
-            "stiffnesses": ks.tolist(),
-            "rho": [[None if not np.isfinite(v) else float(v) for v in row] for row in grid],
-            "delay_samples": delays,
-            "stiffness_limit_by_delay": delay_limits,
-        }
+            task = bar.add_task("stability region", total=n_k * n_rates + len(delays))
+            reg = mg.region(sc, rate_hz, limit, n_k, n_rates, delays, delay, lambda: bar.advance(task))
+        mg.region_figure(figure, sc, rate_hz, reg, limit)
+        reg.pop("grid")
+        out["region"] = reg
         console.print(f"wrote {figure}")
     if json_out is not None:
         try:
@@ -424,11 +411,12 @@ def tune(
     score: Annotated[
         str, typer.Option(help="worst (the worst draw) or tail (mean of the worst quarter)")
     ] = "worst",
-    rho_max: Annotated[float, typer.Option(help="largest spectral radius allowed at any draw")] = 0.98,
+    rho_max: Annotated[
+        float, typer.Option(help="largest |z| per period of the contact mode allowed at any draw")
+    ] = 0.98,
 ):
     """Tune the gains by CMA-ES, robust over a distribution of scenario fields: writes tuned.toml
     (extends the scenario), history.csv, summary.json, before_after.png and margins.png."""
-    import numpy as np
     from rich.progress import Progress
 
     from . import margins as mg
@@ -437,9 +425,7 @@ def tune(
 
     try:
         overs = [tn.parse_over(o) for o in over]
-        sc = load_scenario(
-            scenario, {"simulation.mode": "sampled", **({"simulation.rate_hz": rate} if rate else {})}
-        )
+        sc = load_scenario(scenario, _run_overrides(Mode.sampled, rate, None))
         source = str(Path(scenario).resolve()) if Path(scenario).suffix == ".toml" else scenario
         tuning = tn.Tuning(sc, overs, rate, draws, seed, score, rho_max, source)
         with Progress(console=err_console, transient=True) as bar:
@@ -449,12 +435,9 @@ def tune(
             )
         tuned = load_scenario(out / "tuned.toml")
         rate_hz = tuning.rate_hz
-        k0 = tuned.contact.stiffness
-        ks = np.geomspace(k0 / 10, k0 * 30, 7)
-        rates = np.geomspace(rate_hz / 4, rate_hz * 4, 5)
-        grid = mg.stability_region(tuned, rates, ks)
         limit = mg.stiffness_limit(tuned, rate_hz)
-        mg.region_figure(out / "margins.png", tuned, rate_hz, rates, ks, grid, [], [], limit)
+        reg = mg.region(tuned, rate_hz, None, n_k=7, n_rates=5)  # around the scenario's k_s
+        mg.region_figure(out / "margins.png", tuned, rate_hz, reg, limit)
     except ScenarioError as exc:
         _fail(str(exc))
     except OSError as exc:

@@ -122,14 +122,11 @@ class Loop:
 
     def __init__(self, setup, rate_hz: float, delay: int | None = None):
         from .controller.safety import S_FFILT, SupervisedController
+        from .plants import AnalyticPlant
 
         plant = setup.plant
         base = getattr(plant, "unwrapped", plant)
-        if (
-            not hasattr(base, "advance")
-            or not hasattr(base, "contact")
-            or base.__class__.__name__ != "AnalyticPlant"
-        ):
+        if not isinstance(base, AnalyticPlant):
             raise ScenarioError(
                 "the stability analysis linearises the analytic plant; build the scenario's analytic plant"
             )
@@ -338,18 +335,26 @@ def _frozen(duration: float, times) -> list[float]:
     return [t for t in times if t <= duration + 1e-12] or [0.0]
 
 
+def frozen_modes(setup, rate_hz: float, delay: int | None = None, times=FROZEN_TIMES):
+    """The set-up's :class:`Loop` at ``rate_hz``, its points (t, z, like) on the nominal run at
+    the frozen times up to the duration, the :class:`Modes` at each, and whether the run
+    reached every frozen time (in contact, finite)."""
+    loop = Loop(setup, rate_hz, delay)
+    wanted = _frozen(setup.duration, times)
+    points = [(t, *loop.point(t, *rest)) for t, *rest in nominal_points(setup, rate_hz, wanted)]
+    modes = tuple(modes_of(loop.jacobian(z, t, like), loop.dt, t) for t, z, like in points)
+    return loop, points, modes, len(points) == len(wanted)
+
+
 def analyse(setup, rate_hz: float | None = None, delay: int | None = None, times=FROZEN_TIMES) -> Analysis:
     """Linearise the set-up's sampled loop at ``rate_hz`` (default its own) along its nominal
     trajectory and report its modes (:class:`Analysis`)."""
     import control
 
     rate = float(rate_hz if rate_hz is not None else getattr(setup.mode, "rate_hz", 1000.0))
-    loop = Loop(setup, rate, delay)
-    wanted = _frozen(setup.duration, times)
-    points = [(t, *loop.point(t, *rest)) for t, *rest in nominal_points(setup, rate, wanted)]
+    loop, points, modes, reached = frozen_modes(setup, rate, delay, times)
     if not points:
         raise ScenarioError("the loop leaves contact or diverges before its first frozen time")
-    modes = tuple(modes_of(loop.jacobian(z, t, like), loop.dt, t) for t, z, like in points)
     worst_i = int(np.argmax([m.rho for m in modes]))
     t, z, like = points[worst_i]
     A, B, C = loop.broken_at_force(z, t, like)
@@ -372,7 +377,7 @@ def analyse(setup, rate_hz: float | None = None, delay: int | None = None, times
         gm,
         pm,
         continuous_eigenvalues(setup),
-        len(points) == len(wanted),
+        reached,
     )
 
 
@@ -402,13 +407,9 @@ def radii_at_stiffness(sc, k: float, rate_hz: float, delay: int | None = None, t
     before the last frozen time."""
     from .scenarios import build
 
-    setup = build(_at_stiffness(sc, k))
-    loop = Loop(setup, rate_hz, delay)
-    wanted = _frozen(setup.duration, times)
-    points = [(t, *loop.point(t, *rest)) for t, *rest in nominal_points(setup, rate_hz, wanted)]
-    if len(points) < len(wanted):
+    _, _, modes, reached = frozen_modes(build(_at_stiffness(sc, k)), rate_hz, delay, times)
+    if not reached:
         return float("inf"), float("inf")
-    modes = [modes_of(loop.jacobian(z, t, like), loop.dt, t) for t, z, like in points]
     return max(m.rho for m in modes), max(abs(m.contact_z) for m in modes)
 
 
@@ -422,8 +423,7 @@ def stiffness_limit(sc, rate_hz: float, delay: int | None = None, times=FROZEN_T
     """The stiffness (N/m) at which the contact mode of the scenario's sampled loop crosses
     |z| = 1 (the worst over the frozen times) at ``rate_hz`` and ``delay``, a nominal run that
     diverges or loses contact counting as beyond it: bracketed from the scenario's own stiffness
-    by factors of 2,
-    then bisected in log k_s to ``rtol``. None when no crossing lies in [K_LO, K_HI] (or no
+    by factors of 2, then bisected in log k_s to ``rtol``. None when no crossing lies in [K_LO, K_HI] (or no
     stiffness there gives a set-up that builds)."""
 
     def stable(k):
@@ -479,10 +479,45 @@ def stability_region(sc, rates, stiffnesses, delay: int | None = None, times=FRO
     return grid
 
 
-def region_figure(path, sc, rate_hz, rates, stiffnesses, grid, delays, delay_limits, limit):
-    """The stability region over rate x k_s (the contact mode's |z| as colour, its contour at 1,
-    the scenario and its predicted limit marked) beside the stiffness limit against the
-    force-sensor delay."""
+def region(
+    sc,
+    rate_hz: float,
+    limit: float | None,
+    n_k: int = 11,
+    n_rates: int = 7,
+    delays=(),
+    delay=None,
+    progress=None,
+) -> dict:
+    """The stability region around the scenario: the contact mode's |z| over n_rates rates
+    (rate_hz / 4 to 4 rate_hz) x n_k stiffnesses (limit / 8 to 4 limit, or k_s / 10 to 30 k_s
+    without a limit), and the stiffness limit at rate_hz for each of ``delays`` (samples).
+    ``progress`` is called after each cell and each delay."""
+    k0 = sc.contact.stiffness
+    ks = np.geomspace(k0 / 10, k0 * 30, n_k) if limit is None else np.geomspace(limit / 8, limit * 4, n_k)
+    rates = np.geomspace(rate_hz / 4, rate_hz * 4, n_rates)
+    grid = stability_region(sc, rates, ks, delay, progress=progress)
+    delay_limits = []
+    for dl in delays:
+        delay_limits.append(stiffness_limit(sc, rate_hz, dl))
+        if progress is not None:
+            progress()
+    return {
+        "rates_hz": rates.tolist(),
+        "stiffnesses": ks.tolist(),
+        "contact_abs_z": [[float(v) if np.isfinite(v) else None for v in row] for row in grid],
+        "delay_samples": list(delays),
+        "stiffness_limit_by_delay": delay_limits,
+        "grid": grid,  # the array (inf: the nominal run diverged or lost contact; nan: no build)
+    }
+
+
+def region_figure(path, sc, rate_hz, reg: dict, limit):
+    """The stability region :func:`region` computed, over rate x k_s (the contact mode's |z| as
+    colour, its contour at 1, the scenario and its predicted limit marked), beside the stiffness
+    limit against the force-sensor delay."""
+    rates, stiffnesses, grid = np.asarray(reg["rates_hz"]), np.asarray(reg["stiffnesses"]), reg["grid"]
+    delays, delay_limits = reg["delay_samples"], reg["stiffness_limit_by_delay"]
     import matplotlib
 
     matplotlib.use("Agg")

@@ -224,10 +224,6 @@ class AdaptiveController:
             return self._weights, z, z_dot, float(self.gains.damping)
         return self._fixed_resolution  # read-only to the law
 
-    def damped(self, jm: float) -> bool:
-        """Whether damped least squares acted at this Jacobian measure."""
-        return self.gains.damping > 0 and jm < law.DAMPING_FROM
-
     def stiffness_limit_at(self, rate_hz: float) -> None:
         """No stiffness limit is configured for the plain controller (see SupervisedController)."""
         return None
@@ -287,7 +283,7 @@ class AdaptiveController:
             raise SingularityError(singular_reason(meas.t, meas.q, jm))
         u, th_dot, n_dot, s, pr_dot, pr_ddot = out
         info = {"s": s, "p_r_dot": pr_dot, "p_r_ddot": pr_ddot, "jac_measure": jm, "p": terms[3]}
-        if jm < law.DAMPING_FROM and self.gains.damping > 0:
+        if law.damping_at(jm, self.gains.damping) > 0.0:  # damped least squares acted
             info["status"] = DAMPED
         return u, (th_dot, n_dot, dF_dot), info, (nxt[0], nxt[1], dF_next)
 

@@ -688,34 +688,11 @@ def euler_update_into(
     theta_out,
     n_out,
 ):
-    """:func:`euler_update` into theta_out (2,) and n_out (d,) (either may alias its input);
-    returns the next delta_F."""
+    """Discretised update laws for the sampled-data loop: forward Euler, then back onto S, into
+    theta_out (2,) and n_out (d,) (either may alias its input); returns the next delta_F."""
     for i in range(2):
         theta_out[i] = theta_hat[i] + dt * theta_hat_dot[i]
     for i in range(n_hat_s.shape[0]):
         n_out[i] = n_hat_s[i] + dt * n_hat_s_dot[i]
     project_estimate_into(n_out, n0, Gamma_n, epsilon)
     return delta_F + dt * delta_F_dot
-
-
-@register_jitable
-def euler_update(
-    theta_hat, n_hat_s, delta_F, theta_hat_dot, n_hat_s_dot, delta_F_dot, dt, n0, Gamma_n, epsilon
-):
-    """Discretised update laws for the sampled-data loop: forward Euler, then back onto S."""
-    th, n_new = np.empty(2), np.empty(n_hat_s.shape[0])
-    dF = euler_update_into(
-        theta_hat,
-        n_hat_s,
-        delta_F,
-        theta_hat_dot,
-        n_hat_s_dot,
-        delta_F_dot,
-        dt,
-        n0,
-        Gamma_n,
-        epsilon,
-        th,
-        n_new,
-    )
-    return th, n_new, dF

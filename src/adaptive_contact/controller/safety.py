@@ -457,7 +457,7 @@ def supervised_step_into(
         v_app,
         resolution,
     )
-    damped = resolution[3] > 0.0 and jm < law.DAMPING_FROM
+    damped = law.damping_at(jm, resolution[3]) > 0.0
     # Damped least squares keeps J W J^T + rho^2 I invertible: a small measure is no fault then.
     jm_fault = 1.0 if resolution[3] > 0.0 else jm
     status, dF_dot = supervise_output(

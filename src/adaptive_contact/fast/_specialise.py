@@ -386,8 +386,9 @@ def _law(tracer):
         out = tuple(np.empty(2, dtype=object) for _ in range(6))
         work = np.empty(law.law_work_shape(2, 2), dtype=object)
         rest = [x[name] for name, _ in _LAW[4:]]
-        square = (np.ones(2), np.zeros(2), np.zeros(2), 0.0)  # law.square_resolution(2)
-        dF_dot, jm = kernel(out, work, terms, x["qd"], x["f"], refs, *rest, 1.0, 1.0, 0.0, square)
+        dF_dot, jm = kernel(
+            out, work, terms, x["qd"], x["f"], refs, *rest, 1.0, 1.0, 0.0, law.square_resolution(2)
+        )
         u, th_dot, n_dot, s, prd, prdd = out
         return (*u, *th_dot, *n_dot, dF_dot, *s, *prd, *prdd, jm)
 

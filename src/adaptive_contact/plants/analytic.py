@@ -64,16 +64,16 @@ class AnalyticPlant:
         s = self.contact.surface_at(t)
         if self._aba:
             p, J = self.robot.tip_point_jacobian(q)
-            dx = self.contact.radius - s.normal @ (s.point - p)
-            f = self.contact.force_of_deformation(dx, t)
-            qdd = self.robot.forward_dynamics(q, qd, u - J.T @ s.normal * f)
-            return np.concatenate([qd, qdd])
-        M, C, g, p, J, _ = self.robot.terms(q, qd)
-        dx = self.contact.radius - s.normal @ (s.point - p[: s.normal.size])
+        else:
+            M, C, g, p, J, _ = self.robot.terms(q, qd)
+        d = s.normal.size
+        dx = self.contact.radius - s.normal @ (s.point - p[:d])
         f = self.contact.force_of_deformation(dx, t)
-        n = np.zeros(p.size)
-        n[: s.normal.size] = s.normal
-        qdd = np.linalg.solve(M, u - C @ qd - g - J.T @ n * f)
+        contact = J[:d].T @ s.normal * f  # J^T n f with n = [n_s; 0]
+        if self._aba:
+            qdd = self.robot.forward_dynamics(q, qd, u - contact)
+        else:
+            qdd = np.linalg.solve(M, u - C @ qd - g - contact)
         return np.concatenate([qd, qdd])
 
     def advance(self, x, u, t, dt):

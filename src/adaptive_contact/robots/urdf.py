@@ -264,39 +264,50 @@ class UrdfRobot:
         p, J, Jdot = self._task_rows(q, qd, J6, dJ6)
         return M, C, g, p, J, Jdot
 
-    def _task_rows(self, q, qd, J6, dJ6=None):
-        """(p, J, Jdot) of the task from the tip frame's placement (``data.oMf``, updated) and
-        its 6 x n Jacobian J6 (LOCAL_WORLD_ALIGNED) and time variation dJ6 (None: Jdot None):
-        the position rows, the orientation rows of a pose task, the posture rows."""
+    def _task_rows(self, q, qd, J6=None, dJ6=None):
+        """(p, J, Jdot) of the task from the tip frame's placement (``data.oMf``, updated), its
+        6 x n Jacobian J6 (LOCAL_WORLD_ALIGNED; None: J and Jdot None) and time variation dJ6
+        (None: Jdot None): the position rows, the orientation rows of a pose task, the posture
+        rows."""
         rows = self._rows
         tip = self.data.oMf[self.tip_id]
         p = np.array(tip.translation[rows])
-        J = np.ascontiguousarray(J6[rows])
+        J = None if J6 is None else np.ascontiguousarray(J6[rows])
         Jdot = None if dJ6 is None else np.ascontiguousarray(dJ6[rows])
         if not (self.pose or self.posture_index):
             return p, J, Jdot
-        p, J, Jdot = [p], [J], None if Jdot is None else [Jdot]
+        parts = ([p], None if J is None else [J], None if Jdot is None else [Jdot])
         if self.pose:
+            Jw = None if J6 is None else J6[3:]
             dJw = None if dJ6 is None else dJ6[3:]
-            phi, Jo, dJo = self._orientation_rows(np.array(tip.rotation), J6[3:], qd, dJw)
-            p.append(phi)
-            J.append(Jo)
-            if Jdot is not None:
-                Jdot.append(dJo)
+            for part, row in zip(
+                parts, self._orientation_rows(np.array(tip.rotation), Jw, qd, dJw), strict=True
+            ):
+                if part is not None:
+                    part.append(row)
         if self.posture_index:
             idx = list(self.posture_index)
             sel = np.eye(self.n_joints)[idx]
-            p.append(np.asarray(q, dtype=float)[idx])
-            J.append(sel)
-            if Jdot is not None:
-                Jdot.append(np.zeros_like(sel))
-        return np.concatenate(p), np.vstack(J), None if Jdot is None else np.vstack(Jdot)
+            for part, row in zip(
+                parts, (np.asarray(q, dtype=float)[idx], sel, np.zeros_like(sel)), strict=True
+            ):
+                if part is not None:
+                    part.append(row)
+        p, J, Jdot = parts
+        return (
+            np.concatenate(p),
+            None if J is None else np.vstack(J),
+            None if Jdot is None else np.vstack(Jdot),
+        )
 
     def _orientation_rows(self, R, Jw, qd, dJw):
-        """phi = log(R_ref^T R), J_phi = Jr^-1(phi) R^T Jw and its time derivative (None
-        without dJw). Jw, dJw: the world angular rows of the Jacobian and their derivative."""
+        """phi = log(R_ref^T R), J_phi = Jr^-1(phi) R^T Jw (None without Jw) and its time
+        derivative (None without dJw). Jw, dJw: the world angular rows of the Jacobian and
+        their derivative."""
         pin = _pinocchio()
         phi = np.array(pin.log3(self.R_ref.T @ R))
+        if Jw is None:
+            return phi, None, None
         Jb = R.T @ Jw  # body angular rows: omega_b = Jb qd
         A = right_jacobian_inverse(phi)
         Jo = A @ Jb
@@ -330,14 +341,7 @@ class UrdfRobot:
         """The rigid tip's task-axis coordinates (m), without posture rows."""
         pin = _pinocchio()
         pin.framesForwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
-        return np.array(self.data.oMf[self.tip_id].translation)[list(self.axes)]
-
-    def tip_jacobian(self, q):
-        """The rigid tip's linear Jacobian on the task axes, without posture rows."""
-        pin = _pinocchio()
-        rf = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
-        J = pin.computeFrameJacobian(self.model, self.data, np.asarray(q, dtype=float), self.tip_id, rf)
-        return np.array(J)[list(self.axes)]
+        return np.array(self.data.oMf[self.tip_id].translation[self._rows])
 
     def tip_point_jacobian(self, q):
         """(p, J): the rigid tip's task-axis position (m) and its linear Jacobian, without the
@@ -352,15 +356,14 @@ class UrdfRobot:
     def fk(self, q):
         pin = _pinocchio()
         pin.framesForwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
-        return self._task_rows(q, np.zeros(self.n_joints), np.zeros((6, self.n_joints)))[0]
+        return self._task_rows(q, None)[0]
 
     def jacobian(self, q):
         pin = _pinocchio()
-        rf = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
         q = np.asarray(q, dtype=float)
-        J6 = np.array(pin.computeFrameJacobian(self.model, self.data, q, self.tip_id, rf))
-        pin.updateFramePlacements(self.model, self.data)
-        return self._task_rows(q, np.zeros(self.n_joints), J6)[1]
+        # computeFrameJacobian also places the tip frame (data.oMf), which the pose rows read
+        J6 = pin.computeFrameJacobian(self.model, self.data, q, self.tip_id, self._lwa)
+        return self._task_rows(q, None, J6)[1]
 
     def jacobian_dot(self, q, qd):
         return self.terms(q, qd)[5]
@@ -371,14 +374,13 @@ class UrdfRobot:
     def classical_acceleration(self, q, qd):
         """The tip's classical acceleration at zero joint acceleration, from Pinocchio's frame
         acceleration (equal to Jdot qd: a check of :meth:`jacobian_dot`)."""
+        if self.pose:
+            raise ValueError("classical_acceleration checks position tasks only")
         pin = _pinocchio()
         q, qd = np.asarray(q, dtype=float), np.asarray(qd, dtype=float)
         pin.forwardKinematics(self.model, self.data, q, qd, np.zeros_like(qd))
         pin.updateFramePlacements(self.model, self.data)
-        rf = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
-        a = np.array(pin.getFrameClassicalAcceleration(self.model, self.data, self.tip_id, rf).linear)
-        if self.pose:
-            raise ValueError("classical_acceleration checks position tasks only")
+        a = np.array(pin.getFrameClassicalAcceleration(self.model, self.data, self.tip_id, self._lwa).linear)
         return np.concatenate([a[list(self.axes)], np.zeros(len(self.posture_index))])
 
     def forward_dynamics(self, q, qd, tau):

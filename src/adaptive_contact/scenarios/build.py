@@ -82,8 +82,9 @@ def task_reference(position, robot, q0):
     return traj.Stacked(tuple(parts)) if len(parts) > 1 else position
 
 
-def _pick_controller(sc, adaptive: AdaptiveController, contact):
-    """The scenario's ``[controller] type``: the adaptive law itself, or a baseline beside it."""
+def _pick_controller(sc, adaptive: AdaptiveController, contact, n0):
+    """The scenario's ``[controller] type``: the adaptive law itself, or a baseline beside it
+    (assuming the initial normal estimate n0, or the true normal)."""
     from ..controller.baselines import KINDS, BaselineController, BaselineGains, FrozenController
 
     c = sc.controller
@@ -92,13 +93,7 @@ def _pick_controller(sc, adaptive: AdaptiveController, contact):
     if c.type == "frozen":
         return FrozenController(adaptive)
     assert c.type in KINDS
-    e = sc.estimates
-    if c.assumed_normal == "true":
-        normal = contact.surface.normal
-    elif e.normal_angle_deg is not None:
-        normal = normal_from_angle(np.radians(e.normal_angle_deg))
-    else:
-        normal = np.asarray(e.normal, dtype=float)
+    normal = contact.surface.normal if c.assumed_normal == "true" else n0
     gains = BaselineGains(c.k_p, c.k_d, c.k_fp, c.k_fi, np.asarray(c.D), c.k_dn)
     return BaselineController(c.type, adaptive.model, gains, normal, adaptive.radius, adaptive.mu)
 
@@ -369,8 +364,6 @@ def _build(sc: schema.Scenario) -> Setup:
     # same kernels), so that the plain-Python law does not dominate its step.
     compiled = sc.robot.type == "urdf"
     controller = AdaptiveController(robot, gains, sc.fingertip.radius, mu, rest, compiled)
-    controller = base_controller = _pick_controller(sc, controller, contact)
-
     e = sc.estimates
     if e.normal_angle_deg is not None:
         if d != 2:
@@ -378,6 +371,7 @@ def _build(sc: schema.Scenario) -> Setup:
         n0 = normal_from_angle(np.radians(e.normal_angle_deg))
     else:
         n0 = np.asarray(e.normal, dtype=float)
+    controller = base_controller = _pick_controller(sc, controller, contact, n0)
     theta0 = e.theta0 if e.theta0 is not None else e.stiffness ** (-1.0 / mu)
     try:
         state0 = controller.init([theta0, e.theta1], n0, e.delta_F)
