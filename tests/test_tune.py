@@ -77,3 +77,18 @@ def test_a_baseline_is_tuned_by_the_same_procedure(tmp_path):
     assert tuned.controller.type == "hybrid" and tuned.controller.k_p == pytest.approx(
         summary["gains_after"]["k_p"]
     )
+
+
+def test_each_joint_is_held_to_its_own_torque_limit():
+    """With [actuators] tau_max = [12, 3] N m the paper's run (peaks about 11.2 and 2.8 N m)
+    stays within every joint's limit, and draws no torque penalty; with [10, 3] joint 1 is past
+    its limit and does."""
+    overs = [tn.parse_over("contact.stiffness=9.9e3..1e4")]
+    for tau, penalised in (([12.0, 3.0], False), ([10.0, 3.0], True)):
+        sc = load_scenario(
+            "paper",
+            {"simulation.mode": "sampled", "simulation.duration": 3.0, "actuators": {"tau_max": tau}},
+        )
+        tuning = tn.Tuning(sc, overs, 1000.0, draws=1)
+        _, (detail,) = tuning.evaluate(tuning.x0)
+        assert ("torque past the limit" in detail["why"]) == penalised, detail

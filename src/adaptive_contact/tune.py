@@ -173,14 +173,18 @@ class Tuning:
                 details.append({"draw": draw, "cost": PENALTY_FAILED, "why": str(exc)})
                 continue
             details.append({"draw": draw})
-        live = [s for s in setups if s is not None]
-        records = (
-            iter(run(live, SampledData(self.rate_hz), engine="auto", record=False)) if live else iter(())
+        live = [(s, sc) for s, sc in zip(setups, scenarios, strict=True) if s is not None]
+        limits = [_torque_limits(s, sc) for s, sc in live]
+        # per-joint limits that differ need each joint's peak, which only the time series has
+        record = any(lim is not None and np.ptp(lim) > 0 for lim in limits)
+        runs = (
+            run([s for s, _ in live], SampledData(self.rate_hz), engine="auto", record=record) if live else []
         )
+        done = iter(zip(runs, limits, strict=True))
         for i, (setup, sc) in enumerate(zip(setups, scenarios, strict=True)):
             if setup is None:
                 continue
-            details[i].update(self._cost(next(records), setup, sc))
+            details[i].update(self._cost(*next(done), sc))
         costs = np.array([d["cost"] for d in details])
         if self.score_kind == "worst":
             score = float(np.max(costs))
@@ -189,9 +193,8 @@ class Tuning:
             score = float(np.mean(np.sort(costs)[-q:]))
         return score, details
 
-    def _cost(self, record, setup, sc) -> dict:
+    def _cost(self, record, limits, sc) -> dict:
         from . import margins
-        from .robots.base import effort_limit
 
         m = record.metrics
         if not m or record.outcome.value in ("failed", "invalid", "diverged"):
@@ -208,12 +211,12 @@ class Tuning:
         if m["contact_lost"]:
             cost += PENALTY_LOST
             why.append("contact lost")
-        limits = effort_limit(setup.robot).get("effort_limit")
-        if sc.actuators is not None:
-            t = sc.actuators.tau_max
-            limits = t if isinstance(t, list) else [t] * setup.robot.n_joints
         if limits is not None:
-            excess = float(m["max_abs_torque_Nm"]) / min(limits) - 1.0
+            if record.result is not None:
+                peaks = np.max(np.abs(record.result.u), axis=0)
+            else:  # equal limits: the peak over every joint is enough
+                peaks = np.full(limits.size, float(m["max_abs_torque_Nm"]))
+            excess = float(np.max(peaks / limits)) - 1.0
             if excess > 0:
                 cost += PENALTY_TORQUE * (1.0 + excess)
                 why.append("torque past the limit")
@@ -225,6 +228,19 @@ class Tuning:
             cost += PENALTY_RHO * (1.0 + min(contact - self.rho_max, 1.0))
             why.append(f"contact mode |z| {contact:.4f} > {self.rho_max}")
         return {"cost": float(cost), "rho": float(rho), "contact_z": float(contact), "why": "; ".join(why)}
+
+
+def _torque_limits(setup, sc) -> np.ndarray | None:
+    """Each driven joint's torque limit (N m or N): ``[actuators] tau_max``, else the URDF's
+    effort limits, else None."""
+    from .robots.base import effort_limit
+
+    n = setup.robot.n_joints
+    if sc.actuators is not None:
+        t = sc.actuators.tau_max
+        return np.asarray(t if isinstance(t, list) else [t] * n, dtype=float)
+    limits = effort_limit(setup.robot).get("effort_limit")
+    return None if limits is None else np.asarray(limits, dtype=float)
 
 
 def tune(tuning: Tuning, out: Path, budget: int = 60, sigma: float = 0.3, progress=None) -> dict:
