@@ -124,3 +124,9 @@ def test_the_supervisors_filter_is_part_of_the_loop():
     assert margins.radii_at_stiffness(filtered, 3e4, 1000.0)[1] > 1.0
     plain = load_scenario("paper", SAMPLED)
     assert margins.radii_at_stiffness(plain, 3e4, 1000.0)[1] < 1.0
+
+
+@pytest.mark.parametrize("delay", ["-1", "100000000"])
+def test_a_delay_outside_the_analysis_is_one_line(delay):
+    result = CliRunner().invoke(app, ["margins", "paper", "--delay", delay])
+    assert result.exit_code == 2 and "force-sensor delay must be 0 to 1000 samples" in result.output

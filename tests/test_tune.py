@@ -92,3 +92,19 @@ def test_each_joint_is_held_to_its_own_torque_limit():
         tuning = tn.Tuning(sc, overs, 1000.0, draws=1)
         _, (detail,) = tuning.evaluate(tuning.x0)
         assert ("torque past the limit" in detail["why"]) == penalised, detail
+
+
+@pytest.mark.parametrize(
+    ("args", "says"),
+    [
+        (["--rho-max", "nan"], "rho_max bounds |z| of the contact mode"),
+        (["--budget", "-1"], "budget must be 1 to"),
+        (["--draws", "100000000"], "draws must be 1 to"),
+    ],
+)
+def test_a_bad_search_setting_is_one_line_and_writes_nothing(tmp_path, args, says):
+    out = tmp_path / "t"
+    result = CliRunner().invoke(
+        app, ["tune", "paper", "--over", "contact.stiffness=1e4..2e4", *args, "--out", str(out)]
+    )
+    assert result.exit_code == 2 and says in result.output and not out.exists()

@@ -44,6 +44,9 @@ CONTACT_MIN_HZ = 2.0
 #: Frozen times (s) on the nominal trajectory at which the map is linearised: every quarter
 #: second up to the run's duration (at most 30 s).
 FROZEN_TIMES = tuple(0.25 * i for i in range(121))
+#: The largest force-sensor delay (samples) analysed: each sample is a state of the map, whose
+#: Jacobian is dense.
+MAX_DELAY = 1000
 #: The range (N/m) in which the stiffness limit is looked for.
 K_LO, K_HI = 1e1, 1e9
 
@@ -131,6 +134,11 @@ class Loop:
                 "the stability analysis linearises the analytic plant; build the scenario's analytic plant"
             )
         self.delay = int(delay if delay is not None else _sensor_delay(plant))
+        if not 0 <= self.delay <= MAX_DELAY:
+            raise ScenarioError(
+                f"the force-sensor delay must be 0 to {MAX_DELAY} samples for the analysis (each is a "
+                f"state of the linearised map), got {self.delay}"
+            )
         self.plant, self.controller, self.references = base, setup.controller, setup.references
         self.dt = 1.0 / float(rate_hz)
         self.n = base.n_joints

@@ -48,6 +48,8 @@ GAINS = {
 ZERO_FLOOR = 1e-3
 #: Penalties (cost units) of the constraints.
 PENALTY_FAILED, PENALTY_LOST, PENALTY_RHO, PENALTY_TORQUE = 1e4, 1e3, 1e3, 1e2
+#: Bounds of a search: draws per candidate, candidates.
+MAX_DRAWS, MAX_BUDGET = 10_000, 1_000_000
 #: Frozen times (s) of the spectral-radius constraint.
 RHO_TIMES = tuple(float(t) for t in range(31))
 
@@ -101,8 +103,12 @@ class Tuning:
 
         if score not in ("worst", "tail"):
             raise ScenarioError(f"score must be 'worst' or 'tail', got {score!r}")
-        if draws < 1:
-            raise ScenarioError(f"draws must be >= 1, got {draws}")
+        if not 1 <= draws <= MAX_DRAWS:
+            raise ScenarioError(f"draws must be 1 to {MAX_DRAWS}, got {draws}")
+        if not 0 < rho_max <= 1:
+            raise ScenarioError(
+                f"rho_max bounds |z| of the contact mode: it must be in (0, 1], got {rho_max}"
+            )
         for o in overs:
             check_field(o.field, "--over")
         self.sc, self.overs, self.seed, self.score_kind, self.rho_max = sc, tuple(overs), seed, score, rho_max
@@ -248,6 +254,8 @@ def tune(tuning: Tuning, out: Path, budget: int = 60, sigma: float = 0.3, progre
     holds the same search), write the results to ``out`` and return a summary."""
     from cmaes import CMA
 
+    if not 1 <= budget <= MAX_BUDGET:
+        raise ScenarioError(f"budget must be 1 to {MAX_BUDGET} candidate evaluations, got {budget}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     state_file = out / "state.pkl"
