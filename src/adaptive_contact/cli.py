@@ -400,7 +400,10 @@ def margins(
 @app.command()
 def tune(
     scenario: Annotated[str, typer.Argument(help="shipped scenario name or path to a .toml")],
-    over: Annotated[list[str], typer.Option(help="a field's range, field=lo..hi[:log]; repeat for several")],
+    over: Annotated[
+        list[str] | None,
+        typer.Option(help="a field's range, field=lo..hi[:log]; repeat for several; none: the scenario alone"),
+    ] = None,
     out: Annotated[Path, typer.Option("--out", help="output directory (resumed when it exists)")] = Path(
         "results/tune"
     ),
@@ -424,7 +427,7 @@ def tune(
     from .scenarios import load_scenario
 
     try:
-        overs = [tn.parse_over(o) for o in over]
+        overs = [tn.parse_over(o) for o in over or []]
         sc = load_scenario(scenario, _run_overrides(Mode.sampled, rate, None))
         source = str(Path(scenario).resolve()) if Path(scenario).suffix == ".toml" else scenario
         tuning = tn.Tuning(sc, overs, rate, draws, seed, score, rho_max, source)
@@ -442,7 +445,7 @@ def tune(
         _fail(str(exc))
     except OSError as exc:
         _write_failed(exc, out)
-    table = Table(title=f"{sc.name}: tuned over {', '.join(over)} ({summary['evaluations']} candidates)")
+    table = Table(title=f"{sc.name}: tuned over {', '.join(over) if over else 'the scenario alone'} ({summary['evaluations']} candidates)")
     table.add_column("gain")
     table.add_column("before", justify="right")
     table.add_column("after", justify="right")
@@ -521,6 +524,57 @@ def sweep(
         f"success rate {summary['success_rate']:.1%}; wrote {out}/ (results.parquet, summary.json, "
         f"{', '.join(summary['plots'])})"
     )
+
+
+@app.command()
+def compare(
+    suite: Annotated[str, typer.Argument(help="shipped suite name (standard) or path to a suite .toml")],
+    out: Annotated[Path, typer.Option("--out", help="output directory; a rerun resumes it")],
+    workers: Annotated[int | None, typer.Option(help="local processes (default: all cores)")] = None,
+    scheduler: Annotated[str | None, typer.Option(help="dask.distributed scheduler tcp://HOST:PORT")] = None,
+    progress: Annotated[bool, typer.Option(help="show a progress bar with an ETA")] = True,
+):
+    """Run every controller of a suite on every scenario: OUT/report.html (self-contained),
+    report.md and results.parquet (one row per scenario and controller)."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from . import compare as cmp
+
+    try:
+        cmp.run.check_workers(workers)
+        s = cmp.load_suite(suite)
+    except ScenarioError as exc:
+        _fail(str(exc))
+    console.print(
+        f"suite [bold]{s.name}[/]: {len(s.controllers)} controllers x {len(s.scenarios)} scenarios "
+        f"= {len(s.cells)} runs at {s.spec.rate_hz:g} Hz"
+    )
+    columns = (TextColumn("[bold]compare"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
+    try:
+        with Progress(*columns, console=err_console, transient=True, disable=not progress) as bar:
+            task = bar.add_task("compare", total=len(s.cells))
+            rows, paths = cmp.compare(
+                s, out, workers=workers, scheduler=scheduler, progress=lambda d, t: bar.update(task, completed=d)
+            )
+    except (ScenarioError, cmp.SuiteError) as exc:
+        _fail(str(exc), 1)
+    except OSError as exc:
+        _write_failed(exc, out)
+    table = Table(title=f"{s.name}: force RMS error after settling (N) / along-surface RMS error (mm)")
+    table.add_column("controller")
+    for sc in s.scenarios:
+        table.add_column(sc.name, justify="right")
+    for c in s.controllers:
+        cells = []
+        for sc in s.scenarios:
+            r = next(r for r in rows if r["scenario"] == sc.name and r["controller"] == c)
+            if r["outcome"] in ("failed", "invalid", "diverged") or r.get("contact_lost"):
+                cells.append(_outcome_cell(r["outcome"]))
+            else:
+                cells.append(f"{r['force_rms_N']:.3g} / {r['along_rms_mm']:.3g}")
+        table.add_row(s.label_of(c), *cells)
+    console.print(table)
+    console.print(f"wrote {paths['html']}, {paths['md'].name}, {paths['parquet'].name}")
 
 
 @app.command()

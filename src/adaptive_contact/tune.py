@@ -119,7 +119,8 @@ class Tuning:
         raw["simulation"]["rate_hz"] = self.rate_hz
         self.raw = raw
         rng = np.random.default_rng(seed)
-        self.draws = [{o.field: o.draw(rng) for o in self.overs} for _ in range(draws)]
+        # with no distribution every draw would be the scenario itself: one is enough
+        self.draws = [{o.field: o.draw(rng) for o in self.overs} for _ in range(draws if overs else 1)]
         c = sc.controller
         self.names = GAINS[c.type]
         self.shape = {"D": len(c.D), "Gamma": 2, "Gamma_n": len(c.Gamma_n)}
@@ -336,8 +337,12 @@ def _write_results(tuning: Tuning, state: dict, out: Path) -> dict:
     toml = {
         "extends": tuning.extends,
         "name": f"{sc.name}-tuned",
-        "description": f"{sc.name} with gains tuned by CMA-ES over "
-        + ", ".join(f"{o.field} in [{o.lo:g}, {o.hi:g}]{' (log)' if o.log else ''}" for o in tuning.overs),
+        "description": f"{sc.name} with gains tuned by CMA-ES "
+        + (
+            "over " + ", ".join(f"{o.field} in [{o.lo:g}, {o.hi:g}]{' (log)' if o.log else ''}" for o in tuning.overs)
+            if tuning.overs
+            else "on the scenario alone"
+        ),
         # the whole table: one that sets another type replaces the parent's
         "controller": {**sc.controller.model_dump(exclude_none=True), **gains},
         "simulation": {"mode": "sampled", "rate_hz": tuning.rate_hz},
@@ -377,10 +382,21 @@ def _before_after_figure(path, tuning, before, after):
 
     from .outdir import replacing
 
+    fig, ax = plt.subplots(figsize=(7, 4), constrained_layout=True)
+    if not tuning.overs:  # the scenario alone: one cost each
+        costs = [before[0]["cost"], after[0]["cost"]]
+        ax.bar(["scenario's gains", "tuned gains"], costs, color=["tab:gray", "tab:blue"])
+        for i, c in enumerate(costs):
+            ax.annotate(f"{c:.3g}", (i, c), ha="center", va="bottom")
+        ax.set(yscale="log", ylabel="cost (penalties >= 100)")
+        ax.set_title(f"{tuning.sc.name}: cost before and after tuning")
+        with replacing(path) as tmp:
+            fig.savefig(tmp, dpi=110, format="png")
+        plt.close(fig)
+        return
     field = tuning.overs[0]
     x = np.array([d["draw"][field.field] for d in before])
     order = np.argsort(x)
-    fig, ax = plt.subplots(figsize=(7, 4), constrained_layout=True)
     for details, label, style in ((before, "scenario's gains", "o--"), (after, "tuned gains", "s-")):
         c = np.array([d["cost"] for d in details])
         ax.plot(x[order], c[order], style, label=label)

@@ -172,9 +172,13 @@ def resolve_with_origins(name_or_path: str | Path, _chain: tuple = ()) -> tuple[
     return raw, label, _merge_origins({}, {}, raw, label)
 
 
-def _replaces(old, new) -> bool:
+#: Tables whose ``type`` does not change their keys: every controller shares one [controller].
+SHARED_TYPE_TABLES = ("controller",)
+
+
+def _replaces(old, new, key=None) -> bool:
     """A table whose ``type`` changes replaces the parent's table instead of merging into it."""
-    if not (isinstance(old, dict) and isinstance(new, dict)):
+    if key in SHARED_TYPE_TABLES or not (isinstance(old, dict) and isinstance(new, dict)):
         return False
     return new.get("type", old.get("type")) != old.get("type")
 
@@ -182,10 +186,11 @@ def _replaces(old, new) -> bool:
 def deep_merge(base: dict, over: dict) -> dict:
     """``over`` laid on ``base``: tables merge key by key, other values (lists too) replace, and
     a table that changes its ``type`` (e.g. a reference from sinusoid to min_jerk) replaces the
-    parent's table whole, since the old type's keys mean nothing to the new one."""
+    parent's table whole, since the old type's keys mean nothing to the new one; [controller]
+    merges whatever its type, since every controller reads the same table."""
     out = copy.deepcopy(base)
     for key, value in over.items():
-        if isinstance(value, dict) and isinstance(out.get(key), dict) and not _replaces(out[key], value):
+        if isinstance(value, dict) and isinstance(out.get(key), dict) and not _replaces(out[key], value, key):
             out[key] = deep_merge(out[key], value)
         else:
             out[key] = copy.deepcopy(value)
@@ -198,7 +203,7 @@ def _merge_origins(origins: dict, base: dict, over: dict, label: str, prefix: tu
     out = dict(origins)
     for key, value in over.items():
         path, old = (*prefix, key), base.get(key)
-        merged = isinstance(value, dict) and isinstance(old, dict) and not _replaces(old, value)
+        merged = isinstance(value, dict) and isinstance(old, dict) and not _replaces(old, value, key)
         if not merged:
             out = {k: v for k, v in out.items() if k[: len(path)] != path}
         out[path] = label

@@ -1,0 +1,373 @@
+"""The comparison report: results.parquet, report.md and a self-contained report.html (figures
+embedded as PNG data, the table sortable in the page, no network needed to read it)."""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+
+from ..campaign.store import atomic_write_bytes
+from ..outdir import write_text
+from .run import METRICS, finite
+from .suite import Suite
+
+#: The metrics a scenario's ranking is taken over (the others are shown, not ranked).
+RANKED = (
+    "force_rms_N",
+    "along_rms_mm",
+    "force_settling_time_s",
+    "normal_settling_time_1deg_s",
+    "max_abs_torque_Nm",
+    "final_normal_angle_error_deg",
+)
+
+
+def usable(row: dict) -> bool:
+    """A run whose numbers can be compared: it completed and kept contact."""
+    return row["outcome"] in ("converged", "not_converged")
+
+
+def value(row: dict, key: str):
+    """The cell's number, or None (never settled, contact lost, not run)."""
+    v = row.get(key)
+    return float(v) if finite(v) else None
+
+
+def best_rows(rows: list[dict], key: str) -> set[int]:
+    """Indices of the best rows of a metric among the usable runs: the smallest value; for the
+    contact column every run that kept contact. A never-settled time is worse than any time."""
+    if key == "contact_lost_at_s":
+        return {i for i, r in enumerate(rows) if r["outcome"] in ("converged", "not_converged")}
+    vals = [(value(r, key), i) for i, r in enumerate(rows) if usable(r)]
+    vals = [(v, i) for v, i in vals if v is not None]
+    if not vals:
+        return set()
+    lo = min(v for v, _ in vals)
+    return {i for v, i in vals if v <= lo * (1 + 1e-9) + 1e-15}
+
+
+def cell_text(row: dict, key: str, missing: str) -> str:
+    if row["outcome"] in ("failed", "invalid"):
+        return row["outcome"]
+    if key == "contact_lost_at_s":
+        at = value(row, key)
+        return missing if not row.get("contact_lost") else (f"{at:.3g}" if at is not None else "lost")
+    v = value(row, key)
+    return missing if v is None else f"{v:.3g}"
+
+
+def sort_key(row: dict, key: str) -> float:
+    """The value a header click sorts by: missing and failed last (contact kept first)."""
+    if row["outcome"] in ("failed", "invalid"):
+        return 1e300
+    if key == "contact_lost_at_s":
+        at = value(row, key)
+        return -1.0 if not row.get("contact_lost") else (at if at is not None else 0.0)
+    v = value(row, key)
+    return 1e299 if v is None else v
+
+
+def ranking(rows: list[dict]) -> list[tuple[float, int]]:
+    """(mean rank over :data:`RANKED`, row index), best first; runs that failed or lost contact
+    rank after every usable run."""
+    n = len(rows)
+    ranks = np.zeros(n)
+    for key in RANKED:
+        order = sorted(range(n), key=lambda i: (not usable(rows[i]), sort_key(rows[i], key)))
+        for r, i in enumerate(order):
+            ranks[i] += r + 1
+    ranks /= len(RANKED)
+    return sorted(((float(ranks[i]) + (0 if usable(rows[i]) else n), i) for i in range(n)))
+
+
+def paragraph(scenario: str, rows: list[dict]) -> str:
+    """Who did best and worst on a scenario, by the numbers."""
+    order = ranking(rows)
+    best, worst = rows[order[0][1]], rows[order[-1][1]]
+    won = [h for key, h, _u, _s, _m in METRICS if key in RANKED and order[0][1] in best_rows(rows, key)]
+    text = f"On {scenario}, {best['label']} ranks best over the six ranked metrics"
+    if won:
+        text += f" (best {', '.join(won)})"
+    fr, al = value(best, "force_rms_N"), value(best, "along_rms_mm")
+    if fr is not None and al is not None:
+        text += f", with a force RMS error of {fr:.3g} N and an along-surface RMS error of {al:.3g} mm"
+    text += ". "
+    if worst["outcome"] in ("failed", "invalid"):
+        text += f"{worst['label']} did not run: {worst['reason']}."
+    elif worst.get("contact_lost"):
+        at = value(worst, "contact_lost_at_s")
+        text += f"{worst['label']} ranks worst: it lost contact" + (f" at {at:.3g} s." if at is not None else ".")
+    else:
+        fr, al = value(worst, "force_rms_N"), value(worst, "along_rms_mm")
+        text += f"{worst['label']} ranks worst"
+        if fr is not None and al is not None:
+            text += f", with {fr:.3g} N and {al:.3g} mm"
+        text += "."
+    lost = [r["label"] for r in rows if r.get("contact_lost") and r is not worst]
+    if lost:
+        text += f" Contact was also lost by {', '.join(lost)}."
+    return text
+
+
+# -- figures -------------------------------------------------------------------------------
+
+
+def _png(fig) -> bytes:
+    import matplotlib.pyplot as plt
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=90)
+    plt.close(fig)
+    return buf.getvalue()
+
+
+def overlay_figure(scenario: str, rows: list[dict]) -> bytes:
+    """Force, along-surface error and normal error of every controller on one scenario."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True, constrained_layout=True)
+    drawn_fd = False
+    for i, r in enumerate(rows):
+        s = r["series"]
+        if "t" not in s:
+            continue
+        color = f"C{i % 10}"
+        if not drawn_fd:
+            axes[0].plot(s["t"], s["f_d"], "k--", lw=1, label="f_d")
+            drawn_fd = True
+        axes[0].plot(s["t"], s["f"], color=color, lw=1, label=r["label"])
+        axes[1].plot(s["t"], s["e_tan_mm"], color=color, lw=1)
+        axes[2].plot(s["t"], s["normal_err_deg"], color=color, lw=1)
+    axes[0].set_ylabel("force f (N)")
+    axes[1].set_ylabel("along-surface error (mm)")
+    axes[2].set_ylabel("normal error (\N{DEGREE SIGN})")
+    axes[2].set_xlabel("t (s)")
+    axes[0].legend(fontsize=7, ncol=4, loc="upper right")
+    axes[0].set_title(f"{scenario}: every controller")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    return _png(fig)
+
+
+def bars_figure(scenario: str, rows: list[dict]) -> bytes:
+    """One small bar chart per metric (log scale), a bar per controller; a run with no value
+    is marked instead of drawn."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    keys = [m for m in METRICS if m[0] != "contact_lost_at_s"]
+    fig, axes = plt.subplots(2, 4, figsize=(11, 5))
+    axes = axes.ravel()
+    labels = [r["label"] for r in rows]
+    y = np.arange(len(rows))
+    for k, (ax, (key, head, unit, _s, missing)) in enumerate(zip(axes, keys, strict=False)):
+        vals = [value(r, key) if usable(r) else None for r in rows]
+        best = best_rows(rows, key)
+        top = max([v for v in vals if v is not None] + [1e-300])
+        for j, v in enumerate(vals):
+            if v is None:
+                ax.text(0, j, " " + (missing if usable(rows[j]) else "lost/failed"), va="center", fontsize=7, color="tab:red")
+                continue
+            ax.barh(j, v, color="tab:green" if j in best else "tab:gray")
+            ax.text(v, j, f" {v:.3g}", va="center", fontsize=7)
+        ax.set_xlim(0, top * 1.45)
+        ax.set_xticks([])
+        ax.set_yticks(y, labels if k % 4 == 0 else [""] * len(rows), fontsize=7)
+        ax.invert_yaxis()
+        ax.set_title(f"{head} ({unit})", fontsize=8)
+    lost = [r["label"] for r in rows if not usable(r)]
+    axes[-1].axis("off")
+    axes[-1].text(
+        0,
+        0.5,
+        "green: best of the column\n"
+        + ("no run lost contact" if not lost else "lost contact or failed:\n" + "\n".join(lost)),
+        fontsize=8,
+        va="center",
+    )
+    fig.suptitle(f"{scenario}: the metrics side by side (shorter is better)")
+    fig.tight_layout()
+    return _png(fig)
+
+
+# -- the files ---------------------------------------------------------------------------------
+
+
+def by_scenario(suite: Suite, rows: list[dict]) -> dict[str, list[dict]]:
+    out: dict[str, list[dict]] = {s.name: [] for s in suite.scenarios}
+    for r in rows:
+        out[r["scenario"]].append(r)
+    return out
+
+
+def write_parquet(rows: list[dict], path: Path) -> None:
+    import pandas as pd
+
+    flat = [{k: v for k, v in r.items() if k != "series"} for r in rows]
+    frame = pd.DataFrame(flat)
+    buf = io.BytesIO()
+    frame.to_parquet(buf, index=False)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def markdown(suite: Suite, rows: list[dict]) -> str:
+    groups = by_scenario(suite, rows)
+    lines = [f"# Comparison: {suite.name}", "", suite.spec.description, ""]
+    lines += [
+        f"Every cell runs in sampled data at {suite.spec.rate_hz:g} Hz. Bold: the best of the column among the "
+        "runs that kept contact. \"after settling\": from the signal's settling time, or the last "
+        "2 s when it never settles.",
+        "",
+    ]
+    names = [s.name for s in suite.scenarios]
+    for key, head, unit, _s, missing in METRICS:
+        lines += [f"## {head} ({unit})", "", "| controller | " + " | ".join(names) + " |"]
+        lines.append("|---|" + "---|" * len(names))
+        for c in suite.controllers:
+            cells = []
+            for s in names:
+                rs = groups[s]
+                i = next(j for j, r in enumerate(rs) if r["controller"] == c)
+                text = cell_text(rs[i], key, missing)
+                cells.append(f"**{text}**" if i in best_rows(rs, key) else text)
+            lines.append(f"| {suite.label_of(c)} | " + " | ".join(cells) + " |")
+        lines.append("")
+    lines += ["## By scenario", ""]
+    for s in suite.scenarios:
+        lines += [f"### {s.name}", "", s.description, "", paragraph(s.name, groups[s.name]), ""]
+    return "\n".join(lines) + "\n"
+
+
+_CSS = """
+body{font-family:system-ui,sans-serif;margin:1.5em auto;max-width:1200px;color:#222;padding:0 1em}
+table{border-collapse:collapse;margin:.5em 0 1.5em;font-size:14px}
+th,td{border:1px solid #ccc;padding:.25em .6em;text-align:right}
+th{background:#f2f2f2;cursor:pointer;user-select:none}
+th.sorted-asc::after{content:" \\25B2"} th.sorted-desc::after{content:" \\25BC"}
+td:first-child,th:first-child{text-align:left}
+td.best{background:#d7f2d7;font-weight:bold}
+td.lost{color:#b00}
+img{max-width:100%;display:block;margin:.5em 0}
+section{border-top:1px solid #ddd;margin-top:1.5em}
+.note{color:#555;font-size:13px}
+"""
+
+_JS = """
+function sortTable(th){
+  const table=th.closest('table'), col=[...th.parentNode.children].indexOf(th);
+  const asc=!th.classList.contains('sorted-asc');
+  table.querySelectorAll('th').forEach(h=>h.classList.remove('sorted-asc','sorted-desc'));
+  th.classList.add(asc?'sorted-asc':'sorted-desc');
+  const body=table.tBodies[0], rows=[...body.rows];
+  rows.sort((a,b)=>{
+    const x=a.cells[col].dataset.v, y=b.cells[col].dataset.v;
+    const d=(col===0)?x.localeCompare(y):(parseFloat(x)-parseFloat(y));
+    return asc?d:-d;});
+  rows.forEach(r=>body.appendChild(r));
+}
+function showMetric(key){
+  document.querySelectorAll('table.summary').forEach(t=>{t.hidden=(t.dataset.metric!==key);});
+}
+document.addEventListener('DOMContentLoaded',()=>{
+  document.querySelectorAll('th').forEach(th=>th.addEventListener('click',()=>sortTable(th)));
+  const sel=document.getElementById('metric');
+  sel.addEventListener('change',()=>showMetric(sel.value));
+  showMetric(sel.value);
+});
+"""
+
+
+def _table(key_rows, key, missing, cols, css_class, attrs="") -> str:
+    """A sortable table: ``key_rows`` [(first cell, [(row, best) per column])]."""
+    esc = html.escape
+    head = "".join(f"<th>{esc(c)}</th>" for c in cols)
+    body = []
+    for name, cells in key_rows:
+        tds = [f'<td data-v="{esc(name)}">{esc(name)}</td>']
+        for row, best, k, miss in cells:
+            cls = " ".join(x for x in ("best" if best else "", "lost" if row.get("contact_lost") else "") if x)
+            title = esc(row["reason"] or row["outcome"])
+            tds.append(
+                f'<td data-v="{sort_key(row, k):.12g}" class="{cls}" title="{title}">{esc(cell_text(row, k, miss))}</td>'
+            )
+        body.append("<tr>" + "".join(tds) + "</tr>")
+    return f'<table class="{css_class}"{attrs}><thead><tr>{head}</tr></thead><tbody>{"".join(body)}</tbody></table>'
+
+
+def report_html(suite: Suite, rows: list[dict], figures: dict[str, dict[str, bytes]]) -> str:
+    esc = html.escape
+    groups = by_scenario(suite, rows)
+    names = [s.name for s in suite.scenarios]
+    options = "".join(f'<option value="{k}">{esc(h)} ({esc(u)})</option>' for k, h, u, _s, _m in METRICS)
+    tables = []
+    for key, head, unit, _s, missing in METRICS:
+        key_rows = []
+        for c in suite.controllers:
+            cells = []
+            for s in names:
+                rs = groups[s]
+                i = next(j for j, r in enumerate(rs) if r["controller"] == c)
+                cells.append((rs[i], i in best_rows(rs, key), key, missing))
+            key_rows.append((suite.label_of(c), cells))
+        tables.append(
+            _table(key_rows, key, missing, ["controller", *names], "summary", f' data-metric="{key}" id="summary-{key}"')
+        )
+    sections = []
+    for s in suite.scenarios:
+        rs = groups[s.name]
+        key_rows = [
+            (r["label"], [(r, i in best_rows(rs, k), k, m) for k, _h, _u, _s, m in METRICS]) for i, r in enumerate(rs)
+        ]
+        cols = ["controller", *[f"{h} ({u})" for _k, h, u, _s, _m in METRICS]]
+        imgs = "".join(
+            f'<img alt="{esc(s.name)} {kind}" src="data:image/png;base64,{base64.b64encode(png).decode()}">'
+            for kind, png in figures[s.name].items()
+        )
+        plant = "MuJoCo" + (f", friction {s.friction:g}" if s.friction else "") if s.plant == "mujoco" else "analytic"
+        sections.append(
+            f'<section id="scenario-{esc(s.name)}"><h2>{esc(s.name)}</h2>'
+            f'<p class="note">{esc(s.description)} (plant: {plant})</p>'
+            f'<p class="paragraph">{esc(paragraph(s.name, rs))}</p>'
+            + _table(key_rows, None, None, cols, "detail")
+            + imgs
+            + "</section>"
+        )
+    data = json.dumps({"suite": suite.name, "controllers": suite.controllers, "scenarios": names})
+    return f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><title>Comparison: {esc(suite.name)}</title>
+<style>{_CSS}</style><script>{_JS}</script></head>
+<body>
+<h1>Comparison: {esc(suite.name)}</h1>
+<p>{esc(suite.spec.description)}</p>
+<p class="note">Every cell runs in sampled data at {suite.spec.rate_hz:g} Hz. Green: the best of the column
+among the runs that kept contact; red: contact lost (hover a cell for the run's outcome).
+"After settling": from the signal's settling time, or the last 2 s when it never settles.
+Click a header to sort.</p>
+<label for="metric">metric: </label><select id="metric">{options}</select>
+{"".join(tables)}
+{"".join(sections)}
+<script type="application/json" id="suite-data">{esc(data)}</script>
+</body></html>
+"""
+
+
+def write_report(suite: Suite, rows: list[dict], out: Path) -> dict[str, Path]:
+    """results.parquet, report.md and report.html in ``out``."""
+    out = Path(out)
+    groups = by_scenario(suite, rows)
+    figures = {s: {"overlay": overlay_figure(s, rs), "bars": bars_figure(s, rs)} for s, rs in groups.items()}
+    paths = {"parquet": out / "results.parquet", "md": out / "report.md", "html": out / "report.html"}
+    write_parquet(rows, paths["parquet"])
+    write_text(paths["md"], markdown(suite, rows))
+    write_text(paths["html"], report_html(suite, rows, figures))
+    return paths
