@@ -402,7 +402,7 @@ def tune(
     scenario: Annotated[str, typer.Argument(help="shipped scenario name or path to a .toml")],
     over: Annotated[
         list[str] | None,
-        typer.Option(help="a field's range, field=lo..hi[:log]; repeat for several; none: the scenario alone"),
+        typer.Option(help="a field's range, field=lo..hi[:log]; repeat for several (none: the scenario)"),
     ] = None,
     out: Annotated[Path, typer.Option("--out", help="output directory (resumed when it exists)")] = Path(
         "results/tune"
@@ -445,7 +445,9 @@ def tune(
         _fail(str(exc))
     except OSError as exc:
         _write_failed(exc, out)
-    table = Table(title=f"{sc.name}: tuned over {', '.join(over) if over else 'the scenario alone'} ({summary['evaluations']} candidates)")
+    table = Table(
+        title=f"{sc.name}: tuned over {', '.join(over or ['nothing'])} ({summary['evaluations']} candidates)"
+    )
     table.add_column("gain")
     table.add_column("before", justify="right")
     table.add_column("after", justify="right")
@@ -554,7 +556,11 @@ def compare(
         with Progress(*columns, console=err_console, transient=True, disable=not progress) as bar:
             task = bar.add_task("compare", total=len(s.cells))
             rows, paths = cmp.compare(
-                s, out, workers=workers, scheduler=scheduler, progress=lambda d, t: bar.update(task, completed=d)
+                s,
+                out,
+                workers=workers,
+                scheduler=scheduler,
+                progress=lambda d, _t: bar.update(task, completed=d),
             )
     except (ScenarioError, cmp.SuiteError) as exc:
         _fail(str(exc), 1)

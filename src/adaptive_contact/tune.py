@@ -339,8 +339,9 @@ def _write_results(tuning: Tuning, state: dict, out: Path) -> dict:
         "name": f"{sc.name}-tuned",
         "description": f"{sc.name} with gains tuned by CMA-ES "
         + (
-            "over " + ", ".join(f"{o.field} in [{o.lo:g}, {o.hi:g}]{' (log)' if o.log else ''}" for o in tuning.overs)
-            if tuning.overs
+            "over "
+            + ", ".join(f"{o.field} in [{o.lo:g}, {o.hi:g}]{' (log)' if o.log else ''}" for o in overs)
+            if (overs := tuning.overs)
             else "on the scenario alone"
         ),
         # the whole table: one that sets another type replaces the parent's

@@ -82,7 +82,7 @@ def ranking(rows: list[dict]) -> list[tuple[float, int]]:
         for r, i in enumerate(order):
             ranks[i] += r + 1
     ranks /= len(RANKED)
-    return sorted(((float(ranks[i]) + (0 if usable(rows[i]) else n), i) for i in range(n)))
+    return sorted((float(ranks[i]) + (0 if usable(rows[i]) else n), i) for i in range(n))
 
 
 def paragraph(scenario: str, rows: list[dict]) -> str:
@@ -101,7 +101,8 @@ def paragraph(scenario: str, rows: list[dict]) -> str:
         text += f"{worst['label']} did not run: {worst['reason']}."
     elif worst.get("contact_lost"):
         at = value(worst, "contact_lost_at_s")
-        text += f"{worst['label']} ranks worst: it lost contact" + (f" at {at:.3g} s." if at is not None else ".")
+        when = f" at {at:.3g} s." if at is not None else "."
+        text += f"{worst['label']} ranks worst: it lost contact{when}"
     else:
         fr, al = value(worst, "force_rms_N"), value(worst, "along_rms_mm")
         text += f"{worst['label']} ranks worst"
@@ -176,7 +177,8 @@ def bars_figure(scenario: str, rows: list[dict]) -> bytes:
         top = max([v for v in vals if v is not None] + [1e-300])
         for j, v in enumerate(vals):
             if v is None:
-                ax.text(0, j, " " + (missing if usable(rows[j]) else "lost/failed"), va="center", fontsize=7, color="tab:red")
+                why = missing if usable(rows[j]) else "lost/failed"
+                ax.text(0, j, " " + why, va="center", fontsize=7, color="tab:red")
                 continue
             ax.barh(j, v, color="tab:green" if j in best else "tab:gray")
             ax.text(v, j, f" {v:.3g}", va="center", fontsize=7)
@@ -224,8 +226,8 @@ def markdown(suite: Suite, rows: list[dict]) -> str:
     groups = by_scenario(suite, rows)
     lines = [f"# Comparison: {suite.name}", "", suite.spec.description, ""]
     lines += [
-        f"Every cell runs in sampled data at {suite.spec.rate_hz:g} Hz. Bold: the best of the column among the "
-        "runs that kept contact. \"after settling\": from the signal's settling time, or the last "
+        f"Every cell runs in sampled data at {suite.spec.rate_hz:g} Hz. Bold: the best of the column "
+        'among the runs that kept contact. "after settling": from the signal\'s settling time, or the last '
         "2 s when it never settles.",
         "",
     ]
@@ -287,7 +289,7 @@ document.addEventListener('DOMContentLoaded',()=>{
 """
 
 
-def _table(key_rows, key, missing, cols, css_class, attrs="") -> str:
+def _table(key_rows, cols, css_class, attrs="") -> str:
     """A sortable table: ``key_rows`` [(first cell, [(row, best) per column])]."""
     esc = html.escape
     head = "".join(f"<th>{esc(c)}</th>" for c in cols)
@@ -295,13 +297,15 @@ def _table(key_rows, key, missing, cols, css_class, attrs="") -> str:
     for name, cells in key_rows:
         tds = [f'<td data-v="{esc(name)}">{esc(name)}</td>']
         for row, best, k, miss in cells:
-            cls = " ".join(x for x in ("best" if best else "", "lost" if row.get("contact_lost") else "") if x)
-            title = esc(row["reason"] or row["outcome"])
-            tds.append(
-                f'<td data-v="{sort_key(row, k):.12g}" class="{cls}" title="{title}">{esc(cell_text(row, k, miss))}</td>'
+            cls = " ".join(
+                x for x in ("best" if best else "", "lost" if row.get("contact_lost") else "") if x
             )
+            title = esc(row["reason"] or row["outcome"])
+            text = esc(cell_text(row, k, miss))
+            tds.append(f'<td data-v="{sort_key(row, k):.12g}" class="{cls}" title="{title}">{text}</td>')
         body.append("<tr>" + "".join(tds) + "</tr>")
-    return f'<table class="{css_class}"{attrs}><thead><tr>{head}</tr></thead><tbody>{"".join(body)}</tbody></table>'
+    rows = "".join(body)
+    return f'<table class="{css_class}"{attrs}><thead><tr>{head}</tr></thead><tbody>{rows}</tbody></table>'
 
 
 def report_html(suite: Suite, rows: list[dict], figures: dict[str, dict[str, bytes]]) -> str:
@@ -310,7 +314,7 @@ def report_html(suite: Suite, rows: list[dict], figures: dict[str, dict[str, byt
     names = [s.name for s in suite.scenarios]
     options = "".join(f'<option value="{k}">{esc(h)} ({esc(u)})</option>' for k, h, u, _s, _m in METRICS)
     tables = []
-    for key, head, unit, _s, missing in METRICS:
+    for key, _head, _unit, _s, missing in METRICS:
         key_rows = []
         for c in suite.controllers:
             cells = []
@@ -320,25 +324,28 @@ def report_html(suite: Suite, rows: list[dict], figures: dict[str, dict[str, byt
                 cells.append((rs[i], i in best_rows(rs, key), key, missing))
             key_rows.append((suite.label_of(c), cells))
         tables.append(
-            _table(key_rows, key, missing, ["controller", *names], "summary", f' data-metric="{key}" id="summary-{key}"')
+            _table(key_rows, ["controller", *names], "summary", f' data-metric="{key}" id="summary-{key}"')
         )
     sections = []
     for s in suite.scenarios:
         rs = groups[s.name]
         key_rows = [
-            (r["label"], [(r, i in best_rows(rs, k), k, m) for k, _h, _u, _s, m in METRICS]) for i, r in enumerate(rs)
+            (r["label"], [(r, i in best_rows(rs, k), k, m) for k, _h, _u, _s, m in METRICS])
+            for i, r in enumerate(rs)
         ]
         cols = ["controller", *[f"{h} ({u})" for _k, h, u, _s, _m in METRICS]]
         imgs = "".join(
             f'<img alt="{esc(s.name)} {kind}" src="data:image/png;base64,{base64.b64encode(png).decode()}">'
             for kind, png in figures[s.name].items()
         )
-        plant = "MuJoCo" + (f", friction {s.friction:g}" if s.friction else "") if s.plant == "mujoco" else "analytic"
+        plant = "analytic"
+        if s.plant == "mujoco":
+            plant = "MuJoCo" + (f", friction {s.friction:g}" if s.friction else "")
         sections.append(
             f'<section id="scenario-{esc(s.name)}"><h2>{esc(s.name)}</h2>'
             f'<p class="note">{esc(s.description)} (plant: {plant})</p>'
             f'<p class="paragraph">{esc(paragraph(s.name, rs))}</p>'
-            + _table(key_rows, None, None, cols, "detail")
+            + _table(key_rows, cols, "detail")
             + imgs
             + "</section>"
         )

@@ -92,7 +92,8 @@ def run_cell(cell: Cell) -> dict:
     res = record.result
     if res is not None and len(res.t) > 1:
         err_f = res.f - res.f_d
-        row["force_rms_N"], row["force_window_from_s"] = after_settling(res.t, err_f, m.get("force_settling_time_s"))
+        settled = m.get("force_settling_time_s")
+        row["force_rms_N"], row["force_window_from_s"] = after_settling(res.t, err_f, settled)
         e_tan = np.asarray(res.e_tan, dtype=float)
         rms, start = after_settling(res.t, e_tan, m.get("tangential_settling_time_s"))
         row["along_rms_mm"], row["along_window_from_s"] = rms * 1e3, start

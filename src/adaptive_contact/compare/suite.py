@@ -53,7 +53,9 @@ class ScenarioSpec(Strict):
     @model_validator(mode="after")
     def _friction(self):
         if self.friction and self.plant != "mujoco":
-            raise ValueError(f"scenario {self.name!r}: friction is a property of the MuJoCo plant; set plant = \"mujoco\"")
+            raise ValueError(
+                f"scenario {self.name!r}: friction is a property of the MuJoCo plant; set plant = 'mujoco'"
+            )
         return self
 
 
@@ -139,13 +141,15 @@ def shipped_suites() -> dict[str, str]:
 
 def load_suite(name_or_path: str | Path) -> Suite:
     """Load and validate a suite (shipped name, e.g. "standard", or path); every cell's scenario
-    is validated here, so that a bad cell is refused before anything runs."""
+    is validated and built here, so that a bad cell is refused before anything runs."""
     text, label, here = loader.read_named(name_or_path, "suite", _SHIPPED)
     raw = loader.parse_toml(text, f"suite {label}")
     return suite_from_dict(raw, label, here)
 
 
 def suite_from_dict(raw: dict, label: str = "<suite>", here: Path | None = None) -> Suite:
+    from ..scenarios import build
+
     try:
         spec = SuiteSpec.model_validate(raw)
     except ValidationError as exc:
@@ -175,20 +179,29 @@ def suite_from_dict(raw: dict, label: str = "<suite>", here: Path | None = None)
                     cell_raw = loader.set_field(cell_raw, key, value)
                 except (KeyError, IndexError, ValueError, TypeError) as exc:
                     raise ScenarioError(f"cannot set {key!r} ({where}): {exc}") from None
-            loader.validate(cell_raw, where)  # a bad cell is refused before anything runs
-            cells.append(
-                Cell(s.name, cname, c.label or cname, cell_raw, s.plant, s.friction, spec.rate_hz, spec.stride)
-            )
+            try:  # a bad cell is refused before anything runs
+                build(loader.validate(cell_raw, where))
+            except ScenarioError as exc:
+                raise ScenarioError(f"{exc} ({where})") from None
+            shown = c.label or cname
+            cells.append(Cell(s.name, cname, shown, cell_raw, s.plant, s.friction, spec.rate_hz, spec.stride))
     return Suite(spec, label, tuple(cells))
 
 
 def _describe(err: dict) -> str:
     loc = [str(p) for p in err["loc"]]
-    where = ".".join(loc) or "top level"
     kind = err["type"]
     msg = err["msg"].removeprefix("Value error, ")
     if kind == "extra_forbidden":
-        return f"unknown key {where!r}; see docs/baselines.md for the suite format"
+        *path, key = loc
+        model, where = SuiteSpec, "the top level"
+        if path[:1] == ["controllers"] and len(path) == 2:
+            model, where = ControllerSpec, f"[controllers.{path[1]}]"
+        elif path[:1] == ["scenarios"] and len(path) == 2:
+            model, where = ScenarioSpec, f"[[scenarios]] #{int(path[1]) + 1}"
+        names = list(model.model_fields)
+        return f"unknown key {key!r} in {where}{did_you_mean(key, names)}; allowed: {', '.join(names)}"
+    where = ".".join(loc) or "top level"
     if kind == "missing":
         return f"missing key {where!r}"
     if kind == "value_error":
