@@ -107,3 +107,10 @@ def test_the_hybrid_controller_with_a_normal_wrong_by_delta_leaks_fd_sin_delta_i
     assert res.f[-1] == pytest.approx(f_d, rel=1e-9)
     assert leak == pytest.approx(f_d * np.sin(np.radians(delta_deg)), rel=1e-9)
     assert held == pytest.approx(f_d * np.sin(np.radians(delta_deg)), rel=1e-6)
+
+
+def test_a_scenario_that_extends_another_and_changes_the_controller_type_keeps_its_gains(tmp_path):
+    path = tmp_path / "mine.toml"
+    path.write_text('extends = "paper"\n[controller]\ntype = "hybrid"\nk_p = 900.0\n')
+    c = load_scenario(path).controller
+    assert (c.type, c.k_p, c.alpha, c.D) == ("hybrid", 900.0, 12.0, [7.5, 0.9])

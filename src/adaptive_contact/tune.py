@@ -344,7 +344,7 @@ def _write_results(tuning: Tuning, state: dict, out: Path) -> dict:
             if (overs := tuning.overs)
             else "on the scenario alone"
         ),
-        # the whole table: one that sets another type replaces the parent's
+        # the whole table: the tuned file reads alone, whatever the parent's gains
         "controller": {**sc.controller.model_dump(exclude_none=True), **gains},
         "simulation": {"mode": "sampled", "rate_hz": tuning.rate_hz},
     }

@@ -462,7 +462,8 @@ scenarios are written this way; [`contact-break.toml`]({data}/contact-break.toml
 
 A table that changes its `type` (a `[reference.force]` switched from `sinusoid` to `min_jerk`,
 say) replaces the parent's table whole instead of merging into it, since the old type's keys
-mean nothing to the new one; an error in a key the file inherited names the file that set it.
+mean nothing to the new one; `[controller]` merges whatever its `type`, since every controller
+reads the same table; an error in a key the file inherited names the file that set it.
 A run can also change single keys without a file:
 `load_scenario("paper", {{"contact.stiffness": 2e4}})`, with the dotted names of this page.
 
