@@ -15,7 +15,7 @@ from typer.testing import CliRunner  # noqa: E402
 
 from adaptive_contact import SampledData, build, load_scenario, run  # noqa: E402
 from adaptive_contact.cli import app  # noqa: E402
-from adaptive_contact.compare import SuiteError, compare, load_suite, run_cell, run_suite  # noqa: E402
+from adaptive_contact.compare import SuiteError, load_suite, run_cell, run_suite  # noqa: E402
 from adaptive_contact.errors import ScenarioError  # noqa: E402
 
 SMALL = """

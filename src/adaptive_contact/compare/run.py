@@ -142,10 +142,12 @@ def run_suite(
                     "(another or an edited suite); use another --out, or delete the folder to start again"
                 )
             atomic_write_bytes(out / "suite.json", json.dumps(_fingerprint(suite), indent=2).encode())
-            pending = [c for c in suite.cells if not _done(cells_dir, c)]
+            # two controllers that set the same gains on a scenario are one cell, computed once
+            pending = list({c.cell_id: c for c in suite.cells if not _done(cells_dir, c)}.values())
             # the slow cells first (the physics engine, the URDF arms), so that no worker idles at the end
             pending.sort(key=lambda c: (c.plant != "mujoco", "urdf" not in json.dumps(c.raw["robot"])))
-            total, done = len(suite.cells), len(suite.cells) - len(pending)
+            total = len({c.cell_id for c in suite.cells})
+            done = total - len(pending)
             if progress:
                 progress(done, total)
             failures = []
@@ -206,7 +208,8 @@ def load_cell(cells_dir: Path, cell: Cell) -> dict:
     row = json.loads((cells_dir / f"{cell.cell_id}.json").read_text())
     with np.load(cells_dir / f"{cell.cell_id}.npz") as z:
         row["series"] = {k: z[k] for k in z.files}
-    row["label"] = cell.label  # a label edited in the suite file does not change the run
+    # a cell two controllers share, or a label edited in the suite file: the run is the same
+    row.update(scenario=cell.scenario, controller=cell.controller, label=cell.label)
     return row
 
 

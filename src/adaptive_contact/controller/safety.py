@@ -520,6 +520,10 @@ class SupervisedController:
     continuous = False  # sampled-data only
 
     @property
+    def has_lyapunov(self) -> bool:
+        return getattr(self.controller, "has_lyapunov", True)
+
+    @property
     def gains(self):
         return self.controller.gains
 
@@ -549,6 +553,11 @@ class SupervisedController:
 
     def step(self, state: SupervisedState, meas, ref, dt: float):
         ctrl = self.controller
+        frozen = getattr(ctrl, "adaptive", None)  # the frozen law: the adaptive one, adaptation off
+        if frozen is not None:
+            ctrl = frozen
+        elif not isinstance(ctrl, AdaptiveController):
+            return self._baseline_step(state, meas, ref, dt)
         cfg = self.config.vector()
         sup = state.sup
         if sup[S_INIT] == 0.0:
@@ -559,6 +568,8 @@ class SupervisedController:
         sup, f_use, q_use, qd_use, adapt, engage, approach, fault, held = screen(
             sup, cfg, np.asarray(meas.q, float), np.asarray(meas.qd, float), float(meas.f), dt
         )
+        if frozen is not None:
+            adapt = 0.0
         M, C, g, p, J, Jdot = ctrl.model.terms(q_use, qd_use)
         gs = ctrl.gains
         inner = state.inner
@@ -600,3 +611,42 @@ class SupervisedController:
         new_inner = replace(inner, theta_hat=th, n_hat=n_new, delta_F=float(dF))
         info = {"s": s, "p": p, "status": int(status), "f_used": f_use}
         return u, SupervisedState(new_inner, sup, state.theta_ref), info
+
+    def _baseline_step(self, state: SupervisedState, meas, ref, dt: float):
+        """A baseline behind the same screen: it sees the filtered, fault-screened measurement,
+        its torque goes through the same defences (safe torque on a fault, saturation with
+        anti-windup of its force integral), and the contact-loss approach is left to its own
+        force loop."""
+        ctrl, cfg = self.controller, self.config.vector()
+        sup = state.sup
+        if sup[S_INIT] == 0.0:
+            f0 = meas.f if np.isfinite(meas.f) else 0.0
+            sup = supervisor_init(
+                np.nan_to_num(np.asarray(meas.q, float)), np.nan_to_num(np.asarray(meas.qd, float)), f0
+            )
+        sup, f_use, q_use, qd_use, adapt, engage, approach, fault, held = screen(
+            sup, cfg, np.asarray(meas.q, float), np.asarray(meas.qd, float), float(meas.f), dt
+        )
+        used = replace(meas, q=q_use, qd=qd_use, f=f_use)
+        u, rates, info = ctrl.evaluate(state.inner, used, ref)
+        u = np.array(u, dtype=float)
+        d = ctrl.model.position_dim
+        g = ctrl.model.terms(q_use, qd_use)[2]
+        status, dF_dot = supervise_output(
+            u,
+            np.zeros(2),
+            np.zeros(d),
+            float(rates.delta_F),
+            1.0,
+            g,
+            ctrl.gains.D,
+            qd_use,
+            state.inner.theta_hat,
+            state.theta_ref,
+            cfg,
+            self.config.tau_limits(ctrl.model.n_joints),
+            (adapt, engage, approach, fault, held),
+        )
+        inner = replace(state.inner, delta_F=float(state.inner.delta_F + dt * dF_dot))
+        info = {**info, "status": int(status), "f_used": f_use}
+        return u, SupervisedState(inner, sup, state.theta_ref), info
