@@ -114,3 +114,28 @@ def test_a_scenario_that_extends_another_and_changes_the_controller_type_keeps_i
     path.write_text('extends = "paper"\n[controller]\ntype = "hybrid"\nk_p = 900.0\n')
     c = load_scenario(path).controller
     assert (c.type, c.k_p, c.alpha, c.D) == ("hybrid", 900.0, 12.0, [7.5, 0.9])
+
+
+def test_the_oracle_hybrid_controller_with_the_shipped_gains_converges_on_the_paper_scenario():
+    from adaptive_contact.compare import load_suite, run_cell
+
+    cell = next(
+        c for c in load_suite("standard").cells if (c.scenario, c.controller) == ("paper", "hybrid-oracle")
+    )
+    row = run_cell(cell)["row"]
+    assert row["outcome"] == "converged", row["reason"]
+    assert row["final_normal_angle_error_deg"] < 1e-9
+
+
+def test_a_baseline_behind_the_supervisor_sees_the_filtered_force_and_is_saturated():
+    """noisy-sensor's [safety] filter and a torque limit apply to a baseline as to the adaptive law."""
+    setup = build(
+        load_scenario(
+            "noisy-sensor",
+            {"simulation.duration": 1.0, "controller.type": "hybrid", "safety.tau_max": 3.0},
+        )
+    )
+    record = run(setup, SampledData(1000.0), engine="auto")
+    assert record.outcome.completed and record.metrics["V_non_increasing"] is None
+    assert record.metrics["status_counts"].get("saturated", 0) > 0
+    assert np.max(np.abs(record.result.u)) <= 3.0 + 1e-12

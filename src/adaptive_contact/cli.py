@@ -567,18 +567,18 @@ def compare(
     except OSError as exc:
         _write_failed(exc, out)
     table = Table(title=f"{s.name}: force RMS error after settling (N) / along-surface RMS error (mm)")
-    table.add_column("controller")
-    for sc in s.scenarios:
-        table.add_column(sc.name, justify="right")
+    table.add_column("scenario")
     for c in s.controllers:
+        table.add_column(c, justify="right")
+    for sc in s.scenarios:
         cells = []
-        for sc in s.scenarios:
+        for c in s.controllers:
             r = next(r for r in rows if r["scenario"] == sc.name and r["controller"] == c)
             if r["outcome"] in ("failed", "invalid", "diverged") or r.get("contact_lost"):
                 cells.append(_outcome_cell(r["outcome"]))
             else:
-                cells.append(f"{r['force_rms_N']:.3g} / {r['along_rms_mm']:.3g}")
-        table.add_row(s.label_of(c), *cells)
+                cells.append(f"{r['force_rms_N']:.2g} / {r['along_rms_mm']:.2g}")
+        table.add_row(sc.name, *cells)
     console.print(table)
     console.print(f"wrote {paths['html']}, {paths['md'].name}, {paths['parquet'].name}")
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -55,6 +56,7 @@ def run_cell(cell: Cell) -> dict:
     from ..scenarios import build, validate
     from ..simulation import SampledData
 
+    start = time.perf_counter()
     mode = SampledData(cell.rate_hz)
     try:
         setup = build(validate(cell.raw, f"{cell.scenario} x {cell.controller}"))
@@ -107,6 +109,7 @@ def run_cell(cell: Cell) -> dict:
             "e_tan_mm": e_tan[::k] * 1e3,
             "normal_err_deg": normal_angle_error_deg(res)[::k],
         }
+    row["cell_wall_s"] = time.perf_counter() - start  # build, run and metrics, in the worker
     return {"row": row, "series": {k: np.asarray(v, dtype=float) for k, v in series.items()}}
 
 
