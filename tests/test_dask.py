@@ -10,6 +10,7 @@ import socket
 import textwrap
 import time
 
+import numpy as np
 import pytest
 
 pytest.importorskip("pyarrow")
@@ -220,3 +221,43 @@ def test_a_client_passed_in_is_used_and_left_open(cluster):
         with executors.connected(cluster.scheduler_address) as own:
             assert own is not client and own.status == "running"
         assert own.status == "closed" and client.status == "running"
+
+
+SUITE = """
+    name = "on-dask"
+    duration = 0.4
+    [controllers.adaptive]
+    type = "adaptive"
+    [controllers.hybrid]
+    type = "hybrid"
+    [[scenarios]]
+    name = "paper"
+    scenario = "paper"
+    [[scenarios]]
+    name = "tilted"
+    scenario = "paper"
+    set = { "surface.angle_deg" = 100.0 }
+"""
+
+
+def test_a_comparison_suite_on_the_cluster_equals_the_local_one(tmp_path, cluster):
+    """``compare --scheduler``: every cell computed on the cluster's workers, the same rows as
+    in this process, and the report written."""
+    from adaptive_contact.compare import load_suite, run_suite
+
+    path = tmp_path / "s.toml"
+    path.write_text(textwrap.dedent(SUITE))
+    args = ["compare", str(path), "--out", str(tmp_path / "dask"), "--scheduler", cluster.scheduler_address]
+    res = CliRunner().invoke(app, [*args, "--no-progress"])
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "dask" / "report.html").is_file()
+    suite = load_suite(path)
+    remote = run_suite(suite, tmp_path / "dask")  # everything saved: read back, nothing computed
+    local = run_suite(suite, tmp_path / "local", workers=1)
+    assert len(remote) == 4
+    assert all(not r["worker"].endswith(f":{os.getpid()}") for r in remote)
+    for a, b in zip(remote, local, strict=True):
+        assert a["cell_id"] == b["cell_id"] and a["outcome"] == b["outcome"]
+        for key in ("force_rms_N", "along_rms_mm", "max_abs_torque_Nm", "final_abs_tangential_error_m"):
+            assert a[key] == b[key], key
+        np.testing.assert_array_equal(a["series"]["f"], b["series"]["f"])

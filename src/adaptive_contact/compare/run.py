@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import socket
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -110,6 +112,7 @@ def run_cell(cell: Cell) -> dict:
             "normal_err_deg": normal_angle_error_deg(res)[::k],
         }
     row["cell_wall_s"] = time.perf_counter() - start  # build, run and metrics, in the worker
+    row["worker"] = f"{socket.gethostname()}:{os.getpid()}"
     return {"row": row, "series": {k: np.asarray(v, dtype=float) for k, v in series.items()}}
 
 
@@ -180,8 +183,6 @@ def run_suite(
 
 
 def _cores() -> int:
-    import os
-
     return os.cpu_count() or 1
 
 
