@@ -33,6 +33,8 @@ OUT_OF_REPO = [
     (re.compile(r"\bERRATA\.md\b"), "ERRATA.md"),
     (re.compile(r"\bERRATA\b"), 'ERRATA (cite docs/errata.md, e.g. "[errata §1](errata.md#...)")'),
 ]
+#: Markdown files the software writes (outputs named in the docs, not citations).
+WRITTEN = {"report.md"}
 MD_FILE_NAME = re.compile(r"(?<![\w./-])([\w./-]*\w\.md)\b")
 URL = re.compile(r"\bhttps?://\S+")
 TEST_REFERENCE = re.compile(r"\b(tests/[\w/]+\.py)::(\w+)")
@@ -168,8 +170,8 @@ def test_no_doc_cites_files_outside_the_repository(doc):
         named = [what for pattern, what in OUT_OF_REPO if pattern.search(line)]
         problems.extend(f"{rel(doc)}:{number}: names {what}: {line.strip()}" for what in named)
         for name in MD_FILE_NAME.findall(URL.sub(" ", line)):
-            if Path(name).name in named:
-                continue  # reported above
+            if Path(name).name in named or name in WRITTEN:
+                continue  # reported above, or an output the software writes
             candidates = [doc.parent / name, ROOT / name]
             if not any(c.is_file() and c.resolve().is_relative_to(ROOT) for c in candidates):
                 problems.append(f"{rel(doc)}:{number}: names {name}, which is not in the repository")
