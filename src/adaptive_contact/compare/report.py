@@ -134,7 +134,8 @@ def overlay_figure(scenario: str, rows: list[dict]) -> bytes:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True, constrained_layout=True)
+    fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+    fig.subplots_adjust(left=0.1, right=0.98, top=0.86, bottom=0.07, hspace=0.12)  # no layout pass
     drawn_fd = False
     for i, r in enumerate(rows):
         s = r["series"]
@@ -147,12 +148,20 @@ def overlay_figure(scenario: str, rows: list[dict]) -> bytes:
         axes[0].plot(s["t"], s["f"], color=color, lw=1, label=r["label"])
         axes[1].plot(s["t"], s["e_tan_mm"], color=color, lw=1)
         axes[2].plot(s["t"], s["normal_err_deg"], color=color, lw=1)
+    fd_max = max((float(np.max(r["series"]["f_d"])) for r in rows if "t" in r["series"]), default=1.0)
+    axes[0].set_ylim(0.0, 2.0 * fd_max)  # a start-up spike would flatten the rest; it is clipped
     axes[0].set_ylabel("force f (N)")
     axes[1].set_ylabel("along-surface error (mm)")
     axes[2].set_ylabel("normal error (\N{DEGREE SIGN})")
     axes[2].set_xlabel("t (s)")
-    axes[0].legend(fontsize=7, ncol=4, loc="upper right")
-    axes[0].set_title(f"{scenario}: every controller")
+    fig.legend(
+        *axes[0].get_legend_handles_labels(),
+        fontsize=7,
+        ncol=4,
+        loc="upper center",
+        bbox_to_anchor=(0.54, 0.955),
+    )
+    fig.suptitle(f"{scenario}: every controller (force axis clipped at 2 max f_d)", y=0.99)
     for ax in axes:
         ax.grid(alpha=0.3)
     return _png(fig)
@@ -198,7 +207,7 @@ def bars_figure(scenario: str, rows: list[dict]) -> bytes:
         va="center",
     )
     fig.suptitle(f"{scenario}: the metrics side by side (shorter is better)")
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.17, right=0.98, top=0.88, bottom=0.03, wspace=0.1, hspace=0.3)
     return _png(fig)
 
 

@@ -58,7 +58,7 @@ def run_cell(cell: Cell) -> dict:
     from ..scenarios import build, validate
     from ..simulation import SampledData
 
-    start = time.perf_counter()
+    began = time.perf_counter()
     mode = SampledData(cell.rate_hz)
     try:
         setup = build(validate(cell.raw, f"{cell.scenario} x {cell.controller}"))
@@ -111,7 +111,7 @@ def run_cell(cell: Cell) -> dict:
             "e_tan_mm": e_tan[::k] * 1e3,
             "normal_err_deg": normal_angle_error_deg(res)[::k],
         }
-    row["cell_wall_s"] = time.perf_counter() - start  # build, run and metrics, in the worker
+    row["cell_wall_s"] = time.perf_counter() - began  # build, run and metrics, in the worker
     row["worker"] = f"{socket.gethostname()}:{os.getpid()}"
     return {"row": row, "series": {k: np.asarray(v, dtype=float) for k, v in series.items()}}
 
