@@ -79,17 +79,18 @@ def test_an_unknown_controller_type_names_the_choices():
         load_scenario("paper", {"controller.type": "pid"})
 
 
-@pytest.mark.parametrize("delta_deg", [5.0, 10.0, 20.0])
-def test_the_hybrid_controller_with_a_normal_wrong_by_delta_leaks_fd_sin_delta_into_the_position_loop(
-    delta_deg,
-):
+@pytest.mark.parametrize("kind", ["hybrid", "parallel", "impedance"])
+@pytest.mark.parametrize("delta_deg", [0.0, 10.0, 20.0])
+def test_with_a_normal_wrong_by_delta_a_baseline_leaks_fd_sin_delta_into_its_position_loop(kind, delta_deg):
     """At rest on a constant reference, with the assumed normal n_c wrong by delta, the contact
-    force f n_s balances the command F = S k_p e_p + n_c (f_d + k_fi E): the force loop brings f
-    to f_d, and the contact force's component in n_c's tangent plane, f_d sin delta, is held by
-    the position loop, k_p |S e_p| = f_d sin delta (S = I - n_c n_c^T)."""
+    force f n_s balances the command, which at rest is F = k_p S e_p + n_c u for the hybrid
+    controller and F = k_p e_p + n_c u for the parallel and impedance ones (u: the force loop's
+    output). The force integral brings f to f_d, and the share of the contact force in n_c's
+    tangent plane, f_d sin delta, is held by the position loop: k_p |S e_p| = f_d sin delta
+    (S = I - n_c n_c^T). With the true normal (delta = 0) the along-surface error vanishes."""
     f_d = 10.0
     setup = setup_of(
-        "hybrid",
+        kind,
         "estimate",
         **{
             "simulation.duration": 6.0,
@@ -100,13 +101,15 @@ def test_the_hybrid_controller_with_a_normal_wrong_by_delta_leaks_fd_sin_delta_i
     )
     res = setup.simulate(SampledData(1000.0))
     n_c, n_s = res.n_hat[-1], res.n_s[-1]
-    assert np.degrees(np.arccos(n_c @ n_s)) == pytest.approx(delta_deg, abs=1e-9)
+    assert np.degrees(np.arccos(min(1.0, n_c @ n_s))) == pytest.approx(delta_deg, abs=1e-6)
     S = np.eye(2) - np.outer(n_c, n_c)
     held = setup.controller.gains.k_p * np.linalg.norm(S @ (res.p_d[-1] - res.p[-1]))
-    leak = np.linalg.norm(S @ (res.f[-1] * n_s))  # the contact force in n_c's tangent plane
     assert res.f[-1] == pytest.approx(f_d, rel=1e-9)
-    assert leak == pytest.approx(f_d * np.sin(np.radians(delta_deg)), rel=1e-9)
-    assert held == pytest.approx(f_d * np.sin(np.radians(delta_deg)), rel=1e-6)
+    assert held == pytest.approx(f_d * np.sin(np.radians(delta_deg)), rel=1e-6, abs=1e-9)
+    if delta_deg == 0.0:
+        assert abs(res.e_tan[-1]) < 1e-9
+    else:
+        assert abs(res.e_tan[-1]) > 1e-3  # a steady along-surface error
 
 
 def test_a_scenario_that_extends_another_and_changes_the_controller_type_keeps_its_gains(tmp_path):
