@@ -297,11 +297,8 @@ def campaign_from_dict(
     except ValidationError as exc:
         msg = "; ".join(dict.fromkeys(_describe(e) for e in exc.errors()))
         raise ScenarioError(f"{msg} (campaign {label})") from None
-    base = Path(spec.base)
-    candidate = base if base.is_absolute() or here is None else here / base
-    base_ref = candidate if (spec.base.endswith(".toml") or candidate.is_file()) else spec.base
     try:
-        base_raw, base_label = loader.resolve(base_ref)
+        base_raw, base_label = loader.resolve(loader.scenario_ref(spec.base, here))
     except ScenarioError as exc:
         raise ScenarioError(f"{exc} (base of campaign {label})") from None
 

@@ -156,11 +156,8 @@ def suite_from_dict(raw: dict, label: str = "<suite>", here: Path | None = None)
         raise ScenarioError(f"{_describe(exc.errors()[0])} (suite {label})") from None
     cells = []
     for s in spec.scenarios:
-        ref = Path(s.scenario)
-        candidate = ref if ref.is_absolute() or here is None else here / ref
-        name = candidate if (s.scenario.endswith(".toml") or candidate.is_file()) else s.scenario
         try:
-            base, _ = loader.resolve(name)
+            base, _ = loader.resolve(loader.scenario_ref(s.scenario, here))
         except ScenarioError as exc:
             raise ScenarioError(f"{exc} (scenario {s.name!r} of suite {label})") from None
         fixed = {**s.set, "simulation.mode": "sampled", "simulation.rate_hz": spec.rate_hz}

@@ -508,6 +508,16 @@ class SupervisedState:
         return self.inner.n0
 
 
+def _screened(sup, cfg, meas, dt):
+    """:func:`screen` of one measurement, the supervisor's memory filled by the first one."""
+    if sup[S_INIT] == 0.0:
+        f0 = meas.f if np.isfinite(meas.f) else 0.0
+        sup = supervisor_init(
+            np.nan_to_num(np.asarray(meas.q, float)), np.nan_to_num(np.asarray(meas.qd, float)), f0
+        )
+    return screen(sup, cfg, np.asarray(meas.q, float), np.asarray(meas.qd, float), float(meas.f), dt)
+
+
 @dataclass(frozen=True)
 class SupervisedController:
     """``AdaptiveController`` wrapped with the defences of :class:`SafetyConfig`.
@@ -559,15 +569,7 @@ class SupervisedController:
         elif not isinstance(ctrl, AdaptiveController):
             return self._baseline_step(state, meas, ref, dt)
         cfg = self.config.vector()
-        sup = state.sup
-        if sup[S_INIT] == 0.0:
-            f0 = meas.f if np.isfinite(meas.f) else 0.0
-            sup = supervisor_init(
-                np.nan_to_num(np.asarray(meas.q, float)), np.nan_to_num(np.asarray(meas.qd, float)), f0
-            )
-        sup, f_use, q_use, qd_use, adapt, engage, approach, fault, held = screen(
-            sup, cfg, np.asarray(meas.q, float), np.asarray(meas.qd, float), float(meas.f), dt
-        )
+        sup, f_use, q_use, qd_use, adapt, engage, approach, fault, held = _screened(state.sup, cfg, meas, dt)
         if frozen is not None:
             adapt = 0.0
         M, C, g, p, J, Jdot = ctrl.model.terms(q_use, qd_use)
@@ -618,15 +620,7 @@ class SupervisedController:
         anti-windup of its force integral), and the contact-loss approach is left to its own
         force loop."""
         ctrl, cfg = self.controller, self.config.vector()
-        sup = state.sup
-        if sup[S_INIT] == 0.0:
-            f0 = meas.f if np.isfinite(meas.f) else 0.0
-            sup = supervisor_init(
-                np.nan_to_num(np.asarray(meas.q, float)), np.nan_to_num(np.asarray(meas.qd, float)), f0
-            )
-        sup, f_use, q_use, qd_use, adapt, engage, approach, fault, held = screen(
-            sup, cfg, np.asarray(meas.q, float), np.asarray(meas.qd, float), float(meas.f), dt
-        )
+        sup, f_use, q_use, qd_use, adapt, engage, approach, fault, held = _screened(state.sup, cfg, meas, dt)
         used = replace(meas, q=q_use, qd=qd_use, f=f_use)
         u, rates, info = ctrl.evaluate(state.inner, used, ref)
         u = np.array(u, dtype=float)

@@ -51,6 +51,14 @@ def read_named(name_or_path: str | Path, kind: str, folder) -> tuple[str, str, P
     return (folder / f"{name_or_path}.toml").read_text(), f"{name_or_path}.toml", None
 
 
+def scenario_ref(name: str, here: Path | None):
+    """What a file's reference to a scenario names: a path (relative to ``here``, the referring
+    file's folder) when it ends in .toml or is a file there, else a shipped name."""
+    ref = Path(name)
+    candidate = ref if ref.is_absolute() or here is None else here / ref
+    return candidate if (name.endswith(".toml") or candidate.is_file()) else name
+
+
 def shipped_scenarios() -> dict[str, str]:
     """Names of the scenarios shipped with the package and their one-line descriptions."""
     return shipped_files(_SHIPPED)
