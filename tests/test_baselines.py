@@ -142,3 +142,12 @@ def test_a_baseline_behind_the_supervisor_sees_the_filtered_force_and_is_saturat
     assert record.outcome.completed and record.metrics["V_non_increasing"] is None
     assert record.metrics["status_counts"].get("saturated", 0) > 0
     assert np.max(np.abs(record.result.u)) <= 3.0 + 1e-12
+
+
+def test_the_frozen_law_behind_the_supervisor_holds_its_estimates():
+    """noisy-sensor's [safety] wraps the frozen law: the adaptive law's supervised step with
+    adaptation off, so theta_hat, n_hat and delta_F never move."""
+    setup = build(load_scenario("noisy-sensor", {"simulation.duration": 0.5, "controller.type": "frozen"}))
+    res = setup.simulate(SampledData(1000.0))
+    assert np.ptp(res.theta_hat, axis=0).max() == 0.0 and np.ptp(res.n_hat, axis=0).max() == 0.0
+    assert np.ptp(res.delta_F) == 0.0

@@ -187,3 +187,100 @@ def test_the_shipped_suite_has_every_case_of_the_standard_comparison():
     assert len(suite.cells) == len(names) * len(suite.controllers)
     kinds = {suite.spec.controllers[c].type for c in suite.controllers}
     assert kinds == {"adaptive", "frozen", "hybrid", "parallel", "impedance"}
+
+
+def test_a_rerun_computes_only_the_missing_cells_and_clears_a_killed_write(tmp_path):
+    path = write_suite(tmp_path, SMALL.replace("duration = 1.0", "duration = 0.2"))
+    out = tmp_path / "out"
+    rows = run_suite(path, out, workers=1)
+    cells = out / "cells"
+    first = rows[0]["cell_id"]
+    (cells / f"{first}.json").rename(cells / f".{first}.4242.partial.json")  # a write a kill cut short
+    calls = []
+    again = run_suite(path, out, workers=1, progress=lambda d, t: calls.append((d, t)))
+    assert calls == [(5, 6), (6, 6)]  # one cell computed, five read back
+    assert not list(cells.glob(".*partial*"))
+    assert [r["force_rms_N"] for r in again] == [r["force_rms_N"] for r in rows]
+
+
+def test_two_controllers_that_set_the_same_gains_share_one_cell(tmp_path):
+    text = (
+        SMALL.replace("duration = 1.0", "duration = 0.2")
+        + '\n[controllers.twin]\nlabel = "the twin"\ntype = "adaptive"\n'
+    )
+    path = write_suite(tmp_path, text)
+    suite = load_suite(path)
+    assert len(suite.cells) == 8 and len({c.cell_id for c in suite.cells}) == 6
+    calls = []
+    rows = run_suite(suite, tmp_path / "out", workers=1, progress=lambda d, t: calls.append((d, t)))
+    assert calls[-1] == (6, 6)
+    twin = [r for r in rows if r["controller"] == "twin"]
+    assert [r["label"] for r in twin] == ["the twin", "the twin"]
+    assert [r["force_rms_N"] for r in twin] == [
+        r["force_rms_N"] for r in rows if r["controller"] == "adaptive"
+    ]
+
+
+@pytest.mark.parametrize(
+    "text, match",
+    [
+        (
+            'SMALL\n[[scenarios]]\nname = "r"\nscenario = "paper"\nset = { "simulation.rate_hz" = 500.0 }',
+            "the suite's rate_hz",
+        ),
+        (
+            'SMALL\n[[scenarios]]\nname = "r"\nscenario = "paper"\nset = { "controller.k_p" = 5.0 }',
+            "a controller's table",
+        ),
+        (
+            'SMALL\n[[scenarios]]\nname = "r"\nscenario = "paper"\nset = { "simulation.duration" = 3.0 }',
+            "the suite's duration",
+        ),
+        ('SMALL\n[controllers.x]\ntype = "hybrid"\ngains = { assumed_normal = "true" }', "beside 'gains'"),
+    ],
+)
+def test_keys_the_suite_sets_itself_are_refused_where_they_would_be_ignored(tmp_path, text, match):
+    path = write_suite(tmp_path, text.replace("SMALL", textwrap.dedent(SMALL)), "bad.toml")
+    with pytest.raises(ScenarioError, match=match):
+        load_suite(path)
+
+
+def fake(label, outcome="not_converged", **metrics):
+    row = {"label": label, "controller": label, "outcome": outcome, "reason": "", "series": {}}
+    row.update(metrics)
+    return row
+
+
+def test_the_best_cells_the_ranking_and_the_paragraph_read_the_numbers():
+    from adaptive_contact.compare.report import best_rows, cell_text, paragraph, ranking
+
+    base = dict(
+        force_rms_N=1.0,
+        along_rms_mm=1.0,
+        force_settling_time_s=1.0,
+        normal_settling_time_1deg_s=None,
+        max_abs_torque_Nm=1.0,
+        final_normal_angle_error_deg=15.0,
+        contact_lost=False,
+    )
+    a = fake("A", **base)
+    b = fake("B", **{**base, "force_rms_N": 0.5, "along_rms_mm": 0.5})
+    c = fake(
+        "C", "contact_lost", **{**base, "contact_lost": True, "contact_lost_at_s": 0.3, "force_rms_N": None}
+    )
+    d = fake("D", "diverged", **base)
+    rows = [a, b, c, d]
+    assert best_rows(rows, "force_rms_N") == {1}
+    assert best_rows(rows, "max_abs_torque_Nm") == {0, 1}  # a tie: both marked
+    assert best_rows(rows, "contact_lost_at_s") == {0, 1}
+    assert cell_text(d, "force_rms_N", "no contact") == "diverged"
+    assert cell_text(c, "force_rms_N", "no contact") == "no contact"
+    order = [i for _, i in ranking(rows)]
+    assert order[:2] == [1, 0] and set(order[2:]) == {2, 3}
+    text = paragraph("s", rows)
+    assert text.startswith("On s, B ranks best") and "D ranks worst: diverged." in text
+    assert "Contact was also lost by C." in text
+    # equal runs tie, and a single controller has no worst
+    assert "A and B tie for best" in paragraph("s", [a, fake("B", **base)])
+    assert "worst" not in paragraph("s", [a])
+    assert "no controller kept contact" in paragraph("s", [c, d])

@@ -4,6 +4,7 @@ click and switches the summary's metric; a screenshot of the page is kept."""
 
 from __future__ import annotations
 
+import json
 import shutil
 import textwrap
 
@@ -24,6 +25,7 @@ SUITE = """
     [controllers.adaptive]
     type = "adaptive"
     [controllers.hybrid-oracle]
+    label = "hybrid <true> & normal"
     type = "hybrid"
     assumed_normal = "true"
     [controllers.frozen]
@@ -75,7 +77,9 @@ def test_the_report_renders_in_headless_chromium(report, tmp_path):
             summary = page.locator("table.summary:visible")
             assert summary.count() == 1
             labels = summary.locator("tbody tr td:first-child").all_inner_texts()
-            assert sorted(labels) == ["adaptive", "frozen", "hybrid-oracle"]
+            assert sorted(labels) == ["adaptive", "frozen", "hybrid <true> & normal"]
+            data = json.loads(page.locator("#suite-data").text_content())
+            assert data["labels"] == ["adaptive", "hybrid <true> & normal", "frozen"]
 
             def column(table, i):
                 return [

@@ -541,20 +541,23 @@ def compare(
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
     from . import compare as cmp
+    from .outdir import OutputError, prepare
 
     try:
         cmp.run.check_workers(workers)
         s = cmp.load_suite(suite)
-    except ScenarioError as exc:
+        prepare(out)  # a file, or a folder that cannot be written, stops here
+    except (ScenarioError, OutputError) as exc:
         _fail(str(exc))
+    total = cmp.unique_cells(s)
     console.print(
-        f"suite [bold]{s.name}[/]: {len(s.controllers)} controllers x {len(s.scenarios)} scenarios "
-        f"= {len(s.cells)} runs at {s.spec.rate_hz:g} Hz"
+        f"suite [bold]{escape(s.name)}[/]: {len(s.controllers)} controllers x {len(s.scenarios)} scenarios "
+        f"= {len(s.cells)} cells ({total} runs) at {s.spec.rate_hz:g} Hz"
     )
     columns = (TextColumn("[bold]compare"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
     try:
         with Progress(*columns, console=err_console, transient=True, disable=not progress) as bar:
-            task = bar.add_task("compare", total=len(s.cells))
+            task = bar.add_task("compare", total=total)
             rows, paths = cmp.compare(
                 s,
                 out,
@@ -566,10 +569,11 @@ def compare(
         _fail(str(exc), 1)
     except OSError as exc:
         _write_failed(exc, out)
-    table = Table(title=f"{s.name}: force RMS error after settling (N) / along-surface RMS error (mm)")
+    title = f"{escape(s.name)}: force RMS error after settling (N) / along-surface RMS error (mm)"
+    table = Table(title=title)
     table.add_column("scenario")
     for c in s.controllers:
-        table.add_column(c, justify="right")
+        table.add_column(escape(c), justify="right")
     for sc in s.scenarios:
         cells = []
         for c in s.controllers:
@@ -578,9 +582,9 @@ def compare(
                 cells.append(_outcome_cell(r["outcome"]))
             else:
                 cells.append(f"{r['force_rms_N']:.2g} / {r['along_rms_mm']:.2g}")
-        table.add_row(sc.name, *cells)
+        table.add_row(escape(sc.name), *cells)
     console.print(table)
-    console.print(f"wrote {paths['html']}, {paths['md'].name}, {paths['parquet'].name}")
+    console.print(f"wrote {escape(str(paths['html']))}, {paths['md'].name}, {paths['parquet'].name}")
 
 
 @app.command()

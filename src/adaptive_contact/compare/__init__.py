@@ -12,7 +12,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from .report import write_report
-from .run import METRICS, SuiteError, run_cell, run_suite
+from .run import METRICS, SuiteError, lock, run_cell, run_locked, run_suite, unique_cells
 from .suite import Cell, Suite, load_suite, shipped_suites, suite_from_dict
 
 __all__ = [
@@ -26,6 +26,7 @@ __all__ = [
     "run_suite",
     "shipped_suites",
     "suite_from_dict",
+    "unique_cells",
     "write_report",
 ]
 
@@ -34,5 +35,7 @@ def compare(suite, out, *, workers=None, scheduler=None, progress=None) -> tuple
     """Run (or resume) ``suite`` (a :class:`Suite`, a shipped name or a path) into ``out`` and
     write the report there: (rows, {"parquet", "md", "html"} paths)."""
     suite = suite if isinstance(suite, Suite) else load_suite(suite)
-    rows = run_suite(suite, out, workers=workers, scheduler=scheduler, progress=progress)
-    return rows, write_report(suite, rows, Path(out))
+    out = Path(out)
+    with lock(out):  # the cells and the report of one suite, not another's
+        rows = run_locked(suite, out, workers, scheduler, progress)
+        return rows, write_report(suite, rows, out)

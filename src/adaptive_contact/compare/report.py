@@ -27,6 +27,10 @@ RANKED = (
 )
 
 
+#: Outcomes whose run reached its end (their numbers mean something, contact kept or not).
+COMPLETED = ("converged", "not_converged", "contact_lost")
+
+
 def usable(row: dict) -> bool:
     """A run whose numbers can be compared: it completed and kept contact."""
     return row["outcome"] in ("converged", "not_converged")
@@ -38,21 +42,26 @@ def value(row: dict, key: str):
     return float(v) if finite(v) else None
 
 
+def _close(a: float, b: float) -> bool:
+    return abs(a - b) <= 1e-9 * max(abs(a), abs(b)) + 1e-15
+
+
 def best_rows(rows: list[dict], key: str) -> set[int]:
-    """Indices of the best rows of a metric among the usable runs: the smallest value; for the
-    contact column every run that kept contact. A never-settled time is worse than any time."""
+    """Indices of the best rows of a metric among the usable runs: the smallest value (ties all
+    marked); for the contact column every run that kept contact. A never-settled time is worse
+    than any time."""
     if key == "contact_lost_at_s":
-        return {i for i, r in enumerate(rows) if r["outcome"] in ("converged", "not_converged")}
+        return {i for i, r in enumerate(rows) if usable(r)}
     vals = [(value(r, key), i) for i, r in enumerate(rows) if usable(r)]
     vals = [(v, i) for v, i in vals if v is not None]
     if not vals:
         return set()
     lo = min(v for v, _ in vals)
-    return {i for v, i in vals if v <= lo * (1 + 1e-9) + 1e-15}
+    return {i for v, i in vals if _close(v, lo)}
 
 
 def cell_text(row: dict, key: str, missing: str) -> str:
-    if row["outcome"] in ("failed", "invalid"):
+    if row["outcome"] not in COMPLETED:  # failed, invalid, diverged: no number means anything
         return row["outcome"]
     if key == "contact_lost_at_s":
         at = value(row, key)
@@ -62,43 +71,73 @@ def cell_text(row: dict, key: str, missing: str) -> str:
 
 
 def sort_key(row: dict, key: str) -> float:
-    """The value a header click sorts by: missing and failed last (contact kept first)."""
-    if row["outcome"] in ("failed", "invalid"):
+    """The value a header click sorts by, smaller is better: missing values after every number,
+    runs that did not complete last; in the contact column, kept first, then the later losses."""
+    if row["outcome"] not in COMPLETED:
         return 1e300
     if key == "contact_lost_at_s":
         at = value(row, key)
-        return -1.0 if not row.get("contact_lost") else (at if at is not None else 0.0)
+        return -1.0 if not row.get("contact_lost") else 1e6 - (at if at is not None else 0.0)
     v = value(row, key)
     return 1e299 if v is None else v
 
 
 def ranking(rows: list[dict]) -> list[tuple[float, int]]:
-    """(mean rank over :data:`RANKED`, row index), best first; runs that failed or lost contact
-    rank after every usable run."""
+    """(mean rank over :data:`RANKED`, row index), best first. Equal values share their mean
+    rank; runs that did not keep contact rank after every usable run."""
+    from scipy.stats import rankdata
+
     n = len(rows)
     ranks = np.zeros(n)
     for key in RANKED:
-        order = sorted(range(n), key=lambda i: (not usable(rows[i]), sort_key(rows[i], key)))
-        for r, i in enumerate(order):
-            ranks[i] += r + 1
+        keys = [(0 if usable(r) else 1, sort_key(r, key)) for r in rows]
+        # equal within the tolerance of best_rows: the same key, so the same (mean) rank
+        levels = sorted(set(keys))
+        merged, rep = {}, None
+        for k in levels:
+            if rep is None or k[0] != rep[0] or not _close(k[1], rep[1]):
+                rep = k
+            merged[k] = rep
+        ranks += rankdata([levels.index(merged[k]) for k in keys], method="average")
     ranks /= len(RANKED)
-    return sorted((float(ranks[i]) + (0 if usable(rows[i]) else n), i) for i in range(n))
+    return sorted((float(ranks[i]), i) for i in range(n))
 
 
 def paragraph(scenario: str, rows: list[dict]) -> str:
     """Who did best and worst on a scenario, by the numbers."""
+    if not rows:
+        return f"{scenario} has no runs."
+    done = [r for r in rows if usable(r)]
+    if not done:
+        return (
+            f"On {scenario}, no controller kept contact to the end: "
+            + "; ".join(
+                f"{r['label']}: {r['outcome']}" + (f" ({r['reason']})" if r["reason"] else "") for r in rows
+            )
+            + "."
+        )
     order = ranking(rows)
-    best, worst = rows[order[0][1]], rows[order[-1][1]]
-    won = [h for key, h, _u, _s, _m in METRICS if key in RANKED and order[0][1] in best_rows(rows, key)]
-    text = f"On {scenario}, {best['label']} ranks best over the six ranked metrics"
-    if won:
+    top = [i for m, i in order if _close(m, order[0][0])]
+    best = rows[top[0]]
+    names = " and ".join(rows[i]["label"] for i in top)
+    won = [h for key, h, _u, _s, _m in METRICS if key in RANKED and top[0] in best_rows(rows, key)]
+    verb = "tie for best" if len(top) > 1 else "ranks best"
+    text = f"On {scenario}, {names} {verb} by the mean rank over six metrics"
+    if won and len(top) == 1:
         text += f" (best {', '.join(won)})"
     fr, al = value(best, "force_rms_N"), value(best, "along_rms_mm")
-    if fr is not None and al is not None:
+    if fr is not None and al is not None and len(top) == 1:
         text += f", with a force RMS error of {fr:.3g} N and an along-surface RMS error of {al:.3g} mm"
-    text += ". "
-    if worst["outcome"] in ("failed", "invalid"):
-        text += f"{worst['label']} did not run: {worst['reason']}."
+    text += "."
+    bottom = [i for m, i in order if _close(m, order[-1][0])]
+    if len(top) == len(rows) or set(bottom) & set(top):
+        return text  # one controller, or all alike: no worst to name
+    worst = rows[bottom[-1]]
+    text += " "
+    if worst["outcome"] not in COMPLETED:
+        text += f"{worst['label']} ranks worst: {worst['outcome']}" + (
+            f" ({worst['reason']})." if worst["reason"] else "."
+        )
     elif worst.get("contact_lost"):
         at = value(worst, "contact_lost_at_s")
         when = f" at {at:.3g} s." if at is not None else "."
@@ -112,6 +151,11 @@ def paragraph(scenario: str, rows: list[dict]) -> str:
     lost = [r["label"] for r in rows if r.get("contact_lost") and r is not worst]
     if lost:
         text += f" Contact was also lost by {', '.join(lost)}."
+    failed = [
+        f"{r['label']} ({r['outcome']})" for r in rows if r["outcome"] not in COMPLETED and r is not worst
+    ]
+    if failed:
+        text += f" Did not complete: {', '.join(failed)}."
     return text
 
 
@@ -168,8 +212,8 @@ def overlay_figure(scenario: str, rows: list[dict]) -> bytes:
 
 
 def bars_figure(scenario: str, rows: list[dict]) -> bytes:
-    """One small bar chart per metric (log scale), a bar per controller; a run with no value
-    is marked instead of drawn."""
+    """One small bar chart per metric, a bar per controller with its value; a run with no
+    value is marked instead of drawn."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -231,9 +275,14 @@ def write_parquet(rows: list[dict], path: Path) -> None:
     atomic_write_bytes(path, buf.getvalue())
 
 
+def md(text: str) -> str:
+    """Text from the suite file as Markdown shows it: no HTML, no table-splitting bars."""
+    return html.escape(str(text), quote=False).replace("|", "\\|")
+
+
 def markdown(suite: Suite, rows: list[dict]) -> str:
     groups = by_scenario(suite, rows)
-    lines = [f"# Comparison: {suite.name}", "", suite.spec.description, ""]
+    lines = [f"# Comparison: {md(suite.name)}", "", md(suite.spec.description), ""]
     lines += [
         f"Every cell runs in sampled data at {suite.spec.rate_hz:g} Hz. Bold: the best of the column "
         'among the runs that kept contact. "after settling": from the signal\'s settling time, or the last '
@@ -251,11 +300,11 @@ def markdown(suite: Suite, rows: list[dict]) -> str:
                 i = next(j for j, r in enumerate(rs) if r["controller"] == c)
                 text = cell_text(rs[i], key, missing)
                 cells.append(f"**{text}**" if i in best_rows(rs, key) else text)
-            lines.append(f"| {suite.label_of(c)} | " + " | ".join(cells) + " |")
+            lines.append(f"| {md(suite.label_of(c))} | " + " | ".join(cells) + " |")
         lines.append("")
     lines += ["## By scenario", ""]
     for s in suite.scenarios:
-        lines += [f"### {s.name}", "", s.description, "", paragraph(s.name, groups[s.name]), ""]
+        lines += [f"### {s.name}", "", md(s.description), "", md(paragraph(s.name, groups[s.name])), ""]
     return "\n".join(lines) + "\n"
 
 
@@ -358,7 +407,14 @@ def report_html(suite: Suite, rows: list[dict], figures: dict[str, dict[str, byt
             + imgs
             + "</section>"
         )
-    data = json.dumps({"suite": suite.name, "controllers": suite.controllers, "scenarios": names})
+    data = json.dumps(
+        {
+            "suite": suite.name,
+            "controllers": suite.controllers,
+            "labels": [suite.label_of(c) for c in suite.controllers],
+            "scenarios": names,
+        }
+    ).replace("<", "\\u003c")  # no "</script>" inside the block; JSON reads \u003c as "<"
     return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8"><title>Comparison: {esc(suite.name)}</title>
 <style>{_CSS}</style><script>{_JS}</script></head>
@@ -372,7 +428,7 @@ Click a header to sort.</p>
 <label for="metric">metric: </label><select id="metric">{options}</select>
 {"".join(tables)}
 {"".join(sections)}
-<script type="application/json" id="suite-data">{esc(data)}</script>
+<script type="application/json" id="suite-data">{data}</script>
 </body></html>
 """
 

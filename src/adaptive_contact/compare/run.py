@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import socket
 import time
 from collections.abc import Callable
@@ -16,17 +17,15 @@ import numpy as np
 from ..campaign.store import atomic_write_bytes
 from ..errors import ScenarioError
 from ..outdir import DirLock
-from .suite import Cell, Suite, load_suite
-
-FORMAT = 1
+from .suite import FORMAT, Cell, Suite, load_suite
 
 #: The table's metrics: key, heading, unit, scale from the stored SI value, and how a missing
 #: value reads.
 METRICS = (
     ("force_rms_N", "force RMS error after settling", "N", 1.0, "no contact"),
     ("along_rms_mm", "along-surface RMS error after settling", "mm", 1.0, "no contact"),
-    ("force_settling_time_s", "force settling time", "s", 1.0, "never"),
-    ("normal_settling_time_1deg_s", "normal within 1\N{DEGREE SIGN} from", "s", 1.0, "never"),
+    ("force_settling_time_s", "force settling time (2 %)", "s", 1.0, "never"),
+    ("normal_settling_time_1deg_s", "normal settling time (1\N{DEGREE SIGN})", "s", 1.0, "never"),
     ("max_force_overshoot_N", "force overshoot", "N", 1.0, "none"),
     ("contact_lost_at_s", "contact lost at", "s", 1.0, "kept"),
     ("max_abs_torque_Nm", "peak torque", "N m", 1.0, "-"),
@@ -116,8 +115,45 @@ def run_cell(cell: Cell) -> dict:
     return {"row": row, "series": {k: np.asarray(v, dtype=float) for k, v in series.items()}}
 
 
-def _fingerprint(suite: Suite) -> dict:
-    return {"format": FORMAT, "cells": sorted(c.cell_id for c in suite.cells)}
+CELL_FILE = re.compile(r"^[0-9a-f]{16}\.json$")
+
+
+def _check_folder(out: Path, suite: Suite) -> None:
+    """Refuse a folder of another format or holding cells this suite does not have; remove the
+    temporary files a killed run left behind."""
+    cells_dir = out / "cells"
+    stamp = out / "suite.json"
+    if stamp.is_file():
+        try:
+            old = json.loads(stamp.read_text()).get("format")
+        except (OSError, ValueError, AttributeError):
+            old = None
+        if old != FORMAT:
+            raise SuiteError(
+                f"{out} holds cells of another format ({old!r}, this version writes {FORMAT}); "
+                "use another --out, or delete the folder to start again"
+            )
+    for p in cells_dir.glob(".*.partial.*"):  # a write that never finished
+        p.unlink(missing_ok=True)
+    wanted = {c.cell_id for c in suite.cells}
+    stray = sorted(p.stem for p in cells_dir.iterdir() if CELL_FILE.match(p.name) and p.stem not in wanted)
+    if stray:
+        raise SuiteError(
+            f"{cells_dir} holds {len(stray)} cells that are not in suite {suite.label} (another "
+            "suite, or this one with a controller or scenario removed or changed); use another --out, "
+            f"or delete those cells ({', '.join(stray[:3])}{', ...' if len(stray) > 3 else ''}) to go on"
+        )
+    atomic_write_bytes(stamp, json.dumps({"format": FORMAT}, indent=2).encode())
+
+
+def unique_cells(suite: Suite) -> int:
+    """How many runs a suite needs: two controllers that set the same gains on a scenario share one."""
+    return len({c.cell_id for c in suite.cells})
+
+
+def lock(out: Path) -> DirLock:
+    out.mkdir(parents=True, exist_ok=True)
+    return DirLock(out, SuiteError(f"another compare is writing {out}; wait for it or use another --out"))
 
 
 def run_suite(
@@ -131,54 +167,51 @@ def run_suite(
     """Run (or resume) every cell of ``suite`` into ``out``/cells and return the rows in the
     suite's order (scenario by scenario, controllers in the suite's order); see
     :func:`adaptive_contact.compare.compare` for the report."""
-    from ..batch.executors import connected, executor
-
     suite = suite if isinstance(suite, Suite) else load_suite(suite)
     out = Path(out)
+    with lock(out):
+        return run_locked(suite, out, workers, scheduler, progress)
+
+
+def run_locked(suite: Suite, out: Path, workers, scheduler, progress) -> list[dict]:
+    """:func:`run_suite` with ``out`` already locked by the caller."""
+    from ..batch.executors import connected, executor
+
     with connected(scheduler) as client:
         cells_dir = out / "cells"
         cells_dir.mkdir(parents=True, exist_ok=True)
-        busy = SuiteError(f"another compare is writing {out}; wait for it or use another --out")
-        with DirLock(out, busy):
-            wanted = {c.cell_id for c in suite.cells}
-            stray = sorted(p.stem for p in cells_dir.glob("*.json") if p.stem not in wanted)
-            if stray:
-                raise SuiteError(
-                    f"{cells_dir} holds {len(stray)} cells that are not in suite {suite.label} "
-                    "(another or an edited suite); use another --out, or delete the folder to start again"
-                )
-            atomic_write_bytes(out / "suite.json", json.dumps(_fingerprint(suite), indent=2).encode())
-            # two controllers that set the same gains on a scenario are one cell, computed once
-            pending = list({c.cell_id: c for c in suite.cells if not _done(cells_dir, c)}.values())
-            # the slow cells first (the physics engine, the URDF arms), so that no worker idles at the end
-            pending.sort(key=lambda c: (c.plant != "mujoco", "urdf" not in json.dumps(c.raw["robot"])))
-            total = len({c.cell_id for c in suite.cells})
-            done = total - len(pending)
-            if progress:
-                progress(done, total)
-            failures = []
-            if pending:
-                n = workers if scheduler is not None or workers is not None else None
-                local = None if client is not None else min(n or _cores(), len(pending))
-                with executor(local, client) as ex:
-                    futures = {ex.submit(run_cell, c): c for c in pending}
-                    for fut in ex.as_completed(futures):
-                        cell = futures[fut]
-                        try:
-                            _save(cells_dir, cell, fut.result())
-                        except Exception as exc:  # a lost worker: the others' cells are kept
-                            failures.append((cell, exc))
-                            continue
-                        done += 1
-                        if progress:
-                            progress(done, total)
-            if failures:
-                cell, exc = failures[0]
-                raise SuiteError(
-                    f"{len(failures)} cells were not computed ({cell.scenario} x {cell.controller}: "
-                    f"{type(exc).__name__}: {exc}); the finished cells are saved in {cells_dir}: "
-                    "run the same command again to compute the rest"
-                )
+        _check_folder(out, suite)
+        # two controllers that set the same gains on a scenario are one cell, computed once
+        pending = list({c.cell_id: c for c in suite.cells if not _done(cells_dir, c)}.values())
+        # the slow cells first (the physics engine, the URDF arms), so that no worker idles at the end
+        pending.sort(key=lambda c: (c.plant != "mujoco", "urdf" not in json.dumps(c.raw["robot"])))
+        total = unique_cells(suite)
+        done = total - len(pending)
+        if progress:
+            progress(done, total)
+        failures = []
+        if pending:
+            n = workers if scheduler is not None or workers is not None else None
+            local = None if client is not None else min(n or _cores(), len(pending))
+            with executor(local, client) as ex:
+                futures = {ex.submit(run_cell, c): c for c in pending}
+                for fut in ex.as_completed(futures):
+                    cell = futures[fut]
+                    try:
+                        _save(cells_dir, cell, fut.result())
+                    except Exception as exc:  # a lost worker: the others' cells are kept
+                        failures.append((cell, exc))
+                        continue
+                    done += 1
+                    if progress:
+                        progress(done, total)
+        if failures:
+            cell, exc = failures[0]
+            raise SuiteError(
+                f"{len(failures)} cells were not computed ({cell.scenario} x {cell.controller}: "
+                f"{type(exc).__name__}: {exc}); the finished cells are saved in {cells_dir}: "
+                "run the same command again to compute the rest"
+            )
     return [load_cell(cells_dir, c) for c in suite.cells]
 
 

@@ -23,8 +23,11 @@ from ..scenarios.schema import Strict
 
 _SHIPPED = resources.files("adaptive_contact") / "suites"
 
-#: The [controller] keys a suite's controller sets outside its gains table.
 KINDS = ("adaptive", "frozen", "hybrid", "parallel", "impedance")
+#: The version of a cell's files; part of every cell's id.
+FORMAT = 1
+#: Keys the suite sets itself, refused in a scenario's ``set`` and in a controller's gains.
+SUITE_SET = ("simulation.mode", "simulation.rate_hz", "controller.type", "controller.assumed_normal")
 
 
 class ControllerSpec(Strict):
@@ -103,6 +106,7 @@ class Cell:
     @property
     def cell_id(self) -> str:
         key = {
+            "format": FORMAT,
             "raw": self.raw,
             "plant": self.plant,
             "friction": self.friction,
@@ -160,11 +164,29 @@ def suite_from_dict(raw: dict, label: str = "<suite>", here: Path | None = None)
             base, _ = loader.resolve(loader.scenario_ref(s.scenario, here))
         except ScenarioError as exc:
             raise ScenarioError(f"{exc} (scenario {s.name!r} of suite {label})") from None
+        owned = SUITE_SET + (("simulation.duration",) if spec.duration is not None else ())
+        for key in s.set:
+            if key in owned or key.startswith("controller."):
+                raise ScenarioError(
+                    f"scenario {s.name!r} sets {key!r}, which the suite sets for every cell "
+                    f"({_where_set(key)}) (suite {label})"
+                )
         fixed = {**s.set, "simulation.mode": "sampled", "simulation.rate_hz": spec.rate_hz}
         if spec.duration is not None:
             fixed["simulation.duration"] = spec.duration
         for cname, c in spec.controllers.items():
             gains = c.on.get(s.name, c.gains)
+            for key in gains:
+                if key in ("type", "assumed_normal") or "." in key:
+                    raise ScenarioError(
+                        f"controller {cname!r}: {key!r} is not a gain; "
+                        + (
+                            "set it beside 'gains' in the controller's table"
+                            if "." not in key
+                            else "give [controller] keys"
+                        )
+                        + f" (suite {label})"
+                    )
             over = dict(fixed)
             over.update({f"controller.{k}": v for k, v in gains.items()})
             over["controller.type"], over["controller.assumed_normal"] = c.type, c.assumed_normal
@@ -183,6 +205,14 @@ def suite_from_dict(raw: dict, label: str = "<suite>", here: Path | None = None)
             shown = c.label or cname
             cells.append(Cell(s.name, cname, shown, cell_raw, s.plant, s.friction, spec.rate_hz, spec.stride))
     return Suite(spec, label, tuple(cells))
+
+
+def _where_set(key: str) -> str:
+    if key.startswith("controller."):
+        return "a controller's table or its gains"
+    return {"simulation.rate_hz": "the suite's rate_hz", "simulation.duration": "the suite's duration"}.get(
+        key, "sampled data, always"
+    )
 
 
 def _describe(err: dict) -> str:
