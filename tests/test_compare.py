@@ -106,8 +106,8 @@ def test_a_mujoco_cell_runs_on_the_physics_engine_with_its_friction():
     short = type(cell)(
         **{**cell.__dict__, "raw": {**cell.raw, "simulation": {**cell.raw["simulation"], "duration": 0.2}}}
     )
-    out = run_cell(short)
-    assert out["row"]["engine"] == "reference" and out["row"]["plant"] == "mujoco"
+    out = run_cell(short)  # the compiled controller step drives MuJoCo
+    assert out["row"]["engine"] == "compiled" and out["row"]["plant"] == "mujoco"
     assert out["row"]["outcome"] in ("converged", "not_converged"), out["row"]["reason"]
     assert out["series"]["t"][-1] == pytest.approx(0.2, abs=0.01)
 

@@ -325,3 +325,37 @@ def benchmark(duration: float = 10.0) -> dict:
 
 if __name__ == "__main__":
     print(benchmark())
+
+
+@pytest.mark.parametrize("friction", [0.0, 0.3])
+def test_the_compiled_controller_on_mujoco_equals_the_readable_loop(friction):
+    """run(..., plant=MuJoCo) on the compiled engine (the compiled controller step, one
+    mj_forward and one mj_step per period) gives the readable loop's run sample for sample; V
+    and W are left to the readable path."""
+    from adaptive_contact import SampledData, run
+    from adaptive_contact.plants.mujoco_plant import mujoco_plant_for
+
+    setup = build(load_scenario("paper", {"simulation.mode": "sampled", "simulation.duration": 1.0}))
+    mode = SampledData(1000.0)
+    readable = run(setup, mode, engine="reference", plant=mujoco_plant_for(setup, friction=friction))
+    fast = run(setup, mode, engine="compiled", plant=mujoco_plant_for(setup, friction=friction))
+    assert fast.engine == "compiled" and fast.outcome == readable.outcome, fast.reason
+    a, b = readable.result, fast.result
+    assert a.t.shape == b.t.shape
+    for name in ("q", "qd", "f", "u", "theta_hat", "n_hat", "delta_F", "p", "p_d", "f_d", "e_tan", "status"):
+        np.testing.assert_allclose(getattr(b, name), getattr(a, name), rtol=1e-9, atol=1e-12, err_msg=name)
+    assert np.all(np.isnan(b.V)) and fast.metrics["V_non_increasing"] is None
+    for key in ("force_settling_time_s", "final_normal_angle_error_deg", "max_abs_torque_Nm", "contact_lost"):
+        assert fast.metrics[key] == pytest.approx(readable.metrics[key], rel=1e-9, abs=1e-12), key
+
+
+def test_what_the_compiled_mujoco_loop_does_not_cover_falls_back_to_the_readable_loop():
+    from adaptive_contact import SampledData, run
+    from adaptive_contact.fast import FastUnsupported
+    from adaptive_contact.plants.mujoco_plant import mujoco_plant_for
+
+    setup = build(load_scenario("rotating-surface", {"simulation.duration": 0.05}))
+    plant = mujoco_plant_for(setup)
+    refused = run(setup, SampledData(1000.0), engine="compiled", plant=plant)
+    assert isinstance(refused.error, FastUnsupported) and "constant in time" in refused.reason
+    assert run(setup, SampledData(1000.0), engine="auto", plant=plant).engine == "reference"

@@ -21,6 +21,13 @@ Figures (keys of :func:`run_benchmarks`):
   run it; ``urdf_terms_us`` is the Pinocchio terms alone; best of seven timings), and
   ``urdf_run_s`` that scenario's 10-s run at 1 kHz on the analytic plant (reference engine,
   Pinocchio's ``aba``). None where Pinocchio or the UR5 model is not installed.
+* ``mujoco_run_vs_bare`` -- the paper's 10-s run at 1 kHz on the MuJoCo plant with the compiled
+  controller step (``run(..., engine="compiled", plant=MujocoPlant)``, the full
+  SimulationResult, best of three) over bare ``mj_step`` of the same model over the same
+  simulated time in one call (best of three), in this process; ``mujoco_run_s``,
+  ``mujoco_bare_s``, ``mujoco_readable_run_s`` (the readable loop on the same plant, best of
+  two) and ``mujoco_replay_s`` (the run's torques replayed open loop, one ``mj_step`` call per
+  period: MuJoCo's own share of the closed loop) beside it. None where MuJoCo is not installed.
 * ``warm_first_result_s`` -- a fresh ``python -c`` process with the cache warm, from its launch
   to its first finished paper run on the fast path (best of three; the interpreter's teardown
   after the result is not counted); ``cold_first_result_s`` the same with an empty cache (numba
@@ -48,7 +55,63 @@ TARGETS = {
     "warm_first_result_s": ("<=", 1.0),
     "urdf_controller_step_us": ("<=", 15.0),
     "urdf_run_s": ("<=", 2.0),
+    "mujoco_run_vs_bare": ("<=", 1.5),
 }
+
+
+def _mujoco_figures() -> dict:
+    """The MuJoCo figures of the module docstring (None each without MuJoCo)."""
+    keys = ("mujoco_run_vs_bare", "mujoco_run_s", "mujoco_bare_s", "mujoco_readable_run_s", "mujoco_replay_s")
+    try:
+        import mujoco
+
+        from .plants.mujoco_plant import mujoco_plant_for
+    except ImportError:
+        return dict.fromkeys(keys)
+    from .runner import run
+    from .simulation import SampledData
+
+    setup, mode = _paper(), SampledData(1000.0)
+    run(setup, mode, engine="compiled", plant=mujoco_plant_for(setup))  # loads the compiled step
+
+    def timed(fn, repeat):
+        out = []
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            fn()
+            out.append(time.perf_counter() - t0)
+        return min(out)
+
+    def fast():
+        rec = run(setup, mode, engine="compiled", plant=mujoco_plant_for(setup))
+        assert rec.engine == "compiled" and rec.outcome.completed, rec.reason
+
+    fast_s = timed(fast, 3)
+    readable_s = timed(lambda: run(setup, mode, engine="reference", plant=mujoco_plant_for(setup)), 2)
+    plant = mujoco_plant_for(setup)
+    m, d = plant.model, plant.data
+    m.opt.timestep = plant.options.timestep
+    steps = int(round(setup.duration / plant.options.timestep))
+
+    def bare():
+        plant._load(plant.reset(setup.initial.q, setup.initial.qd), 0.0 * setup.initial.q)
+        mujoco.mj_step(m, d, steps)
+
+    bare_s = timed(bare, 3)
+    # the run's own torques replayed open loop, one mj_step(nstep) call per period: MuJoCo's
+    # share of the closed loop (the contact is made all along, as in the run)
+    u = run(setup, mode, engine="compiled", plant=plant, record=True).result.u
+    per = int(round(mode.dt / plant.options.timestep))
+
+    def replay():
+        plant._load(plant.reset(setup.initial.q, setup.initial.qd), 0.0 * setup.initial.q)
+        m.opt.timestep = mode.dt / per
+        for row in u[:-1]:
+            d.qfrc_applied[plant._vadr] = row
+            mujoco.mj_step(m, d, per)
+
+    replay_s = timed(replay, 3)
+    return dict(zip(keys, (fast_s / bare_s, fast_s, bare_s, readable_s, replay_s), strict=True))
 
 
 def _urdf_figures() -> dict:
@@ -199,6 +262,7 @@ def run_benchmarks(
     )
 
     urdf = _urdf_figures()
+    mj = _mujoco_figures()
     warm = min(_first_result_s() for _ in range(3))
     cold_s = None
     if cold:
@@ -212,6 +276,7 @@ def run_benchmarks(
         "warm_first_result_s": warm,
         "cold_first_result_s": cold_s,
         **urdf,
+        **mj,
         "reference_run_s": reference_s,
         "fast_run_s": fast_s,
         "reference_runs_s": reference_times,

@@ -5,7 +5,9 @@ Engines:
 
 ``"reference"``  the readable simulator (:func:`adaptive_contact.simulate`), any mode and plant;
 ``"compiled"``   the per-run compiled loop (:mod:`adaptive_contact.fast`; sampled-data mode of the
-                 analytic plant);
+                 analytic plant), and the compiled controller step driving a bare MuJoCo plant
+                 whose contact is constant with mu = 1 (:mod:`adaptive_contact.fast.mujoco_loop`;
+                 V and W not computed there);
 ``"lanes"``      metrics only: the loop vectorised across runs where it covers the set-up, the
                  per-run compiled loop otherwise (``record=False``);
 ``"auto"``       per set-up, the fastest engine that runs it: ``lanes`` when no trajectory is
@@ -118,7 +120,8 @@ def run(
     record: keep each run's full :class:`SimulationResult` (False: metrics only, which the
     compiled engines compute on the fly). criteria: what counts as converged (default
     :data:`~adaptive_contact.outcome.DEFAULT_CRITERIA`). plant: a plant to run instead of each
-    set-up's own (e.g. a MuJoCo plant; reference engine). threads: the compiled engines'
+    set-up's own (e.g. a MuJoCo plant: the readable loop, or the compiled controller step on
+    the compiled engines where the MuJoCo loop covers it). threads: the compiled engines'
     threads (default: every core). progress: called with the simulated time now and then, by
     the reference engine (for a progress bar on a long run).
 

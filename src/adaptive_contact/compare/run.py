@@ -73,8 +73,7 @@ def run_cell(cell: Cell) -> dict:
             except Exception as exc:
                 record, setup = RunRecord.from_error(exc), None
         if setup is not None:
-            engine = "reference" if plant is not None else "auto"
-            record = run(setup, mode, engine=engine, record=True, plant=plant, threads=1)
+            record = run(setup, mode, engine="auto", record=True, plant=plant, threads=1)
     row = {
         "scenario": cell.scenario,
         "controller": cell.controller,

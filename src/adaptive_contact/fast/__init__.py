@@ -28,6 +28,7 @@ Supported set-ups: see :mod:`.problem`; others raise :class:`FastUnsupported`.
 from __future__ import annotations
 
 import os
+import sys
 import warnings
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -240,6 +241,26 @@ def run_fast_batch(
     return run(list(setups), mode, engine=engine, record=record, criteria=criteria, threads=threads)
 
 
+def _on_mujoco(setup) -> bool:
+    """Whether the set-up's plant is a bare MujocoPlant (the module is loaded once one exists)."""
+    module = sys.modules.get("adaptive_contact.plants.mujoco_plant")
+    return module is not None and isinstance(setup.plant, module.MujocoPlant)
+
+
+def _mujoco_record(setup, mode, record: bool, criteria):
+    from ..metrics import compute_metrics
+    from ..runner import RunRecord
+    from .mujoco_loop import simulate_mujoco
+
+    try:
+        res = simulate_mujoco(setup, mode)
+    except Exception as exc:  # FastUnsupported: auto falls back to the readable path
+        return RunRecord.from_error(exc, "compiled")
+    if record:
+        return RunRecord.from_result(res, "compiled", criteria)
+    return RunRecord.from_metrics(compute_metrics(res, criteria), None, "compiled")
+
+
 def compiled_records(
     setups: Sequence,
     mode=None,
@@ -270,6 +291,9 @@ def compiled_records(
 
     probs: dict[int, FastProblem] = {}
     for i, setup in enumerate(setups):
+        if _on_mujoco(setup):  # the MuJoCo plant under the compiled controller step, one by one
+            out[i] = _mujoco_record(setup, mode, record, criteria)
+            continue
         try:
             probs[i] = compile_setup(setup, mode, window)
         except Exception as exc:  # a set-up's failure is its record's, not the batch's

@@ -1,0 +1,190 @@
+"""The MuJoCo plant driven by the compiled controller step: one ``mj_forward`` and one
+``mj_step(m, d, nstep)`` per control period, the readings written into preallocated arrays.
+
+It runs what the readable path (:func:`adaptive_contact.simulate` with a
+:class:`~adaptive_contact.plants.mujoco_plant.MujocoPlant`) runs, in the same order of MuJoCo
+calls, so the two agree sample for sample; the readable path stays the reference. Covered: a
+bare MuJoCo plant (no sensor or actuator wrapper) whose contact is constant in time with a
+linear force law, under any controller :class:`~adaptive_contact.fast.FastController` compiles,
+in sampled data without jitter. V and W are not computed on this path (NaN); the readable path
+computes them.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+
+from ..controller.adaptive import SingularityError, singular_reason
+from ..result import SimulationResult
+from ..simulation import DIVERGENCE_SPEED, SampledData
+from .problem import FastUnsupported
+
+
+def supports(setup, mode) -> None:
+    """None when this loop runs ``setup`` on its (MuJoCo) plant, else FastUnsupported saying why."""
+    from ..plants.mujoco_plant import MujocoPlant
+
+    plant = setup.plant
+    if not isinstance(plant, MujocoPlant):
+        raise FastUnsupported(f"the MuJoCo loop runs a bare MujocoPlant, got {type(plant).__name__}")
+    if plant.contact.time_varying or plant.contact.exponent != 1.0:
+        raise FastUnsupported("the MuJoCo loop needs a contact constant in time with mu = 1")
+    mode = mode if mode is not None else setup.mode
+    if not isinstance(mode, SampledData) or mode.jitter:
+        raise FastUnsupported("the MuJoCo loop runs sampled data without jitter")
+
+
+def _as_slice(index: np.ndarray):
+    """A contiguous index array as a slice (a view, no gather), else the array itself."""
+    if index.size and np.all(np.diff(index) == 1):
+        return slice(int(index[0]), int(index[-1]) + 1)
+    return index
+
+
+def _references(refs, t: np.ndarray):
+    """f_d (T,) and p_d (T, m) at the sample times: evaluated on the whole time vector where the
+    references take arrays and agree with their scalar evaluation at the first, middle and last
+    sample, else sample by sample."""
+    T = t.size
+    m = np.atleast_1d(refs.position.at(0.0)[0]).size
+    try:
+        f_d = np.broadcast_to(np.asarray(refs.force.at(t)[0], dtype=float), (T,)).copy()
+        p_d = np.broadcast_to(np.asarray(refs.position.at(t[:, None])[0], dtype=float), (T, m)).copy()
+        for i in {0, T // 2, T - 1}:
+            r = refs.at(float(t[i]))
+            if not (f_d[i] == r.fd and np.array_equal(p_d[i], r.pd)):
+                raise ValueError("the vector evaluation differs")
+        return f_d, p_d
+    except (ValueError, TypeError, IndexError):
+        at = [refs.at(float(ti)) for ti in t]
+        return np.array([r.fd for r in at]), np.array([r.pd for r in at], dtype=float)
+
+
+def _normal_force(plant):
+    """A reader of MuJoCo's normal contact force magnitude (N) after a forward pass. When the
+    fingertip-surface pair is the model's only source of contacts (every geom's contype and
+    conaffinity 0, one pair), contact 0 is that pair; otherwise ``plant.normal_force``."""
+    import mujoco
+
+    m, d = plant.model, plant.data
+    if m.npair != 1 or np.any(m.geom_contype) or np.any(m.geom_conaffinity):
+        return plant.normal_force
+    buf = np.zeros(6)
+
+    def force() -> float:
+        if d.ncon == 0 or d.contact.efc_address[0] < 0:
+            return 0.0
+        mujoco.mj_contactForce(m, d, 0, buf)
+        return abs(float(buf[0]))
+
+    return force
+
+
+def simulate_mujoco(setup, mode=None, duration: float | None = None) -> SimulationResult:
+    """Run ``setup`` (its plant a :class:`MujocoPlant`) with the compiled controller step."""
+    import mujoco
+
+    from ..plants.analytic import AnalyticPlant
+    from ..robots.base import effort_limit
+    from . import FastController
+
+    mode = mode if mode is not None else setup.mode
+    supports(setup, mode)
+    plant = setup.plant
+    duration = setup.duration if duration is None else float(duration)
+    # the controller's problem: the same set-up on the analytic plant (the step never reads it)
+    ctrl = FastController(replace(setup, plant=AnalyticPlant(setup.robot, setup.contact, 1)), mode)
+    n, dt = plant.n_joints, mode.dt
+    total = int(np.floor(duration / dt + 1e-9)) + 1
+    m, d = plant.model, plant.data
+    steps = max(1, int(round(dt / plant.options.timestep)))
+    m.opt.timestep = dt / steps
+    plant._load(plant.reset(setup.initial.q, setup.initial.qd), np.zeros(n))
+    plant._set_environment(0.0, None)
+    qadr, vadr = _as_slice(plant._qadr), _as_slice(plant._vadr)
+    force = _normal_force(plant)
+    step, P, scr = ctrl._step, ctrl._P, ctrl._scr  # the compiled step, called as FastController.step does
+    state = ctrl.state
+    Q, QD, U = np.empty((total, n)), np.empty((total, n)), np.empty((total, n))
+    F, status = np.empty(total), np.empty(total)
+    states = np.empty((total, ctrl.state.size))
+    stop, k = "", 0
+    for k in range(total):
+        t = k * dt
+        d.time = t
+        mujoco.mj_forward(m, d)  # the contact force under the torque being applied, as measure() reads it
+        Q[k], QD[k] = d.qpos[qadr], d.qvel[vadr]
+        f = force()
+        states[k] = state
+        code = step(P, state, scr, Q[k], QD[k], f, t, U[k])
+        if code < 0:
+            stop = f"singular: {SingularityError(singular_reason(t, Q[k]))}"
+            break
+        F[k], status[k] = f, code
+        u = U[k]
+        if k == total - 1:
+            k += 1
+            break
+        d.qfrc_applied[vadr] = u
+        mujoco.mj_step(m, d, steps)
+        # one reduction each: a NaN fails the comparison, an infinite position the finite sum
+        if not (np.abs(d.qvel[vadr]).max() < DIVERGENCE_SPEED and math.isfinite(d.qpos[qadr].sum())):
+            stop = (
+                f"diverged: joint state became non-finite or faster than {DIVERGENCE_SPEED:g} "
+                f"at t = {(k + 1) * dt:.4f} s"
+            )
+            k += 1
+            break
+    T = k
+    if T == 0:
+        from ..errors import SimulationError
+
+        raise SimulationError("the simulation stopped before its first sample: " + stop)
+    t = np.arange(T) * dt
+    robot, contact, refs = setup.robot, plant.contact, setup.references
+    p = np.array([robot.fk(Q[i]) for i in range(T)])
+    f_d, p_d = _references(refs, t)
+    surf = contact.surface_at(0.0)
+    n_s = np.asarray(surf.normal, dtype=float)
+    dim = n_s.size
+    dp = p[:, :dim] - p_d[:, :dim]
+    if dim == 2:
+        e_tan = -n_s[1] * dp[:, 0] + n_s[0] * dp[:, 1]
+    else:
+        e_tan = np.linalg.norm(dp - np.outer(dp @ n_s, n_s), axis=1)
+    nan = np.full(T, np.nan)
+    meta = {
+        "scenario": setup.scenario.name,
+        "plant": "mujoco",
+        "robot": setup.scenario.robot.type,
+        "friction": float(plant.options.friction),
+        "V": "not computed on the compiled MuJoCo loop; the readable path computes it",
+        **effort_limit(robot),
+    }
+    return SimulationResult(
+        t=t,
+        q=Q[:T],
+        qd=QD[:T],
+        p=p,
+        f=F[:T],
+        f_d=f_d,
+        p_d=p_d,
+        e_tan=e_tan,
+        theta_hat=states[:T, :2],
+        n_hat=states[:T, 2 : 2 + dim],
+        delta_F=states[:T, 2 + dim],
+        u=U[:T],
+        V=nan,
+        W=nan.copy(),
+        n_s=np.tile(n_s, (T, 1)),
+        theta=np.tile(np.asarray(contact.theta(0.0), dtype=float), (T, 1)),
+        status=status[:T],
+        mode="sampled",
+        rate_hz=mode.rate_hz,
+        duration=duration,
+        stop_reason=stop,
+        meta=meta,
+    )
