@@ -168,16 +168,27 @@ def test_run_refuses_what_it_cannot_do(paper_setup):
         ac.run(paper_setup, criteria={"force_band": 0.05})
 
 
-def test_run_takes_another_plant_and_auto_runs_it_on_the_reference_path():
+def test_run_takes_another_plant_on_the_engines_that_cover_it():
+    """A bare MuJoCo plant runs on the compiled controller step (auto and compiled); one under a
+    wrapper only on the readable path: auto falls back to it, compiled says why not."""
     from adaptive_contact.plants.mujoco_plant import mujoco_plant_for
 
     setup = ac.build(ac.load_scenario("paper", {"simulation.mode": "sampled", "simulation.duration": 0.3}))
     plant = mujoco_plant_for(setup)
     rec = ac.run(setup, engine="auto", plant=plant)
-    assert rec.engine == "reference" and rec.result.completed and rec.result.t[-1] == pytest.approx(0.3)
+    assert rec.engine == "compiled" and rec.result.completed and rec.result.t[-1] == pytest.approx(0.3)
     assert rec.outcome == rec.result.outcome and rec.outcome.completed
     assert not np.array_equal(rec.result.f, ac.run(setup).result.f)  # MuJoCo's contact, not the model's
-    strict = ac.run(setup, engine="compiled", plant=plant)
+    readable = ac.run(setup, engine="reference", plant=plant)
+    np.testing.assert_allclose(rec.result.f, readable.result.f, rtol=1e-9, atol=1e-12)
+    wrapped = ac.build(
+        ac.load_scenario(
+            "paper", {"simulation.mode": "sampled", "simulation.duration": 0.3, "actuators.tau_max": 50.0}
+        )
+    )
+    saturated = mujoco_plant_for(wrapped)
+    assert ac.run(wrapped, engine="auto", plant=saturated).engine == "reference"
+    strict = ac.run(wrapped, engine="compiled", plant=saturated)
     assert strict.outcome == "failed" and "analytic plant" in strict.reason
 
 
