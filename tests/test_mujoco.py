@@ -359,3 +359,22 @@ def test_what_the_compiled_mujoco_loop_does_not_cover_falls_back_to_the_readable
     refused = run(setup, SampledData(1000.0), engine="compiled", plant=plant)
     assert isinstance(refused.error, FastUnsupported) and "constant in time" in refused.reason
     assert run(setup, SampledData(1000.0), engine="auto", plant=plant).engine == "reference"
+
+
+def test_a_batch_on_the_mujoco_engine_runs_each_variant_on_mujoco_in_worker_processes():
+    """engine="mujoco" (also `sweep --engine mujoco`): every run on a MuJoCo plant, in parallel,
+    each row equal to the single run on that plant."""
+    from adaptive_contact import SampledData, batch, run
+    from adaptive_contact.plants.mujoco_plant import mujoco_plant_for
+
+    variants = [
+        {"simulation.mode": "sampled", "simulation.duration": 0.3, "surface.angle_deg": a}
+        for a in (100.0, 110.0)
+    ]
+    out = batch.run_batch("paper", variants, engine="mujoco", workers=2, chunk_size=1)
+    assert [r["engine"] for r in out.rows] == ["compiled", "compiled"]
+    for r, v in zip(out.rows, variants, strict=True):
+        setup = build(load_scenario("paper", v))
+        alone = run(setup, SampledData(1000.0), engine="reference", plant=mujoco_plant_for(setup))
+        assert r["outcome"] == alone.outcome.value
+        assert r["max_abs_torque_Nm"] == pytest.approx(alone.metrics["max_abs_torque_Nm"], rel=1e-9)

@@ -27,7 +27,10 @@ Figures (keys of :func:`run_benchmarks`):
   simulated time in one call (best of three), in this process; ``mujoco_run_s``,
   ``mujoco_bare_s``, ``mujoco_readable_run_s`` (the readable loop on the same plant, best of
   two) and ``mujoco_replay_s`` (the run's torques replayed open loop, one ``mj_step`` call per
-  period: MuJoCo's own share of the closed loop) beside it. None where MuJoCo is not installed.
+  period: MuJoCo's own share of the closed loop) beside it; ``mujoco_batch_runs_per_s`` the
+  runs per second of 64 such runs (surface angles 95-115 deg) through ``run_batch(...,
+  engine="mujoco")`` over every core's worker process, process start-up included. None where
+  MuJoCo is not installed.
 * ``warm_first_result_s`` -- a fresh ``python -c`` process with the cache warm, from its launch
   to its first finished paper run on the fast path (best of three; the interpreter's teardown
   after the result is not counted); ``cold_first_result_s`` the same with an empty cache (numba
@@ -61,13 +64,22 @@ TARGETS = {
 
 def _mujoco_figures() -> dict:
     """The MuJoCo figures of the module docstring (None each without MuJoCo)."""
-    keys = ("mujoco_run_vs_bare", "mujoco_run_s", "mujoco_bare_s", "mujoco_readable_run_s", "mujoco_replay_s")
+    keys = (
+        "mujoco_run_vs_bare",
+        "mujoco_run_s",
+        "mujoco_bare_s",
+        "mujoco_readable_run_s",
+        "mujoco_replay_s",
+        "mujoco_batch_runs_per_s",
+    )
     try:
         import mujoco
 
         from .plants.mujoco_plant import mujoco_plant_for
     except ImportError:
         return dict.fromkeys(keys)
+    import numpy as np
+
     from .runner import run
     from .simulation import SampledData
 
@@ -111,7 +123,16 @@ def _mujoco_figures() -> dict:
             mujoco.mj_step(m, d, per)
 
     replay_s = timed(replay, 3)
-    return dict(zip(keys, (fast_s / bare_s, fast_s, bare_s, readable_s, replay_s), strict=True))
+    # 64 MuJoCo runs of the paper (surface angle 95..115 deg) over every core's worker process
+    from .batch import run_batch
+
+    variants = [{"simulation.mode": "sampled", "surface.angle_deg": a} for a in np.linspace(95.0, 115.0, 64)]
+    t0 = time.perf_counter()
+    rows = run_batch("paper", variants, engine="mujoco").rows
+    batch_s = time.perf_counter() - t0
+    assert all(r["engine"] == "compiled" for r in rows), {r["engine"] for r in rows}
+    values = (fast_s / bare_s, fast_s, bare_s, readable_s, replay_s, len(rows) / batch_s)
+    return dict(zip(keys, values, strict=True))
 
 
 def _urdf_figures() -> dict:

@@ -483,7 +483,7 @@ def sweep(
         typer.Option(
             help="'auto' (the fastest engine that runs each set-up, recorded per run in the table's "
             "engine column), 'reference', 'compiled', 'lanes' (compiled, vectorised across runs, "
-            "metrics only) or package.module:function"
+            "metrics only), 'mujoco' (every run on the MuJoCo plant, frictionless) or package.module:function"
         ),
     ] = "auto",
     chunk_size: Annotated[int | None, typer.Option(help="runs per batch (one Parquet part each)")] = None,

@@ -2,7 +2,8 @@
 
 An engine is ``engine(setups, *, record, criteria) -> list`` with one entry per set-up, in
 order. The named engines are those of :func:`adaptive_contact.run` (``reference``,
-``compiled``, ``lanes``, ``auto``); any other callable, or an import path
+``compiled``, ``lanes``, ``auto``) and ``mujoco`` (:func:`mujoco_engine`: every run on the
+MuJoCo plant); any other callable, or an import path
 ``"package.module:function"``, may be given. Its entries may be
 :class:`~adaptive_contact.runner.RunRecord` objects, or (for engines written without them) a
 :class:`~adaptive_contact.SimulationResult`, a metrics dict of
@@ -47,11 +48,32 @@ reference_engine = _named("reference")
 compiled_engine = _named("compiled")
 lanes_engine = _named("lanes")
 auto_engine = _named("auto")
+
+
+def mujoco_engine(setups, *, record: bool = False, criteria: Criteria | None = None):
+    """Each set-up on a frictionless MuJoCo plant of its true robot and contact, its sensor and
+    actuator wrappers kept: the compiled controller step where the MuJoCo loop covers it, else
+    the readable loop (a row's engine column says which)."""
+    from ..plants.mujoco_plant import mujoco_plant_for
+
+    out = []
+    for s in setups:
+        try:
+            plant = mujoco_plant_for(s)
+        except Exception as exc:  # no MuJoCo, or a plant chain it cannot wrap
+            out.append(RunRecord.from_error(exc, "mujoco"))
+            continue
+        out.append(run(s, engine="auto", record=record, criteria=criteria, plant=plant))
+    return out
+
+
+mujoco_engine.engine_name = "mujoco"
 ENGINES: dict[str, Engine] = {
     "reference": reference_engine,
     "compiled": compiled_engine,
     "lanes": lanes_engine,
     "auto": auto_engine,
+    "mujoco": mujoco_engine,
 }
 
 
