@@ -31,6 +31,12 @@ Figures (keys of :func:`run_benchmarks`):
   runs per second of 64 such runs (surface angles 95-115 deg) through ``run_batch(...,
   engine="mujoco")`` over every core's worker process, process start-up included. None where
   MuJoCo is not installed.
+* ``batch_periods_per_s_sensed`` -- the same batch measure on the ``noisy-sensor`` set-up with a
+  one-sample force delay (noise, the 30 Hz filter, the delay ring and the supervisor; best of
+  two), ``batch_sensed_engines`` the engines that ran it.
+* ``lanes_coverage`` -- the fraction of the shipped scenarios (in sampled data) and of the
+  shipped campaigns' cells that the vectorised loop runs (``lanes_coverage_without_urdf`` the
+  same without the URDF arms, ``lanes_refusals`` why the others are not, with counts).
 * ``warm_first_result_s`` -- a fresh ``python -c`` process with the cache warm, from its launch
   to its first finished paper run on the fast path (best of three; the interpreter's teardown
   after the result is not counted); ``cold_first_result_s`` the same with an empty cache (numba
@@ -59,6 +65,8 @@ TARGETS = {
     "urdf_controller_step_us": ("<=", 15.0),
     "urdf_run_s": ("<=", 2.0),
     "mujoco_run_vs_bare": ("<=", 1.5),
+    "batch_periods_per_s_sensed": (">=", 15e6),
+    "lanes_coverage": (">=", 1.0),
 }
 
 
@@ -133,6 +141,50 @@ def _mujoco_figures() -> dict:
     assert all(r["engine"] == "compiled" for r in rows), {r["engine"] for r in rows}
     values = (fast_s / bare_s, fast_s, bare_s, readable_s, replay_s, len(rows) / batch_s)
     return dict(zip(keys, values, strict=True))
+
+
+def lanes_coverage() -> dict:
+    """Which shipped scenarios and campaign cells the vectorised loop runs: ``lanes_coverage``
+    (the fraction), ``lanes_cells`` (how many were asked) and ``lanes_refusals`` (why not, with
+    counts). A cell the compiled loops cannot run at all counts as not covered, with its reason."""
+    from collections import Counter
+
+    from .campaign import expand, load_campaign, shipped_campaigns
+    from .fast import compile_setup
+    from .fast.lanes import lane_support
+    from .scenarios import build, load_scenario, shipped_scenarios
+    from .simulation import SampledData
+
+    setups = []
+    for name in shipped_scenarios():
+        setups.append(lambda name=name: build(load_scenario(name, {"simulation.mode": "sampled"})))
+    for name in shipped_campaigns():
+        camp = load_campaign(name)
+        for v in expand(camp):
+            from .batch import build_variant
+
+            setups.append(lambda v=v, camp=camp: build_variant(camp.base_raw, {**camp.fixed, **v.overrides}))
+    why: Counter = Counter()
+    covered = urdf = 0
+    for make in setups:
+        try:
+            setup = make()
+            reason = lane_support(
+                compile_setup(setup, setup.mode if isinstance(setup.mode, SampledData) else None)
+            )
+        except Exception as exc:  # not compiled at all (a URDF arm, a reference it lacks), or not built
+            reason = str(exc).split(":")[0] if len(str(exc)) > 80 else str(exc)
+        if reason is None:
+            covered += 1
+        else:
+            why[reason] += 1
+            urdf += "UrdfRobot" in reason
+    return {
+        "lanes_coverage": covered / len(setups),
+        "lanes_coverage_without_urdf": covered / max(1, len(setups) - urdf),
+        "lanes_cells": len(setups),
+        "lanes_refusals": dict(why),
+    }
 
 
 def _urdf_figures() -> dict:
@@ -263,6 +315,21 @@ def run_benchmarks(
         )
     )
 
+    # the noisy-sensor set-up with a one-sample delay: noise, filter, delay ring and supervisor
+    from .scenarios import build, load_scenario
+
+    sensed = build(
+        load_scenario("noisy-sensor", {"simulation.mode": "sampled", "sensors.force.delay_samples": 1})
+    )
+    run([sensed] * 2, mode, engine="lanes", record=False, threads=threads)
+    sensed_times, sensed_rows = [], []
+    for _ in range(2):
+        t0 = time.perf_counter()
+        sensed_rows = run([sensed] * batch_runs, mode, engine="lanes", record=False, threads=threads)
+        sensed_times.append(time.perf_counter() - t0)
+    sensed_rate = sum(int(r.metrics["samples"]) for r in sensed_rows) / min(sensed_times)
+    sensed_engine = sorted({r.engine for r in sensed_rows})
+
     ctrl = FastController(setup, mode)
     x = setup.plant.reset(setup.initial.q, setup.initial.qd)
     meas = setup.plant.measure(x, 0.0)
@@ -298,6 +365,9 @@ def run_benchmarks(
         "cold_first_result_s": cold_s,
         **urdf,
         **mj,
+        "batch_periods_per_s_sensed": sensed_rate,
+        "batch_sensed_engines": sensed_engine,
+        **lanes_coverage(),
         "reference_run_s": reference_s,
         "fast_run_s": fast_s,
         "reference_runs_s": reference_times,
