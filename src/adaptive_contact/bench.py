@@ -34,6 +34,8 @@ Figures (keys of :func:`run_benchmarks`):
 * ``batch_periods_per_s_sensed`` -- the same batch measure on the ``noisy-sensor`` set-up with a
   one-sample force delay (noise, the 30 Hz filter, the delay ring and the supervisor; best of
   two), ``batch_sensed_engines`` the engines that ran it.
+* ``pack_fraction`` -- the Python-side preparation of that batch (``compile_setup`` of every
+  run, ``lanes.plan``, ``lanes.pack`` of every block; ``pack_s``) over the whole batch's time.
 * ``lanes_coverage`` -- the fraction of the shipped scenarios (in sampled data) and of the
   shipped campaigns' cells that the vectorised loop runs (``lanes_coverage_without_urdf`` the
   same without the URDF arms, ``lanes_refusals`` why the others are not, with counts).
@@ -67,6 +69,7 @@ TARGETS = {
     "mujoco_run_vs_bare": ("<=", 1.5),
     "batch_periods_per_s_sensed": (">=", 15e6),
     "lanes_coverage": (">=", 1.0),
+    "pack_fraction": ("<=", 0.05),
 }
 
 
@@ -315,6 +318,20 @@ def run_benchmarks(
         )
     )
 
+    # the batch's Python-side preparation alone: compile_setup per run, plan, pack every block
+    from .fast import compile_setup
+    from .fast import lanes as lanes_mod
+
+    t0 = time.perf_counter()
+    probs = [compile_setup(s, mode) for s in setups]
+    blocks, _rest = lanes_mod.plan(probs)
+    for blk in blocks:
+        key = lanes_mod.block_key(probs[blk[0]])
+        Z = np.zeros((lanes_mod.N_ROWS + key[3] * lanes_mod.L.RING_COLS) * lanes_mod.LANES)
+        for b in range(lanes_mod.LANES):
+            lanes_mod.pack(probs[blk[min(b, len(blk) - 1)]], Z, b)
+    pack_s = time.perf_counter() - t0
+
     # the noisy-sensor set-up with a one-sample delay: noise, filter, delay ring and supervisor
     from .scenarios import build, load_scenario
 
@@ -366,6 +383,8 @@ def run_benchmarks(
         **urdf,
         **mj,
         "batch_periods_per_s_sensed": sensed_rate,
+        "pack_fraction": pack_s / batch_s,
+        "pack_s": pack_s,
         "batch_sensed_engines": sensed_engine,
         **lanes_coverage(),
         "reference_run_s": reference_s,
