@@ -152,6 +152,7 @@ def lanes_coverage() -> dict:
     counts). A cell the compiled loops cannot run at all counts as not covered, with its reason."""
     from collections import Counter
 
+    from .batch import build_variant
     from .campaign import expand, load_campaign, shipped_campaigns
     from .fast import compile_setup
     from .fast.lanes import lane_support
@@ -164,8 +165,6 @@ def lanes_coverage() -> dict:
     for name in shipped_campaigns():
         camp = load_campaign(name)
         for v in expand(camp):
-            from .batch import build_variant
-
             setups.append(lambda v=v, camp=camp: build_variant(camp.base_raw, {**camp.fixed, **v.overrides}))
     why: Counter = Counter()
     covered = urdf = 0

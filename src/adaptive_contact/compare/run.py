@@ -48,32 +48,38 @@ def after_settling(t: np.ndarray, err: np.ndarray, settled_at) -> tuple[float, f
     return float(np.sqrt(np.mean(err[sel] ** 2))), start
 
 
+def _run(setup, cell: Cell):
+    """The cell's run record on its plant (MuJoCo with the cell's friction, or the set-up's own)."""
+    from ..runner import RunRecord, run
+    from ..simulation import SampledData
+
+    plant = None
+    if cell.plant == "mujoco":
+        from ..plants.mujoco_plant import mujoco_plant_for
+
+        try:
+            plant = mujoco_plant_for(setup, friction=cell.friction)
+        except Exception as exc:  # no MuJoCo, or a plant chain it cannot wrap
+            return RunRecord.from_error(exc)
+    return run(setup, SampledData(cell.rate_hz), engine="auto", record=True, plant=plant, threads=1)
+
+
 def run_cell(cell: Cell) -> dict:
     """One cell: its row (the run's metrics and the table's) and its decimated time series.
     Never raises for the run itself: a cell that cannot be built or run is a row saying why."""
+    from ..batch.rows import scalar_metrics
     from ..metrics import normal_angle_error_deg
     from ..outcome import Outcome
-    from ..runner import RunRecord, run
+    from ..runner import RunRecord
     from ..scenarios import build, validate
-    from ..simulation import SampledData
 
     began = time.perf_counter()
-    mode = SampledData(cell.rate_hz)
     try:
         setup = build(validate(cell.raw, f"{cell.scenario} x {cell.controller}"))
     except Exception as exc:
-        record, setup = RunRecord.from_error(exc, outcome=Outcome.INVALID), None
-    if setup is not None:
-        plant = None
-        if cell.plant == "mujoco":
-            from ..plants.mujoco_plant import mujoco_plant_for
-
-            try:
-                plant = mujoco_plant_for(setup, friction=cell.friction)
-            except Exception as exc:
-                record, setup = RunRecord.from_error(exc), None
-        if setup is not None:
-            record = run(setup, mode, engine="auto", record=True, plant=plant, threads=1)
+        record = RunRecord.from_error(exc, outcome=Outcome.INVALID)
+    else:
+        record = _run(setup, cell)
     row = {
         "scenario": cell.scenario,
         "controller": cell.controller,
@@ -86,10 +92,7 @@ def run_cell(cell: Cell) -> dict:
         "engine": record.engine,
     }
     m = record.metrics or {}
-    for k, v in m.items():
-        if k in ("outcome", "reason") or isinstance(v, dict | list | tuple):
-            continue
-        row[k] = v.item() if isinstance(v, np.generic) else v
+    row.update((k, v) for k, v in scalar_metrics(m).items() if k not in ("outcome", "reason"))
     series = {}
     res = record.result
     if res is not None and len(res.t) > 1:

@@ -120,7 +120,7 @@ class BaselineController:
             F = g.k_p * (e_p + n * (ref.fd + g.k_fi * E) / g.k_p) + g.k_d * e_v
         u = Jp.T @ F + grav - g.D @ qd
         rates = StateRates(np.zeros(2), np.zeros(d), float(meas.f - ref.fd))
-        info = {"s": np.full(model.n_joints, np.nan), "p": p, "jac_measure": np.nan}
+        info = {"s": np.full(model.n_joints, np.nan), "p": p, "jac_measure": np.nan, "g": grav}
         return u, rates, info
 
     def step(self, state: ControllerState, meas, ref, dt: float, adapt=True):

@@ -624,15 +624,13 @@ class SupervisedController:
         used = replace(meas, q=q_use, qd=qd_use, f=f_use)
         u, rates, info = ctrl.evaluate(state.inner, used, ref)
         u = np.array(u, dtype=float)
-        d = ctrl.model.position_dim
-        g = ctrl.model.terms(q_use, qd_use)[2]
         status, dF_dot = supervise_output(
             u,
             np.zeros(2),
-            np.zeros(d),
+            np.zeros(ctrl.model.position_dim),
             float(rates.delta_F),
             1.0,
-            g,
+            info["g"],  # the gravity the baseline's step computed at the screened joint state
             ctrl.gains.D,
             qd_use,
             state.inner.theta_hat,
