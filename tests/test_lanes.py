@@ -21,6 +21,7 @@ from hypothesis import strategies as st
 
 import adaptive_contact as ac
 from adaptive_contact import trajectories as tr
+from adaptive_contact.fast import blocks as fb
 from adaptive_contact.fast import compile_setup, lanes, run_fast_batch
 from adaptive_contact.geometry import normal_from_angle
 from adaptive_contact.robots import PlanarTwoLink
@@ -111,7 +112,7 @@ def test_block_equals_per_run_loop_on_a_campaign_like_batch():
     variants += [{"contact.exponent": 1.5, "controller.mu": 1.0}, {"controller.mu": 1.5}]
     setups = [paper(v) for v in variants]
     probs = [compile_setup(s) for s in setups]
-    blocks, rest = lanes.plan(probs)
+    blocks, rest = fb.plan(probs)
     assert rest == [] and sorted(i for b in blocks for i in b) == list(range(len(setups)))
     vec, per_run = both(setups)
     assert all(sum(m["status_counts"].values()) == m["samples"] == 2001 for m in vec)
@@ -177,7 +178,7 @@ def test_a_block_of_odd_set_ups_equals_the_per_run_loop():
         paper({"robot.masses": [1.0, 0.5], "contact.stiffness": 3e4}),
         paper({"controller.alpha": 6.0, "actuators.tau_max": 8.0}),
     ]
-    blocks, rest = lanes.plan([compile_setup(s) for s in setups])
+    blocks, rest = fb.plan([compile_setup(s) for s in setups])
     assert blocks == [list(range(len(setups)))] and rest == []
     vec, per_run = both(setups)
     for got, want in zip(vec, per_run, strict=True):
@@ -209,9 +210,9 @@ def test_rates_substeps_and_odd_durations_make_their_own_blocks():
         paper(power),
     ] * 8
     probs = [compile_setup(s) for s in setups]
-    blocks, rest = lanes.plan(probs)
+    blocks, rest = fb.plan(probs)
     assert len(blocks) == 4 and rest == []
-    assert all(len({lanes.block_key(probs[i]) for i in b}) == 1 for b in blocks)
+    assert all(len({fb.block_key(probs[i]) for i in b}) == 1 for b in blocks)
     vec, per_run = both(setups)
     for got, want in zip(vec, per_run, strict=True):
         assert_same_metrics(got, want)
@@ -257,7 +258,7 @@ def test_a_singular_jacobian_stops_the_lane_with_the_per_run_loops_reason():
         assert_same_metrics(got, want)
 
 
-def test_problems_outside_the_lanes_run_per_run_and_are_told_why():
+def test_problems_outside_the_plain_lanes_are_told_why_and_equal_the_per_run_loop():
     setups = [
         ac.build(ac.load_scenario(name, {"simulation.duration": 0.5, "simulation.mode": "sampled"}))
         for name in ("noisy-sensor", "contact-break", "cartesian3d")
@@ -284,11 +285,14 @@ def test_problems_outside_the_lanes_run_per_run_and_are_told_why():
         "exact to |x|": paper({"reference.force.omega": 1e5, "reference.force.amplitude": 0.0}, duration=1.5),
     }
     for what, setup in outside.items():
-        reason = lanes.lane_support(compile_setup(setup))
+        reason = fb.plain_support(compile_setup(setup))
         assert reason is not None and what in reason, (what, reason)
+    # beyond the plain loop, lanes_full runs all but the other model and the Cartesian robot
     setups += list(outside.values())
-    reasons = [lanes.lane_support(compile_setup(s)) for s in setups]
-    assert all(r and r.startswith("the vectorised loop") for r in reasons), reasons
+    reasons = [fb.lane_support(compile_setup(s)) for s in setups]
+    kept = {i for i, r in enumerate(reasons) if r is not None}
+    assert kept == {2, setups.index(outside["a controller model that differs"])}, reasons
+    assert all(reasons[i].startswith("the vectorised loop") for i in kept), reasons
     mixed = setups + [paper(duration=0.5)] * 8
     vec, per_run = both(mixed)
     for got, want in zip(vec, per_run, strict=True):
@@ -301,7 +305,7 @@ def test_a_runs_result_does_not_depend_on_its_block_mates():
     target = paper({"surface.angle_deg": 95.0}, duration=1.0)
     others = [paper({"surface.angle_deg": a}, duration=1.0) for a in np.linspace(80.0, 130.0, lanes.LANES)]
     probs = [compile_setup(s) for s in [target] + others]
-    blocks, rest = lanes.plan(probs)
+    blocks, rest = fb.plan(probs)
     assert [len(b) for b in blocks] == [lanes.LANES, 1] and rest == []
     alone = rows([target])[0]
     first = rows([target] + others)[0]
@@ -311,10 +315,10 @@ def test_a_runs_result_does_not_depend_on_its_block_mates():
 
 def test_run_lanes_rejects_an_empty_or_oversized_block():
     with pytest.raises(ValueError, match="a block takes 1 to"):
-        lanes.run_lanes([])
+        fb.run_lanes([])
     prob = compile_setup(paper(duration=0.01))
     with pytest.raises(ValueError, match="a block takes 1 to"):
-        lanes.run_lanes([prob] * (lanes.LANES + 1))
+        fb.run_lanes([prob] * (lanes.LANES + 1))
 
 
 @settings(max_examples=300, deadline=None)

@@ -35,7 +35,8 @@ Figures (keys of :func:`run_benchmarks`):
   one-sample force delay (noise, the 30 Hz filter, the delay ring and the supervisor; best of
   two), ``batch_sensed_engines`` the engines that ran it.
 * ``pack_fraction`` -- the Python-side preparation of that batch (``compile_setup`` of every
-  run, ``lanes.plan``, ``lanes.pack`` of every block; ``pack_s``) over the whole batch's time.
+  run, ``blocks.plan``, ``blocks.block_arrays`` of every block; ``pack_s``) over the whole
+  batch's time.
 * ``lanes_coverage`` -- the fraction of the shipped scenarios (in sampled data) and of the
   shipped campaigns' cells that the vectorised loop runs (``lanes_coverage_without_urdf`` the
   same without the URDF arms, ``lanes_refusals`` why the others are not, with counts).
@@ -61,7 +62,7 @@ from pathlib import Path
 
 TARGETS = {
     "fast_vs_reference_speedup": (">=", 300.0),
-    "batch_periods_per_s": (">=", 10e6),
+    "batch_periods_per_s": (">=", 30e6),
     "controller_step_us": ("<=", 5.0),
     "warm_first_result_s": ("<=", 1.0),
     "urdf_controller_step_us": ("<=", 15.0),
@@ -155,7 +156,7 @@ def lanes_coverage() -> dict:
     from .batch import build_variant
     from .campaign import expand, load_campaign, shipped_campaigns
     from .fast import compile_setup
-    from .fast.lanes import lane_support
+    from .fast.blocks import lane_support
     from .scenarios import build, load_scenario, shipped_scenarios
     from .simulation import SampledData
 
@@ -318,17 +319,14 @@ def run_benchmarks(
     )
 
     # the batch's Python-side preparation alone: compile_setup per run, plan, pack every block
+    from .fast import blocks as lanes_mod
     from .fast import compile_setup
-    from .fast import lanes as lanes_mod
 
     t0 = time.perf_counter()
     probs = [compile_setup(s, mode) for s in setups]
     blocks, _rest = lanes_mod.plan(probs)
     for blk in blocks:
-        key = lanes_mod.block_key(probs[blk[0]])
-        Z = np.zeros((lanes_mod.N_ROWS + key[3] * lanes_mod.L.RING_COLS) * lanes_mod.LANES)
-        for b in range(lanes_mod.LANES):
-            lanes_mod.pack(probs[blk[min(b, len(blk) - 1)]], Z, b)
+        lanes_mod.block_arrays([probs[i] for i in blk])
     pack_s = time.perf_counter() - t0
 
     # the noisy-sensor set-up with a one-sample delay: noise, filter, delay ring and supervisor

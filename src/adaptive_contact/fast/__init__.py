@@ -275,7 +275,7 @@ def compiled_records(
     compiled loops releasing the GIL.
 
     record=False: the metrics computed on the fly, no trajectory; set-ups the vectorised loop
-    covers (:func:`.lanes.lane_support`) run there, LANES runs side by side in SIMD lanes, when
+    covers (:func:`.blocks.lane_support`) run there, LANES runs side by side in SIMD lanes, when
     ``vectorize``; the others one by one in the per-run loop. record=True: the full
     SimulationResult from the per-run loop. A set-up neither loop runs is a failed record whose
     error is the :class:`FastUnsupported` saying why; one bad run never stops the batch.
@@ -302,9 +302,9 @@ def compiled_records(
     blocks: list[list[int]] = []
     singles = order
     if stride == 0 and vectorize and order:
-        from . import lanes
+        from . import blocks as lane_blocks
 
-        local_blocks, local_rest = lanes.plan([probs[i] for i in order])
+        local_blocks, local_rest = lane_blocks.plan([probs[i] for i in order])
         blocks = [[order[j] for j in blk] for blk in local_blocks]
         singles = [order[j] for j in local_rest]
 
@@ -318,9 +318,9 @@ def compiled_records(
         except Exception as exc:
             failed(i, exc)
 
-    def block(idx):  # lanes is imported above whenever there are blocks
+    def block(idx):  # lane_blocks is imported above whenever there are blocks
         try:
-            ran = lanes.run_lanes([probs[i] for i in idx])
+            ran = lane_blocks.run_lanes([probs[i] for i in idx])
             done = [_metrics(probs[i], met, info, criteria) for i, (met, info) in zip(idx, ran, strict=True)]
         except Exception:  # one run's error (e.g. f_d = 0 in the force window) is that run's only:
             for i in idx:  # the block's runs go through the per-run loop, which isolates it
@@ -338,8 +338,7 @@ def compiled_records(
     if singles:
         _entry("run_one")  # load (or compile) once, before the threads race for it
     if blocks:
-        powers = {lanes.block_key(probs[b[0]])[-1] for b in blocks}
-        lanes.warm_up(plain=False in powers, power=True in powers)
+        lane_blocks.warm_up_keys({lane_blocks.block_key(probs[b[0]]) for b in blocks})
     with ThreadPoolExecutor(max_workers=min(n_threads, len(tasks))) as pool:
         list(pool.map(lambda task: task[0](task[1]), tasks))
     return out
@@ -382,13 +381,14 @@ class FastController:
         return self._u.copy()
 
 
-WARM_UP_PARTS = ("run_one", "controller_step", "lanes", "lanes_pow")
+WARM_UP_PARTS = ("run_one", "controller_step", "lanes", "lanes_pow", "lanes_full")
 
 
 def warm_up(parts=WARM_UP_PARTS) -> None:
     """Load (or, the first time ever, compile) the compiled entry points: of the per-run loop
     (``run_one``), the controller step (``controller_step``), the vectorised loop for mu = 1
-    (``lanes``) and for mu != 1 (``lanes_pow``); all of them by default."""
+    (``lanes``) and for mu != 1 (``lanes_pow``), the vectorised loop beyond the plain case
+    (``lanes_full``); all of them by default."""
     unknown = set(parts) - set(WARM_UP_PARTS)
     if unknown:
         raise ValueError(f"unknown warm-up parts {sorted(unknown)}; known: {', '.join(WARM_UP_PARTS)}")
@@ -401,3 +401,7 @@ def warm_up(parts=WARM_UP_PARTS) -> None:
         _entry("scratch_size")
     if "lanes" in parts or "lanes_pow" in parts:
         lanes.warm_up(plain="lanes" in parts, power="lanes_pow" in parts)
+    if "lanes_full" in parts:
+        from . import lanes_full
+
+        lanes_full.warm_up()

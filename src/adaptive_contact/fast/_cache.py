@@ -4,7 +4,8 @@ numba stamps a cached function with a hash of the file that defines it, and only
 compiled loop inlines kernels from other modules (``register_jitable``: the controller law, the
 defences, the robot terms, the sensor model, V and W), so an edit there would leave a stale
 loop in the cache. The locators below add a hash of every such file to the stamp. They apply to
-the functions of :mod:`adaptive_contact.fast.loop` and :mod:`.lanes` only; every other cached function keeps
+the functions of :mod:`adaptive_contact.fast.loop`, :mod:`.lanes` and :mod:`.lanes_full`
+only; every other cached function keeps
 numba's own locators. If numba's (private) caching layout changes, the fast path still works,
 with numba's default stamp (a warning says so).
 """
@@ -35,6 +36,7 @@ _LOOP_FILES = {
         d for d in DEPENDENCIES if d not in ("fast/lanes.py", "fast/_planar.py")
     ),
     str(_PACKAGE / "fast" / "lanes.py"): DEPENDENCIES,
+    str(_PACKAGE / "fast" / "lanes_full.py"): (*DEPENDENCIES, "fast/lanes_full.py"),
 }
 
 

@@ -360,19 +360,23 @@ def _inputs(tracer, params, shapes):
     return out
 
 
-def _law(tracer):
-    """law.adaptive_law_into for the planar arm and the plain controller (adapt = engage = 1)."""
+def _law(tracer, blended=False):
+    """law.adaptive_law_into for the planar arm: the plain controller (adapt = engage = 1,
+    v_approach = 0), or with ``blended`` the supervised one (adapt, engage and v_approach inputs,
+    and the singular branch traced: the supervisor turns a singular J into a fault)."""
     kernel = tracer.kernel(
         law.adaptive_law_into,
         opaque={"force_shape": 3},
         merged=("jacobian_measure_into", "project_rate_into"),
     )
-    # The plain controller stops at a singular Jacobian (the vectorised loop stops the lane
-    # before it uses the law's outputs), so the law's singular branch is not traced.
-    tracer.assumptions.append((_is_singular_test, False))
+    if not blended:
+        # The plain controller stops at a singular Jacobian (the vectorised loop stops the lane
+        # before it uses the law's outputs), so the law's singular branch is not traced.
+        tracer.assumptions.append((_is_singular_test, False))
+    params = _LAW + ((("adapt", None), ("engage", None), ("v_approach", None)) if blended else ())
 
     def run():
-        x = _inputs(tracer, _LAW, {"D": ((2, 2), ("D00", "D01", "D10", "D11"))})
+        x = _inputs(tracer, params, {"D": ((2, 2), ("D00", "D01", "D10", "D11"))})
         terms = (
             _objects(tracer, (2, 2), ("M00", "M01", "M01", "M11")),
             _objects(tracer, (2, 2), ("C00", "C01", "C10", 0.0)),
@@ -386,14 +390,20 @@ def _law(tracer):
         out = tuple(np.empty(2, dtype=object) for _ in range(6))
         work = np.empty(law.law_work_shape(2, 2), dtype=object)
         rest = [x[name] for name, _ in _LAW[4:]]
-        dF_dot, jm = kernel(
-            out, work, terms, x["qd"], x["f"], refs, *rest, 1.0, 1.0, 0.0, law.square_resolution(2)
-        )
+        blend = (x["adapt"], x["engage"], x["v_approach"]) if blended else (1.0, 1.0, 0.0)
+        dF_dot, jm = kernel(out, work, terms, x["qd"], x["f"], refs, *rest, *blend, law.square_resolution(2))
         u, th_dot, n_dot, s, prd, prdd = out
         return (*u, *th_dot, *n_dot, dF_dot, *s, *prd, *prdd, jm)
 
     outs = ("u1", "u2", "thd0", "thd1", "nd0", "nd1", "dF_dot", "s0", "s1", "prd0", "prd1")
     outs += ("prdd0", "prdd1", "jm")
+    if blended:
+        doc = (
+            "law.adaptive_law_into for the planar arm (n = m = d = 2) and the supervised controller\n"
+            "    (adapt, engage, v_approach as safety.supervised_step_into passes them), on tuples of\n"
+            "    scalars as :func:`adaptive_law_planar`; a singular J gives zero joint rates, as there."
+        )
+        return "adaptive_law_planar_blended", params, tracer.explore(run), doc, outs
     doc = (
         "law.adaptive_law_into for the planar arm (n = m = d = 2) and the plain controller\n"
         "    (adapt = engage = 1), on tuples of scalars: terms as robots.kernels.planar2_terms_cs\n"
@@ -401,6 +411,10 @@ def _law(tracer):
         "    row-major. Not for a singular J (jm < SINGULARITY_TOL): the outputs but jm are then void."
     )
     return "adaptive_law_planar", _LAW, tracer.explore(run), doc, outs
+
+
+def _law_blended(tracer):
+    return _law(tracer, blended=True)
 
 
 def _euler(tracer):
@@ -452,7 +466,7 @@ from ..controller.law import force_shape
 def source() -> str:
     """The text of ``fast/_planar.py``."""
     parts = [HEADER]
-    for build in (_law, _euler, _lyapunov):
+    for build in (_law, _law_blended, _euler, _lyapunov):
         tracer = _Tracer()
         name, params, outputs, doc, out_names = build(tracer)
         parts.append(_emit_function(tracer, name, params, outputs, doc, out_names))

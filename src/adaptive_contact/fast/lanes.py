@@ -228,7 +228,7 @@ def _accel(Z, b, terms, qd1, qd2, u1, u2, power):
     return (M11 * r0 - M01 * r1) / det, (M00 * r1 - M01 * r0) / det
 
 
-@njit(inline="always")
+@njit(error_model="numpy")
 def _finite(v):
     return (v - v) == 0.0
 
@@ -473,21 +473,21 @@ def _ring(Z, b, ring0):
     _set(Z, i + np.uint64(4 * LANES), Z[Z_RET * LANES + b], rec)
 
 
-@njit(inline="always")
+@njit(error_model="numpy")
 def _set(A, i, v, cond):
     """A[i] = v where cond: the old value loaded first, the store a select (no branch)."""
     old = A[i]
     A[i] = v if cond else old
 
 
-@njit(inline="always")
+@njit(error_model="numpy")
 def _max(A, i, v, cond):
     """A[i] = v where cond and v > A[i] (NaN never wins, as the loop's ``if v > A[i]``)."""
     old = A[i]
     A[i] = v if cond & (v > old) else old
 
 
-@njit(inline="always")
+@njit(error_model="numpy")
 def _add(A, i, cond):
     """A[i] += 1 where cond."""
     A[i] = A[i] + (1.0 if cond else 0.0)
@@ -528,7 +528,7 @@ def _run(Z, dt, duration, substeps, window, cos1, power):
     return k + 1
 
 
-@njit(cache=True, nogil=True, error_model="numpy", _nrt=False)
+@njit(cache=True, nogil=True, error_model="numpy", _nrt=False, fastmath={"contract"})
 def run_block(Z, dt, duration, substeps, window, cos1):
     """:func:`_run` for blocks whose lanes all have mu = 1: the loop without a call."""
     return _run(Z, dt, duration, substeps, window, cos1, False)
@@ -541,9 +541,10 @@ def run_block_pow(Z, dt, duration, substeps, window, cos1):
 
 
 @njit(cache=True, nogil=True)
-def finish_block(Z, window, force_window, met, info):
+def finish_block(Z, ring_row, window, force_window, met, info):
     """Per lane: the metrics vector met (N_METRICS, LANES) with the angles in degrees and the
-    windowed metrics, and the info vector info (info_len(2), LANES) of loop.closed_loop."""
+    windowed metrics, and the info vector info (info_len(2), LANES) of loop.closed_loop. The
+    ring of the windowed metrics starts at row ``ring_row`` (N_ROWS here, lanes_full.N_ROWS)."""
     ring = np.empty((window, L.RING_COLS))
     m = np.empty(L.N_METRICS)
     for b in range(LANES):
@@ -553,7 +554,7 @@ def finish_block(Z, window, force_window, met, info):
             m[i] = np.degrees(np.arccos(m[i]))
         for j in range(window):
             for c in range(L.RING_COLS):
-                ring[j, c] = Z[(N_ROWS + j * L.RING_COLS + c) * LANES + b]
+                ring[j, c] = Z[(ring_row + j * L.RING_COLS + c) * LANES + b]
             ring[j, 3] = np.degrees(np.arccos(ring[j, 3]))  # the cosine as the loop's angle
         metrics_finish(m, ring, force_window)
         for i in range(L.N_METRICS):
@@ -585,137 +586,6 @@ def settle_cosine() -> float:
     return float(c)
 
 
-# --- Python side: which problems a block runs, and how a block is filled ---------------------
-def lane_support(prob) -> str | None:
-    """None when the problem (a :class:`~.problem.FastProblem`) runs in a block, else why not."""
-    pb = L.unpack(prob.vector)
-    checks = (
-        (pb.robot == L.ROBOT_PLANAR2 and pb.crobot == L.ROBOT_PLANAR2, "a robot other than the planar arm"),
-        (bool(pb.same_robot), "a controller model that differs from the plant's arm"),
-        (pb.events.shape[0] == 0, "contact events"),
-        (not pb.supervised, "the supervised controller"),
-        (not pb.sensed, "sensor models"),
-        (pb.jitter == 0.0, "timing jitter"),
-    )
-    for ok, what in checks:
-        if not ok:
-            return f"the vectorised loop does not cover {what}"
-    for name, terms, k in (("force", pb.fref, 1), ("position", pb.pref, 2)):
-        if terms.shape[0] > N_REF_TERMS:
-            return f"the vectorised loop takes {N_REF_TERMS} {name} reference terms at most"
-        if any(row[L.R_KIND] not in (L.REF_CONSTANT, L.REF_SINUSOID) for row in terms):
-            return f"the vectorised loop evaluates Constant and Sinusoid {name} references only"
-        for row in terms:
-            if row[L.R_KIND] == L.REF_SINUSOID:
-                phase = np.abs(row[L.R_A + 2 * k : L.R_A + 3 * k]).max()
-                if abs(row[L.R_OMEGA]) * pb.duration + phase > SINCOS_MAX_ARG:
-                    return (
-                        f"the vectorised loop's sin/cos is exact to |x| <= {SINCOS_MAX_ARG:g} rad; the "
-                        f"{name} reference's phase omega t + phi goes beyond it"
-                    )
-    return None
-
-
-def block_key(prob) -> tuple:
-    """Problems with equal keys can share a block (the period loop is the block's)."""
-    pb = L.unpack(prob.vector)
-    power = pb.mu_c != 1.0 or pb.gains[law.MU] != 1.0
-    return (pb.dt, pb.duration, pb.substeps, pb.window, pb.force_window, power)
-
-
-def _ref_rows(terms, k):
-    """Per channel of a reference (k components), N_REF_TERMS rows of TERM_LEN values."""
-    out = np.zeros((k, N_REF_TERMS, TERM_LEN))
-    for j, row in enumerate(terms):
-        for i in range(k):
-            off = row[L.R_A + i]
-            if row[L.R_KIND] == L.REF_CONSTANT:
-                out[i, j, T_OFF] = off
-                continue
-            a, ph, w = row[L.R_A + k + i], row[L.R_A + 2 * k + i], row[L.R_OMEGA]
-            # a == 0: offset + 0 sin(...) is the offset exactly (loop.reference_at skips it too)
-            out[i, j] = (float(a != 0.0), off, a, a * w, -a * w**2.0, w, ph)
-    return out
-
-
-def pack(prob, Z, b) -> None:
-    """Lane b of a block: the problem's parameters and initial state into the block's array Z."""
-    pb = L.unpack(prob.vector)
-    P = S = Z[: N_ROWS * LANES].reshape(N_ROWS, LANES)
-    S[:, b] = 0.0
-    g = pb.gains
-    ns, ps = pb.normal0, pb.point0
-    P[P_L1 : P_L1 + 11, b] = pb.robot_p
-    P[[P_NS0, P_NS1, P_PS0, P_PS1], b] = ns[0], ns[1], ps[0], ps[1]
-    P[P_RADIUS, b], P[P_K, b] = pb.radius, pb.k0
-    P[P_THT0, b] = pb.k0 ** (-1.0 / pb.mu_c)  # contact.theta, as loop.fill_row computes it
-    P[P_THT1, b] = 0.0 + ns[0] * ps[0] + ns[1] * ps[1]
-    for row, i in (
-        (P_ALPHA, law.ALPHA),
-        (P_BETA, law.BETA),
-        (P_GAMMA, law.GAMMA),
-        (P_KF, law.K_F),
-        (P_EPS, law.EPSILON),
-        (P_R, law.RADIUS),
-    ):
-        P[row, b] = g[i]
-    P[P_D00 : P_D11 + 1, b] = pb.damping.ravel()
-    P[[P_G_0, P_G_1, P_GN0, P_GN1], b] = pb.Gamma[0], pb.Gamma[1], pb.Gamma_n[0], pb.Gamma_n[1]
-    P[[P_N00, P_N01], b] = pb.n0
-    P[[P_TAU0, P_TAU1], b] = pb.tau_act
-    P[[P_FBAND, P_TBAND, P_VMAX, P_WRAPPED], b] = (
-        pb.force_band,
-        pb.tangential_band,
-        pb.divergence_speed,
-        float(pb.wrapped),
-    )
-    P[P_MU, b], P[P_MUC, b] = g[law.MU], pb.mu_c
-    refs = np.concatenate([_ref_rows(pb.fref, 1), _ref_rows(pb.pref, 2)])  # (3, terms, TERM_LEN)
-    P[P_REF:N_PARAMS, b] = refs.ravel()
-    S[[Z_Q1, Z_Q2, Z_QD1, Z_QD2], b] = np.concatenate([pb.q0, pb.qd0])
-    S[[Z_TH0, Z_TH1, Z_NH0, Z_NH1, Z_DF], b] = pb.theta0[0], pb.theta0[1], pb.nhat0[0], pb.nhat0[1], pb.dF0
-    S[Z_ALIVE, b] = 1.0
-    S[Z_OUTCOME, b] = float(L.OUT_OK)
-    met = S[Z_MET:]
-    met[L.MT_MAX_DF, b] = met[L.MT_MAX_DV, b] = met[L.MT_MAX_KHAT, b] = -np.inf
-    met[L.MT_MIN_F, b] = np.inf
-    met[L.MT_FIRST_LOST_T, b] = np.nan
-
-
-def plan(problems) -> tuple[list[list[int]], list[int]]:
-    """Split problems into blocks (lists of indices, at most LANES each, of one block_key, every
-    problem covered by lane_support) and the rest (indices) for the per-run loop.
-
-    Every covered problem goes into a block, a short last block padded with copies: the lanes
-    never mix, so a run's result is the same bit for bit whatever runs share its block, and a
-    campaign's table does not depend on how its runs were batched (or resumed)."""
-    groups: dict[tuple, list[int]] = {}
-    rest = []
-    for i, prob in enumerate(problems):
-        if lane_support(prob) is None:
-            groups.setdefault(block_key(prob), []).append(i)
-        else:
-            rest.append(i)
-    blocks = [idx[start : start + LANES] for idx in groups.values() for start in range(0, len(idx), LANES)]
-    return blocks, rest
-
-
-def run_lanes(problems) -> list[tuple[np.ndarray, np.ndarray]]:
-    """One block: up to LANES problems of one :func:`block_key`, each passing
-    :func:`lane_support`, padded to LANES with copies of the last. Returns (metrics vector,
-    info vector) per problem, as loop.run_one fills them with stride 0 (releases the GIL)."""
-    if not 1 <= len(problems) <= LANES:
-        raise ValueError(f"a block takes 1 to {LANES} problems, got {len(problems)}")
-    dt, duration, substeps, window, force_window, power = block_key(problems[0])
-    Z = np.zeros((N_ROWS + window * L.RING_COLS) * LANES)
-    for b in range(LANES):
-        pack(problems[min(b, len(problems) - 1)], Z, b)
-    (run_block_pow if power else run_block)(Z, dt, duration, substeps, window, settle_cosine())
-    met, info = np.empty((L.N_METRICS, LANES)), np.empty((L.info_len(2), LANES))
-    finish_block(Z, window, force_window, met, info)
-    return [(met[:, b].copy(), info[:, b].copy()) for b in range(len(problems))]
-
-
 def warm_up(plain: bool = True, power: bool = False) -> None:
     """Load (or compile) the block's compiled functions before threads race for them: the
     mu = 1 loop (``plain``) and the mu != 1 loop (``power``)."""
@@ -725,4 +595,4 @@ def warm_up(plain: bool = True, power: bool = False) -> None:
         if wanted and not fn.signatures:
             fn(Z, 1.0, 0.0, 1, 1, 0.0)
     if not finish_block.signatures:
-        finish_block(Z, 1, 1.0, np.empty((L.N_METRICS, LANES)), np.empty((L.info_len(2), LANES)))
+        finish_block(Z, N_ROWS, 1, 1.0, np.empty((L.N_METRICS, LANES)), np.empty((L.info_len(2), LANES)))

@@ -40,8 +40,11 @@ EV_LEN = 11
 
 # Reference terms (a trajectory is the sum of its terms): kind, omega, duration, t0, then
 # three k-vectors A, B, C (constant: A = value; sinusoid: A = offset, B = amplitude, C = phase;
-# minimum jerk: A = start, B = end).
-REF_CONSTANT, REF_SINUSOID, REF_MINJERK = 0, 1, 2
+# minimum jerk: A = start, B = end). A piecewise-linear trajectory is one segment term per pair
+# of knots (t0, T: the knots, omega 1 for the first segment, whose left knot is held instead;
+# A = the value at t0, B = the slope) and one hold term (t0, T: the first and last knots; A, B:
+# the values held before and after them).
+REF_CONSTANT, REF_SINUSOID, REF_MINJERK, REF_SEGMENT, REF_HOLD = 0, 1, 2, 3, 4
 R_KIND, R_OMEGA, R_T, R_T0, R_A = 0, 1, 2, 3, 4
 
 

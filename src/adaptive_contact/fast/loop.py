@@ -341,6 +341,18 @@ def reference_at(terms, t, y, yd, ydd):
                 y[i] += off + a * s
                 yd[i] += a * omega * c
                 ydd[i] += -a * omega**2.0 * s
+        elif kind == L.REF_SEGMENT:  # trajectories.PiecewiseLinear between two knots
+            t0, t1 = terms[r, L.R_T0], terms[r, L.R_T]
+            if (t > t0 if terms[r, L.R_OMEGA] > 0.0 else t >= t0) and t < t1:
+                for i in range(k):
+                    slope = terms[r, L.R_A + k + i]
+                    y[i] += terms[r, L.R_A + i] + slope * (t - t0)
+                    yd[i] += slope
+        elif kind == L.REF_HOLD:  # ... and the values it holds outside its knots
+            if t <= terms[r, L.R_T0] or t >= terms[r, L.R_T]:
+                off = L.R_A if t <= terms[r, L.R_T0] else L.R_A + k
+                for i in range(k):
+                    y[i] += terms[r, off + i]
         else:
             T, t0 = terms[r, L.R_T], terms[r, L.R_T0]
             s = min(max((t - t0) / T, 0.0), 1.0)

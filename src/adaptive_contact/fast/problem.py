@@ -12,6 +12,7 @@ rate, jitter and plant substeps. Anything else raises :class:`FastUnsupported`.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -56,6 +57,11 @@ class FastProblem:
     duration: float
     meta: dict = field(default_factory=dict)
 
+    @functools.cached_property
+    def unpacked(self):
+        """The problem vector's fields (:func:`.layout.unpack`), unpacked once."""
+        return L.unpack(self.vector)
+
     @property
     def ncols(self) -> int:
         return L.columns(self.n, self.m, self.d)[-1]
@@ -77,7 +83,10 @@ def _terms(trajectory, k: int, what: str) -> list[np.ndarray]:
         return [row for part in trajectory.parts for row in _terms(part, k, what)]
 
     def vec(v):
-        return np.broadcast_to(np.asarray(v, dtype=float), (k,)).astype(float)
+        a = np.asarray(v, dtype=float)
+        if a.ndim == 0:
+            return np.full(k, float(a))
+        return a.copy() if a.shape == (k,) else np.broadcast_to(a, (k,)).astype(float)
 
     row = np.zeros(L.term_len(k))
     a, b, c = slice(L.R_A, L.R_A + k), slice(L.R_A + k, L.R_A + 2 * k), slice(L.R_A + 2 * k, None)
@@ -90,10 +99,28 @@ def _terms(trajectory, k: int, what: str) -> list[np.ndarray]:
     elif isinstance(trajectory, traj.MinimumJerk):
         row[L.R_KIND], row[L.R_T], row[L.R_T0] = L.REF_MINJERK, trajectory.duration, trajectory.t0
         row[a], row[b] = vec(trajectory.start), vec(trajectory.end)
+    elif isinstance(trajectory, traj.PiecewiseLinear):
+        # trajectories.PiecewiseLinear.at: the same slopes, computed the same way
+        knots = np.asarray(trajectory.times, dtype=float)
+        vals = np.asarray(trajectory.values, dtype=float).reshape(knots.size, -1)
+        if vals.shape[1] not in (1, k):
+            raise FastUnsupported(f"{what}: piecewise-linear values of {vals.shape[1]} entries, need {k}")
+        vals = np.broadcast_to(vals, (knots.size, k))
+        rows = []
+        for i in range(knots.size - 1):
+            seg = np.zeros(L.term_len(k))
+            seg[L.R_KIND], seg[L.R_T0], seg[L.R_T] = L.REF_SEGMENT, knots[i], knots[i + 1]
+            seg[L.R_OMEGA] = 1.0 if i == 0 else 0.0
+            seg[a], seg[b] = vals[i], (vals[i + 1] - vals[i]) / (knots[i + 1] - knots[i])
+            rows.append(seg)
+        hold = np.zeros(L.term_len(k))
+        hold[L.R_KIND], hold[L.R_T0], hold[L.R_T] = L.REF_HOLD, knots[0], knots[-1]
+        hold[a], hold[b] = vals[0], vals[-1]
+        return [*rows, hold]
     else:
         raise FastUnsupported(
-            f"{what}: the fast path evaluates Constant, Sinusoid, MinimumJerk and "
-            f"Sum references, got {type(trajectory).__name__}"
+            f"{what}: the fast path evaluates Constant, Sinusoid, MinimumJerk, PiecewiseLinear "
+            f"and Sum references, got {type(trajectory).__name__}"
         )
     return [row]
 

@@ -1,0 +1,420 @@
+"""The Python side of the vectorised loops: which problems run in a block of which loop, and
+how a block's arrays are filled.
+
+:mod:`.lanes` (the plain case) and :mod:`.lanes_full` (sensors, the supervisor, contact events,
+jitter, every reference kind) are the compiled loops; this module plans a batch into their
+blocks (:func:`plan`), packs a block (:func:`block_arrays`) and runs it (:func:`run_lanes`).
+It is kept apart from the compiled modules so that the numba cache of the loops, stamped with
+their sources, survives an edit here.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..controller import law
+from ..controller import safety as sf
+from ..plants import sensors as sn
+from . import lanes, lanes_full
+from . import layout as L
+from .lanes import (
+    LANES,
+    N_PARAMS,
+    N_REF_TERMS,
+    N_ROWS,
+    P_ALPHA,
+    P_D00,
+    P_FBAND,
+    P_G_0,
+    P_L1,
+    P_MU,
+    P_MUC,
+    P_N00,
+    P_NS0,
+    P_RADIUS,
+    P_REF,
+    P_TAU0,
+    SINCOS_MAX_ARG,
+    T_OFF,
+    TERM_LEN,
+    Z_ALIVE,
+    Z_DF,
+    Z_MET,
+    Z_OUTCOME,
+    Z_Q1,
+    Z_QD2,
+    Z_TH0,
+    finish_block,
+    run_block,
+    run_block_pow,
+    settle_cosine,
+)
+from .lanes_full import (
+    F_CFG,
+    F_JIT,
+    F_QDL2,
+    F_ROT,
+    F_SUP,
+    F_SUPERVISED,
+    F_T,
+    INF,
+    N_ROT,
+    N_SHIFT,
+    N_STIFF,
+    ROT_LEN,
+    S_BURSTS,
+    S_JIT,
+    S_JSEED,
+    S_NB,
+    S_SEED,
+    S_SP,
+    SHIFT_LEN,
+    STIFF_LEN,
+    side_len,
+)
+
+
+def lane_support(prob) -> str | None:
+    """None when the problem (a :class:`~.problem.FastProblem`) runs in a block, of this loop
+    or of :mod:`.lanes_full`'s, else why not."""
+    if plain_support(prob) is None:
+        return None
+    return full_support(prob)
+
+
+def plain_support(prob) -> str | None:
+    """None when the problem runs in this module's loop (the plain case), else why not."""
+    pb = prob.unpacked
+    checks = (
+        (pb.robot == L.ROBOT_PLANAR2 and pb.crobot == L.ROBOT_PLANAR2, "a robot other than the planar arm"),
+        (bool(pb.same_robot), "a controller model that differs from the plant's arm"),
+        (pb.events.shape[0] == 0, "contact events"),
+        (not pb.supervised, "the supervised controller"),
+        (not pb.sensed, "sensor models"),
+        (pb.jitter == 0.0, "timing jitter"),
+    )
+    for ok, what in checks:
+        if not ok:
+            return f"the vectorised loop does not cover {what}"
+    for name, terms, k in (("force", pb.fref, 1), ("position", pb.pref, 2)):
+        if terms.shape[0] > N_REF_TERMS:
+            return f"the vectorised loop takes {N_REF_TERMS} {name} reference terms at most"
+        if any(row[L.R_KIND] not in (L.REF_CONSTANT, L.REF_SINUSOID) for row in terms):
+            return f"the vectorised loop evaluates Constant and Sinusoid {name} references only"
+        for row in terms:
+            if row[L.R_KIND] == L.REF_SINUSOID:
+                phase = np.abs(row[L.R_A + 2 * k : L.R_A + 3 * k]).max()
+                if abs(row[L.R_OMEGA]) * pb.duration + phase > SINCOS_MAX_ARG:
+                    return (
+                        f"the vectorised loop's sin/cos is exact to |x| <= {SINCOS_MAX_ARG:g} rad; the "
+                        f"{name} reference's phase omega t + phi goes beyond it"
+                    )
+    return None
+
+
+def block_key(prob) -> tuple:
+    """Problems with equal keys can share a block (the period loop is the block's); the first
+    entry names the loop ("plain": this module's, "full": :mod:`.lanes_full`'s), the last of a
+    plain key is whether the block needs pow."""
+    if plain_support(prob) is not None:
+        return full_key(prob)
+    return _plain_key(prob)
+
+
+def _plain_key(prob) -> tuple:
+    pb = prob.unpacked
+    power = pb.mu_c != 1.0 or pb.gains[law.MU] != 1.0
+    return ("plain", pb.dt, pb.duration, pb.substeps, pb.window, pb.force_window, power)
+
+
+def _covered_key(prob) -> tuple | None:
+    """The block key of a problem a vectorised loop runs, else None (each check made once)."""
+    if plain_support(prob) is None:
+        return _plain_key(prob)
+    return full_key(prob) if full_support(prob) is None else None
+
+
+def _ref_rows(terms, k):
+    """Per channel of a reference (k components), N_REF_TERMS rows of TERM_LEN values."""
+    out = np.zeros((k, N_REF_TERMS, TERM_LEN))
+    for j, row in enumerate(terms):
+        for i in range(k):
+            off = row[L.R_A + i]
+            if row[L.R_KIND] == L.REF_CONSTANT:
+                out[i, j, T_OFF] = off
+                continue
+            a, ph, w = row[L.R_A + k + i], row[L.R_A + 2 * k + i], row[L.R_OMEGA]
+            # a == 0: offset + 0 sin(...) is the offset exactly (loop.reference_at skips it too)
+            out[i, j] = (float(a != 0.0), off, a, a * w, -a * w**2.0, w, ph)
+    return out
+
+
+# The parameter rows P_L1 ... P_MUC and the state rows Z_Q1 ... Z_DF, each a run of consecutive
+# rows: a lane's column is one concatenation (see _plain_column).
+assert (P_L1, P_NS0, P_RADIUS, P_ALPHA, P_D00, P_G_0, P_N00, P_TAU0, P_FBAND, P_MU, P_MUC) == (
+    0,
+    11,
+    15,
+    19,
+    25,
+    29,
+    33,
+    35,
+    37,
+    41,
+    42,
+)
+assert (Z_QD2 - Z_Q1, Z_DF - Z_Q1, Z_OUTCOME - Z_ALIVE) == (3, 8, 1) and Z_TH0 == Z_QD2 + 1
+_GAINS = [law.ALPHA, law.BETA, law.GAMMA, law.K_F, law.EPSILON, law.RADIUS]
+
+
+def _plain_column(pb) -> np.ndarray:
+    """Rows P_L1 ... P_MUC of one lane (the values the plain loop reads, in row order)."""
+    g, ns, ps = pb.gains, pb.normal0, pb.point0
+    head = (
+        pb.radius,
+        pb.k0,
+        pb.k0 ** (-1.0 / pb.mu_c),  # contact.theta, as loop.fill_row computes it
+        0.0 + ns[0] * ps[0] + ns[1] * ps[1],
+    )
+    tail = (pb.force_band, pb.tangential_band, pb.divergence_speed, float(pb.wrapped), g[law.MU], pb.mu_c)
+    return np.concatenate(
+        (
+            pb.robot_p,
+            ns,
+            ps,
+            head,
+            g[_GAINS],
+            pb.damping.ravel(),
+            pb.Gamma,
+            pb.Gamma_n,
+            pb.n0,
+            pb.tau_act,
+            tail,
+        )
+    )
+
+
+def _state_column(pb) -> np.ndarray:
+    """Rows Z_Q1 ... Z_DF of one lane: the initial joint state and estimates."""
+    return np.concatenate((pb.q0, pb.qd0, pb.theta0, pb.nhat0, (pb.dF0,)))
+
+
+def _fill_plain(pbs, Z, rows: int, refs: bool) -> None:
+    """The rows every loop reads, for all LANES lanes at once (a short block padded with copies
+    of its last problem): parameters, initial state, metrics; with ``refs`` the plain loop's
+    reference rows."""
+    lanes_pb = [pbs[min(b, len(pbs) - 1)] for b in range(LANES)]
+    P = Z[: rows * LANES].reshape(rows, LANES)
+    P[: P_MUC + 1] = np.stack([_plain_column(pb) for pb in lanes_pb], axis=1)
+    P[Z_Q1 : Z_DF + 1] = np.stack([_state_column(pb) for pb in lanes_pb], axis=1)
+    P[Z_ALIVE] = 1.0
+    P[Z_OUTCOME] = float(L.OUT_OK)
+    met = P[Z_MET : Z_MET + L.N_METRICS]
+    met[L.MT_MAX_DF] = met[L.MT_MAX_DV] = met[L.MT_MAX_KHAT] = -np.inf
+    met[L.MT_MIN_F] = np.inf
+    met[L.MT_FIRST_LOST_T] = np.nan
+    if refs:
+        seen: dict = {}
+        for b, pb in enumerate(lanes_pb):
+            key = (pb.fref.tobytes(), pb.pref.tobytes())
+            if key not in seen:  # (3, terms, TERM_LEN) per distinct reference
+                seen[key] = np.concatenate([_ref_rows(pb.fref, 1), _ref_rows(pb.pref, 2)]).ravel()
+            P[P_REF:N_PARAMS, b] = seen[key]
+
+
+def plan(problems) -> tuple[list[list[int]], list[int]]:
+    """Split problems into blocks (lists of indices, at most LANES each, of one block_key, every
+    problem covered by lane_support) and the rest (indices) for the per-run loop.
+
+    Every covered problem goes into a block, a short last block padded with copies: the lanes
+    never mix, so a run's result is the same bit for bit whatever runs share its block, and a
+    campaign's table does not depend on how its runs were batched (or resumed)."""
+    groups: dict[tuple, list[int]] = {}
+    rest = []
+    for i, prob in enumerate(problems):
+        key = _covered_key(prob)
+        if key is not None:
+            groups.setdefault(key, []).append(i)
+        else:
+            rest.append(i)
+    blocks = [idx[start : start + LANES] for idx in groups.values() for start in range(0, len(idx), LANES)]
+    return blocks, rest
+
+
+def run_lanes(problems) -> list[tuple[np.ndarray, np.ndarray]]:
+    """One block: up to LANES problems of one :func:`block_key`, each passing
+    :func:`lane_support`, padded to LANES with copies of the last. Returns (metrics vector,
+    info vector) per problem, as loop.run_one fills them with stride 0 (releases the GIL)."""
+    if not 1 <= len(problems) <= LANES:
+        raise ValueError(f"a block takes 1 to {LANES} problems, got {len(problems)}")
+    key = block_key(problems[0])
+    if key[0] == "full":
+        return run_full(problems)
+    _, dt, duration, substeps, window, force_window, power = key
+    Z = block_arrays(problems)
+    (run_block_pow if power else run_block)(Z, dt, duration, substeps, window, settle_cosine())
+    met, info = np.empty((L.N_METRICS, LANES)), np.empty((L.info_len(2), LANES))
+    finish_block(Z, N_ROWS, window, force_window, met, info)
+    return [(met[:, b].copy(), info[:, b].copy()) for b in range(len(problems))]
+
+
+def block_arrays(problems):
+    """The arrays a block of these problems (one :func:`block_key`) runs on, packed: Z for a
+    plain block, (Z, S, FR, PR, scr) for a full one."""
+    key = block_key(problems[0])
+    if key[0] == "full":
+        return full_arrays(problems)
+    Z = np.zeros((N_ROWS + key[4] * L.RING_COLS) * LANES)
+    _fill_plain([p.unpacked for p in problems], Z, N_ROWS, refs=True)
+    return Z
+
+
+def warm_up_keys(keys) -> None:
+    """Load (or compile) the loops that blocks of these :func:`block_key` keys run."""
+    plain = {k[-1] for k in keys if k[0] == "plain"}
+    lanes.warm_up(plain=False in plain, power=True in plain)
+    if any(k[0] == "full" for k in keys):
+        lanes_full.warm_up()
+
+
+def _events_by_kind(pb):
+    ev = pb.events
+    return tuple(ev[ev[:, L.E_KIND] == kind] for kind in (L.EV_ROTATION, L.EV_SHIFT, L.EV_STIFFNESS))
+
+
+def full_support(prob) -> str | None:
+    """None when the loop of :mod:`.lanes_full` runs the problem, else why not."""
+    pb = prob.unpacked
+    if not (pb.robot == L.ROBOT_PLANAR2 and pb.crobot == L.ROBOT_PLANAR2):
+        return "the vectorised loop covers the planar arm only (a Cartesian or URDF robot runs per run)"
+    if not pb.same_robot:
+        return "the vectorised loop needs the controller's model to be the plant's arm"
+    if pb.mu_c != 1.0 or pb.gains[law.MU] != 1.0:
+        return (
+            "the vectorised loop takes a force-law exponent mu != 1 in the plain case only "
+            "(no sensors, supervisor, events or jitter)"
+        )
+    rot, shift, stiff = _events_by_kind(pb)
+    for rows, cap, what in (
+        (rot, N_ROT, "rotation"),
+        (shift, N_SHIFT, "shift"),
+        (stiff, N_STIFF, "stiffness"),
+    ):
+        if rows.shape[0] > cap:
+            return f"the vectorised loop takes {cap} {what} events at most, got {rows.shape[0]}"
+    for row in rot:
+        if abs(row[L.E_VALUE] * row[L.E_DURATION]) > lanes.SINCOS_MAX_ARG:
+            return (
+                f"the vectorised loop's sin/cos is exact to |x| <= {lanes.SINCOS_MAX_ARG:g} rad; a "
+                "surface rotation's angle goes beyond it"
+            )
+    return None
+
+
+def full_key(prob) -> tuple:
+    """The block key of a problem for :mod:`.lanes_full`: problems with equal keys share a block
+    (the period loop, the delay line's length and, without jitter, the references, which the
+    loop evaluates once for the block)."""
+    pb = prob.unpacked
+    jitter = pb.jitter != 0.0
+    refs = None if jitter else (pb.fref.shape, pb.fref.tobytes(), pb.pref.shape, pb.pref.tobytes())
+    return ("full", pb.dt, pb.duration, pb.substeps, pb.window, pb.force_window, pb.delay, jitter, refs)
+
+
+def full_arrays(problems):
+    """The block's arrays for up to LANES problems of one :func:`full_key`: Z, S, FR, PR, scr
+    (see :func:`.lanes_full.run_block`)."""
+    pbs = [p.unpacked for p in problems]
+    lanes_pb = [pbs[min(b, len(pbs) - 1)] for b in range(LANES)]
+    window, delay = pbs[0].window, pbs[0].delay
+    rows = lanes_full.N_ROWS
+    Z = np.zeros((rows + window * L.RING_COLS + delay + 1) * LANES)
+    _fill_plain(pbs, Z, rows, refs=False)
+    P = Z[: rows * LANES].reshape(rows, LANES)
+    P[F_CFG : F_QDL2 + 1] = np.stack([_full_column(pb) for pb in lanes_pb], axis=1)
+    nb = max(pb.bursts.shape[0] for pb in pbs)
+    S = np.zeros((LANES, side_len(nb)))
+    S[:, [S_SEED, S_JIT, S_JSEED, S_NB]] = [
+        (pb.sensor_seed, pb.jitter, pb.jitter_seed, pb.bursts.shape[0]) for pb in lanes_pb
+    ]
+    S[:, S_SP : S_SP + sn.N_SP] = [pb.sp for pb in lanes_pb]
+    FR = np.zeros((LANES, max(max(pb.fref.shape[0] for pb in pbs), 1), L.term_len(1)))
+    PR = np.zeros((LANES, max(max(pb.pref.shape[0] for pb in pbs), 1), L.term_len(2)))
+    for b, pb in enumerate(lanes_pb):  # zero rows are Constant 0 terms, which add 0.0
+        S[b, S_BURSTS : S_BURSTS + pb.bursts.size] = pb.bursts.ravel()
+        FR[b, : pb.fref.shape[0]] = pb.fref
+        PR[b, : pb.pref.shape[0]] = pb.pref
+    return Z, S, FR, PR, np.zeros(9)
+
+
+_NO_EVENTS = np.array(
+    [INF, 0.0, 0.0, 0.0, 0.0, 0.0] * N_ROT + [INF, 0.0, 0.0] * N_SHIFT + [INF, 0.0, 0.0] * N_STIFF
+)
+
+
+def _events_column(pb) -> np.ndarray:
+    """The event slots of one lane (unused slots start at +inf, so they never apply)."""
+    out = _NO_EVENTS.copy()
+    if pb.events.shape[0] == 0:
+        return out
+    rot, shift, stiff = _events_by_kind(pb)
+    for e, ev in enumerate(rot):
+        out[e * ROT_LEN : (e + 1) * ROT_LEN] = (
+            ev[L.E_START],
+            ev[L.E_DURATION],
+            ev[L.E_VALUE],
+            ev[L.E_HAS_PIVOT],
+            ev[L.E_PIVOT],
+            ev[L.E_PIVOT + 1],
+        )
+    o = N_ROT * ROT_LEN
+    for e, ev in enumerate(shift):
+        out[o + e * SHIFT_LEN : o + (e + 1) * SHIFT_LEN] = (ev[L.E_START], ev[L.E_DURATION], ev[L.E_VALUE])
+    o += N_SHIFT * SHIFT_LEN
+    for e, ev in enumerate(stiff):
+        k = ev[L.E_VALUE]
+        out[o + e * STIFF_LEN : o + (e + 1) * STIFF_LEN] = (ev[L.E_START], k, k ** (-1.0 / pb.mu_c))
+    return out
+
+
+def _full_column(pb) -> np.ndarray:
+    """Rows F_CFG ... F_QDL2 of one lane (lanes_full's rows in order: the supervisor's
+    configuration, the sensors, the events, the clock and the supervisor's initial memory)."""
+    head = (
+        float(pb.supervised),
+        *pb.tau_ctrl,
+        *pb.theta_ref,
+        # safety.screen_into's filter coefficient, the same operations (math.exp is the C library's)
+        1.0 - math.exp(-2.0 * np.pi * pb.cfg[sf.C_FILTER_HZ] * pb.dt),
+        float(pb.sensed),
+        pb.sp[sn.SP_BIAS],
+        pb.sp[sn.SP_RESOLUTION],
+        pb.sp[sn.SP_ENC_RES],
+        pb.jitter,
+    )
+    return np.concatenate((pb.cfg, head, _events_column(pb), (0.0, 0.0), pb.sup0[: sf.SUP_HEAD + 4]))
+
+
+assert (F_SUPERVISED, F_JIT, F_ROT, F_T, F_SUP, F_QDL2) == (
+    F_CFG + sf.N_CFG,
+    F_CFG + sf.N_CFG + 10,
+    F_CFG + sf.N_CFG + 11,
+    F_ROT + N_ROT * ROT_LEN + N_SHIFT * SHIFT_LEN + N_STIFF * STIFF_LEN,
+    F_T + 2,
+    F_SUP + sf.SUP_HEAD + 3,
+)
+
+
+def run_full(problems) -> list[tuple[np.ndarray, np.ndarray]]:
+    """One block of :mod:`.lanes_full` (see :func:`run_lanes`)."""
+    if not 1 <= len(problems) <= LANES:
+        raise ValueError(f"a block takes 1 to {LANES} problems, got {len(problems)}")
+    _, dt, duration, substeps, window, force_window, delay, jitter, _ = full_key(problems[0])
+    Z, S, FR, PR, scr = full_arrays(problems)
+    run_block(Z, S, FR, PR, scr, dt, duration, substeps, window, lanes.settle_cosine(), delay, not jitter)
+    met, info = np.empty((L.N_METRICS, LANES)), np.empty((L.info_len(2), LANES))
+    lanes.finish_block(Z, lanes_full.N_ROWS, window, force_window, met, info)
+    return [(met[:, b].copy(), info[:, b].copy()) for b in range(len(problems))]

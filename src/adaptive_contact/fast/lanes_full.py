@@ -1,0 +1,695 @@
+"""The vectorised loop for everything beyond the plain case: sensors, the supervisor, contact
+events, timing jitter and any reference the compiled loops evaluate.
+
+:mod:`.lanes` runs the plain case (the plain controller, exact measurements, a fixed surface)
+in SIMD lanes. This module runs, in the same lanes and the same one-array layout (its rows
+extend :mod:`.lanes`'s, its metrics and ring are read by the same :func:`.lanes.finish_block`),
+the problems that have any of:
+
+* a force sensor and encoders (``plants.sensors.sensor_reading``): bias, white noise, spikes,
+  quantisation, a delay line, dropouts and NaN bursts, encoder quantisation and velocity noise;
+* the supervised controller (``controller.safety``): measurement screening and hold, the force
+  filter, the contact supervisor with its approach and re-engagement, safe torque on a fault,
+  torque saturation with anti-windup, leakage, and its status codes;
+* contact events (``contact.ContactModel.surface_at``): surface rotations, shifts and
+  stiffness changes, at the sample and at every RK4 stage;
+* timing jitter (each lane keeps its own clock) and references of every kind the compiled
+  loops evaluate (Constant, Sinusoid, MinimumJerk, PiecewiseLinear and their Sum).
+
+What a period needs that is not arithmetic is done outside the lane loop, once per period, in
+small scalar loops: the counter-based random draws (``plants.sensors.normal_draw`` and
+``uniform_draw``, the very functions the per-run loop calls, so every draw is the same number
+whatever block a run is in), each lane's period under jitter, the references (once for the
+block when its lanes share them and their clock, else per lane; ``loop.reference_at``), and the
+delay line's read and write (its row depends on the period). The lane loop itself holds only
+arithmetic and selects. The law is ``._planar.adaptive_law_planar_blended``, generated from
+``law.adaptive_law_into`` with the supervisor's adapt, engage and approach speed as inputs (the
+plain controller passes 1, 1, 0, which leaves the plain law's operations unchanged).
+
+The supervisor's screen (``safety.screen_into``), approach point (``safety.approach_speed``)
+and output defences (``safety.supervise_output``) appear here as selects for n = 2, the surface
+events as ``loop.surface_at_into`` for d = 2: ``tests/test_lanes_full.py`` pins every feature,
+and blocks whose lanes all differ, to the per-run loop.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from ..controller import law
+from ..controller import safety as sf
+from ..plants import sensors as sn
+from . import _cache  # noqa: F401  (the dependency-aware cache locators, before @njit)
+from . import lanes as Ln
+from . import layout as L
+from ._planar import adaptive_law_planar_blended, euler_update_planar, lyapunov_planar
+from .lanes import LANES, _add, _finite, _max, _set, _terms, sincos
+from .loop import force_law, potential, reference_at
+
+N_ROT, N_SHIFT, N_STIFF = 2, 2, 4  # event slots per lane, by kind (events of a kind in order)
+ROT_LEN, SHIFT_LEN, STIFF_LEN = 6, 3, 3
+
+
+def _rows(names, start):
+    return {name: start + i for i, name in enumerate(names)}, start + len(names)
+
+
+# The rows after lanes.N_ROWS: parameters, then per-lane state and the period's inputs.
+_NAMES = (
+    # supervisor configuration (safety.C_*), its torque limit, theta_ref; the filter's a
+    *[f"CFG{i}" for i in range(sf.N_CFG)],
+    "SUPERVISED",
+    "TAUC0",
+    "TAUC1",
+    "THREF0",
+    "THREF1",
+    "FILTER_A",
+    # sensors
+    "SENSED",
+    "BIAS",
+    "RES",
+    "ENCRES",
+    "JIT",
+    # the surface's events
+    *[f"ROT{e}_{j}" for e in range(N_ROT) for j in range(ROT_LEN)],
+    *[f"SHIFT{e}_{j}" for e in range(N_SHIFT) for j in range(SHIFT_LEN)],
+    *[f"STIFF{e}_{j}" for e in range(N_STIFF) for j in range(STIFF_LEN)],
+    # state: the lane's clock, its period, the supervisor's memory (safety.S_* and the last
+    # valid joint state)
+    "T",
+    "H",
+    *[f"SUP{i}" for i in range(sf.SUP_HEAD)],
+    "QL1",
+    "QL2",
+    "QDL1",
+    "QDL2",
+    # the period's draws (noise, spike, dropout, velocity noise), the reading before and after
+    # the delay line, the references at the lane's time, the surface at the sample
+    "DNF",
+    "DSP",
+    "DROP",
+    "DV1",
+    "DV2",
+    "FNOW",
+    "FDEL",
+    *[f"REF{i}" for i in range(9)],
+    "SNS0",
+    "SNS1",
+    "SPS0",
+    "SPS1",
+    "SK",
+    # the RK4 stages: the last stage's derivative, and the weighted sum of the derivatives
+    "K0",
+    "K1",
+    "K2",
+    "K3",
+    "ACC0",
+    "ACC1",
+    "ACC2",
+    "ACC3",
+)
+R, N_ROWS = _rows(_NAMES, Ln.N_ROWS)
+F_CFG = R["CFG0"]
+F_SUP = R["SUP0"]
+F_ROT, F_SHIFT, F_STIFF, F_REF = R["ROT0_0"], R["SHIFT0_0"], R["STIFF0_0"], R["REF0"]
+(F_SUPERVISED, F_TAUC0, F_TAUC1, F_THREF0, F_THREF1, F_FILTER_A) = (
+    R[k] for k in ("SUPERVISED", "TAUC0", "TAUC1", "THREF0", "THREF1", "FILTER_A")
+)
+F_SENSED, F_BIAS, F_RES, F_ENCRES, F_JIT = R["SENSED"], R["BIAS"], R["RES"], R["ENCRES"], R["JIT"]
+F_T, F_H, F_QL1, F_QL2, F_QDL1, F_QDL2 = R["T"], R["H"], R["QL1"], R["QL2"], R["QDL1"], R["QDL2"]
+F_DNF, F_DSP, F_DROP, F_DV1, F_DV2, F_FNOW, F_FDEL = (
+    R[k] for k in ("DNF", "DSP", "DROP", "DV1", "DV2", "FNOW", "FDEL")
+)
+F_SNS0, F_SNS1, F_SPS0, F_SPS1, F_SK = R["SNS0"], R["SNS1"], R["SPS0"], R["SPS1"], R["SK"]
+F_K0, F_ACC0 = R["K0"], R["ACC0"]
+# The side arrays of a block (read by the scalar pre-pass only): per lane the sensor vector,
+# seeds, jitter and NaN bursts in S (LANES, SIDE), the reference terms in FR and PR.
+(S_SEED, S_JIT, S_JSEED, S_NB) = range(4)
+S_SP = 4
+S_BURSTS = S_SP + sn.N_SP  # then (first sample, count) pairs
+INF = math.inf
+
+
+def side_len(bursts: int) -> int:
+    return S_BURSTS + 2 * max(bursts, 1)
+
+
+@njit(inline="always", error_model="numpy")
+def _surface(Z, b, t):
+    """contact.ContactModel.surface_at and stiffness_at for d = 2 (loop.surface_at_into's order):
+    the rotations in order, then the shifts, the normal renormalised when any applied; the last
+    stiffness change at or before t. Returns (n0, n1, p0, p1, k_s, theta0 = k_s^(-1/mu))."""
+    n0, n1 = Z[Ln.P_NS0 * LANES + b], Z[Ln.P_NS1 * LANES + b]
+    p0, p1 = Z[Ln.P_PS0 * LANES + b], Z[Ln.P_PS1 * LANES + b]
+    changed = False
+    for e in range(N_ROT):
+        o = (F_ROT + e * ROT_LEN) * LANES + b
+        start, dur, rate = Z[o], Z[o + LANES], Z[o + 2 * LANES]
+        on = t > start
+        s, c = sincos(rate * (min(t, start + dur) - start))
+        has_pivot, pv0, pv1 = Z[o + 3 * LANES] > 0.0, Z[o + 4 * LANES], Z[o + 5 * LANES]
+        piv0 = pv0 if has_pivot else p0
+        piv1 = pv1 if has_pivot else p1
+        rn0 = 0.0 + c * n0 + -s * n1
+        rn1 = 0.0 + s * n0 + c * n1
+        rp0 = 0.0 + c * (p0 - piv0) + -s * (p1 - piv1)
+        rp1 = 0.0 + s * (p0 - piv0) + c * (p1 - piv1)
+        n0, n1 = (rn0, rn1) if on else (n0, n1)
+        p0, p1 = (piv0 + rp0, piv1 + rp1) if on else (p0, p1)
+        changed = changed | on
+    for e in range(N_SHIFT):
+        o = (F_SHIFT + e * SHIFT_LEN) * LANES + b
+        start, dur, dist = Z[o], Z[o + LANES], Z[o + 2 * LANES]
+        on = (start <= t) & (t < start + dur)
+        p0, p1 = (p0 + dist * n0, p1 + dist * n1) if on else (p0, p1)
+        changed = changed | on
+    norm = np.sqrt(0.0 + n0 * n0 + n1 * n1)
+    n0, n1 = (n0 / norm, n1 / norm) if changed else (n0, n1)
+    k_s, tht0 = Z[Ln.P_K * LANES + b], Z[Ln.P_THT0 * LANES + b]
+    for e in range(N_STIFF):
+        o = (F_STIFF + e * STIFF_LEN) * LANES + b
+        on = t >= Z[o]
+        k_e, tht_e = Z[o + LANES], Z[o + 2 * LANES]
+        k_s = k_e if on else k_s
+        tht0 = tht_e if on else tht0
+    return n0, n1, p0, p1, k_s, tht0
+
+
+@njit(inline="always", error_model="numpy")
+def _accel(Z, b, T, qd1, qd2, u1, u2, n0, n1, p0, p1, k_s, power):
+    """qdd of eq (3) with the surface (n, p) and stiffness at the stage's time (loop.plant_accel)."""
+    (M00, M01, M11, C00, C01, C10, g1, g2, px, py, J00, J01, J10, J11) = T[:14]
+    dx = Z[Ln.P_RADIUS * LANES + b] - (0.0 + n0 * (p0 - px) + n1 * (p1 - py))
+    mu_c = Z[Ln.P_MUC * LANES + b]
+    f = force_law(k_s, dx, mu_c if power else 1.0)
+    r0 = u1 - (0.0 + C00 * qd1 + C01 * qd2) - g1 - (0.0 + J00 * n0 + J10 * n1) * f
+    r1 = u2 - (0.0 + C10 * qd1 + 0.0 * qd2) - g2 - (0.0 + J01 * n0 + J11 * n1) * f
+    det = M00 * M11 - M01 * M01
+    return (M11 * r0 - M01 * r1) / det, (M00 * r1 - M01 * r0) / det
+
+
+@njit(inline="always", error_model="numpy")
+def _quantise(v, step):
+    return np.rint(v / step) * step if step > 0.0 else v  # np.round(x) is np.rint(x), half to even
+
+
+@njit(inline="always", error_model="numpy")
+def _nan_to_num(v):
+    big = 1.7976931348623157e308
+    return 0.0 if v != v else (big if v == np.inf else (-big if v == -np.inf else v))
+
+
+@njit(inline="always", error_model="numpy")
+def _control(Z, b, dt, duration, cos1, delay, power):
+    """The sample of lane b at its time: measure (sensors), screen and supervise, the law, the
+    defences, the Euler update, the record folded into the metrics; the torque the plant gets
+    and the terms and surface its first stage reuses. loop.closed_loop's arithmetic; every store
+    a select on the lane being alive."""
+    alive = Z[Ln.Z_ALIVE * LANES + b] > 0.0
+    t = Z[F_T * LANES + b]
+    q1, q2 = Z[Ln.Z_Q1 * LANES + b], Z[Ln.Z_Q2 * LANES + b]
+    qd1, qd2 = Z[Ln.Z_QD1 * LANES + b], Z[Ln.Z_QD2 * LANES + b]
+    th0, th1 = Z[Ln.Z_TH0 * LANES + b], Z[Ln.Z_TH1 * LANES + b]
+    nh0, nh1, dF = Z[Ln.Z_NH0 * LANES + b], Z[Ln.Z_NH1 * LANES + b], Z[Ln.Z_DF * LANES + b]
+
+    # The truth at the sample.
+    T = _terms(Z, b, q1, q2, qd1, qd2)
+    (M00, M01, M11, C00, C01, C10, g1, g2, px, py, J00, J01, J10, J11, Jd00, Jd01, Jd10, Jd11) = T
+    ns0, ns1, ps0, ps1, k_s, tht0 = _surface(Z, b, t)
+    dx_true = Z[Ln.P_RADIUS * LANES + b] - (0.0 + ns0 * (ps0 - px) + ns1 * (ps1 - py))
+    mu_c = Z[Ln.P_MUC * LANES + b]
+    mu_c = mu_c if power else 1.0
+    f_true = force_law(k_s, dx_true, mu_c)
+
+    # What the robot reports (plants.sensors.sensor_reading; the draws made by the pre-pass).
+    f_s = f_true + Z[F_BIAS * LANES + b]
+    f_s = f_s + Z[F_DNF * LANES + b]
+    f_s = f_s + Z[F_DSP * LANES + b]
+    f_s = _quantise(f_s, Z[F_RES * LANES + b])
+    Z[F_FNOW * LANES + b] = f_s
+    f_del = Z[F_FDEL * LANES + b]
+    f_read = f_del if delay > 0 else f_s
+    f_m = np.nan if Z[F_DROP * LANES + b] > 0.0 else f_read
+    sensed = Z[F_SENSED * LANES + b] > 0.0
+    f_meas = f_m if sensed else f_true
+    enc = Z[F_ENCRES * LANES + b]
+    qm1, qm2 = _quantise(q1, enc), _quantise(q2, enc)
+    qdm1, qdm2 = qd1 + Z[F_DV1 * LANES + b], qd2 + Z[F_DV2 * LANES + b]
+
+    # The supervisor (safety.supervisor_init_into, screen_into, approach_speed), n = 2.
+    sup = Z[F_SUPERVISED * LANES + b] > 0.0
+    so = F_SUP * LANES + b
+    cf = F_CFG * LANES + b
+    init = Z[so + sf.S_INIT * LANES] == 0.0
+    f0 = f_meas if _finite(f_meas) else 0.0
+    # (every value loaded before it is selected: a load inside a branch keeps LLVM from
+    # vectorising the lane loop)
+    ffilt, flast = Z[so + sf.S_FFILT * LANES], Z[so + sf.S_FLAST * LANES]
+    invalid, valid = Z[so + sf.S_INVALID * LANES], Z[so + sf.S_VALID * LANES]
+    lost_t, mode = Z[so + sf.S_LOST_T * LANES], Z[so + sf.S_MODE * LANES]
+    engage, fault = Z[so + sf.S_ENGAGE * LANES], Z[so + sf.S_FAULT * LANES]
+    app_new, app_ref = Z[so + sf.S_APP_NEW * LANES], Z[so + sf.S_APP_REF * LANES]
+    ql1, ql2 = Z[F_QL1 * LANES + b], Z[F_QL2 * LANES + b]
+    qdl1, qdl2 = Z[F_QDL1 * LANES + b], Z[F_QDL2 * LANES + b]
+    ffilt = f0 if init else ffilt
+    flast = f0 if init else flast
+    invalid = 0.0 if init else invalid
+    valid = 0.0 if init else valid
+    lost_t = 0.0 if init else lost_t
+    mode = sf.MODE_CONTACT if init else mode
+    engage = 1.0 if init else engage
+    fault = 0.0 if init else fault
+    app_new = 0.0 if init else app_new
+    app_ref = 0.0 if init else app_ref
+    ql1 = _nan_to_num(qm1) if init else ql1
+    ql2 = _nan_to_num(qm2) if init else ql2
+    qdl1 = _nan_to_num(qdm1) if init else qdl1
+    qdl2 = _nan_to_num(qdm2) if init else qdl2
+
+    valid_f = _finite(f_meas)
+    valid_q = _finite(qm1) & _finite(qm2) & _finite(qdm1) & _finite(qdm2)
+    held = not (valid_f & valid_q)
+    qu1, qu2 = (qm1, qm2) if valid_q else (ql1, ql2)
+    qdu1, qdu2 = (qdm1, qdm2) if valid_q else (qdl1, qdl2)
+    f_raw = f_meas if valid_f else flast
+    ql1, ql2, qdl1, qdl2 = qu1, qu2, qdu1, qdu2
+    flast = f_meas if valid_f else flast
+    invalid = invalid + 1.0 if held else 0.0
+    valid = 0.0 if held else valid + 1.0
+    clear = (fault > 0.0) & (valid >= Z[cf + sf.C_RECOVER * LANES])
+    fault = 1.0 if invalid >= Z[cf + sf.C_MAX_INVALID * LANES] else (0.0 if clear else fault)
+    fhz = Z[cf + sf.C_FILTER_HZ * LANES]
+    filtered = ffilt + Z[F_FILTER_A * LANES + b] * (f_raw - ffilt)
+    ffilt = filtered if (fhz > 0.0) & (not held) else (f_raw if fhz <= 0.0 else ffilt)
+    f_sup = ffilt
+    watch = Z[cf + sf.C_SUPERVISE * LANES] > 0.0
+    lost_n = lost_t + dt if f_sup < Z[cf + sf.C_F_LOST * LANES] else 0.0
+    to_app = (mode != sf.MODE_APPROACH) & (lost_n >= Z[cf + sf.C_T_LOST * LANES])
+    to_blend = (not to_app) & (mode == sf.MODE_APPROACH) & (f_sup >= Z[cf + sf.C_F_CONTACT * LANES])
+    mode_n = sf.MODE_APPROACH if to_app else (sf.MODE_BLEND if to_blend else mode)
+    engage_n = 0.0 if to_app else engage
+    app_new_n = 1.0 if to_app else app_new
+    blending = mode_n == sf.MODE_BLEND
+    t_blend = Z[cf + sf.C_T_BLEND * LANES]
+    engage_n = min(1.0, engage_n + dt / t_blend) if blending else engage_n
+    mode_n = sf.MODE_CONTACT if blending & (engage_n >= 1.0) else mode_n
+    lost_t = lost_n if watch else lost_t
+    mode = mode_n if watch else mode
+    engage = engage_n if watch else engage
+    app_new = app_new_n if watch else app_new
+    is_fault = fault > 0.0
+    approach = mode != sf.MODE_CONTACT
+    adapt = 0.0 if (held | is_fault | approach) else 1.0
+    # the plain controller: the measurement as it is
+    qu1, qu2, qdu1, qdu2 = (qu1, qu2, qdu1, qdu2) if sup else (qm1, qm2, qdm1, qdm2)
+    f_use = f_sup if sup else f_meas
+    adapt = adapt if sup else 1.0
+    engage = engage if sup else 1.0
+
+    # The controller's model at the joint state it uses (the same arm: the same function).
+    Tc = _terms(Z, b, qu1, qu2, qdu1, qdu2)
+    pxc, pyc = Tc[8], Tc[9]
+    v_app = Z[cf + sf.C_V_APPROACH * LANES]
+    depth = (0.0 + nh0 * pxc + nh1 * pyc) / np.sqrt(0.0 + nh0 * nh0 + nh1 * nh1)
+    app_ref = depth if approach & (app_new > 0.0) else app_ref
+    app_new = 0.0 if approach else app_new
+    app_ref = app_ref + v_app * dt if approach else app_ref
+    k_app = Z[cf + sf.C_K_APPROACH * LANES]
+    v_app = v_app + k_app * (app_ref - depth) if approach else v_app
+    v_app = v_app if sup else 0.0
+
+    # References at the lane's time (the pre-pass's rows).
+    ro = F_REF * LANES + b
+    fd, fd_dot, fd_ddot = Z[ro], Z[ro + LANES], Z[ro + 2 * LANES]
+    pd0, pd1 = Z[ro + 3 * LANES], Z[ro + 4 * LANES]
+    pdd0, pdd1 = Z[ro + 5 * LANES], Z[ro + 6 * LANES]
+    pddd0, pddd1 = Z[ro + 7 * LANES], Z[ro + 8 * LANES]
+
+    mu = Z[Ln.P_MU * LANES + b]
+    mu = mu if power else 1.0
+    beta, gamma = Z[Ln.P_BETA * LANES + b], Z[Ln.P_GAMMA * LANES + b]
+    k_f, eps = Z[Ln.P_KF * LANES + b], Z[Ln.P_EPS * LANES + b]
+    D00, D01 = Z[Ln.P_D00 * LANES + b], Z[Ln.P_D01 * LANES + b]
+    D10, D11 = Z[Ln.P_D10 * LANES + b], Z[Ln.P_D11 * LANES + b]
+    G0, G1 = Z[Ln.P_G_0 * LANES + b], Z[Ln.P_G_1 * LANES + b]
+    Gn0, Gn1 = Z[Ln.P_GN0 * LANES + b], Z[Ln.P_GN1 * LANES + b]
+    n00, n01 = Z[Ln.P_N00 * LANES + b], Z[Ln.P_N01 * LANES + b]
+    (u1, u2, thd0, thd1, nd0, nd1, dF_dot, s0, s1, _, _, _, _, jm) = adaptive_law_planar_blended(
+        Tc,
+        (qdu1, qdu2),
+        f_use,
+        (fd, fd_dot, fd_ddot, pd0, pd1, pdd0, pdd1, pddd0, pddd1),
+        (th0, th1),
+        (nh0, nh1),
+        dF,
+        (n00, n01),
+        (Z[Ln.P_ALPHA * LANES + b], beta, gamma, k_f, eps, mu, Z[Ln.P_R * LANES + b]),
+        (D00, D01, D10, D11),
+        (G0, G1),
+        (Gn0, Gn1),
+        adapt,
+        engage,
+        v_app,
+    )
+    singular = jm < law.SINGULARITY_TOL
+
+    # The defences on the law's output (safety.supervise_output), n = 2.
+    status = (sf.APPROACH if engage == 0.0 else sf.REENGAGE) if approach else sf.ADAPTING
+    bad = is_fault | singular | (not (_finite(u1) & _finite(u2)))
+    g1c, g2c = Tc[6], Tc[7]
+    safe1 = (g1c - D00 * qdu1) - D01 * qdu2
+    safe2 = (g2c - D10 * qdu1) - D11 * qdu2
+    safe_ok = _finite(safe1) & _finite(safe2)
+    safe1, safe2 = (safe1, safe2) if safe_ok else (0.0, 0.0)
+    u1s, u2s = (safe1, safe2) if bad else (u1, u2)
+    thd0s, thd1s = (thd0 * 0.0, thd1 * 0.0) if bad else (thd0, thd1)
+    nd0s, nd1s = (nd0 * 0.0, nd1 * 0.0) if bad else (nd0, nd1)
+    dF_dots = 0.0 if bad else dF_dot
+    status = sf.FAULT if bad else (sf.HOLD if held else status)
+    tc0, tc1 = Z[F_TAUC0 * LANES + b], Z[F_TAUC1 * LANES + b]
+    sat = (u1s > tc0) | (u1s < -tc0) | (u2s > tc1) | (u2s < -tc1)
+    u1s = tc0 if u1s > tc0 else (-tc0 if u1s < -tc0 else u1s)
+    u2s = tc1 if u2s > tc1 else (-tc1 if u2s < -tc1 else u2s)
+    dF_dots = 0.0 if sat & (Z[cf + sf.C_ANTIWINDUP * LANES] > 0.0) else dF_dots
+    status = sf.SATURATED if sat & (status == sf.ADAPTING) else status
+    leak = Z[cf + sf.C_LEAK * LANES]
+    leaking = (leak > 0.0) & (adapt > 0.0)
+    thr0, thr1 = Z[F_THREF0 * LANES + b], Z[F_THREF1 * LANES + b]
+    thd0s = thd0s - leak * (th0 - thr0) if leaking else thd0s
+    thd1s = thd1s - leak * (th1 - thr1) if leaking else thd1s
+    u1, u2 = (u1s, u2s) if sup else (u1, u2)
+    thd0, thd1 = (thd0s, thd1s) if sup else (thd0, thd1)
+    nd0, nd1 = (nd0s, nd1s) if sup else (nd0, nd1)
+    dF_dot = dF_dots if sup else dF_dot
+    code = status if sup else 0
+    th0_n, th1_n, nh0_n, nh1_n, dF_n = euler_update_planar(
+        (th0, th1), (nh0, nh1), dF, (thd0, thd1), (nd0, nd1), dF_dot, dt, (n00, n01), (Gn0, Gn1), eps
+    )
+
+    # The record (loop.fill_row: the truth at t, the estimates before the step) into the metrics.
+    df = f_true - fd
+    e_tan = -ns1 * (px - pd0) + ns0 * (py - pd1)
+    h, _, _ = law.force_shape(fd, fd_dot, fd_ddot, mu)
+    dx_d = tht0 * h
+    i_pot = potential(k_s, dx_true, mu_c) - potential(k_s, dx_d, mu_c) - fd * (dx_true - dx_d)
+    V, _ = lyapunov_planar(
+        (s0, s1),
+        (M00, M01, M11),
+        (D00, D01, D10, D11),
+        (G0, G1),
+        (Gn0, Gn1),
+        (ns0, ns1),
+        (nh0, nh1),
+        (tht0, 0.0 + ns0 * ps0 + ns1 * ps1),
+        (th0, th1),
+        dF,
+        dx_true - dx_d,
+        df,
+        i_pot,
+        k_f + 1.0,
+        beta,
+        gamma,
+    )
+    ab = 0.0 + nh0 * ns0 + nh1 * ns1
+    aa = 0.0 + nh0 * nh0 + nh1 * nh1
+    bb = 0.0 + ns0 * ns0 + ns1 * ns1
+    cang = min(max(ab / (np.sqrt(aa) * np.sqrt(bb)), -1.0), 1.0)
+
+    stop = alive & singular & (not sup)  # the plain controller stops at a singular J
+    record = alive & (not stop)
+    mz = Ln.Z_MET * LANES + b
+    first = Z[mz + L.MT_SAMPLES * LANES] == 0.0
+    dV = V - Z[mz + L.MT_V_LAST * LANES]
+    _set(Z, mz + L.MT_T_FIRST * LANES, t, record & first)
+    _set(Z, mz + L.MT_ANG_FIRST * LANES, cang, record & first)
+    _set(Z, mz + L.MT_V_FIRST * LANES, V, record & first)
+    later = record & (not first)
+    _set(Z, mz + L.MT_DV_NAN * LANES, 1.0, later & (dV != dV))
+    _max(Z, mz + L.MT_MAX_DV * LANES, dV, later)
+    _set(Z, mz + L.MT_V_LAST * LANES, V, record)
+    _set(Z, mz + L.MT_V_NAN * LANES, 1.0, record & (V != V))
+    _max(Z, mz + L.MT_MAX_ABS_V * LANES, abs(V), record)
+    _set(Z, mz + L.MT_T_LAST * LANES, t, record)
+    _set(Z, mz + L.MT_FORCE_SETTLE * LANES, t, record & (abs(df) >= Z[Ln.P_FBAND * LANES + b] * fd))
+    _set(Z, mz + L.MT_TAN_SETTLE * LANES, t, record & (abs(e_tan) >= Z[Ln.P_TBAND * LANES + b]))
+    _set(Z, mz + L.MT_NORMAL_SETTLE * LANES, t, record & (cang <= cos1))
+    _set(Z, mz + L.MT_ANG_LAST * LANES, cang, record)
+    _max(Z, mz + L.MT_MAX_DF * LANES, df, record)
+    _max(Z, mz + L.MT_MAX_ABS_DF_05 * LANES, abs(df), record & (t >= 0.5))
+    _set(Z, mz + L.MT_ETAN_LAST * LANES, e_tan, record)
+    lost = record & (not f_true > 0.0)
+    _set(Z, mz + L.MT_FIRST_LOST_T * LANES, t, lost & (Z[mz + L.MT_CONTACT_LOST * LANES] == 0.0))
+    _set(Z, mz + L.MT_CONTACT_LOST * LANES, 1.0, lost)
+    old = Z[mz + L.MT_MIN_F * LANES]
+    Z[mz + L.MT_MIN_F * LANES] = f_true if record & (f_true < old) else old
+    u_finite = _finite(u1) & _finite(u2)
+    _max(Z, mz + L.MT_MAX_ABS_U * LANES, abs(u1), record & u_finite)
+    _max(Z, mz + L.MT_MAX_ABS_U * LANES, abs(u2), record & u_finite)
+    _add(Z, mz + L.MT_NONFINITE_U * LANES, record & (not u_finite))
+    k_hat = (1.0 / abs(th0) if mu == 1.0 else abs(th0) ** (-mu)) if th0 > 0.0 else np.inf
+    _max(Z, mz + L.MT_MAX_KHAT * LANES, k_hat, record)
+    _set(Z, mz + L.MT_TH0_LAST * LANES, th0, record)
+    _set(Z, mz + L.MT_TH1_LAST * LANES, th1, record)
+    wrapped = Z[Ln.P_WRAPPED * LANES + b] > 0.0
+    _add(Z, mz + L.MT_NONFINITE_FMEAS * LANES, record & wrapped & (not _finite(f_meas)))
+    finite = (
+        _finite(f_true)
+        & _finite(e_tan)
+        & _finite(px)
+        & _finite(py)
+        & _finite(q1)
+        & _finite(q2)
+        & _finite(qd1)
+        & _finite(qd2)
+        & _finite(nh0)
+        & _finite(nh1)
+        & _finite(th0)
+        & _finite(th1)
+        & _finite(dF)
+    )
+    _add(Z, mz + L.MT_NONFINITE_SERIES * LANES, record & (not finite))
+    for c in range(L.N_STATUS):
+        _add(Z, mz + (L.MT_STATUS + c) * LANES, record & (code == c))
+    Z[Ln.Z_RT * LANES + b], Z[Ln.Z_RDF * LANES + b], Z[Ln.Z_RFD * LANES + b] = t, df, fd
+    Z[Ln.Z_RANG * LANES + b], Z[Ln.Z_RET * LANES + b] = cang, e_tan
+    Z[Ln.Z_REC * LANES + b] = 1.0 if record else 0.0
+    _add(Z, mz + L.MT_SAMPLES * LANES, record)
+    _set(Z, Ln.Z_OUTCOME * LANES + b, float(L.OUT_SINGULAR), stop)
+    _set(Z, Ln.Z_JM * LANES + b, jm, stop)
+    _set(Z, Ln.Z_QS1 * LANES + b, qm1, stop)
+    _set(Z, Ln.Z_QS2 * LANES + b, qm2, stop)
+    _set(Z, Ln.Z_TSTOP * LANES + b, t, stop)
+    last = t >= duration - 1e-9
+    done = record & last
+    _set(Z, Ln.Z_TSTOP * LANES + b, t, done)
+    _set(Z, Ln.Z_ALIVE * LANES + b, 0.0, stop | done)
+    _set(Z, Ln.Z_TH0 * LANES + b, th0_n, record)
+    _set(Z, Ln.Z_TH1 * LANES + b, th1_n, record)
+    _set(Z, Ln.Z_NH0 * LANES + b, nh0_n, record)
+    _set(Z, Ln.Z_NH1 * LANES + b, nh1_n, record)
+    _set(Z, Ln.Z_DF * LANES + b, dF_n, record)
+    # the supervisor's memory (written only for the supervised controller that recorded)
+    keep = record & sup
+    _set(Z, so + sf.S_FFILT * LANES, ffilt, keep)
+    _set(Z, so + sf.S_FLAST * LANES, flast, keep)
+    _set(Z, so + sf.S_INVALID * LANES, invalid, keep)
+    _set(Z, so + sf.S_VALID * LANES, valid, keep)
+    _set(Z, so + sf.S_LOST_T * LANES, lost_t, keep)
+    _set(Z, so + sf.S_MODE * LANES, mode, keep)
+    _set(Z, so + sf.S_ENGAGE * LANES, engage, keep)
+    _set(Z, so + sf.S_FAULT * LANES, fault, keep)
+    _set(Z, so + sf.S_INIT * LANES, 1.0, keep)
+    _set(Z, so + sf.S_APP_NEW * LANES, app_new, keep)
+    _set(Z, so + sf.S_APP_REF * LANES, app_ref, keep)
+    _set(Z, F_QL1 * LANES + b, ql1, keep)
+    _set(Z, F_QL2 * LANES + b, ql2, keep)
+    _set(Z, F_QDL1 * LANES + b, qdl1, keep)
+    _set(Z, F_QDL2 * LANES + b, qdl2, keep)
+    # The torque the plant gets (plants.sensors.Saturated), the terms and surface its first
+    # stage reuses.
+    tau0, tau1 = Z[Ln.P_TAU0 * LANES + b], Z[Ln.P_TAU1 * LANES + b]
+    Z[Ln.Z_UA1 * LANES + b] = tau0 if u1 > tau0 else (-tau0 if u1 < -tau0 else u1)
+    Z[Ln.Z_UA2 * LANES + b] = tau1 if u2 > tau1 else (-tau1 if u2 < -tau1 else u2)
+    zt = Ln.Z_TERMS * LANES + b
+    Z[zt], Z[zt + LANES], Z[zt + 2 * LANES], Z[zt + 3 * LANES] = M00, M01, M11, C00
+    Z[zt + 4 * LANES], Z[zt + 5 * LANES], Z[zt + 6 * LANES], Z[zt + 7 * LANES] = C01, C10, g1, g2
+    Z[zt + 8 * LANES], Z[zt + 9 * LANES], Z[zt + 10 * LANES], Z[zt + 11 * LANES] = px, py, J00, J01
+    Z[zt + 12 * LANES], Z[zt + 13 * LANES] = J10, J11
+    Z[F_SNS0 * LANES + b], Z[F_SNS1 * LANES + b] = ns0, ns1
+    Z[F_SPS0 * LANES + b], Z[F_SPS1 * LANES + b] = ps0, ps1
+    Z[F_SK * LANES + b] = k_s
+
+
+@njit(inline="always", error_model="numpy")
+def _plant_stage(Z, b, step, stage, final, substeps, k, dt, power):
+    """One stage of one RK4 step of eq (3) over hs = h / substeps for lane b
+    (loop.rk4_advance: the surface and stiffness at the stage's time; the first stage of the
+    first step reuses the sample's terms and surface). The stage derivative goes into the K
+    rows for the next stage, and into the ACC rows in rk4_advance's order ((k1 + 2 k2) + 2 k3)
+    + k4; after the fourth stage the state advances, and after the last step the lane's clock
+    (loop.closed_loop's rule) and the divergence test. The stages are one loop over the lanes
+    each, so that each kernel here is inlined once (numba copies what it inlines)."""
+    go = Z[Ln.Z_ALIVE * LANES + b] > 0.0
+    t, h = Z[F_T * LANES + b], Z[F_H * LANES + b]
+    hs = h / substeps
+    ti = t + step * hs
+    x0, x1 = Z[Ln.Z_Q1 * LANES + b], Z[Ln.Z_Q2 * LANES + b]
+    x2, x3 = Z[Ln.Z_QD1 * LANES + b], Z[Ln.Z_QD2 * LANES + b]
+    ua1, ua2 = Z[Ln.Z_UA1 * LANES + b], Z[Ln.Z_UA2 * LANES + b]
+    ko = F_K0 * LANES + b
+    kp0, kp1, kp2, kp3 = Z[ko], Z[ko + LANES], Z[ko + 2 * LANES], Z[ko + 3 * LANES]
+    c = hs if stage == 3 else 0.5 * hs
+    y0, y1, y2, y3 = (
+        (x0, x1, x2, x3) if stage == 0 else (x0 + c * kp0, x1 + c * kp1, x2 + c * kp2, x3 + c * kp3)
+    )
+    ts = ti if stage == 0 else (ti + hs if stage == 3 else ti + 0.5 * hs)
+    if stage == 0 and step == 0:
+        zt = Ln.Z_TERMS * LANES + b
+        T = (
+            Z[zt],
+            Z[zt + LANES],
+            Z[zt + 2 * LANES],
+            Z[zt + 3 * LANES],
+            Z[zt + 4 * LANES],
+            Z[zt + 5 * LANES],
+            Z[zt + 6 * LANES],
+            Z[zt + 7 * LANES],
+            Z[zt + 8 * LANES],
+            Z[zt + 9 * LANES],
+            Z[zt + 10 * LANES],
+            Z[zt + 11 * LANES],
+            Z[zt + 12 * LANES],
+            Z[zt + 13 * LANES],
+        )
+        sn0, sn1 = Z[F_SNS0 * LANES + b], Z[F_SNS1 * LANES + b]
+        sp0, sp1, sk = Z[F_SPS0 * LANES + b], Z[F_SPS1 * LANES + b], Z[F_SK * LANES + b]
+    else:
+        T = _terms(Z, b, y0, y1, y2, y3)[:14]
+        sn0, sn1, sp0, sp1, sk, _ = _surface(Z, b, ts)
+    a0, a1 = _accel(Z, b, T, y2, y3, ua1, ua2, sn0, sn1, sp0, sp1, sk, power)
+    Z[ko], Z[ko + LANES], Z[ko + 2 * LANES], Z[ko + 3 * LANES] = y2, y3, a0, a1
+    ao = F_ACC0 * LANES + b
+    acc0, acc1, acc2, acc3 = Z[ao], Z[ao + LANES], Z[ao + 2 * LANES], Z[ao + 3 * LANES]
+    w = 1.0 if stage == 0 or stage == 3 else 2.0
+    acc0, acc1 = (y2, y3) if stage == 0 else (acc0 + w * y2, acc1 + w * y3)
+    acc2, acc3 = (a0, a1) if stage == 0 else (acc2 + w * a0, acc3 + w * a1)
+    Z[ao], Z[ao + LANES], Z[ao + 2 * LANES], Z[ao + 3 * LANES] = acc0, acc1, acc2, acc3
+    # After the fourth stage the state advances; after the last step's, the clock (a clipped
+    # last period ends at the duration, a jittered one where its draw puts it) and the
+    # divergence test. Every store a select: a branch around a store keeps the loop scalar.
+    adv = go & (stage == 3)
+    w6 = hs / 6.0
+    n0, n1, n2, n3 = x0 + w6 * acc0, x1 + w6 * acc1, x2 + w6 * acc2, x3 + w6 * acc3
+    _set(Z, Ln.Z_Q1 * LANES + b, n0, adv)
+    _set(Z, Ln.Z_Q2 * LANES + b, n1, adv)
+    _set(Z, Ln.Z_QD1 * LANES + b, n2, adv)
+    _set(Z, Ln.Z_QD2 * LANES + b, n3, adv)
+    t_next = (k + 1) * dt if (Z[F_JIT * LANES + b] == 0.0) & (h == dt) else t + h
+    _set(Z, F_T * LANES + b, t_next, adv & final)
+    vmax = Z[Ln.P_VMAX * LANES + b]
+    ok = _finite(n0) & _finite(n1) & _finite(n2) & _finite(n3) & (abs(n2) < vmax) & (abs(n3) < vmax)
+    diverged = adv & final & (not ok)
+    _set(Z, Ln.Z_OUTCOME * LANES + b, float(L.OUT_DIVERGED), diverged)
+    _set(Z, Ln.Z_TSTOP * LANES + b, t_next, diverged)
+    _set(Z, Ln.Z_ALIVE * LANES + b, 0.0, diverged)
+
+
+@njit(inline="always", error_model="numpy")
+def _prepass(Z, S, FR, PR, scr, k, dt, duration, shared):
+    """Per lane, the period's inputs that are not arithmetic: the sensor draws of sample k
+    (plants.sensors.sensor_reading's, made only where enabled), the NaN bursts, the period h
+    (loop.closed_loop's jitter and clipping) and the references at the lane's time (once for
+    the block when ``shared``)."""
+    for b in range(LANES):
+        dnf, dsp, drop, dv1, dv2 = 0.0, 0.0, 0.0, 0.0, 0.0
+        if Z[F_SENSED * LANES + b] > 0.0:
+            seed = int(S[b, S_SEED])
+            noise, spike_p = S[b, S_SP + sn.SP_NOISE], S[b, S_SP + sn.SP_SPIKE_P]
+            if noise > 0.0:
+                dnf = noise * sn.normal_draw(seed, k, sn.NORMAL_FORCE)
+            if spike_p > 0.0 and sn.uniform_draw(seed, k, sn.UNIFORM_SPIKE) < spike_p:
+                sign = 1.0 if sn.uniform_draw(seed, k, sn.UNIFORM_SPIKE_SIGN) < 0.5 else -1.0
+                dsp = S[b, S_SP + sn.SP_SPIKE_MAG] * sign
+            p_drop = S[b, S_SP + sn.SP_DROPOUT]
+            dropped = p_drop > 0.0 and sn.uniform_draw(seed, k, sn.UNIFORM_DROPOUT) < p_drop
+            for j in range(int(S[b, S_NB])):
+                first, count = S[b, S_BURSTS + 2 * j], S[b, S_BURSTS + 2 * j + 1]
+                if first <= k < first + count:
+                    dropped = True
+            drop = 1.0 if dropped else 0.0
+            vel = S[b, S_SP + sn.SP_VEL_STD]
+            if vel > 0.0:
+                dv1 = vel * sn.normal_draw(seed, k, sn.NORMAL_VELOCITY)
+                dv2 = vel * sn.normal_draw(seed, k, sn.NORMAL_VELOCITY + 1)
+        Z[F_DNF * LANES + b], Z[F_DSP * LANES + b], Z[F_DROP * LANES + b] = dnf, dsp, drop
+        Z[F_DV1 * LANES + b], Z[F_DV2 * LANES + b] = dv1, dv2
+        t, jit = Z[F_T * LANES + b], S[b, S_JIT]
+        if jit != 0:
+            h = dt * (1.0 + jit * (2.0 * sn.uniform_draw(int(S[b, S_JSEED]), k, sn.JITTER_STREAM) - 1.0))
+        else:
+            h = dt
+        Z[F_H * LANES + b] = min(h, duration - t) if duration - t > 1e-9 else h
+        if b == 0 or not shared:
+            reference_at(FR[b], t, scr[0:1], scr[1:2], scr[2:3])
+            reference_at(PR[b], t, scr[3:5], scr[5:7], scr[7:9])
+        ro = F_REF * LANES + b
+        Z[ro], Z[ro + LANES], Z[ro + 2 * LANES] = scr[0], scr[1], scr[2]  # f_d, f_d', f_d''
+        Z[ro + 3 * LANES], Z[ro + 4 * LANES] = scr[3], scr[4]  # p_d
+        Z[ro + 5 * LANES], Z[ro + 6 * LANES] = scr[5], scr[6]  # p_d'
+        Z[ro + 7 * LANES], Z[ro + 8 * LANES] = scr[7], scr[8]  # p_d''
+
+
+@njit(cache=True, nogil=True, error_model="numpy", _nrt=False)
+def run_block(Z, S, FR, PR, scr, dt, duration, substeps, window, cos1, delay, shared):
+    """Advance a block of LANES runs to their ends (or stops). Z: the rows of :data:`N_ROWS`,
+    the metrics ring (window * RING_COLS rows), the delay line (delay + 1 rows); S, FR, PR the
+    side arrays of :func:`arrays`, scr (9,) scratch. The force-law exponent is 1 in every lane
+    (:func:`lane_support`), folded in, so that the lane loop holds no call. Returns the periods
+    run. (One entry point, the loop written in it: each level of numba's inlining copies what
+    it inlines, and this function is large.)"""
+    power = False
+    k = 0
+    d0 = N_ROWS + window * L.RING_COLS
+    dl = delay + 1
+    while True:
+        _prepass(Z, S, FR, PR, scr, k, dt, duration, shared)
+        fresh = delay == 0 or k == 0  # the first reading until the line fills (sensor_reading)
+        if not fresh:
+            rd = (d0 + max(0, k - delay) % dl) * LANES
+            for b in range(LANES):
+                Z[F_FDEL * LANES + b] = Z[rd + b]
+        later = 0 if fresh else 1
+        for b in range(LANES):
+            _control(Z, b, dt, duration, cos1, later, power)
+        ring0 = (N_ROWS + (k % window) * L.RING_COLS) * LANES
+        for b in range(LANES):
+            Ln._ring(Z, b, ring0)
+        if delay > 0:
+            wr = (d0 + k % dl) * LANES
+            for b in range(LANES):
+                Z[wr + b] = Z[F_FNOW * LANES + b]
+        alive = 0.0
+        for b in range(LANES):
+            alive += Z[Ln.Z_ALIVE * LANES + b]
+        if alive == 0.0:
+            break
+        for step in range(substeps):
+            final = step == substeps - 1
+            for stage in range(4):
+                for b in range(LANES):
+                    _plant_stage(Z, b, step, stage, final, substeps, k, dt, power)
+        k += 1
+    return k + 1
+
+
+def warm_up() -> None:
+    """Load (or compile) this loop's compiled functions before threads race for them."""
+    Ln.warm_up(plain=False, power=False)
+    if not run_block.signatures:
+        Z = np.zeros((N_ROWS + L.RING_COLS + 1) * LANES)
+        S = np.zeros((LANES, side_len(0)))
+        FR, PR = np.zeros((LANES, 1, L.term_len(1))), np.zeros((LANES, 1, L.term_len(2)))
+        run_block(Z, S, FR, PR, np.zeros(9), 1.0, 0.0, 1, 1, 0.0, 0, True)

@@ -1,0 +1,206 @@
+"""The vectorised loop beyond the plain case (adaptive_contact.fast.lanes_full) against the
+per-run compiled loop: sensors, the supervisor, contact events, jitter, delay lines and every
+reference kind, metric by metric (the tolerances of tests/test_lanes.py: 1e-9 relative with
+floors; outcomes, sample counts, status counts and settling times equal)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import adaptive_contact as ac
+from adaptive_contact.fast import blocks as fb
+from adaptive_contact.fast import compile_setup, lanes, lanes_full
+from test_lanes import assert_same_metrics, both, paper, rows
+
+pytestmark = pytest.mark.usefixtures("compiled_loop")
+
+PLANAR = (
+    "contact-break",
+    "nan-burst",
+    "noisy-sensor",
+    "rotating-surface",
+    "stiffness-jump",
+    "stiffness-rise",
+)
+
+
+def _blocks(setups):
+    probs = [compile_setup(s) for s in setups]
+    return fb.plan(probs), probs
+
+
+def test_every_shipped_planar_scenario_runs_in_the_lanes_and_equals_the_per_run_loop():
+    setups = [ac.build(ac.load_scenario(n, {"simulation.mode": "sampled"})) for n in PLANAR]
+    (blocks, rest), probs = _blocks(setups)
+    assert rest == [] and all(fb.block_key(probs[b[0]])[0] == "full" for b in blocks)
+    vec, per_run = both(setups)
+    for name, got, want in zip(PLANAR, vec, per_run, strict=True):
+        assert got["samples"] == 10001, name
+        assert_same_metrics(got, want)
+    counts = dict(zip(PLANAR, (m["status_counts"] for m in vec), strict=True))
+    assert counts["contact-break"].get("approach", 0) > 0 and counts["contact-break"].get("reengage", 0) > 0
+    assert counts["nan-burst"].get("hold_invalid", 0) == 20
+
+
+FAULTS = [
+    {"sensors.force.noise_std": 0.3, "sensors.seed": 4},
+    {"sensors.force.bias": 0.4},
+    {"sensors.force.spike_prob": 0.02, "sensors.force.spike_magnitude": 3.0, "sensors.seed": 2},
+    {"sensors.force.resolution": 0.05},
+    {"sensors.force.dropout_prob": 0.01, "sensors.seed": 9, "safety.max_invalid": 5},
+    {
+        "sensors.force.nan_bursts": [[0.3, 8], [1.1, 60]],
+        "safety.max_invalid": 40,
+        "safety.recover_samples": 5,
+    },
+    {"sensors.encoder.resolution": 1e-4},
+    {"sensors.encoder.velocity_noise_std": 0.01, "sensors.seed": 5},
+    {"safety.force_filter_hz": 20.0, "sensors.force.noise_std": 0.2},
+    {"safety.tau_max": 4.0},
+    {"safety.tau_max": 4.0, "safety.anti_windup": False},
+    {"safety.leakage": 0.5, "estimates.stiffness": 2e4},
+    {
+        "surface.events": [{"type": "shift", "start": 0.6, "duration": 0.3, "distance": 0.004}],
+        "safety.blend_time": 0.02,
+    },
+    {"surface.events": [{"type": "rotation", "start": 0.2, "duration": 1.0, "rate_deg_s": -8.0}]},
+    {
+        "surface.events": [
+            {"type": "rotation", "start": 0.1, "duration": 0.5, "rate_deg_s": 6.0, "pivot": [0.5, 0.3]}
+        ]
+    },
+    {
+        "surface.events": [
+            {"type": "stiffness", "time": 0.4, "stiffness": 3e3},
+            {"type": "stiffness", "time": 1.2, "stiffness": 2e4},
+        ]
+    },
+    {"actuators.tau_max": 5.0, "sensors.force.noise_std": 0.1},
+    {"safety.supervise_contact": False, "sensors.force.noise_std": 0.1},
+]
+
+
+def test_a_block_whose_lanes_all_have_different_faults_equals_the_per_run_loop():
+    base = {"safety.max_invalid": 50}
+    setups = [paper({**base, **f}, duration=2.0) for f in FAULTS]
+    setups.append(paper(duration=2.0))  # the plain case, in the same block
+    setups[-1] = paper({"sensors.force.bias": 0.0}, duration=2.0)
+    (blocks, rest), probs = _blocks(setups)
+    assert rest == [] and len(blocks) == 1 and len(blocks[0]) == len(setups)
+    vec, per_run = both(setups)
+    for f, got, want in zip(FAULTS + [{}], vec, per_run, strict=True):
+        assert got["outcome"] == want["outcome"], f
+        assert_same_metrics(got, want)
+    # the faults did what they say
+    statuses = [m["status_counts"] for m in vec]
+    assert statuses[FAULTS.index({"safety.tau_max": 4.0})].get("saturated", 0) > 0
+    assert statuses[4].get("hold_invalid", 0) > 0
+    # 68 NaN readings: held, then a fault after 40 in a row, cleared 5 valid readings later
+    assert statuses[5]["hold_invalid"] == 8 + 39 and statuses[5]["fault"] == 60 - 39 + 4
+
+
+@pytest.mark.parametrize("delay", [1, 3, 17])
+def test_delay_lines_equal_the_per_run_loop(delay):
+    setups = [
+        paper(
+            {"sensors.force.delay_samples": delay, "sensors.force.noise_std": s, "sensors.seed": i},
+            duration=1.5,
+        )
+        for i, s in enumerate((0.0, 0.1, 0.4))
+    ]
+    (blocks, rest), _ = _blocks(setups)
+    assert rest == [] and len(blocks) == 1
+    vec, per_run = both(setups)
+    for got, want in zip(vec, per_run, strict=True):
+        assert_same_metrics(got, want)
+
+
+def test_jittered_lanes_keep_their_own_clocks():
+    setups = [
+        paper({"simulation.jitter": j, "simulation.seed": s, "sensors.force.noise_std": 0.1}, duration=1.3)
+        for j, s in ((0.05, 1), (0.2, 2), (0.4, 3), (0.4, 4))
+    ]
+    setups.append(paper({"simulation.jitter": 0.3, "simulation.duration": 0.9}, duration=0.9))
+    (blocks, rest), _ = _blocks(setups)
+    assert rest == []
+    vec, per_run = both(setups)
+    assert len({m["samples"] for m in vec}) > 2  # the clocks drift apart: different sample counts
+    for got, want in zip(vec, per_run, strict=True):
+        assert_same_metrics(got, want)
+
+
+def test_minimum_jerk_and_piecewise_references_equal_the_per_run_loop_and_the_reference_path():
+    refs = [
+        {"reference.force": {"type": "min_jerk", "start": 4.0, "end": 9.0, "duration": 0.6, "t0": 0.2}},
+        {
+            "reference.force": {
+                "type": "piecewise_linear",
+                "times": [0.0, 0.5, 1.0, 1.4],
+                "values": [4.0, 8.0, 8.0, 6.0],
+            }
+        },
+        {
+            "reference.position": {
+                "type": "piecewise_linear",
+                "times": [0.2, 0.9, 1.6],
+                "values": [[0.54, 0.30], [0.56, 0.31], [0.55, 0.33]],
+            }
+        },
+    ]
+    setups = [paper({**r, "sensors.force.noise_std": 0.05}, duration=1.8) for r in refs]
+    (blocks, rest), probs = _blocks(setups)
+    assert rest == [] and len(blocks) == 3  # each its own references: a block each
+    vec, per_run = both(setups)
+    for got, want in zip(vec, per_run, strict=True):
+        assert_same_metrics(got, want)
+    # the per-run loop's piecewise reference is the readable one's, sample by sample
+    setup = paper(refs[1], duration=1.8)
+    fast = ac.run(setup, engine="compiled").result
+    slow = ac.run(setup, engine="reference").result
+    assert np.array_equal(fast.f_d, slow.f_d)
+    assert np.max(np.abs(fast.f - slow.f)) < 1e-9
+
+
+def test_what_stays_outside_the_lanes_is_told_why():
+    cases = {
+        "planar arm only": ac.build(ac.load_scenario("cartesian3d", {"simulation.mode": "sampled"})),
+        "mu != 1": paper(
+            {"contact.exponent": 1.5, "controller.mu": 1.5, "sensors.force.noise_std": 0.1}, 0.5
+        ),
+        "2 rotation events at most": paper(
+            {
+                "surface.events": [
+                    {"type": "rotation", "start": s, "duration": 0.1, "rate_deg_s": 1.0}
+                    for s in (0.1, 0.2, 0.3)
+                ]
+            },
+            0.5,
+        ),
+    }
+    for what, setup in cases.items():
+        reason = fb.lane_support(compile_setup(setup))
+        assert reason is not None and what in reason, (what, reason)
+    vec, per_run = both(list(cases.values()))
+    for got, want in zip(vec, per_run, strict=True):
+        assert_same_metrics(got, want)
+
+
+def test_a_sensed_runs_result_does_not_depend_on_its_block_mates():
+    target = paper(
+        {"sensors.force.noise_std": 0.2, "sensors.seed": 11, "safety.force_filter_hz": 30.0}, duration=1.0
+    )
+    others = [
+        paper({"sensors.force.noise_std": 0.2, "sensors.seed": s}, duration=1.0) for s in range(lanes.LANES)
+    ]
+    alone = rows([target])[0]
+    first = rows([target] + others)[0]
+    last = rows(others + [target])[-1]
+    assert alone == first == last
+
+
+def test_the_block_layout_keeps_the_full_rows_before_the_rings():
+    assert lanes_full.N_ROWS > lanes.N_ROWS
+    Z, S, FR, PR, scr = fb.full_arrays([compile_setup(paper({"sensors.force.delay_samples": 2}, 0.2))])
+    window = fb.block_key(compile_setup(paper(duration=0.2)))[4]
+    assert Z.size == (lanes_full.N_ROWS + window * 5 + 3) * lanes.LANES
