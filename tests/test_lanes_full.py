@@ -10,8 +10,9 @@ import pytest
 
 import adaptive_contact as ac
 from adaptive_contact.fast import blocks as fb
-from adaptive_contact.fast import compile_setup, lanes, lanes_full
-from test_lanes import assert_same_metrics, both, paper, rows
+from adaptive_contact.fast import compile_setup, lanes, lanes_full, run_fast_batch
+from test_lanes import assert_same_metrics, paper
+from test_lanes import rows as _rows
 
 pytestmark = pytest.mark.usefixtures("compiled_loop")
 
@@ -23,6 +24,20 @@ PLANAR = (
     "stiffness-jump",
     "stiffness-rise",
 )
+
+
+def rows(setups, **kw):
+    return _rows(setups, **kw)
+
+
+def both(setups):
+    """(the lanes engine's rows, the per-run loop's), every covered set-up checked to have run in
+    a block (a block that raised would have gone to the per-run loop)."""
+    records = run_fast_batch(setups)
+    covered = [fb.lane_support(compile_setup(s)) is None for s in setups]
+    engines = [r.engine for r in records]
+    assert all(e == "lanes" for e, c in zip(engines, covered, strict=True) if c), engines
+    return _rows(setups), _rows(setups, vectorize=False)
 
 
 def _blocks(setups):

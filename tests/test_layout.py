@@ -205,3 +205,36 @@ def test_the_planar_kernels_compute_what_the_array_kernels_compute(seed):
     want = simulation.lyapunov_terms(s, M, *vectors, x["dF"], *scalars, True)
     got = _planar.lyapunov_planar(_t(s), (M[0, 0], M[0, 1], M[1, 1]), *map(_t, vectors), x["dF"], *scalars)
     assert got == tuple(want)
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_the_blended_planar_law_computes_what_the_supervised_step_computes(seed):
+    """adaptive_law_planar_blended against law.adaptive_law_into with the supervisor's adapt,
+    engage and approach speed, bit for bit: frozen adaptation, blending, a singular J."""
+    rng = np.random.default_rng(100 + seed)
+    x = _law_inputs(rng, project=seed % 2 == 1)
+    adapt, engage = (1.0, 1.0) if seed < 2 else (float(seed % 3 == 0), (0.0, 0.4, 1.0)[seed % 3])
+    v_app = 0.0 if seed < 2 else 0.002 + rng.random()
+    if seed == 7:  # q2 = 0: the arm stretched out, J singular
+        x["terms"] = PlanarTwoLink().terms(np.array([0.4, 0.0]), x["qd"])
+    M, C, g, p, J, Jdot = x["terms"]
+    out = tuple(np.empty(2) for _ in range(6))
+    work = np.empty(law.law_work_shape(2, 2))
+    args = (x["theta"], x["nh"], x["dF"], x["n0"], x["gains"], x["D"], x["Gamma"], x["Gamma_n"])
+    blend = (adapt, engage, v_app, law.square_resolution(2))
+    dF_dot, jm = law.adaptive_law_into(out, work, x["terms"], x["qd"], x["f"], x["refs"], *args, *blend)
+    assert (jm < law.SINGULARITY_TOL) == (seed == 7)
+    terms = (M[0, 0], M[0, 1], M[1, 1], C[0, 0], C[0, 1], C[1, 0], *g, *p, *_t(J), *_t(Jdot))
+    got = _planar.adaptive_law_planar_blended(
+        terms,
+        _t(x["qd"]),
+        x["f"],
+        tuple(np.concatenate([np.ravel(r) for r in x["refs"]])),
+        *[v if np.ndim(v) == 0 else _t(v) for v in args],
+        adapt,
+        engage,
+        v_app,
+    )
+    u, th_dot, n_dot, s, prd, prdd = out
+    want = (*u, *th_dot, *n_dot, dF_dot, *s, *prd, *prdd, jm)
+    assert all(a == b or (np.isnan(a) and np.isnan(b)) for a, b in zip(got, want, strict=True))

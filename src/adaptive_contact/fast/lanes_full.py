@@ -524,7 +524,7 @@ def _control(Z, b, dt, duration, cos1, delay, power):
 
 
 @njit(inline="always", error_model="numpy")
-def _plant_stage(Z, b, step, stage, final, substeps, k, dt, power):
+def _plant_stage(Z, b, step, stage, reuse, final, substeps, k, dt, power):
     """One stage of one RK4 step of eq (3) over hs = h / substeps for lane b
     (loop.rk4_advance: the surface and stiffness at the stage's time; the first stage of the
     first step reuses the sample's terms and surface). The stage derivative goes into the K
@@ -546,7 +546,7 @@ def _plant_stage(Z, b, step, stage, final, substeps, k, dt, power):
         (x0, x1, x2, x3) if stage == 0 else (x0 + c * kp0, x1 + c * kp1, x2 + c * kp2, x3 + c * kp3)
     )
     ts = ti if stage == 0 else (ti + hs if stage == 3 else ti + 0.5 * hs)
-    if stage == 0 and step == 0:
+    if reuse:  # (a loop-invariant flag, so that LLVM takes the branch out of the lane loop)
         zt = Ln.Z_TERMS * LANES + b
         T = (
             Z[zt],
@@ -679,8 +679,9 @@ def run_block(Z, S, FR, PR, scr, dt, duration, substeps, window, cos1, delay, sh
         for step in range(substeps):
             final = step == substeps - 1
             for stage in range(4):
+                reuse = stage == 0 and step == 0
                 for b in range(LANES):
-                    _plant_stage(Z, b, step, stage, final, substeps, k, dt, power)
+                    _plant_stage(Z, b, step, stage, reuse, final, substeps, k, dt, power)
         k += 1
     return k + 1
 
