@@ -459,16 +459,17 @@ def test_the_sweep_default_engine_is_auto_and_each_row_names_its_engine(tmp_path
         base = "paper"
         [overrides]
         "simulation.duration" = 0.05
+        "sensors.force.noise_std" = 0.1
         [[grid]]
-        field = "simulation.jitter"
-        values = [0.0, 0.1]
+        field = "contact.exponent"
+        values = [1.0, 1.5]
         """,
     )
     res = CliRunner().invoke(app, ["sweep", str(path), "--out", str(tmp_path / "o"), "--workers", "1"])
     assert res.exit_code == 0, res.output
     assert json.loads((tmp_path / "o" / "manifest.json").read_text())["engine"] == "auto"
     cols = campaign.read_results(tmp_path / "o").to_pydict()
-    # the vectorised loop covers no timing jitter: that cell runs in the per-run compiled loop
+    # the vectorised loop covers mu != 1 with sensors in no block: that cell runs per run
     assert cols["engine"] == ["lanes", "compiled"]
 
 

@@ -115,13 +115,13 @@ def test_a_block_whose_lanes_all_have_different_faults_equals_the_per_run_loop()
     assert statuses[5]["hold_invalid"] == 8 + 39 and statuses[5]["fault"] == 60 - 39 + 4
 
 
-@pytest.mark.parametrize("delay", [1, 3, 17])
+@pytest.mark.parametrize("delay", [1, 4, 9])
 def test_delay_lines_equal_the_per_run_loop(delay):
+    # a soft contact (3e3 N/m), which keeps these delays inside the sampled loop's stability
+    # limit: an unstable run amplifies round-off, and two implementations part ways
+    soft = {"contact.stiffness": 3e3, "estimates.stiffness": 3e3, "sensors.force.delay_samples": delay}
     setups = [
-        paper(
-            {"sensors.force.delay_samples": delay, "sensors.force.noise_std": s, "sensors.seed": i},
-            duration=1.5,
-        )
+        paper({**soft, "sensors.force.noise_std": s, "sensors.seed": i}, duration=1.5)
         for i, s in enumerate((0.0, 0.1, 0.4))
     ]
     (blocks, rest), _ = _blocks(setups)

@@ -378,3 +378,33 @@ def test_a_batch_on_the_mujoco_engine_runs_each_variant_on_mujoco_in_worker_proc
         alone = run(setup, SampledData(1000.0), engine="reference", plant=mujoco_plant_for(setup))
         assert r["outcome"] == alone.outcome.value
         assert r["max_abs_torque_Nm"] == pytest.approx(alone.metrics["max_abs_torque_Nm"], rel=1e-9)
+
+
+def test_the_mujoco_engine_takes_friction_to_its_workers(tmp_path):
+    """MujocoEngine(friction=0.3) (`sweep --engine mujoco --friction 0.3`): each row equals the
+    single run on a MuJoCo plant with that friction, and differs from the frictionless one."""
+    from adaptive_contact import SampledData, batch, run
+    from adaptive_contact.errors import ScenarioError
+    from adaptive_contact.plants.mujoco_plant import mujoco_plant_for
+
+    variants = [{"simulation.mode": "sampled", "simulation.duration": 0.4, "surface.angle_deg": 110.0}]
+    engine = batch.MujocoEngine(friction=0.3)
+    assert batch.engine_name(engine) == "mujoco(friction=0.3)"
+    out = batch.run_batch("paper", variants, engine=engine, workers=2, chunk_size=1)
+    setup = build(load_scenario("paper", variants[0]))
+    rough = run(setup, SampledData(1000.0), engine="compiled", plant=mujoco_plant_for(setup, friction=0.3))
+    smooth = run(setup, SampledData(1000.0), engine="compiled", plant=mujoco_plant_for(setup))
+    row = out.rows[0]
+    assert row["engine"] == "compiled"
+    assert row["final_abs_tangential_error_m"] == rough.metrics["final_abs_tangential_error_m"]
+    assert row["final_abs_tangential_error_m"] != smooth.metrics["final_abs_tangential_error_m"]
+    with pytest.raises(ScenarioError, match="friction must be a number >= 0"):
+        batch.MujocoEngine(friction=-1.0)
+    from typer.testing import CliRunner
+
+    from adaptive_contact.cli import app
+
+    res = CliRunner().invoke(
+        app, ["sweep", "paper_angles", "--out", str(tmp_path / "s"), "--friction", "0.3"]
+    )
+    assert res.exit_code == 2 and "needs --engine mujoco" in res.output

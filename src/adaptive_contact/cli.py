@@ -483,9 +483,14 @@ def sweep(
         typer.Option(
             help="'auto' (the fastest engine that runs each set-up, recorded per run in the table's "
             "engine column), 'reference', 'compiled', 'lanes' (compiled, vectorised across runs, "
-            "metrics only), 'mujoco' (every run on the MuJoCo plant, frictionless) or package.module:function"
+            "metrics only), 'mujoco' (every run on the MuJoCo plant; see --friction) or "
+            "package.module:function"
         ),
     ] = "auto",
+    friction: Annotated[
+        float | None,
+        typer.Option(help="Coulomb friction of the MuJoCo contact (--engine mujoco only; default 0)"),
+    ] = None,
     chunk_size: Annotated[int | None, typer.Option(help="runs per batch (one Parquet part each)")] = None,
     progress: Annotated[bool, typer.Option(help="show a progress bar with an ETA")] = True,
     dry_run: Annotated[bool, typer.Option("--dry-run", help="count the runs, run nothing")] = False,
@@ -498,6 +503,15 @@ def sweep(
         n_runs = len(expand(camp))
     except ScenarioError as exc:
         _fail(str(exc))
+    if friction is not None:
+        if engine != "mujoco":
+            _fail(f"--friction sets the MuJoCo contact's friction: it needs --engine mujoco, not {engine}")
+        from .batch import MujocoEngine
+
+        try:
+            engine = MujocoEngine(friction=friction)
+        except ScenarioError as exc:
+            _fail(str(exc))
     params = ", ".join(camp.param_names) or "none"
     console.print(f"campaign [bold]{camp.name}[/]: {n_runs} runs of {camp.base_label} over {params}")
     if dry_run:

@@ -25,6 +25,7 @@ from ..outcome import OUTCOMES, Criteria
 from .engines import (
     ENGINES,
     Engine,
+    MujocoEngine,
     as_record,
     default_chunk_size,
     engine_name,
@@ -52,6 +53,7 @@ __all__ = [
     "column_order",
     "default_chunk_size",
     "engine_name",
+    "MujocoEngine",
     "evaluate_batch",
     "executor",
     "get_engine",

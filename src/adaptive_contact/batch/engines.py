@@ -2,8 +2,9 @@
 
 An engine is ``engine(setups, *, record, criteria) -> list`` with one entry per set-up, in
 order. The named engines are those of :func:`adaptive_contact.run` (``reference``,
-``compiled``, ``lanes``, ``auto``) and ``mujoco`` (:func:`mujoco_engine`: every run on the
-MuJoCo plant); any other callable, or an import path
+``compiled``, ``lanes``, ``auto``) and ``mujoco`` (:class:`MujocoEngine`: every run on the
+MuJoCo plant, frictionless; ``MujocoEngine(friction=...)`` with Coulomb friction); any other
+callable, or an import path
 ``"package.module:function"``, may be given. Its entries may be
 :class:`~adaptive_contact.runner.RunRecord` objects, or (for engines written without them) a
 :class:`~adaptive_contact.SimulationResult`, a metrics dict of
@@ -18,6 +19,7 @@ import importlib
 import inspect
 import math
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 
 from ..errors import ScenarioError
 from ..metrics import compute_metrics
@@ -50,24 +52,48 @@ lanes_engine = _named("lanes")
 auto_engine = _named("auto")
 
 
-def mujoco_engine(setups, *, record: bool = False, criteria: Criteria | None = None):
-    """Each set-up on a frictionless MuJoCo plant of its true robot and contact, its sensor and
-    actuator wrappers kept: the compiled controller step where the MuJoCo loop covers it, else
-    the readable loop (a row's engine column says which)."""
-    from ..plants.mujoco_plant import mujoco_plant_for
+@dataclass(frozen=True)
+class MujocoEngine:
+    """Each set-up on a MuJoCo plant of its true robot and contact (Coulomb ``friction``, 0 by
+    default; ``timestep`` s), its sensor and actuator wrappers kept: the compiled controller
+    step where the MuJoCo loop covers it, else the readable loop (a row's engine column says
+    which). The engine named "mujoco" is ``MujocoEngine()``; ``sweep --engine mujoco
+    --friction MU`` makes another. Instances pickle to worker processes by value."""
 
-    out = []
-    for s in setups:
-        try:
-            plant = mujoco_plant_for(s)
-        except Exception as exc:  # no MuJoCo, or a plant chain it cannot wrap
-            out.append(RunRecord.from_error(exc, "mujoco"))
-            continue
-        out.append(run(s, engine="auto", record=record, criteria=criteria, plant=plant))
-    return out
+    friction: float = 0.0
+    timestep: float = 1e-4
+
+    def __post_init__(self):
+        if not (math.isfinite(self.friction) and self.friction >= 0.0):
+            raise ScenarioError(f"the MuJoCo engine's friction must be a number >= 0, got {self.friction}")
+        if not (math.isfinite(self.timestep) and self.timestep > 0.0):
+            raise ScenarioError(f"the MuJoCo engine's timestep must be > 0 s, got {self.timestep}")
+
+    @property
+    def engine_name(self) -> str:
+        defaults = MujocoEngine.__dataclass_fields__
+        extra = [
+            f"{k}={getattr(self, k):g}"
+            for k in ("friction", "timestep")
+            if getattr(self, k) != defaults[k].default
+        ]
+        return "mujoco" + (f"({', '.join(extra)})" if extra else "")
+
+    def __call__(self, setups, *, record: bool = False, criteria: Criteria | None = None):
+        from ..plants.mujoco_plant import mujoco_plant_for
+
+        out = []
+        for s in setups:
+            try:
+                plant = mujoco_plant_for(s, friction=self.friction, timestep=self.timestep)
+            except Exception as exc:  # no MuJoCo, or a plant chain it cannot wrap
+                out.append(RunRecord.from_error(exc, "mujoco"))
+                continue
+            out.append(run(s, engine="auto", record=record, criteria=criteria, plant=plant))
+        return out
 
 
-mujoco_engine.engine_name = "mujoco"
+mujoco_engine = MujocoEngine()
 ENGINES: dict[str, Engine] = {
     "reference": reference_engine,
     "compiled": compiled_engine,

@@ -7,7 +7,9 @@ is one loop over the block's lanes, and that loop holds no call, only arithmetic
 so LLVM compiles it to vector instructions (AVX-512 or AVX2 lanes). Two things make that
 possible: sine and cosine are computed by :func:`sincos`, a polynomial (the library's sin and
 cos are calls, which keep a loop scalar), and all state lives in one flat array indexed
-``Z[row * LANES + lane]``, which LLVM can prove free of overlaps between rows.
+``Z[row * LANES + lane]``, which LLVM can prove free of overlaps between rows. The entry points
+let LLVM fuse a * b + c into one multiply-add (``fastmath={"contract"}``, nothing else of
+fast-math): a fifth faster, and a difference to the per-run loop at the level of round-off.
 
 Scope (the common campaign case): the planar two-link arm (plant and controller model the
 same arm), a flat surface without events, any force-law exponent mu (mu = 1 is the fast case:
@@ -534,7 +536,7 @@ def run_block(Z, dt, duration, substeps, window, cos1):
     return _run(Z, dt, duration, substeps, window, cos1, False)
 
 
-@njit(cache=True, nogil=True, error_model="numpy", _nrt=False)
+@njit(cache=True, nogil=True, error_model="numpy", _nrt=False, fastmath={"contract"})
 def run_block_pow(Z, dt, duration, substeps, window, cos1):
     """:func:`_run` for blocks with a force-law exponent mu != 1 (compiled on first use)."""
     return _run(Z, dt, duration, substeps, window, cos1, True)

@@ -642,7 +642,7 @@ def _prepass(Z, S, FR, PR, scr, k, dt, duration, shared):
         Z[ro + 7 * LANES], Z[ro + 8 * LANES] = scr[7], scr[8]  # p_d''
 
 
-@njit(cache=True, nogil=True, error_model="numpy", _nrt=False)
+@njit(cache=True, nogil=True, error_model="numpy", _nrt=False, fastmath={"contract"})
 def run_block(Z, S, FR, PR, scr, dt, duration, substeps, window, cos1, delay, shared):
     """Advance a block of LANES runs to their ends (or stops). Z: the rows of :data:`N_ROWS`,
     the metrics ring (window * RING_COLS rows), the delay line (delay + 1 rows); S, FR, PR the
