@@ -61,7 +61,7 @@ def paper_sampled(paper_setup, tmp_path_factory) -> ac.SimulationResult:
 @pytest.fixture(scope="module")
 def compiled_loop(tmp_path_factory):
     """Load the compiled loops from numba's cache before a module's tests. When the cache is
-    cold they compile (about four minutes of one core in all): each part under its own lock,
+    cold they compile (about five minutes of one core in all): each part under its own lock,
     the xdist workers starting from opposite ends of the list, so that two workers compile
     different parts at once and then load the other's from the cache."""
     from adaptive_contact.fast import WARM_UP_PARTS, warm_up
