@@ -219,3 +219,22 @@ def test_the_block_layout_keeps_the_full_rows_before_the_rings():
     Z, S, FR, PR, scr = fb.full_arrays([compile_setup(paper({"sensors.force.delay_samples": 2}, 0.2))])
     window = fb.block_key(compile_setup(paper(duration=0.2)))[4]
     assert Z.size == (lanes_full.N_ROWS + window * 5 + 3) * lanes.LANES
+
+
+def test_a_lane_that_stops_leaves_its_block_mates_references_running():
+    """Lanes without jitter share their references, evaluated once per period: a lane that
+    stops early (here singular at t = 0) keeps its clock, and the others' references go on."""
+    from dataclasses import replace
+
+    over = {"sensors.force.noise_std": 0.1, "reference.force.omega": 3.0}
+    base = paper(over, duration=1.0)
+    # the plain controller (paper + noise has no [safety]) stops at a singular J
+    stretched = replace(base, initial=replace(base.initial, q=np.array([0.7, 0.0])))
+    setups = [stretched, base, base]
+    _, per_run = both(setups[1:])
+    vec_all = rows(setups)
+    assert vec_all[0]["outcome"] == "failed"
+    # (frozen references would be off by far more than round-off; a lane stopped at its first
+    # sample does move its block mates by round-off, 1e-14 relative: see docs/performance.md)
+    for got, want in zip(vec_all[1:], per_run, strict=True):
+        assert_same_metrics(got, want)

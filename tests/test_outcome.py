@@ -4,6 +4,7 @@ CLI judge a run the same way, from its physics."""
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -15,7 +16,9 @@ from adaptive_contact.cli import app
 from adaptive_contact.outcome import OUTCOMES, judge
 
 # The paper's arm on an 8e4 N/m surface (stiffness estimate 5 % low) at 1 kHz: the force loop
-# rings up over seconds and the fingertip leaves the surface at t = 4.202 s.
+# rings up over seconds and the fingertip leaves the surface at t = 4.2 s. The loop is unstable,
+# so it amplifies the last bits of the machine's math library: the instant moves by about 10 ms
+# between machines (4.202 s with AVX-512, 4.214 s with AVX2), and the tests read it off the run.
 STIFF = {
     "contact.stiffness": 8e4,
     "estimates.stiffness": 7.6e4,
@@ -23,7 +26,7 @@ STIFF = {
     "simulation.rate_hz": 1000.0,
     "simulation.duration": 5.5,
 }
-LOST_AT = "force reached 0 N at t = 4.2020 s"
+LOST_AT = re.compile(r"force reached 0 N at t = 4\.[12]\d{3} s")
 
 
 @pytest.fixture(scope="module")
@@ -53,7 +56,9 @@ def test_a_run_that_loses_contact_says_so_on_the_reference_path(stiff):
     r = rec.result
     assert r.completed and r.t[-1] == pytest.approx(5.5)
     assert np.min(r.f) <= 0.0 and rec.metrics["rms_force_error_last_2s_N"] > 5.0
-    assert (rec.outcome, rec.reason) == ("contact_lost", LOST_AT)
+    t_lost = r.t[np.argmax(r.f <= 0.0)]
+    assert (rec.outcome, rec.reason) == ("contact_lost", f"force reached 0 N at t = {t_lost:.4f} s")
+    assert LOST_AT.fullmatch(rec.reason)
     assert (r.outcome, r.reason) == (rec.outcome, rec.reason)
     assert rec.metrics["outcome"] == "contact_lost" and rec.engine == "reference"
     # Outside every band at the end: no settling time is reported, each says why.
@@ -102,9 +107,9 @@ def test_the_cli_reports_the_lost_contact_and_exits_0(tmp_path):
     res = CliRunner().invoke(app, ["run", str(scen), "--out", str(tmp_path / "out"), "--no-figures"])
     assert res.exit_code == 0, res.output
     last = res.output.strip().splitlines()[-1]
-    assert last == f"outcome: contact_lost: {LOST_AT}"
+    assert last.startswith("outcome: contact_lost: ") and LOST_AT.fullmatch(last.split(": ", 2)[2])
     metrics = json.loads((tmp_path / "out" / "metrics.json").read_text())
-    assert (metrics["outcome"], metrics["reason"]) == ("contact_lost", LOST_AT)
+    assert (metrics["outcome"], metrics["reason"]) == ("contact_lost", last.split(": ", 2)[2])
 
 
 def test_a_converged_run_has_no_outcome_line(tmp_path):

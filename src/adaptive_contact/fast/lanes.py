@@ -321,9 +321,60 @@ def _control(Z, b, t, dt, cos1, last, power):
     bb = 0.0 + ns0 * ns0 + ns1 * ns1
     cang = min(max(ab / (np.sqrt(aa) * np.sqrt(bb)), -1.0), 1.0)
 
-    # Every condition below is computed with & and |, every old value loaded up front, every
-    # store unconditional: a branch around a load or store keeps LLVM from vectorising the loop.
     record = alive & (not singular)
+    finite = (
+        _finite(f)
+        & _finite(e_tan)
+        & _finite(px)
+        & _finite(py)
+        & _finite(q1)
+        & _finite(q2)
+        & _finite(qd1)
+        & _finite(qd2)
+        & _finite(nh0)
+        & _finite(nh1)
+        & _finite(th0)
+        & _finite(th1)
+        & _finite(dF)
+    )
+    # the plain controller's status is 0; its measurement is the force itself
+    fold(Z, b, record, t, f, fd, df, e_tan, cang, V, (u1, u2), (th0, th1), mu, f, finite, cos1, 0)
+    # A singular Jacobian stops the plain controller before the sample counts (loop.closed_loop).
+    stop = alive & singular
+    _set(Z, Z_OUTCOME * LANES + b, float(L.OUT_SINGULAR), stop)
+    _set(Z, Z_JM * LANES + b, jm, stop)
+    _set(Z, Z_QS1 * LANES + b, q1, stop)
+    _set(Z, Z_QS2 * LANES + b, q2, stop)
+    _set(Z, Z_TSTOP * LANES + b, t, stop)
+    _set(Z, Z_TSTOP * LANES + b, t, record & last)
+    _set(Z, Z_ALIVE * LANES + b, 0.0, stop)
+    _set(Z, Z_TH0 * LANES + b, th0_n, record)  # (written out: a loop over a tuple is a switch,
+    _set(Z, Z_TH1 * LANES + b, th1_n, record)  # which keeps LLVM from vectorising the lane loop)
+    _set(Z, Z_NH0 * LANES + b, nh0_n, record)
+    _set(Z, Z_NH1 * LANES + b, nh1_n, record)
+    _set(Z, Z_DF * LANES + b, dF_n, record)
+    # The torque the plant gets (plants.sensors.Saturated) and the terms its first stage reuses.
+    tau0, tau1 = Z[P_TAU0 * LANES + b], Z[P_TAU1 * LANES + b]
+    Z[Z_UA1 * LANES + b] = tau0 if u1 > tau0 else (-tau0 if u1 < -tau0 else u1)
+    Z[Z_UA2 * LANES + b] = tau1 if u2 > tau1 else (-tau1 if u2 < -tau1 else u2)
+    Z[(Z_TERMS + 0) * LANES + b], Z[(Z_TERMS + 1) * LANES + b] = M00, M01
+    Z[(Z_TERMS + 2) * LANES + b], Z[(Z_TERMS + 3) * LANES + b] = M11, C00
+    Z[(Z_TERMS + 4) * LANES + b], Z[(Z_TERMS + 5) * LANES + b] = C01, C10
+    Z[(Z_TERMS + 6) * LANES + b], Z[(Z_TERMS + 7) * LANES + b] = g1, g2
+    Z[(Z_TERMS + 8) * LANES + b], Z[(Z_TERMS + 9) * LANES + b] = px, py
+    Z[(Z_TERMS + 10) * LANES + b], Z[(Z_TERMS + 11) * LANES + b] = J00, J01
+    Z[(Z_TERMS + 12) * LANES + b], Z[(Z_TERMS + 13) * LANES + b] = J10, J11
+
+
+@njit(inline="always", error_model="numpy")
+def fold(Z, b, record, t, f, fd, df, e_tan, cang, V, u, th, mu, f_meas, finite, cos1, code):
+    """Fold lane b's sample at t into its metrics rows where ``record`` (loop.metrics_update, the
+    angle as its cosine cang against cos1), and leave the ring's row for :func:`_ring`. f: the
+    true force, f_meas the reading, u = (u1, u2), th = theta_hat, finite: the series are finite,
+    code: the status. Every condition is computed with & and |, every old value loaded up front,
+    every store unconditional: a branch around a load or store keeps LLVM from vectorising."""
+    u1, u2 = u
+    th0, th1 = th
     mz = Z_MET * LANES + b
     first = Z[mz + L.MT_SAMPLES * LANES] == 0.0
     dV = V - Z[mz + L.MT_V_LAST * LANES]
@@ -358,53 +409,18 @@ def _control(Z, b, t, dt, cos1, last, power):
     _max(Z, mz + L.MT_MAX_KHAT * LANES, k_hat, record)
     _set(Z, mz + L.MT_TH0_LAST * LANES, th0, record)
     _set(Z, mz + L.MT_TH1_LAST * LANES, th1, record)
-    _add(Z, mz + L.MT_NONFINITE_FMEAS * LANES, record & (Z[P_WRAPPED * LANES + b] > 0.0) & (not _finite(f)))
-    finite = (
-        _finite(f)
-        & _finite(e_tan)
-        & _finite(px)
-        & _finite(py)
-        & _finite(q1)
-        & _finite(q2)
-        & _finite(qd1)
-        & _finite(qd2)
-        & _finite(nh0)
-        & _finite(nh1)
-        & _finite(th0)
-        & _finite(th1)
-        & _finite(dF)
+    _add(
+        Z,
+        mz + L.MT_NONFINITE_FMEAS * LANES,
+        record & (Z[P_WRAPPED * LANES + b] > 0.0) & (not _finite(f_meas)),
     )
     _add(Z, mz + L.MT_NONFINITE_SERIES * LANES, record & (not finite))
-    _add(Z, mz + L.MT_STATUS * LANES, record)  # the plain controller's status 0
+    for c in range(L.N_STATUS):  # status_counts (a range loop: LLVM unrolls it)
+        _add(Z, mz + (L.MT_STATUS + c) * LANES, record & (code == c))
     Z[Z_RT * LANES + b], Z[Z_RDF * LANES + b], Z[Z_RFD * LANES + b] = t, df, fd  # see _ring
     Z[Z_RANG * LANES + b], Z[Z_RET * LANES + b] = cang, e_tan
     Z[Z_REC * LANES + b] = 1.0 if record else 0.0
     _add(Z, mz + L.MT_SAMPLES * LANES, record)
-    # A singular Jacobian stops the plain controller before the sample counts (loop.closed_loop).
-    stop = alive & singular
-    _set(Z, Z_OUTCOME * LANES + b, float(L.OUT_SINGULAR), stop)
-    _set(Z, Z_JM * LANES + b, jm, stop)
-    _set(Z, Z_QS1 * LANES + b, q1, stop)
-    _set(Z, Z_QS2 * LANES + b, q2, stop)
-    _set(Z, Z_TSTOP * LANES + b, t, stop)
-    _set(Z, Z_TSTOP * LANES + b, t, record & last)
-    _set(Z, Z_ALIVE * LANES + b, 0.0, stop)
-    _set(Z, Z_TH0 * LANES + b, th0_n, record)  # (written out: a loop over a tuple is a switch,
-    _set(Z, Z_TH1 * LANES + b, th1_n, record)  # which keeps LLVM from vectorising the lane loop)
-    _set(Z, Z_NH0 * LANES + b, nh0_n, record)
-    _set(Z, Z_NH1 * LANES + b, nh1_n, record)
-    _set(Z, Z_DF * LANES + b, dF_n, record)
-    # The torque the plant gets (plants.sensors.Saturated) and the terms its first stage reuses.
-    tau0, tau1 = Z[P_TAU0 * LANES + b], Z[P_TAU1 * LANES + b]
-    Z[Z_UA1 * LANES + b] = tau0 if u1 > tau0 else (-tau0 if u1 < -tau0 else u1)
-    Z[Z_UA2 * LANES + b] = tau1 if u2 > tau1 else (-tau1 if u2 < -tau1 else u2)
-    Z[(Z_TERMS + 0) * LANES + b], Z[(Z_TERMS + 1) * LANES + b] = M00, M01
-    Z[(Z_TERMS + 2) * LANES + b], Z[(Z_TERMS + 3) * LANES + b] = M11, C00
-    Z[(Z_TERMS + 4) * LANES + b], Z[(Z_TERMS + 5) * LANES + b] = C01, C10
-    Z[(Z_TERMS + 6) * LANES + b], Z[(Z_TERMS + 7) * LANES + b] = g1, g2
-    Z[(Z_TERMS + 8) * LANES + b], Z[(Z_TERMS + 9) * LANES + b] = px, py
-    Z[(Z_TERMS + 10) * LANES + b], Z[(Z_TERMS + 11) * LANES + b] = J00, J01
-    Z[(Z_TERMS + 12) * LANES + b], Z[(Z_TERMS + 13) * LANES + b] = J10, J11
 
 
 @njit(inline="always", error_model="numpy")

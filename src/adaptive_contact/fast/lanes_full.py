@@ -19,12 +19,13 @@ the problems that have any of:
 What a period needs that is not arithmetic is done outside the lane loop, once per period, in
 small scalar loops: the counter-based random draws (``plants.sensors.normal_draw`` and
 ``uniform_draw``, the very functions the per-run loop calls, so every draw is the same number
-whatever block a run is in), each lane's period under jitter, the references (once for the
-block when its lanes share them and their clock, else per lane; ``loop.reference_at``), and the
-delay line's read and write (its row depends on the period). The lane loop itself holds only
-arithmetic and selects. The law is ``._planar.adaptive_law_planar_blended``, generated from
-``law.adaptive_law_into`` with the supervisor's adapt, engage and approach speed as inputs (the
-plain controller passes 1, 1, 0, which leaves the plain law's operations unchanged).
+whatever block a run is in), each lane's period under jitter, the references (once per
+distinct lane time when the block's lanes share them, else per lane; ``loop.reference_at``),
+all in :func:`prepass`, and the delay line's read and write (its row depends on the period).
+The lane loop itself holds only arithmetic and selects. The law is
+``._planar.adaptive_law_planar_blended``, generated from ``law.adaptive_law_into`` with the
+supervisor's adapt, engage and approach speed as inputs (the plain controller passes 1, 1, 0,
+which leaves the plain law's operations unchanged).
 
 The supervisor's screen (``safety.screen_into``), approach point (``safety.approach_speed``)
 and output defences (``safety.supervise_output``) appear here as selects for n = 2, the surface
@@ -46,7 +47,7 @@ from . import _cache  # noqa: F401  (the dependency-aware cache locators, before
 from . import lanes as Ln
 from . import layout as L
 from ._planar import adaptive_law_planar_blended, euler_update_planar, lyapunov_planar
-from .lanes import LANES, _add, _finite, _max, _set, _terms, sincos
+from .lanes import LANES, _finite, _set, _terms, sincos
 from .loop import force_law, potential, reference_at
 
 N_ROT, N_SHIFT, N_STIFF = 2, 2, 4  # event slots per lane, by kind (events of a kind in order)
@@ -420,41 +421,6 @@ def _control(Z, b, dt, duration, cos1, delay, power):
 
     stop = alive & singular & (not sup)  # the plain controller stops at a singular J
     record = alive & (not stop)
-    mz = Ln.Z_MET * LANES + b
-    first = Z[mz + L.MT_SAMPLES * LANES] == 0.0
-    dV = V - Z[mz + L.MT_V_LAST * LANES]
-    _set(Z, mz + L.MT_T_FIRST * LANES, t, record & first)
-    _set(Z, mz + L.MT_ANG_FIRST * LANES, cang, record & first)
-    _set(Z, mz + L.MT_V_FIRST * LANES, V, record & first)
-    later = record & (not first)
-    _set(Z, mz + L.MT_DV_NAN * LANES, 1.0, later & (dV != dV))
-    _max(Z, mz + L.MT_MAX_DV * LANES, dV, later)
-    _set(Z, mz + L.MT_V_LAST * LANES, V, record)
-    _set(Z, mz + L.MT_V_NAN * LANES, 1.0, record & (V != V))
-    _max(Z, mz + L.MT_MAX_ABS_V * LANES, abs(V), record)
-    _set(Z, mz + L.MT_T_LAST * LANES, t, record)
-    _set(Z, mz + L.MT_FORCE_SETTLE * LANES, t, record & (abs(df) >= Z[Ln.P_FBAND * LANES + b] * fd))
-    _set(Z, mz + L.MT_TAN_SETTLE * LANES, t, record & (abs(e_tan) >= Z[Ln.P_TBAND * LANES + b]))
-    _set(Z, mz + L.MT_NORMAL_SETTLE * LANES, t, record & (cang <= cos1))
-    _set(Z, mz + L.MT_ANG_LAST * LANES, cang, record)
-    _max(Z, mz + L.MT_MAX_DF * LANES, df, record)
-    _max(Z, mz + L.MT_MAX_ABS_DF_05 * LANES, abs(df), record & (t >= 0.5))
-    _set(Z, mz + L.MT_ETAN_LAST * LANES, e_tan, record)
-    lost = record & (not f_true > 0.0)
-    _set(Z, mz + L.MT_FIRST_LOST_T * LANES, t, lost & (Z[mz + L.MT_CONTACT_LOST * LANES] == 0.0))
-    _set(Z, mz + L.MT_CONTACT_LOST * LANES, 1.0, lost)
-    old = Z[mz + L.MT_MIN_F * LANES]
-    Z[mz + L.MT_MIN_F * LANES] = f_true if record & (f_true < old) else old
-    u_finite = _finite(u1) & _finite(u2)
-    _max(Z, mz + L.MT_MAX_ABS_U * LANES, abs(u1), record & u_finite)
-    _max(Z, mz + L.MT_MAX_ABS_U * LANES, abs(u2), record & u_finite)
-    _add(Z, mz + L.MT_NONFINITE_U * LANES, record & (not u_finite))
-    k_hat = (1.0 / abs(th0) if mu == 1.0 else abs(th0) ** (-mu)) if th0 > 0.0 else np.inf
-    _max(Z, mz + L.MT_MAX_KHAT * LANES, k_hat, record)
-    _set(Z, mz + L.MT_TH0_LAST * LANES, th0, record)
-    _set(Z, mz + L.MT_TH1_LAST * LANES, th1, record)
-    wrapped = Z[Ln.P_WRAPPED * LANES + b] > 0.0
-    _add(Z, mz + L.MT_NONFINITE_FMEAS * LANES, record & wrapped & (not _finite(f_meas)))
     finite = (
         _finite(f_true)
         & _finite(e_tan)
@@ -470,13 +436,9 @@ def _control(Z, b, dt, duration, cos1, delay, power):
         & _finite(th1)
         & _finite(dF)
     )
-    _add(Z, mz + L.MT_NONFINITE_SERIES * LANES, record & (not finite))
-    for c in range(L.N_STATUS):
-        _add(Z, mz + (L.MT_STATUS + c) * LANES, record & (code == c))
-    Z[Ln.Z_RT * LANES + b], Z[Ln.Z_RDF * LANES + b], Z[Ln.Z_RFD * LANES + b] = t, df, fd
-    Z[Ln.Z_RANG * LANES + b], Z[Ln.Z_RET * LANES + b] = cang, e_tan
-    Z[Ln.Z_REC * LANES + b] = 1.0 if record else 0.0
-    _add(Z, mz + L.MT_SAMPLES * LANES, record)
+    Ln.fold(
+        Z, b, record, t, f_true, fd, df, e_tan, cang, V, (u1, u2), (th0, th1), mu, f_meas, finite, cos1, code
+    )
     _set(Z, Ln.Z_OUTCOME * LANES + b, float(L.OUT_SINGULAR), stop)
     _set(Z, Ln.Z_JM * LANES + b, jm, stop)
     _set(Z, Ln.Z_QS1 * LANES + b, qm1, stop)
@@ -597,12 +559,16 @@ def _plant_stage(Z, b, step, stage, reuse, final, substeps, k, dt, power):
     _set(Z, Ln.Z_ALIVE * LANES + b, 0.0, diverged)
 
 
-@njit(inline="always", error_model="numpy")
-def _prepass(Z, S, FR, PR, scr, k, dt, duration, shared):
+@njit(cache=True, nogil=True, error_model="numpy", _nrt=False)
+def prepass(Z, S, FR, PR, scr, k, dt, duration, shared):
     """Per lane, the period's inputs that are not arithmetic: the sensor draws of sample k
     (plants.sensors.sensor_reading's, made only where enabled), the NaN bursts, the period h
-    (loop.closed_loop's jitter and clipping) and the references at the lane's time (once for
-    the block when ``shared``)."""
+    (loop.closed_loop's jitter and clipping) and the references at the lane's time; when
+    ``shared`` (the lanes' references are the same), once per distinct time (the lanes that are
+    still running share theirs; a stopped lane's clock stays where it stopped). A function of
+    its own, called once per period: compiled without the lane loop's fused multiply-adds, so
+    that h and the references are the per-run loop's to the last bit."""
+    t_ref = np.nan
     for b in range(LANES):
         dnf, dsp, drop, dv1, dv2 = 0.0, 0.0, 0.0, 0.0, 0.0
         if Z[F_SENSED * LANES + b] > 0.0:
@@ -632,9 +598,10 @@ def _prepass(Z, S, FR, PR, scr, k, dt, duration, shared):
         else:
             h = dt
         Z[F_H * LANES + b] = min(h, duration - t) if duration - t > 1e-9 else h
-        if b == 0 or not shared:
+        if not shared or t != t_ref:
             reference_at(FR[b], t, scr[0:1], scr[1:2], scr[2:3])
             reference_at(PR[b], t, scr[3:5], scr[5:7], scr[7:9])
+            t_ref = t
         ro = F_REF * LANES + b
         Z[ro], Z[ro + LANES], Z[ro + 2 * LANES] = scr[0], scr[1], scr[2]  # f_d, f_d', f_d''
         Z[ro + 3 * LANES], Z[ro + 4 * LANES] = scr[3], scr[4]  # p_d
@@ -655,7 +622,7 @@ def run_block(Z, S, FR, PR, scr, dt, duration, substeps, window, cos1, delay, sh
     d0 = N_ROWS + window * L.RING_COLS
     dl = delay + 1
     while True:
-        _prepass(Z, S, FR, PR, scr, k, dt, duration, shared)
+        prepass(Z, S, FR, PR, scr, k, dt, duration, shared)
         fresh = delay == 0 or k == 0  # the first reading until the line fills (sensor_reading)
         if not fresh:
             rd = (d0 + max(0, k - delay) % dl) * LANES
