@@ -306,9 +306,9 @@ def full_support(prob) -> str | None:
         if rows.shape[0] > cap:
             return f"the vectorised loop takes {cap} {what} events at most, got {rows.shape[0]}"
     for row in rot:
-        if abs(row[L.E_VALUE] * row[L.E_DURATION]) > lanes.SINCOS_MAX_ARG:
+        if abs(row[L.E_VALUE] * row[L.E_DURATION]) > SINCOS_MAX_ARG:
             return (
-                f"the vectorised loop's sin/cos is exact to |x| <= {lanes.SINCOS_MAX_ARG:g} rad; a "
+                f"the vectorised loop's sin/cos is exact to |x| <= {SINCOS_MAX_ARG:g} rad; a "
                 "surface rotation's angle goes beyond it"
             )
     return None

@@ -216,18 +216,59 @@ def _terms(Z, b, q1, q2, qd1, qd2):
 
 
 @njit(inline="always", error_model="numpy")
-def _accel(Z, b, terms, qd1, qd2, u1, u2, power):
-    """qdd of eq (3), M qdd = u - C qd - g - J^T n f (loop.plant_accel, n = 2)."""
+def accel_at(Z, b, terms, qd1, qd2, u1, u2, ns0, ns1, ps0, ps1, k_s, power):
+    """qdd of eq (3), M qdd = u - C qd - g - J^T n f (loop.plant_accel, n = 2), with the surface
+    (ns, ps) and stiffness k_s given (the plain loop's fixed ones, or lanes_full's at the
+    stage's time)."""
     (M00, M01, M11, C00, C01, C10, g1, g2, px, py, J00, J01, J10, J11) = terms[:14]
-    ns0, ns1 = Z[P_NS0 * LANES + b], Z[P_NS1 * LANES + b]
-    dx = Z[P_RADIUS * LANES + b] - (
-        0.0 + ns0 * (Z[P_PS0 * LANES + b] - px) + ns1 * (Z[P_PS1 * LANES + b] - py)
-    )
-    f = force_law(Z[P_K * LANES + b], dx, Z[P_MUC * LANES + b] if power else 1.0)
+    dx = Z[P_RADIUS * LANES + b] - (0.0 + ns0 * (ps0 - px) + ns1 * (ps1 - py))
+    mu_c = Z[P_MUC * LANES + b]
+    f = force_law(k_s, dx, mu_c if power else 1.0)
     r0 = u1 - (0.0 + C00 * qd1 + C01 * qd2) - g1 - (0.0 + J00 * ns0 + J10 * ns1) * f
     r1 = u2 - (0.0 + C10 * qd1 + 0.0 * qd2) - g2 - (0.0 + J01 * ns0 + J11 * ns1) * f
     det = M00 * M11 - M01 * M01
     return (M11 * r0 - M01 * r1) / det, (M00 * r1 - M01 * r0) / det
+
+
+@njit(inline="always", error_model="numpy")
+def _accel(Z, b, terms, qd1, qd2, u1, u2, power):
+    """:func:`accel_at` on the lane's fixed surface and stiffness."""
+    ns0, ns1 = Z[P_NS0 * LANES + b], Z[P_NS1 * LANES + b]
+    ps0, ps1, k_s = Z[P_PS0 * LANES + b], Z[P_PS1 * LANES + b], Z[P_K * LANES + b]
+    return accel_at(Z, b, terms, qd1, qd2, u1, u2, ns0, ns1, ps0, ps1, k_s, power)
+
+
+@njit(inline="always")
+def store_terms(Z, b, T):
+    """The 14 robot terms at the sample (M00 ... J11) into the Z_TERMS rows, for the first RK4
+    stage to reuse (:func:`load_terms`)."""
+    zt = Z_TERMS * LANES + b
+    Z[zt], Z[zt + LANES], Z[zt + 2 * LANES], Z[zt + 3 * LANES] = T[0], T[1], T[2], T[3]
+    Z[zt + 4 * LANES], Z[zt + 5 * LANES], Z[zt + 6 * LANES], Z[zt + 7 * LANES] = T[4], T[5], T[6], T[7]
+    Z[zt + 8 * LANES], Z[zt + 9 * LANES], Z[zt + 10 * LANES], Z[zt + 11 * LANES] = T[8], T[9], T[10], T[11]
+    Z[zt + 12 * LANES], Z[zt + 13 * LANES] = T[12], T[13]
+
+
+@njit(inline="always")
+def load_terms(Z, b):
+    """The 14 terms :func:`store_terms` left, as a tuple."""
+    zt = Z_TERMS * LANES + b
+    return (
+        Z[zt],
+        Z[zt + LANES],
+        Z[zt + 2 * LANES],
+        Z[zt + 3 * LANES],
+        Z[zt + 4 * LANES],
+        Z[zt + 5 * LANES],
+        Z[zt + 6 * LANES],
+        Z[zt + 7 * LANES],
+        Z[zt + 8 * LANES],
+        Z[zt + 9 * LANES],
+        Z[zt + 10 * LANES],
+        Z[zt + 11 * LANES],
+        Z[zt + 12 * LANES],
+        Z[zt + 13 * LANES],
+    )
 
 
 @njit(error_model="numpy")
@@ -322,23 +363,9 @@ def _control(Z, b, t, dt, cos1, last, power):
     cang = min(max(ab / (np.sqrt(aa) * np.sqrt(bb)), -1.0), 1.0)
 
     record = alive & (not singular)
-    finite = (
-        _finite(f)
-        & _finite(e_tan)
-        & _finite(px)
-        & _finite(py)
-        & _finite(q1)
-        & _finite(q2)
-        & _finite(qd1)
-        & _finite(qd2)
-        & _finite(nh0)
-        & _finite(nh1)
-        & _finite(th0)
-        & _finite(th1)
-        & _finite(dF)
-    )
     # the plain controller's status is 0; its measurement is the force itself
-    fold(Z, b, record, t, f, fd, df, e_tan, cang, V, (u1, u2), (th0, th1), mu, f, finite, cos1, 0)
+    state = (px, py, q1, q2, qd1, qd2, nh0, nh1, dF)
+    fold(Z, b, record, t, f, fd, df, e_tan, cang, V, (u1, u2), (th0, th1), mu, f, state, cos1, 0)
     # A singular Jacobian stops the plain controller before the sample counts (loop.closed_loop).
     stop = alive & singular
     _set(Z, Z_OUTCOME * LANES + b, float(L.OUT_SINGULAR), stop)
@@ -357,24 +384,35 @@ def _control(Z, b, t, dt, cos1, last, power):
     tau0, tau1 = Z[P_TAU0 * LANES + b], Z[P_TAU1 * LANES + b]
     Z[Z_UA1 * LANES + b] = tau0 if u1 > tau0 else (-tau0 if u1 < -tau0 else u1)
     Z[Z_UA2 * LANES + b] = tau1 if u2 > tau1 else (-tau1 if u2 < -tau1 else u2)
-    Z[(Z_TERMS + 0) * LANES + b], Z[(Z_TERMS + 1) * LANES + b] = M00, M01
-    Z[(Z_TERMS + 2) * LANES + b], Z[(Z_TERMS + 3) * LANES + b] = M11, C00
-    Z[(Z_TERMS + 4) * LANES + b], Z[(Z_TERMS + 5) * LANES + b] = C01, C10
-    Z[(Z_TERMS + 6) * LANES + b], Z[(Z_TERMS + 7) * LANES + b] = g1, g2
-    Z[(Z_TERMS + 8) * LANES + b], Z[(Z_TERMS + 9) * LANES + b] = px, py
-    Z[(Z_TERMS + 10) * LANES + b], Z[(Z_TERMS + 11) * LANES + b] = J00, J01
-    Z[(Z_TERMS + 12) * LANES + b], Z[(Z_TERMS + 13) * LANES + b] = J10, J11
+    store_terms(Z, b, T)
 
 
 @njit(inline="always", error_model="numpy")
-def fold(Z, b, record, t, f, fd, df, e_tan, cang, V, u, th, mu, f_meas, finite, cos1, code):
+def fold(Z, b, record, t, f, fd, df, e_tan, cang, V, u, th, mu, f_meas, state, cos1, code):
     """Fold lane b's sample at t into its metrics rows where ``record`` (loop.metrics_update, the
     angle as its cosine cang against cos1), and leave the ring's row for :func:`_ring`. f: the
-    true force, f_meas the reading, u = (u1, u2), th = theta_hat, finite: the series are finite,
-    code: the status. Every condition is computed with & and |, every old value loaded up front,
-    every store unconditional: a branch around a load or store keeps LLVM from vectorising."""
+    true force, f_meas the reading, u = (u1, u2), th = theta_hat, state = (px, py, q1, q2, qd1,
+    qd2, nh0, nh1, delta_F) for the finiteness of the series, code: the status. Every condition
+    is computed with & and |, every old value loaded up front, every store unconditional: a
+    branch around a load or store keeps LLVM from vectorising."""
     u1, u2 = u
     th0, th1 = th
+    px, py, q1, q2, qd1, qd2, nh0, nh1, dF = state
+    finite = (
+        _finite(f)
+        & _finite(e_tan)
+        & _finite(px)
+        & _finite(py)
+        & _finite(q1)
+        & _finite(q2)
+        & _finite(qd1)
+        & _finite(qd2)
+        & _finite(nh0)
+        & _finite(nh1)
+        & _finite(th0)
+        & _finite(th1)
+        & _finite(dF)
+    )
     mz = Z_MET * LANES + b
     first = Z[mz + L.MT_SAMPLES * LANES] == 0.0
     dV = V - Z[mz + L.MT_V_LAST * LANES]
@@ -433,22 +471,7 @@ def _plant_step(Z, b, hs, first, final, t_next, power):
     x2, x3 = Z[Z_QD1 * LANES + b], Z[Z_QD2 * LANES + b]
     ua1, ua2 = Z[Z_UA1 * LANES + b], Z[Z_UA2 * LANES + b]
     if first:
-        T = (
-            Z[(Z_TERMS + 0) * LANES + b],
-            Z[(Z_TERMS + 1) * LANES + b],
-            Z[(Z_TERMS + 2) * LANES + b],
-            Z[(Z_TERMS + 3) * LANES + b],
-            Z[(Z_TERMS + 4) * LANES + b],
-            Z[(Z_TERMS + 5) * LANES + b],
-            Z[(Z_TERMS + 6) * LANES + b],
-            Z[(Z_TERMS + 7) * LANES + b],
-            Z[(Z_TERMS + 8) * LANES + b],
-            Z[(Z_TERMS + 9) * LANES + b],
-            Z[(Z_TERMS + 10) * LANES + b],
-            Z[(Z_TERMS + 11) * LANES + b],
-            Z[(Z_TERMS + 12) * LANES + b],
-            Z[(Z_TERMS + 13) * LANES + b],
-        )
+        T = load_terms(Z, b)
         a0, a1 = _accel(Z, b, T, x2, x3, ua1, ua2, power)
     else:
         a0, a1 = _accel(Z, b, _terms(Z, b, x0, x1, x2, x3), x2, x3, ua1, ua2, power)

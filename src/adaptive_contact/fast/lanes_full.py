@@ -47,7 +47,7 @@ from . import _cache  # noqa: F401  (the dependency-aware cache locators, before
 from . import lanes as Ln
 from . import layout as L
 from ._planar import adaptive_law_planar_blended, euler_update_planar, lyapunov_planar
-from .lanes import LANES, _finite, _set, _terms, sincos
+from .lanes import LANES, _finite, _set, _terms, accel_at, load_terms, sincos, store_terms
 from .loop import force_law, potential, reference_at
 
 N_ROT, N_SHIFT, N_STIFF = 2, 2, 4  # event slots per lane, by kind (events of a kind in order)
@@ -177,19 +177,6 @@ def _surface(Z, b, t):
         k_s = k_e if on else k_s
         tht0 = tht_e if on else tht0
     return n0, n1, p0, p1, k_s, tht0
-
-
-@njit(inline="always", error_model="numpy")
-def _accel(Z, b, T, qd1, qd2, u1, u2, n0, n1, p0, p1, k_s, power):
-    """qdd of eq (3) with the surface (n, p) and stiffness at the stage's time (loop.plant_accel)."""
-    (M00, M01, M11, C00, C01, C10, g1, g2, px, py, J00, J01, J10, J11) = T[:14]
-    dx = Z[Ln.P_RADIUS * LANES + b] - (0.0 + n0 * (p0 - px) + n1 * (p1 - py))
-    mu_c = Z[Ln.P_MUC * LANES + b]
-    f = force_law(k_s, dx, mu_c if power else 1.0)
-    r0 = u1 - (0.0 + C00 * qd1 + C01 * qd2) - g1 - (0.0 + J00 * n0 + J10 * n1) * f
-    r1 = u2 - (0.0 + C10 * qd1 + 0.0 * qd2) - g2 - (0.0 + J01 * n0 + J11 * n1) * f
-    det = M00 * M11 - M01 * M01
-    return (M11 * r0 - M01 * r1) / det, (M00 * r1 - M01 * r0) / det
 
 
 @njit(inline="always", error_model="numpy")
@@ -421,23 +408,9 @@ def _control(Z, b, dt, duration, cos1, delay, power):
 
     stop = alive & singular & (not sup)  # the plain controller stops at a singular J
     record = alive & (not stop)
-    finite = (
-        _finite(f_true)
-        & _finite(e_tan)
-        & _finite(px)
-        & _finite(py)
-        & _finite(q1)
-        & _finite(q2)
-        & _finite(qd1)
-        & _finite(qd2)
-        & _finite(nh0)
-        & _finite(nh1)
-        & _finite(th0)
-        & _finite(th1)
-        & _finite(dF)
-    )
+    state = (px, py, q1, q2, qd1, qd2, nh0, nh1, dF)
     Ln.fold(
-        Z, b, record, t, f_true, fd, df, e_tan, cang, V, (u1, u2), (th0, th1), mu, f_meas, finite, cos1, code
+        Z, b, record, t, f_true, fd, df, e_tan, cang, V, (u1, u2), (th0, th1), mu, f_meas, state, cos1, code
     )
     _set(Z, Ln.Z_OUTCOME * LANES + b, float(L.OUT_SINGULAR), stop)
     _set(Z, Ln.Z_JM * LANES + b, jm, stop)
@@ -475,11 +448,7 @@ def _control(Z, b, dt, duration, cos1, delay, power):
     tau0, tau1 = Z[Ln.P_TAU0 * LANES + b], Z[Ln.P_TAU1 * LANES + b]
     Z[Ln.Z_UA1 * LANES + b] = tau0 if u1 > tau0 else (-tau0 if u1 < -tau0 else u1)
     Z[Ln.Z_UA2 * LANES + b] = tau1 if u2 > tau1 else (-tau1 if u2 < -tau1 else u2)
-    zt = Ln.Z_TERMS * LANES + b
-    Z[zt], Z[zt + LANES], Z[zt + 2 * LANES], Z[zt + 3 * LANES] = M00, M01, M11, C00
-    Z[zt + 4 * LANES], Z[zt + 5 * LANES], Z[zt + 6 * LANES], Z[zt + 7 * LANES] = C01, C10, g1, g2
-    Z[zt + 8 * LANES], Z[zt + 9 * LANES], Z[zt + 10 * LANES], Z[zt + 11 * LANES] = px, py, J00, J01
-    Z[zt + 12 * LANES], Z[zt + 13 * LANES] = J10, J11
+    store_terms(Z, b, T)
     Z[F_SNS0 * LANES + b], Z[F_SNS1 * LANES + b] = ns0, ns1
     Z[F_SPS0 * LANES + b], Z[F_SPS1 * LANES + b] = ps0, ps1
     Z[F_SK * LANES + b] = k_s
@@ -509,29 +478,13 @@ def _plant_stage(Z, b, step, stage, reuse, final, substeps, k, dt, power):
     )
     ts = ti if stage == 0 else (ti + hs if stage == 3 else ti + 0.5 * hs)
     if reuse:  # (a loop-invariant flag, so that LLVM takes the branch out of the lane loop)
-        zt = Ln.Z_TERMS * LANES + b
-        T = (
-            Z[zt],
-            Z[zt + LANES],
-            Z[zt + 2 * LANES],
-            Z[zt + 3 * LANES],
-            Z[zt + 4 * LANES],
-            Z[zt + 5 * LANES],
-            Z[zt + 6 * LANES],
-            Z[zt + 7 * LANES],
-            Z[zt + 8 * LANES],
-            Z[zt + 9 * LANES],
-            Z[zt + 10 * LANES],
-            Z[zt + 11 * LANES],
-            Z[zt + 12 * LANES],
-            Z[zt + 13 * LANES],
-        )
+        T = load_terms(Z, b)
         sn0, sn1 = Z[F_SNS0 * LANES + b], Z[F_SNS1 * LANES + b]
         sp0, sp1, sk = Z[F_SPS0 * LANES + b], Z[F_SPS1 * LANES + b], Z[F_SK * LANES + b]
     else:
         T = _terms(Z, b, y0, y1, y2, y3)[:14]
         sn0, sn1, sp0, sp1, sk, _ = _surface(Z, b, ts)
-    a0, a1 = _accel(Z, b, T, y2, y3, ua1, ua2, sn0, sn1, sp0, sp1, sk, power)
+    a0, a1 = accel_at(Z, b, T, y2, y3, ua1, ua2, sn0, sn1, sp0, sp1, sk, power)
     Z[ko], Z[ko + LANES], Z[ko + 2 * LANES], Z[ko + 3 * LANES] = y2, y3, a0, a1
     ao = F_ACC0 * LANES + b
     acc0, acc1, acc2, acc3 = Z[ao], Z[ao + LANES], Z[ao + 2 * LANES], Z[ao + 3 * LANES]
