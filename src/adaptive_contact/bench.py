@@ -319,14 +319,14 @@ def run_benchmarks(
     )
 
     # the batch's Python-side preparation alone: compile_setup per run, plan, pack every block
-    from .fast import blocks as lanes_mod
+    from .fast import blocks as fast_blocks
     from .fast import compile_setup
 
     t0 = time.perf_counter()
     probs = [compile_setup(s, mode) for s in setups]
-    blocks, _rest = lanes_mod.plan(probs)
+    blocks, _rest = fast_blocks.plan(probs)
     for blk in blocks:
-        lanes_mod.block_arrays([probs[i] for i in blk])
+        fast_blocks.block_arrays([probs[i] for i in blk])
     pack_s = time.perf_counter() - t0
 
     # the noisy-sensor set-up with a one-sample delay: noise, filter, delay ring and supervisor
