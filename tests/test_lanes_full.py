@@ -37,7 +37,8 @@ def both(setups):
     covered = [fb.lane_support(compile_setup(s)) is None for s in setups]
     engines = [r.engine for r in records]
     assert all(e == "lanes" for e, c in zip(engines, covered, strict=True) if c), engines
-    return _rows(setups), _rows(setups, vectorize=False)
+    vec = [{**r.metrics, "outcome": r.outcome, "reason": r.reason} for r in records]
+    return vec, _rows(setups, vectorize=False)
 
 
 def _blocks(setups):
