@@ -70,7 +70,7 @@ def compiled_loop(tmp_path_factory):
         warm_up()
         return
     worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")
-    parts = list(WARM_UP_PARTS)  # run_one and lanes_full each take about as long as the rest
+    parts = list(WARM_UP_PARTS)  # run_one takes about as long as the three lanes parts together
     if int(worker.lstrip("gw") or 0) % 2:
         parts.reverse()
     root = tmp_path_factory.getbasetemp().parent

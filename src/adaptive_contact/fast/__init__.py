@@ -381,14 +381,14 @@ class FastController:
         return self._u.copy()
 
 
-WARM_UP_PARTS = ("run_one", "controller_step", "lanes", "lanes_pow", "lanes_full")
+WARM_UP_PARTS = ("run_one", "lanes", "lanes_pow", "lanes_full")
 
 
 def warm_up(parts=WARM_UP_PARTS) -> None:
     """Load (or, the first time ever, compile) the compiled entry points: of the per-run loop
-    (``run_one``), the controller step (``controller_step``), the vectorised loop for mu = 1
-    (``lanes``) and for mu != 1 (``lanes_pow``), the vectorised loop beyond the plain case
-    (``lanes_full``); all of them by default."""
+    and the controller step, which share their compiled closed loop (``run_one``), the
+    vectorised loop for mu = 1 (``lanes``) and for mu != 1 (``lanes_pow``), the vectorised loop
+    beyond the plain case (``lanes_full``); all of them by default."""
     unknown = set(parts) - set(WARM_UP_PARTS)
     if unknown:
         raise ValueError(f"unknown warm-up parts {sorted(unknown)}; known: {', '.join(WARM_UP_PARTS)}")
@@ -396,7 +396,6 @@ def warm_up(parts=WARM_UP_PARTS) -> None:
 
     if "run_one" in parts:
         _entry("run_one")
-    if "controller_step" in parts:
         _entry("controller_step")
         _entry("scratch_size")
     if "lanes" in parts or "lanes_pow" in parts:

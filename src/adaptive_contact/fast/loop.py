@@ -815,16 +815,28 @@ def prepare(P):
     return scr, S, x, np.zeros(pb.delay + 1), np.empty((max(pb.window, 1), L.RING_COLS))
 
 
+# closed_loop's stride for one controller step (controller_step) instead of a run.
+STEP_ONLY = -1
+
+
 @njit(cache=True, nogil=True, _nrt=False)
-def closed_loop(pb, w, S, x, delay_line, ring, rec, stride, met, info):
+def closed_loop(pb, w, S, x, delay_line, ring, rec, stride, met, info, f_step, t_step):
     """simulation._simulate_sampled for the unpacked problem pb with the buffers w: every
     ``stride``-th sample into a column of rec (ncols, rows), or with stride 0 nothing recorded
     and the metrics accumulated on the fly into met; how the run ended into info.
 
+    With stride STEP_ONLY it makes one controller step instead, for :func:`controller_step`: the
+    measurement is x = (q, qd) and the force f_step at t_step, the torque goes into w.u and the
+    status into info[0]. The controller step is written once in this function, so that numba
+    compiles the law and the defences once for both entry points (they are most of the
+    compile time).
+
     Compiled without numba's runtime (``_nrt=False``): nothing in here allocates or counts
     references, and the kernels are inlined (no calls in the period loop), which is what makes a
     period cost under a microsecond rather than ten. The caller makes pb and w (views need the
-    runtime); numba's IR inliner is kept out of functions that run with it."""
+    runtime); numba's IR inliner is kept out of functions that run with it. Passing pb and w
+    costs about a microsecond per call, which a run pays once and a controller step each time.
+    """
     n, d = pb.n, pb.d
     n_est = L.state_layout(n, d)[3]  # the state up to the supervisor's memory
     metrics_init(met)
@@ -832,15 +844,25 @@ def closed_loop(pb, w, S, x, delay_line, ring, rec, stride, met, info):
         info[i] = 0.0
     dt, duration, jitter = pb.dt, pb.duration, pb.jitter
     outcome = L.OUT_OK
-    t, k, rows, samples = 0.0, 0, 0, 0
+    step_only = stride == STEP_ONLY
+    t, k, rows, samples = t_step if step_only else 0.0, 0, 0, 0
     while True:
         q, qd = x[:n], x[n:]
-        # What the robot reports (plant.measure) and the truth (for the record).
-        robot_terms_into(pb.robot, pb.robot_p, q, qd, w.Mt, w.Ct, w.gt, w.pt, w.Jt, w.Jdt)
-        surface_at_into(pb, t, w.n_s, w.p_s, w.R, w.tmp)
-        k_s = stiffness_at(pb, t)
-        f_true = force_law(k_s, deformation(pb.radius, w.pt, w.n_s, w.p_s), pb.mu_c)
-        if pb.sensed:
+        if step_only:  # the measurement is given: no plant, nothing true to reuse
+            f_true, f_meas, k_s = f_step, f_step, 0.0
+            for i in range(n):
+                w.qm[i] = q[i]
+                w.qdm[i] = qd[i]
+            w.flags[F_TRUE_TERMS] = 0.0
+        else:
+            # What the robot reports (plant.measure) and the truth (for the record).
+            robot_terms_into(pb.robot, pb.robot_p, q, qd, w.Mt, w.Ct, w.gt, w.pt, w.Jt, w.Jdt)
+            surface_at_into(pb, t, w.n_s, w.p_s, w.R, w.tmp)
+            k_s = stiffness_at(pb, t)
+            f_true = force_law(k_s, deformation(pb.radius, w.pt, w.n_s, w.p_s), pb.mu_c)
+        if step_only:
+            pass
+        elif pb.sensed:
             f_meas = sensor_reading(
                 f_true, q, qd, k, pb.sensor_seed, pb.sp, pb.bursts, delay_line, w.qm, w.qdm
             )
@@ -854,6 +876,9 @@ def closed_loop(pb, w, S, x, delay_line, ring, rec, stride, met, info):
         for i in range(n_est):  # the estimates before the step, for the record
             w.est[i] = S[i]
         status = controller_update(pb, w, S, w.qm, w.qdm, f_meas, t, w.u)
+        if step_only:
+            info[0] = status
+            return
         if status < 0:
             outcome = L.OUT_SINGULAR
             info[L.I_JM] = w.flags[F_JM]
@@ -861,14 +886,16 @@ def closed_loop(pb, w, S, x, delay_line, ring, rec, stride, met, info):
                 info[L.I_Q + i] = w.qm[i]
             break
         samples += 1
-        if stride == 0:  # metrics on the fly, nothing recorded
+        # with stride 0 the metrics on the fly and nothing recorded, else every stride-th row
+        # recorded (the metrics then come from the result); fill_row is written once
+        if stride == 0 or (k % stride == 0 and rows < rec.shape[1]):
             fill_row(pb, w, x, t, f_true, f_meas, k_s, status)
-            metrics_update(pb, met, ring, w.row)
-        elif k % stride == 0 and rows < rec.shape[1]:  # recorded: metrics come from the result
-            fill_row(pb, w, x, t, f_true, f_meas, k_s, status)
-            for j in range(w.row.shape[0]):  # column-major: each series is a contiguous row
-                rec[j, rows] = w.row[j]
-            rows += 1
+            if stride == 0:
+                metrics_update(pb, met, ring, w.row)
+            else:
+                for j in range(w.row.shape[0]):  # column-major: each series is a contiguous row
+                    rec[j, rows] = w.row[j]
+                rows += 1
         if t >= duration - 1e-9:
             break
         h = (
@@ -904,24 +931,43 @@ def run_one(P, rec, stride, met, info):
     scr, S, x, delay_line, ring = prepare(P)
     pb = unpack(P)
     w, _ = carve(scr, pb.n, pb.m, pb.d)
-    closed_loop(pb, w, S, x, delay_line, ring, rec, stride, met, info)
+    closed_loop(pb, w, S, x, delay_line, ring, rec, stride, met, info, 0.0, 0.0)
 
 
-@njit(nogil=True, _nrt=False)
-def _controller_core(pb, w, S, q, qd, f, t, u):
-    w.flags[F_TRUE_TERMS] = 0.0
-    return controller_update(pb, w, S, q, qd, f, t, u)
+@register_jitable
+def step_len(n, m, d):
+    """What :func:`controller_step` needs of its scratch beyond :func:`carve`'s buffers: the
+    measured state, closed_loop's info, metrics and ring, a delay line."""
+    return 2 * n + L.info_len(n) + L.N_METRICS + L.RING_COLS + 1
 
 
 @njit(cache=True, nogil=True, _nrt=False)
 def controller_step(P, S, scr, q, qd, f, t, u):
     """One controller step from Python: measurement (q, qd, f) at time t in, torque into u,
-    estimates advanced in S. Returns the status (-1: singular Jacobian, plain controller)."""
+    estimates advanced in S. Returns the status (-1: singular Jacobian, plain controller).
+    scr: :func:`scratch_size` zeros, kept between steps."""
     pb = unpack_inline(P)
-    w, _ = carve_inline(scr, pb.n, pb.m, pb.d)
-    return _controller_core(pb, w, S, q, qd, f, t, u)
+    n = pb.n
+    w, o = carve_inline(scr, n, pb.m, pb.d)
+    x = scr[o : o + 2 * n]
+    o += 2 * n
+    info = scr[o : o + L.info_len(n)]
+    o += L.info_len(n)
+    met = scr[o : o + L.N_METRICS]
+    o += L.N_METRICS
+    ring = scr[o : o + L.RING_COLS].reshape((1, L.RING_COLS))
+    delay_line = scr[o + L.RING_COLS : o + L.RING_COLS + 1]
+    rec = scr[o:o].reshape((1, 0))
+    for i in range(n):
+        x[i] = q[i]
+        x[n + i] = qd[i]
+    # np.int64: a plain int, not the literal -1 (for which numba would compile a second copy)
+    closed_loop(pb, w, S, x, delay_line, ring, rec, np.int64(STEP_ONLY), met, info, f, t)
+    for i in range(n):
+        u[i] = w.u[i]
+    return int(info[0])
 
 
 @njit(cache=True, nogil=True)
 def scratch_size(n, m, d):
-    return scratch_len(n, m, d)
+    return scratch_len(n, m, d) + step_len(n, m, d)
