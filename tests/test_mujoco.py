@@ -349,6 +349,21 @@ def test_the_compiled_controller_on_mujoco_equals_the_readable_loop(friction):
         assert fast.metrics[key] == pytest.approx(readable.metrics[key], rel=1e-9, abs=1e-12), key
 
 
+def test_a_diverging_run_on_mujoco_stops_on_the_compiled_loop_as_on_the_readable_one():
+    """The compiled MuJoCo loop's divergence test (on Python floats) stops where the readable
+    loop's does, with the same reason and samples."""
+    from adaptive_contact import SampledData, run
+    from adaptive_contact.plants.mujoco_plant import mujoco_plant_for
+
+    ov = {"controller.D": [7.5, 100.0], "simulation.mode": "sampled", "simulation.duration": 1.0}
+    setup = build(load_scenario("paper", ov))
+    readable = run(setup, SampledData(1000.0), engine="reference", plant=mujoco_plant_for(setup))
+    fast = run(setup, SampledData(1000.0), engine="compiled", plant=mujoco_plant_for(setup))
+    assert readable.outcome == "diverged" and fast.engine == "compiled"
+    assert (fast.outcome, fast.reason) == (readable.outcome, readable.reason)
+    np.testing.assert_allclose(fast.result.q, readable.result.q, rtol=1e-9, atol=1e-12)
+
+
 def test_what_the_compiled_mujoco_loop_does_not_cover_falls_back_to_the_readable_loop():
     from adaptive_contact import SampledData, run
     from adaptive_contact.fast import FastUnsupported

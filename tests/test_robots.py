@@ -12,6 +12,7 @@ from scipy.integrate import solve_ivp
 
 from adaptive_contact import ScenarioError
 from adaptive_contact.robots import CartesianRobot, PlanarTwoLink
+from adaptive_contact.robots.base import fk_many
 
 H = 1e-6  # central-difference step (rad or m); truncation ~1e-12, round-off ~1e-10
 
@@ -171,6 +172,22 @@ def test_terms_agree_with_single_accessors(robot_and_potential):
         np.testing.assert_array_equal(J, robot.jacobian(q))
         np.testing.assert_array_equal(Jdot, robot.jacobian_dot(q, qd))
         assert robot.kinetic_energy(q, qd) == pytest.approx(0.5 * qd @ M @ qd, rel=1e-14)
+
+
+def test_fk_many_is_fk_row_by_row(robot_and_potential):
+    """The vectorised forward kinematics (the compiled MuJoCo loop's result) equals fk per
+    sample; a robot without its own falls back to fk per row."""
+    robot, _ = robot_and_potential
+    Q = np.array([q for q, _ in random_states(robot, n=25, seed=3)])
+    rows = np.array([robot.fk(q) for q in Q])
+    np.testing.assert_allclose(robot.fk_many(Q), rows, rtol=0, atol=1e-15)
+
+    class RowByRow:  # fk only
+        task_dim = robot.task_dim
+        fk = robot.fk
+
+    np.testing.assert_array_equal(fk_many(RowByRow(), Q), rows)
+    assert fk_many(RowByRow(), Q[:0]).shape == (0, robot.task_dim)
 
 
 @pytest.mark.parametrize("seed", [1, 2])

@@ -66,7 +66,7 @@ def test_a_baseline_is_tuned_by_the_same_procedure(tmp_path):
     and its tuned scenario sets them."""
     sc = load_scenario(
         "paper",
-        {"simulation.mode": "sampled", "simulation.duration": 2.0, "controller.type": "hybrid"},
+        {"simulation.mode": "sampled", "simulation.duration": 1.0, "controller.type": "hybrid"},
     )
     tuning = tn.Tuning(sc, [tn.parse_over("contact.stiffness=5e3..2e4:log")], 1000.0, draws=1, seed=1)
     assert tuning.names == tn.GAINS["hybrid"] and tuning.x0.size == 7

@@ -27,7 +27,10 @@ Figures (keys of :func:`run_benchmarks`):
   simulated time in one call (best of three), in this process; ``mujoco_run_s``,
   ``mujoco_bare_s``, ``mujoco_readable_run_s`` (the readable loop on the same plant, best of
   two) and ``mujoco_replay_s`` (the run's torques replayed open loop, one ``mj_step`` call per
-  period: MuJoCo's own share of the closed loop) beside it; ``mujoco_batch_runs_per_s`` the
+  period: MuJoCo's own share of the closed loop) beside it; ``mujoco_engine_s`` the same replay
+  with the closed loop's ``mj_forward`` before each period (every MuJoCo call the run makes,
+  with nothing else), and ``mujoco_run_vs_engine`` the run over it (what the loop adds to its
+  MuJoCo calls: the controller step, the readings, the record); ``mujoco_batch_runs_per_s`` the
   runs per second of 64 such runs (surface angles 95-115 deg) through ``run_batch(...,
   engine="mujoco")`` over every core's worker process, process start-up included. None where
   MuJoCo is not installed.
@@ -82,6 +85,8 @@ def _mujoco_figures() -> dict:
         "mujoco_bare_s",
         "mujoco_readable_run_s",
         "mujoco_replay_s",
+        "mujoco_engine_s",
+        "mujoco_run_vs_engine",
         "mujoco_batch_runs_per_s",
     )
     try:
@@ -135,6 +140,16 @@ def _mujoco_figures() -> dict:
             mujoco.mj_step(m, d, per)
 
     replay_s = timed(replay, 3)
+
+    def engine():  # the replay with the loop's forward pass (the force reading) before each period
+        plant._load(plant.reset(setup.initial.q, setup.initial.qd), 0.0 * setup.initial.q)
+        m.opt.timestep = mode.dt / per
+        for row in u[:-1]:
+            mujoco.mj_forward(m, d)
+            d.qfrc_applied[plant._vadr] = row
+            mujoco.mj_step(m, d, per)
+
+    engine_s = timed(engine, 3)
     # 64 MuJoCo runs of the paper (surface angle 95..115 deg) over every core's worker process
     from .batch import run_batch
 
@@ -143,7 +158,16 @@ def _mujoco_figures() -> dict:
     rows = run_batch("paper", variants, engine="mujoco").rows
     batch_s = time.perf_counter() - t0
     assert all(r["engine"] == "compiled" for r in rows), {r["engine"] for r in rows}
-    values = (fast_s / bare_s, fast_s, bare_s, readable_s, replay_s, len(rows) / batch_s)
+    values = (
+        fast_s / bare_s,
+        fast_s,
+        bare_s,
+        readable_s,
+        replay_s,
+        engine_s,
+        fast_s / engine_s,
+        len(rows) / batch_s,
+    )
     return dict(zip(keys, values, strict=True))
 
 

@@ -10,6 +10,7 @@ their sources, survives an edit here.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -17,6 +18,7 @@ import numpy as np
 from ..controller import law
 from ..controller import safety as sf
 from ..plants import sensors as sn
+from ..robots.kernels import PLANAR2_NPARAMS
 from . import lanes, lanes_full
 from . import layout as L
 from .lanes import (
@@ -84,21 +86,42 @@ def lane_support(prob) -> str | None:
     return full_support(prob)
 
 
+def _section(P, slot: int, rows_slot: int, width: int) -> np.ndarray:
+    """A counted section of the problem vector P, (rows, width), read off its header (what
+    layout.unpack makes of it, without unpacking the rest)."""
+    o, r = int(P[slot]), int(P[rows_slot])
+    return P[o : o + r * width].reshape(r, width)
+
+
 def plain_support(prob) -> str | None:
-    """None when the problem runs in this module's loop (the plain case), else why not."""
-    pb = prob.unpacked
+    """None when the problem runs in this module's loop (the plain case), else why not. Reads
+    the header and the references only (a batch plans every run through here)."""
+    h = prob.vector
     checks = (
-        (pb.robot == L.ROBOT_PLANAR2 and pb.crobot == L.ROBOT_PLANAR2, "a robot other than the planar arm"),
-        (bool(pb.same_robot), "a controller model that differs from the plant's arm"),
-        (pb.events.shape[0] == 0, "contact events"),
-        (not pb.supervised, "the supervised controller"),
-        (not pb.sensed, "sensor models"),
-        (pb.jitter == 0.0, "timing jitter"),
+        (
+            h[L.H_ROBOT] == L.ROBOT_PLANAR2 and h[L.H_CROBOT] == L.ROBOT_PLANAR2,
+            "a robot other than the planar arm",
+        ),
+        (h[L.H_SAME_ROBOT] > 0.0, "a controller model that differs from the plant's arm"),
+        (h[L.H_EVENTS_ROWS] == 0.0, "contact events"),
+        (not h[L.H_SUPERVISED] > 0.0, "the supervised controller"),
+        (not h[L.H_SENSED] > 0.0, "sensor models"),
+        (h[L.H_JITTER] == 0.0, "timing jitter"),
     )
     for ok, what in checks:
         if not ok:
             return f"the vectorised loop does not cover {what}"
-    for name, terms, k in (("force", pb.fref, 1), ("position", pb.pref, 2)):
+    fref = _section(h, L.H_FREF, L.H_FREF_ROWS, L.term_len(1))
+    pref = _section(h, L.H_PREF, L.H_PREF_ROWS, L.term_len(2))
+    return _references_reason(fref.tobytes(), pref.tobytes(), float(h[L.H_DURATION]))
+
+
+@functools.lru_cache(maxsize=256)
+def _references_reason(fref: bytes, pref: bytes, duration: float) -> str | None:
+    """Why the plain loop cannot evaluate these references (the force and position sections'
+    bytes) over a run of this duration, None when it can; a batch's runs mostly share theirs."""
+    for name, raw, k in (("force", fref, 1), ("position", pref, 2)):
+        terms = np.frombuffer(raw).reshape(-1, L.term_len(k))
         if terms.shape[0] > N_REF_TERMS:
             return f"the vectorised loop takes {N_REF_TERMS} {name} reference terms at most"
         if any(row[L.R_KIND] not in (L.REF_CONSTANT, L.REF_SINUSOID) for row in terms):
@@ -106,7 +129,7 @@ def plain_support(prob) -> str | None:
         for row in terms:
             if row[L.R_KIND] == L.REF_SINUSOID:
                 phase = np.abs(row[L.R_A + 2 * k : L.R_A + 3 * k]).max()
-                if abs(row[L.R_OMEGA]) * pb.duration + phase > SINCOS_MAX_ARG:
+                if abs(row[L.R_OMEGA]) * duration + phase > SINCOS_MAX_ARG:
                     return (
                         f"the vectorised loop's sin/cos is exact to |x| <= {SINCOS_MAX_ARG:g} rad; the "
                         f"{name} reference's phase omega t + phi goes beyond it"
@@ -124,9 +147,10 @@ def block_key(prob) -> tuple:
 
 
 def _plain_key(prob) -> tuple:
-    pb = prob.unpacked
-    power = pb.mu_c != 1.0 or pb.gains[law.MU] != 1.0
-    return ("plain", pb.dt, pb.duration, pb.substeps, pb.window, pb.force_window, power)
+    h = prob.vector
+    power = h[L.H_MU_C] != 1.0 or h[int(h[L.H_GAINS]) + law.MU] != 1.0
+    ints = (int(h[L.H_SUBSTEPS]), int(h[L.H_WINDOW]))
+    return ("plain", float(h[L.H_DT]), float(h[L.H_DURATION]), *ints, float(h[L.H_FORCE_WINDOW]), bool(power))
 
 
 def _covered_key(prob) -> tuple | None:
@@ -170,46 +194,88 @@ assert (Z_QD2 - Z_Q1, Z_DF - Z_Q1, Z_OUTCOME - Z_ALIVE) == (3, 8, 1) and Z_TH0 =
 _GAINS = [law.ALPHA, law.BETA, law.GAMMA, law.K_F, law.EPSILON, law.RADIUS]
 
 
-def _plain_column(pb) -> np.ndarray:
-    """Rows P_L1 ... P_MUC of one lane (the values the plain loop reads, in row order)."""
-    g, ns, ps = pb.gains, pb.normal0, pb.point0
-    head = (
-        pb.radius,
-        pb.k0,
-        pb.k0 ** (-1.0 / pb.mu_c),  # contact.theta, as loop.fill_row computes it
-        0.0 + ns[0] * ps[0] + ns[1] * ps[1],
+def _gather_plan(parts) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Where each row of a lane's column comes from in its problem vector: parts are (header
+    slot, entries) for a section (entries indexing into it) or (header slot, None) for a header
+    scalar. Returns (slot, entry, is_section) per row."""
+    slot, entry, is_sec = [], [], []
+    for s, entries in parts:
+        for e in [0] if entries is None else entries:
+            slot.append(s)
+            entry.append(e)
+            is_sec.append(entries is not None)
+    return np.array(slot), np.array(entry), np.array(is_sec)
+
+
+# Rows P_L1 ... P_MUC of a lane, the values the plain loop reads in row order; P_THETA0 and the
+# row after it (contact.theta and n_s . p_s) are computed, their slots here are placeholders.
+_R2, _NP = range(2), range(PLANAR2_NPARAMS)
+_PLAIN_ROWS = _gather_plan(
+    (
+        (L.H_ROBOT_P, _NP),
+        (L.H_NORMAL0, _R2),
+        (L.H_POINT0, _R2),
+        (L.H_RADIUS, None),
+        (L.H_K0, None),
+        (L.H_K0, None),  # contact.theta (computed)
+        (L.H_K0, None),  # n_s . p_s (computed)
+        (L.H_GAINS, _GAINS),
+        (L.H_DAMPING, range(4)),
+        (L.H_GAMMA, _R2),
+        (L.H_GAMMA_N, _R2),
+        (L.H_N0, _R2),
+        (L.H_TAU_ACT, _R2),
+        (L.H_FORCE_BAND, None),
+        (L.H_TANGENTIAL_BAND, None),
+        (L.H_DIVERGENCE_SPEED, None),
+        (L.H_WRAPPED, None),
+        (L.H_GAINS, [law.MU]),
+        (L.H_MU_C, None),
     )
-    tail = (pb.force_band, pb.tangential_band, pb.divergence_speed, float(pb.wrapped), g[law.MU], pb.mu_c)
-    return np.concatenate(
-        (
-            pb.robot_p,
-            ns,
-            ps,
-            head,
-            g[_GAINS],
-            pb.damping.ravel(),
-            pb.Gamma,
-            pb.Gamma_n,
-            pb.n0,
-            pb.tau_act,
-            tail,
-        )
-    )
+)
+# Rows Z_Q1 ... Z_DF of a lane: the initial joint state and estimates.
+_STATE_ROWS = _gather_plan(
+    ((L.H_Q0, _R2), (L.H_QD0, _R2), (L.H_THETA0, _R2), (L.H_NHAT0, _R2), (L.H_DF0, None))
+)
 
 
-def _state_column(pb) -> np.ndarray:
-    """Rows Z_Q1 ... Z_DF of one lane: the initial joint state and estimates."""
-    return np.concatenate((pb.q0, pb.qd0, pb.theta0, pb.nhat0, (pb.dF0,)))
+def _gather(V: np.ndarray, plan) -> np.ndarray:
+    """The rows of plan (see :func:`_gather_plan`) of every lane's problem vector (the rows of
+    V), (rows, lanes): one gather for the block."""
+    slot, entry, is_sec = plan
+    at = np.broadcast_to(slot, (V.shape[0], slot.size)).copy()
+    at[:, is_sec] = V[:, slot[is_sec]].astype(np.int64) + entry[is_sec]  # offsets: exact integers
+    return np.take_along_axis(V, at, axis=1).T
 
 
-def _fill_plain(pbs, Z, rows: int, refs: bool) -> None:
+def _lane_vectors(problems) -> np.ndarray:
+    """The block's problem vectors as the rows of one array (LANES, longest), a short block
+    padded with copies of its last problem."""
+    vecs = [problems[min(b, len(problems) - 1)].vector for b in range(LANES)]
+    width = max(v.size for v in vecs)
+    if all(v.size == width for v in vecs):
+        return np.stack(vecs)
+    V = np.zeros((LANES, width))
+    for b, v in enumerate(vecs):
+        V[b, : v.size] = v
+    return V
+
+
+def _fill_plain(problems, Z, rows: int, refs: bool) -> None:
     """The rows every loop reads, for all LANES lanes at once (a short block padded with copies
     of its last problem): parameters, initial state, metrics; with ``refs`` the plain loop's
     reference rows."""
-    lanes_pb = [pbs[min(b, len(pbs) - 1)] for b in range(LANES)]
+    V = _lane_vectors(problems)
     P = Z[: rows * LANES].reshape(rows, LANES)
-    P[: P_MUC + 1] = np.stack([_plain_column(pb) for pb in lanes_pb], axis=1)
-    P[Z_Q1 : Z_DF + 1] = np.stack([_state_column(pb) for pb in lanes_pb], axis=1)
+    col = P[: P_MUC + 1]
+    col[:] = _gather(V, _PLAIN_ROWS)
+    # contact.theta, as loop.fill_row computes it (one scalar power per lane, libm's pow), and
+    # n_s . p_s in the per-run loop's order of operations
+    k0, mu_c = col[P_RADIUS + 1], col[P_MUC]
+    col[P_RADIUS + 2] = [k ** (-1.0 / mu) for k, mu in zip(k0.tolist(), mu_c.tolist(), strict=True)]
+    ns, ps = col[P_NS0 : P_NS0 + 2], col[P_NS0 + 2 : P_NS0 + 4]
+    col[P_RADIUS + 3] = 0.0 + ns[0] * ps[0] + ns[1] * ps[1]
+    P[Z_Q1 : Z_DF + 1] = _gather(V, _STATE_ROWS)
     P[Z_ALIVE] = 1.0
     P[Z_OUTCOME] = float(L.OUT_OK)
     met = P[Z_MET : Z_MET + L.N_METRICS]
@@ -218,10 +284,12 @@ def _fill_plain(pbs, Z, rows: int, refs: bool) -> None:
     met[L.MT_FIRST_LOST_T] = np.nan
     if refs:
         seen: dict = {}
-        for b, pb in enumerate(lanes_pb):
-            key = (pb.fref.tobytes(), pb.pref.tobytes())
+        for b, v in enumerate(V):
+            fref = _section(v, L.H_FREF, L.H_FREF_ROWS, L.term_len(1))
+            pref = _section(v, L.H_PREF, L.H_PREF_ROWS, L.term_len(2))
+            key = (fref.tobytes(), pref.tobytes())
             if key not in seen:  # (3, terms, TERM_LEN) per distinct reference
-                seen[key] = np.concatenate([_ref_rows(pb.fref, 1), _ref_rows(pb.pref, 2)]).ravel()
+                seen[key] = np.concatenate([_ref_rows(fref, 1), _ref_rows(pref, 2)]).ravel()
             P[P_REF:N_PARAMS, b] = seen[key]
 
 
@@ -268,7 +336,7 @@ def block_arrays(problems):
     if key[0] == "full":
         return full_arrays(problems)
     Z = np.zeros((N_ROWS + key[4] * L.RING_COLS) * LANES)
-    _fill_plain([p.unpacked for p in problems], Z, N_ROWS, refs=True)
+    _fill_plain(problems, Z, N_ROWS, refs=True)
     return Z
 
 
@@ -332,7 +400,7 @@ def full_arrays(problems):
     window, delay = pbs[0].window, pbs[0].delay
     rows = lanes_full.N_ROWS
     Z = np.zeros((rows + window * L.RING_COLS + delay + 1) * LANES)
-    _fill_plain(pbs, Z, rows, refs=False)
+    _fill_plain(problems, Z, rows, refs=False)
     P = Z[: rows * LANES].reshape(rows, LANES)
     P[F_CFG : F_QDL2 + 1] = np.stack([_full_column(pb) for pb in lanes_pb], axis=1)
     nb = max(pb.bursts.shape[0] for pb in pbs)

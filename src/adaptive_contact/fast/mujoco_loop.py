@@ -35,6 +35,8 @@ def supports(setup, mode) -> None:
     mode = mode if mode is not None else setup.mode
     if not isinstance(mode, SampledData) or mode.jitter:
         raise FastUnsupported("the MuJoCo loop runs sampled data without jitter")
+    if not all(isinstance(_as_slice(a), slice) for a in (plant._qadr, plant._vadr)):
+        raise FastUnsupported("the MuJoCo loop needs the arm's joints contiguous in qpos and qvel")
 
 
 def _as_slice(index: np.ndarray):
@@ -88,7 +90,7 @@ def simulate_mujoco(setup, mode=None, duration: float | None = None) -> Simulati
     import mujoco
 
     from ..plants.analytic import AnalyticPlant
-    from ..robots.base import effort_limit
+    from ..robots.base import effort_limit, fk_many
     from . import FastController
 
     mode = mode if mode is not None else setup.mode
@@ -104,34 +106,41 @@ def simulate_mujoco(setup, mode=None, duration: float | None = None) -> Simulati
     m.opt.timestep = dt / steps
     plant._load(plant.reset(setup.initial.q, setup.initial.qd), np.zeros(n))
     plant._set_environment(0.0, None)
-    qadr, vadr = _as_slice(plant._qadr), _as_slice(plant._vadr)
+    # views of mjData's joint buffers (allocated once with the data; supports() checked that
+    # the arm's joints are contiguous, so these are views, not copies)
+    qpos, qvel = d.qpos[_as_slice(plant._qadr)], d.qvel[_as_slice(plant._vadr)]
+    qfrc = d.qfrc_applied[_as_slice(plant._vadr)]
     force = _normal_force(plant)
     step, P, scr = ctrl._step, ctrl._P, ctrl._scr  # the compiled step, called as FastController.step does
     state = ctrl.state
     Q, QD, U = np.empty((total, n)), np.empty((total, n)), np.empty((total, n))
     F, status = np.empty(total), np.empty(total)
     states = np.empty((total, ctrl.state.size))
+    top = DIVERGENCE_SPEED
+    forward, mj_step = mujoco.mj_forward, mujoco.mj_step
     stop, k = "", 0
     for k in range(total):
         t = k * dt
         d.time = t
-        mujoco.mj_forward(m, d)  # the contact force under the torque being applied, as measure() reads it
-        Q[k], QD[k] = d.qpos[qadr], d.qvel[vadr]
+        forward(m, d)  # the contact force under the torque being applied, as measure() reads it
+        q, qd, u = Q[k], QD[k], U[k]
+        q[:] = qpos
+        qd[:] = qvel
         f = force()
         states[k] = state
-        code = step(P, state, scr, Q[k], QD[k], f, t, U[k])
+        code = step(P, state, scr, q, qd, f, t, u)
         if code < 0:
-            stop = f"singular: {SingularityError(singular_reason(t, Q[k]))}"
+            stop = f"singular: {SingularityError(singular_reason(t, q))}"
             break
         F[k], status[k] = f, code
-        u = U[k]
         if k == total - 1:
             k += 1
             break
-        d.qfrc_applied[vadr] = u
-        mujoco.mj_step(m, d, steps)
-        # one reduction each: a NaN fails the comparison, an infinite position the finite sum
-        if not (np.abs(d.qvel[vadr]).max() < DIVERGENCE_SPEED and math.isfinite(d.qpos[qadr].sum())):
+        qfrc[:] = u
+        mj_step(m, d, steps)
+        # every |qd_i| < speed and every q_i finite, the readable loop's test, on Python floats
+        # (two small lists cost less than numpy's reductions on two entries)
+        if not (all(-top < v < top for v in qvel.tolist()) and all(map(math.isfinite, qpos.tolist()))):
             stop = (
                 f"diverged: joint state became non-finite or faster than {DIVERGENCE_SPEED:g} "
                 f"at t = {(k + 1) * dt:.4f} s"
@@ -145,7 +154,7 @@ def simulate_mujoco(setup, mode=None, duration: float | None = None) -> Simulati
         raise SimulationError("the simulation stopped before its first sample: " + stop)
     t = np.arange(T) * dt
     robot, contact, refs = setup.robot, plant.contact, setup.references
-    p = np.array([robot.fk(Q[i]) for i in range(T)])
+    p = fk_many(robot, Q[:T])
     f_d, p_d = _references(refs, t)
     surf = contact.surface_at(0.0)
     n_s = np.asarray(surf.normal, dtype=float)

@@ -85,7 +85,7 @@ def _terms(trajectory, k: int, what: str) -> list[np.ndarray]:
     def vec(v):
         a = np.asarray(v, dtype=float)
         if a.ndim == 0:
-            return np.full(k, float(a))
+            return np.array([float(a)] * k)
         return a.copy() if a.shape == (k,) else np.broadcast_to(a, (k,)).astype(float)
 
     row = np.zeros(L.term_len(k))
@@ -213,7 +213,7 @@ def compile_setup(setup, mode=None, force_window_s: float = 1.0) -> FastProblem:
         cfg, tau_ctrl = ctrl.config.vector(), ctrl.config.tau_limits(n)
         theta_ref, sup0 = state.theta_ref, state.sup
     else:
-        cfg, tau_ctrl = np.zeros(N_CFG), np.full(n, np.inf)
+        cfg, tau_ctrl = np.zeros(N_CFG), np.array([np.inf] * n)
         theta_ref, sup0 = inner.theta_hat, np.zeros(SUP_HEAD + 2 * n)
     if sensed is not None:
         sp, bursts = sensor_vector(sensed.force, sensed.encoder), burst_samples(sensed.force, sensed.period)
@@ -237,7 +237,7 @@ def compile_setup(setup, mode=None, force_window_s: float = 1.0) -> FastProblem:
         robot_p=params,
         crobot=ckind,
         crobot_p=cparams,
-        same_robot=kind == ckind and np.array_equal(params, cparams),
+        same_robot=kind == ckind and (robot is base.model or np.array_equal(params, cparams)),
         normal0=contact.surface.normal,
         point0=contact.surface.point,
         radius=contact.radius,
@@ -260,7 +260,7 @@ def compile_setup(setup, mode=None, force_window_s: float = 1.0) -> FastProblem:
         bursts=bursts,
         sensor_seed=sensor_seed,
         delay=delay,
-        tau_act=np.full(n, np.inf) if sat is None else sat,
+        tau_act=np.array([np.inf] * n) if sat is None else sat,
         wrapped=wrapped,
         q0=q0,
         qd0=qd0,

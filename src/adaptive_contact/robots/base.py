@@ -14,6 +14,16 @@ def effort_limit(robot) -> dict:
     return {} if limits is None else {"effort_limit": [float(v) for v in limits]}
 
 
+def fk_many(robot, Q) -> np.ndarray:
+    """The rigid-tip coordinates p (T, m) at the joint positions Q (T, n): the robot's own
+    vectorised ``fk_many`` where it has one, else one ``fk`` per row."""
+    Q = np.asarray(Q, dtype=float)
+    own = getattr(robot, "fk_many", None)
+    if own is not None:
+        return own(Q)
+    return np.array([robot.fk(q) for q in Q], dtype=float).reshape(Q.shape[0], robot.task_dim)
+
+
 @runtime_checkable
 class RobotModel(Protocol):
     """An immutable rigid-body description. State (q, qd) travels as arguments.

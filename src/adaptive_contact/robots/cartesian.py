@@ -44,5 +44,9 @@ class CartesianRobot(KernelRobot):
     task_dim = n_joints
     position_dim = n_joints
 
+    def fk_many(self, Q) -> np.ndarray:
+        """The tip positions (T, n) at the joint positions Q (T, n): offset + q per row."""
+        return np.asarray(Q, dtype=float) + self.params[len(self.masses) + 1 :]
+
     def inverse_kinematics(self, p_t, elbow: str | None = None) -> np.ndarray:
         return np.asarray(p_t, dtype=float) - self.params[len(self.masses) + 1 :]

@@ -8,7 +8,7 @@ import numpy as np
 
 from ..errors import ScenarioError
 from .base import KernelRobot
-from .kernels import planar2_terms
+from .kernels import planar2_terms, planar2_terms_cs
 
 
 @dataclass(frozen=True, eq=False)
@@ -46,6 +46,15 @@ class PlanarTwoLink(KernelRobot):
         p = np.array([l1, l2, m1, m2, lc[0], lc[1], inertia[0], inertia[1], self.g0, *self.base])
         p.setflags(write=False)
         object.__setattr__(self, "params", p)
+
+    def fk_many(self, Q) -> np.ndarray:
+        """The rigid-tip positions (T, 2) at the joint positions Q (T, 2), the kernel's
+        arithmetic on whole columns."""
+        Q = np.asarray(Q, dtype=float)
+        zero = np.zeros(Q.shape[0])
+        cs = (np.cos(Q[:, 0]), np.sin(Q[:, 0]), np.cos(Q[:, 1]), np.sin(Q[:, 1]))
+        terms = planar2_terms_cs(*self.params, *cs, zero, zero)
+        return np.stack(terms[8:10], axis=1)
 
     def inverse_kinematics(self, p_t, elbow: str = "up") -> np.ndarray:
         """Joint angles placing the rigid tip at ``p_t`` (m). ``elbow='up'`` gives q2 <= 0.
