@@ -82,22 +82,25 @@ def _terms(trajectory, k: int, what: str) -> list[np.ndarray]:
     if isinstance(trajectory, traj.Sum):
         return [row for part in trajectory.parts for row in _terms(part, k, what)]
 
-    def vec(v):
+    def vec(v) -> list:  # k floats (a list: a term is filled as a list, then made an array once)
+        if type(v) is float or type(v) is int:
+            return [float(v)] * k
         a = np.asarray(v, dtype=float)
         if a.ndim == 0:
-            return np.array([float(a)] * k)
-        return a.copy() if a.shape == (k,) else np.broadcast_to(a, (k,)).astype(float)
+            return [float(a)] * k
+        return a.tolist() if a.shape == (k,) else np.broadcast_to(a, (k,)).tolist()
 
-    row = np.zeros(L.term_len(k))
+    row = [0.0] * L.term_len(k)
     a, b, c = slice(L.R_A, L.R_A + k), slice(L.R_A + k, L.R_A + 2 * k), slice(L.R_A + 2 * k, None)
     if isinstance(trajectory, traj.Constant):
-        row[L.R_KIND] = L.REF_CONSTANT
+        row[L.R_KIND] = float(L.REF_CONSTANT)
         row[a] = vec(trajectory.value)
     elif isinstance(trajectory, traj.Sinusoid):
-        row[L.R_KIND], row[L.R_OMEGA] = L.REF_SINUSOID, trajectory.omega
+        row[L.R_KIND], row[L.R_OMEGA] = float(L.REF_SINUSOID), float(trajectory.omega)
         row[a], row[b], row[c] = vec(trajectory.offset), vec(trajectory.amplitude), vec(trajectory.phase)
     elif isinstance(trajectory, traj.MinimumJerk):
-        row[L.R_KIND], row[L.R_T], row[L.R_T0] = L.REF_MINJERK, trajectory.duration, trajectory.t0
+        row[L.R_KIND], row[L.R_T] = float(L.REF_MINJERK), float(trajectory.duration)
+        row[L.R_T0] = float(trajectory.t0)
         row[a], row[b] = vec(trajectory.start), vec(trajectory.end)
     elif isinstance(trajectory, traj.PiecewiseLinear):
         # trajectories.PiecewiseLinear.at: the same slopes, computed the same way
@@ -122,7 +125,7 @@ def _terms(trajectory, k: int, what: str) -> list[np.ndarray]:
             f"{what}: the fast path evaluates Constant, Sinusoid, MinimumJerk, PiecewiseLinear "
             f"and Sum references, got {type(trajectory).__name__}"
         )
-    return [row]
+    return [np.array(row)]
 
 
 def _events(contact: contact_mod.ContactModel) -> np.ndarray:
