@@ -262,6 +262,16 @@ def test_diverging_run_stops_like_the_reference():
     assert fast.t.size == ref.t.size
 
 
+def test_warm_up_takes_its_parts_by_name_and_refuses_unknown_ones():
+    """The step's former part name still loads it (it shares run_one's compiled loop)."""
+    from adaptive_contact.fast import WARM_UP_PARTS, warm_up
+
+    assert "controller_step" not in WARM_UP_PARTS
+    warm_up(("controller_step",))  # cached by the fixture: loads, compiles nothing
+    with pytest.raises(ValueError, match=r"unknown warm-up parts \['lane'\]; known: run_one, lanes"):
+        warm_up(("lane",))
+
+
 def test_fast_controller_steps_like_the_readable_controller():
     for name in ("paper", "nan-burst"):
         setup = _short(name)

@@ -388,7 +388,9 @@ def warm_up(parts=WARM_UP_PARTS) -> None:
     """Load (or, the first time ever, compile) the compiled entry points: of the per-run loop
     and the controller step, which share their compiled closed loop (``run_one``), the
     vectorised loop for mu = 1 (``lanes``) and for mu != 1 (``lanes_pow``), the vectorised loop
-    beyond the plain case (``lanes_full``); all of them by default."""
+    beyond the plain case (``lanes_full``); all of them by default. ``controller_step``, the
+    step's own part before it shared the per-run loop's, is still taken, as ``run_one``."""
+    parts = {"run_one" if p == "controller_step" else p for p in parts}
     unknown = set(parts) - set(WARM_UP_PARTS)
     if unknown:
         raise ValueError(f"unknown warm-up parts {sorted(unknown)}; known: {', '.join(WARM_UP_PARTS)}")

@@ -269,10 +269,10 @@ def _fill_plain(problems, Z, rows: int, refs: bool) -> None:
     P = Z[: rows * LANES].reshape(rows, LANES)
     col = P[: P_MUC + 1]
     col[:] = _gather(V, _PLAIN_ROWS)
-    # contact.theta, as loop.fill_row computes it (one scalar power per lane, libm's pow), and
+    # contact.theta, as loop.fill_row computes it (one numpy scalar power per lane), and
     # n_s . p_s in the per-run loop's order of operations
     k0, mu_c = col[P_RADIUS + 1], col[P_MUC]
-    col[P_RADIUS + 2] = [k ** (-1.0 / mu) for k, mu in zip(k0.tolist(), mu_c.tolist(), strict=True)]
+    col[P_RADIUS + 2] = [k ** (-1.0 / mu) for k, mu in zip(k0, mu_c, strict=True)]
     ns, ps = col[P_NS0 : P_NS0 + 2], col[P_NS0 + 2 : P_NS0 + 4]
     col[P_RADIUS + 3] = 0.0 + ns[0] * ps[0] + ns[1] * ps[1]
     P[Z_Q1 : Z_DF + 1] = _gather(V, _STATE_ROWS)

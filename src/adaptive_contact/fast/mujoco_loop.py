@@ -138,9 +138,13 @@ def simulate_mujoco(setup, mode=None, duration: float | None = None) -> Simulati
             break
         qfrc[:] = u
         mj_step(m, d, steps)
-        # every |qd_i| < speed and every q_i finite, the readable loop's test, on Python floats
-        # (two small lists cost less than numpy's reductions on two entries)
-        if not (all(-top < v < top for v in qvel.tolist()) and all(map(math.isfinite, qpos.tolist()))):
+        # every |qd_i| < speed and every q_i and u_i finite (the readable loop tests its state
+        # (q, qd, u)), on Python floats: small lists cost less than numpy's reductions
+        if not (
+            all(-top < v < top for v in qvel.tolist())
+            and all(map(math.isfinite, qpos.tolist()))
+            and all(map(math.isfinite, u.tolist()))
+        ):
             stop = (
                 f"diverged: joint state became non-finite or faster than {DIVERGENCE_SPEED:g} "
                 f"at t = {(k + 1) * dt:.4f} s"
