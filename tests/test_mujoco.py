@@ -349,11 +349,13 @@ def test_the_compiled_controller_on_mujoco_equals_the_readable_loop(friction):
         assert fast.metrics[key] == pytest.approx(readable.metrics[key], rel=1e-9, abs=1e-12), key
 
 
-def test_a_diverging_run_on_mujoco_stops_on_the_compiled_loop_as_on_the_readable_one():
+def test_a_diverging_run_on_mujoco_stops_on_the_compiled_loop_as_on_the_readable_one(tmp_path, monkeypatch):
     """The compiled MuJoCo loop's divergence test (on Python floats) stops where the readable
     loop's does, with the same reason and samples."""
     from adaptive_contact import SampledData, run
     from adaptive_contact.plants.mujoco_plant import mujoco_plant_for
+
+    monkeypatch.chdir(tmp_path)  # MuJoCo writes its instability warning to MUJOCO_LOG.TXT here
 
     ov = {"controller.D": [7.5, 100.0], "simulation.mode": "sampled", "simulation.duration": 1.0}
     setup = build(load_scenario("paper", ov))
