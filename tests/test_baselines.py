@@ -7,6 +7,9 @@ from adaptive_contact import SampledData, build, load_scenario, run
 from adaptive_contact.controller.baselines import BaselineController, FrozenController
 from adaptive_contact.errors import ScenarioError
 
+# the compiled loops, loaded (or compiled once, under the suite's lock) before this module's runs
+pytestmark = pytest.mark.usefixtures("compiled_loop")
+
 SAMPLED = {"simulation.mode": "sampled", "simulation.duration": 3.0}
 
 

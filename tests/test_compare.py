@@ -18,6 +18,9 @@ from adaptive_contact.cli import app  # noqa: E402
 from adaptive_contact.compare import SuiteError, load_suite, run_cell, run_suite  # noqa: E402
 from adaptive_contact.errors import ScenarioError  # noqa: E402
 
+# the compiled loops, loaded (or compiled once, under the suite's lock) before this module's runs
+pytestmark = pytest.mark.usefixtures("compiled_loop")
+
 SMALL = """
     name = "small"
     description = "two scenarios x three controllers"

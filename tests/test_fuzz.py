@@ -15,6 +15,9 @@ import pytest
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
+# the compiled loops, loaded (or compiled once, under the suite's lock) before this module's runs
+pytestmark = pytest.mark.usefixtures("compiled_loop")
+
 
 def _load_tool():
     path = Path(__file__).resolve().parents[1] / "tools" / "fuzz_scenarios.py"

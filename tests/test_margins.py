@@ -9,6 +9,9 @@ from typer.testing import CliRunner
 from adaptive_contact import SampledData, build, load_scenario, margins, run
 from adaptive_contact.cli import app
 
+# the compiled loops, loaded (or compiled once, under the suite's lock) before this module's runs
+pytestmark = pytest.mark.usefixtures("compiled_loop")
+
 SAMPLED = {"simulation.mode": "sampled"}
 # The paper's arm, gains and contact with constant references: an equilibrium, where the
 # frozen-time analysis is the whole story.

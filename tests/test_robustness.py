@@ -16,6 +16,9 @@ from adaptive_contact.controller.safety import APPROACH, FAULT, HOLD, SATURATED
 from adaptive_contact.metrics import compute_metrics, normal_angle_error_deg
 from adaptive_contact.scenarios import build, load_scenario
 
+# the compiled loops, loaded (or compiled once, under the suite's lock) before this module's runs
+pytestmark = pytest.mark.usefixtures("compiled_loop")
+
 ROBUSTNESS = [
     "noisy-sensor",
     "contact-break",

@@ -10,6 +10,9 @@ from adaptive_contact import tune as tn
 from adaptive_contact.cli import app
 from adaptive_contact.errors import ScenarioError
 
+# the compiled loops, loaded (or compiled once, under the suite's lock) before this module's runs
+pytestmark = pytest.mark.usefixtures("compiled_loop")
+
 
 @pytest.mark.parametrize(
     ("text", "says"),
