@@ -6,6 +6,7 @@ A property test over mutated shipped scenarios, and the smallest files the fuzze
 
 from __future__ import annotations
 
+import functools
 import importlib.util
 import random
 import sys
@@ -38,7 +39,17 @@ def examined(case, root: Path) -> dict:
     return fz.examine(str(case.write(root)), CAP_S, True)
 
 
-BASES = fz.load_bases()
+# the scenario names at collection; the bases themselves (building some computes a stiffness
+# limit, which runs the compiled loop) when a test first needs them, after the fixture has
+# loaded the loops
+BASE_NAMES = fz.base_names()
+
+
+@functools.cache
+def bases() -> dict:
+    return fz.load_bases()
+
+
 CAP_S = 0.08
 TIMEOUT_S = 10.0
 GOOD = ("clean_error", "ran")
@@ -53,7 +64,7 @@ GOOD = ("clean_error", "ran")
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
 )
 @given(
-    base=st.sampled_from(sorted(BASES)),
+    base=st.sampled_from(BASE_NAMES),
     settled=st.booleans(),
     kinds=st.lists(st.sampled_from(fz.KINDS), min_size=1, max_size=2),
     seed=st.integers(0, 2**32 - 1),
@@ -62,7 +73,7 @@ def test_a_mutated_scenario_fails_cleanly_or_runs_truthfully(base, settled, kind
     """``settled`` first starts the scenario at rest with exact estimates, so that short runs
     converge and the converged checks are exercised too."""
     kinds = ["settled", *kinds] if settled else kinds
-    case = fz.Mutator(BASES, random.Random(seed)).case("case", base, kinds)
+    case = fz.Mutator(bases(), random.Random(seed)).case("case", base, kinds)
     verdict = examined(case, tmp_path_factory.getbasetemp() / "fuzz")
     assert verdict["class"] in GOOD, fz.explain(case, verdict)
 

@@ -157,6 +157,11 @@ def warm_up() -> None:
                 continue
 
 
+def base_names() -> list[str]:
+    """The shipped scenarios' names, sorted (load_bases' keys, without building anything)."""
+    return sorted(loader.shipped_files(loader._SHIPPED))
+
+
 def load_bases() -> dict[str, Base]:
     """The shipped scenarios, by name."""
     folder = loader._SHIPPED
