@@ -132,24 +132,17 @@ def _mujoco_figures() -> dict:
     u = run(setup, mode, engine="compiled", plant=plant, record=True).result.u
     per = int(round(mode.dt / plant.options.timestep))
 
-    def replay():
+    def replay(forward: bool):  # with forward, the loop's force reading before each period too
         plant._load(plant.reset(setup.initial.q, setup.initial.qd), 0.0 * setup.initial.q)
         m.opt.timestep = mode.dt / per
         for row in u[:-1]:
+            if forward:
+                mujoco.mj_forward(m, d)
             d.qfrc_applied[plant._vadr] = row
             mujoco.mj_step(m, d, per)
 
-    replay_s = timed(replay, 3)
-
-    def engine():  # the replay with the loop's forward pass (the force reading) before each period
-        plant._load(plant.reset(setup.initial.q, setup.initial.qd), 0.0 * setup.initial.q)
-        m.opt.timestep = mode.dt / per
-        for row in u[:-1]:
-            mujoco.mj_forward(m, d)
-            d.qfrc_applied[plant._vadr] = row
-            mujoco.mj_step(m, d, per)
-
-    engine_s = timed(engine, 3)
+    replay_s = timed(lambda: replay(False), 3)
+    engine_s = timed(lambda: replay(True), 3)
     # 64 MuJoCo runs of the paper (surface angle 95..115 deg) over every core's worker process
     from .batch import run_batch
 

@@ -860,19 +860,17 @@ def closed_loop(pb, w, S, x, delay_line, ring, rec, stride, met, info, f_step, t
             surface_at_into(pb, t, w.n_s, w.p_s, w.R, w.tmp)
             k_s = stiffness_at(pb, t)
             f_true = force_law(k_s, deformation(pb.radius, w.pt, w.n_s, w.p_s), pb.mu_c)
-        if step_only:
-            pass
-        elif pb.sensed:
-            f_meas = sensor_reading(
-                f_true, q, qd, k, pb.sensor_seed, pb.sp, pb.bursts, delay_line, w.qm, w.qdm
-            )
-            w.flags[F_TRUE_TERMS] = 1.0 if (_same(w.qm, q) and _same(w.qdm, qd)) else 0.0
-        else:
-            f_meas = f_true
-            for i in range(n):
-                w.qm[i] = q[i]
-                w.qdm[i] = qd[i]
-            w.flags[F_TRUE_TERMS] = 1.0
+            if pb.sensed:
+                f_meas = sensor_reading(
+                    f_true, q, qd, k, pb.sensor_seed, pb.sp, pb.bursts, delay_line, w.qm, w.qdm
+                )
+                w.flags[F_TRUE_TERMS] = 1.0 if (_same(w.qm, q) and _same(w.qdm, qd)) else 0.0
+            else:
+                f_meas = f_true
+                for i in range(n):
+                    w.qm[i] = q[i]
+                    w.qdm[i] = qd[i]
+                w.flags[F_TRUE_TERMS] = 1.0
         for i in range(n_est):  # the estimates before the step, for the record
             w.est[i] = S[i]
         status = controller_update(pb, w, S, w.qm, w.qdm, f_meas, t, w.u)

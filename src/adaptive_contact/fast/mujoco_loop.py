@@ -108,8 +108,8 @@ def simulate_mujoco(setup, mode=None, duration: float | None = None) -> Simulati
     plant._set_environment(0.0, None)
     # views of mjData's joint buffers (allocated once with the data; supports() checked that
     # the arm's joints are contiguous, so these are views, not copies)
-    qpos, qvel = d.qpos[_as_slice(plant._qadr)], d.qvel[_as_slice(plant._vadr)]
-    qfrc = d.qfrc_applied[_as_slice(plant._vadr)]
+    qadr, vadr = _as_slice(plant._qadr), _as_slice(plant._vadr)
+    qpos, qvel, qfrc = d.qpos[qadr], d.qvel[vadr], d.qfrc_applied[vadr]
     force = _normal_force(plant)
     step, P, scr = ctrl._step, ctrl._P, ctrl._scr  # the compiled step, called as FastController.step does
     state = ctrl.state
