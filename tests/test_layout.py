@@ -9,9 +9,9 @@ import pytest
 import adaptive_contact as ac
 from adaptive_contact import simulation
 from adaptive_contact.controller import law
-from adaptive_contact.fast import _planar, _specialise, compile_setup
+from adaptive_contact.fast import _cart3, _planar, _specialise, compile_setup
 from adaptive_contact.fast import layout as L
-from adaptive_contact.robots import PlanarTwoLink
+from adaptive_contact.robots import CartesianRobot, PlanarTwoLink
 
 
 def _fields(rng, n=3, m=3, d=2, rows=None):
@@ -238,3 +238,72 @@ def test_the_blended_planar_law_computes_what_the_supervised_step_computes(seed)
     u, th_dot, n_dot, s, prd, prdd = out
     want = (*u, *th_dot, *n_dot, dF_dot, *s, *prd, *prdd, jm)
     assert all(a == b or (np.isnan(a) and np.isnan(b)) for a, b in zip(got, want, strict=True))
+
+
+# --- The Cartesian kernels of the vectorised loop -----------------------------------------------
+def test_the_generated_cartesian_kernels_are_up_to_date():
+    """fast/_cart3.py is what fast/_specialise.py makes of the kernels now; if this fails,
+    regenerate it: python -m adaptive_contact.fast._specialise"""
+    assert _specialise.CART_TARGET.read_text() == _specialise.source(_specialise.CARTESIAN3)
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_the_cartesian_kernels_compute_what_the_array_kernels_compute(seed):
+    """Bit for bit on the 3-axis Cartesian robot, as the planar kernels (half the cases on S's
+    boundary, a long Euler step leaving S)."""
+    rng = np.random.default_rng(200 + seed)
+    robot = CartesianRobot(masses=tuple(rng.uniform(0.5, 3.0, 3)), offset=tuple(rng.standard_normal(3)))
+    q, qd = rng.standard_normal(3), rng.standard_normal(3)
+    terms = robot.terms(q, qd)
+    M, C, g, p, J, Jdot = terms
+    nh = rng.standard_normal(3)
+    n0 = nh / np.linalg.norm(nh)
+    if seed % 2:  # n_hat orthogonal to n0: on S's boundary for eps > 0
+        n0 = np.cross(nh, rng.standard_normal(3))
+        n0 /= np.linalg.norm(n0)
+    gains = np.abs(rng.standard_normal(law.N_GAINS)) + 0.1
+    gains[law.MU] = 1.0 if rng.integers(2) else 1.3
+    gains[law.EPSILON] = 0.2
+    refs = (5.0 + rng.random(), rng.standard_normal(), rng.standard_normal(), *rng.standard_normal((3, 3)))
+    args = (
+        rng.standard_normal(2),
+        nh,
+        rng.standard_normal(),
+        n0,
+        gains,
+        rng.standard_normal((3, 3)),
+        np.abs(rng.standard_normal(2)) + 0.1,
+        np.abs(rng.standard_normal(3)) + 0.1,
+    )
+    f = abs(rng.standard_normal()) * 10
+    out = (np.empty(3), np.empty(2), np.empty(3), np.empty(3), np.empty(3), np.empty(3))
+    work = np.empty(law.law_work_shape(3, 3))
+    dF_dot, jm = law.adaptive_law_into(
+        out, work, terms, qd, f, refs, *args, 1.0, 1.0, 0.0, law.square_resolution(3)
+    )
+    np.testing.assert_array_equal(J, np.eye(3))
+    assert np.count_nonzero(M - np.diag(np.diag(M))) == np.count_nonzero(C) == np.count_nonzero(Jdot) == 0
+    got = _cart3.adaptive_law_cart3(
+        (*np.diag(M), g[2], *p),
+        _t(qd),
+        f,
+        tuple(np.concatenate([np.ravel(r) for r in refs])),
+        *[v if np.ndim(v) == 0 else _t(v) for v in args],
+    )
+    u, th_dot, n_dot, s, prd, prdd = out
+    assert got == (*u, *th_dot, *n_dot, dF_dot, *s, *prd, *prdd, jm)
+
+    theta, _, dF, _, _, _, _, Gamma_n = args
+    th, nh_new = np.empty(2), np.empty(3)
+    dt = 1e-3 if seed < 5 else 0.5
+    update = (theta, nh, dF, th_dot, n_dot, dF_dot, dt, n0, Gamma_n, gains[law.EPSILON])
+    dF_new = law.euler_update_into(*update, th, nh_new)
+    got = _cart3.euler_update_cart3(*[v if np.ndim(v) == 0 else _t(v) for v in update])
+    assert got == (*th, *nh_new, dF_new)
+
+    ns, tht = rng.standard_normal(3), rng.standard_normal(2)
+    scalars = tuple(rng.standard_normal(6))  # delta_x, df, I_pot, kp, beta, gamma
+    vectors = (args[5], args[6], Gamma_n, ns, nh, tht, theta)
+    want = simulation.lyapunov_terms(s, M, *vectors, dF, *scalars, True)
+    got = _cart3.lyapunov_cart3(_t(s), tuple(np.diag(M)), *map(_t, vectors), dF, *scalars)
+    assert got == tuple(want)

@@ -11,8 +11,12 @@ onto S, a zero column norm) is explored both ways, the two outcomes merged by a 
 recorded nodes, written out one operation per line, are :mod:`._planar`: the same operations in
 the same order as the compiled per-run loop, which inlines the kernels themselves.
 
-``python -m adaptive_contact.fast._specialise`` rewrites ``fast/_planar.py``;
-``tests/test_layout.py`` checks that the checked-in file is what this module generates.
+The same tracing specialises the law to the 3-axis Cartesian robot (n = m = d = 3, J = I and
+the robot's other constant entries as constants) for :mod:`.lanes_cart`: ``fast/_cart3.py``.
+
+``python -m adaptive_contact.fast._specialise`` rewrites ``fast/_planar.py`` and
+``fast/_cart3.py``; ``tests/test_layout.py`` checks that the checked-in files are what this
+module generates.
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ from .. import simulation
 from ..controller import law
 
 TARGET = Path(__file__).with_name("_planar.py")
+CART_TARGET = Path(__file__).with_name("_cart3.py")
 
 
 class _Sym:
@@ -270,7 +275,10 @@ def _emit_function(tracer, name, params, outputs, doc, out_names):
         body.append(f"{names[v.index]} = {expr}")
     lines = ['@register_jitable(inline="always")', f"def {name}("]
     lines += [f"    {p}," for p, _ in params]
-    lines += ["):", f'    """{doc}', "", f"    Returns ({', '.join(out_names)}).", '    """']
+    returns = f"    Returns ({', '.join(out_names)})."
+    if len(returns) > 110:
+        returns = returns.replace(", dF_dot, ", ",\n    dF_dot, ")
+    lines += ["):", f'    """{doc}', "", returns, '    """']
     for p, entries in params:
         if entries is not None:
             lines += _unpack(entries, p)
@@ -298,53 +306,126 @@ def _is_singular_test(cond):
 
 
 # The generated functions' parameters: (name, None) for a scalar, (name, names) for a tuple of
-# scalars; the traced kernel gets each as its array (of the shape given in the builder).
-_TERMS = ("M00", "M01", "M11", "C00", "C01", "C10", "g1", "g2", "px", "py")
-_TERMS += ("J00", "J01", "J10", "J11", "Jd00", "Jd01", "Jd10", "Jd11")
-_LAW = (
-    ("terms", _TERMS),
-    ("qd", ("qd1", "qd2")),
-    ("f", None),
-    ("refs", ("fd", "fd_dot", "fd_ddot", "pd0", "pd1", "pdd0", "pdd1", "pddd0", "pddd1")),
-    ("theta_hat", ("th0", "th1")),
-    ("n_hat_s", ("nh0", "nh1")),
-    ("delta_F", None),
-    ("n0", ("n00", "n01")),
-    ("gains", ("alpha", "beta", "gamma", "k_f", "eps", "mu", "r")),
-    ("D", ("D00", "D01", "D10", "D11")),
-    ("Gamma", ("G0", "G1")),
-    ("Gamma_n", ("Gn0", "Gn1")),
+# scalars; the traced kernel gets each as its array (of the shape given in the builder). The names
+# follow one pattern in every dimension (qd1 ... qdn, nh0 ... nh{d-1}, D00 ... row-major).
+def _vec(stem, k, start=0):
+    return tuple(f"{stem}{i + start}" for i in range(k))
+
+
+def _refs_names(m):
+    return ("fd", "fd_dot", "fd_ddot", *_vec("pd", m), *_vec("pdd", m), *_vec("pddd", m))
+
+
+def _matrix(stem, n):
+    return tuple(f"{stem}{i}{j}" for i in range(n) for j in range(n))
+
+
+class _Robot:
+    """One specialisation's robot: its n (= m = d), the names of its terms (the generated law's
+    first parameter) and how they fill the kernel's (M, C, g, p, J, Jdot), with the robot's
+    constant entries as constants."""
+
+    def __init__(self, name, n, terms, arrays, lyapunov_M, what):
+        self.name, self.n, self.terms, self.arrays, self.lyapunov_M, self.what = (
+            name,
+            n,
+            terms,
+            arrays,
+            lyapunov_M,
+            what,
+        )
+
+
+_PLANAR_TERMS = ("M00", "M01", "M11", "C00", "C01", "C10", "g1", "g2", "px", "py")
+_PLANAR_TERMS += ("J00", "J01", "J10", "J11", "Jd00", "Jd01", "Jd10", "Jd11")
+PLANAR = _Robot(
+    "planar",
+    2,
+    _PLANAR_TERMS,
+    lambda tracer: (
+        _objects(tracer, (2, 2), ("M00", "M01", "M01", "M11")),
+        _objects(tracer, (2, 2), ("C00", "C01", "C10", 0.0)),
+        _objects(tracer, 2, ("g1", "g2")),
+        _objects(tracer, 2, ("px", "py")),
+        _objects(tracer, (2, 2), ("J00", "J01", "J10", "J11")),
+        _objects(tracer, (2, 2), ("Jd00", "Jd01", "Jd10", "Jd11")),
+    ),
+    ("M", ((2, 2), ("M00", "M01", "M01", "M11")), ("M00", "M01", "M11")),
+    "the planar arm (n = m = d = 2)",
 )
-_EULER = (
-    ("theta_hat", ("th0", "th1")),
-    ("n_hat_s", ("nh0", "nh1")),
-    ("delta_F", None),
-    ("theta_hat_dot", ("thd0", "thd1")),
-    ("n_hat_s_dot", ("nd0", "nd1")),
-    ("delta_F_dot", None),
-    ("dt", None),
-    ("n0", ("n00", "n01")),
-    ("Gamma_n", ("Gn0", "Gn1")),
-    ("epsilon", None),
+# robots.kernels.cartesian_terms_into for n = 3: M = diag(masses), C = 0, g = (0, 0, m3 g0),
+# J = I, Jdot = 0; the zeros and ones are the constants the per-run loop multiplies by.
+_EYE3 = tuple(1.0 if i == j else 0.0 for i in range(3) for j in range(3))
+CARTESIAN3 = _Robot(
+    "cart3",
+    3,
+    ("m1", "m2", "m3", "g3", "px", "py", "pz"),
+    lambda tracer: (
+        _objects(tracer, (3, 3), ("m1", 0.0, 0.0, 0.0, "m2", 0.0, 0.0, 0.0, "m3")),
+        _objects(tracer, (3, 3), (0.0,) * 9),
+        _objects(tracer, 3, (0.0, 0.0, "g3")),
+        _objects(tracer, 3, ("px", "py", "pz")),
+        _objects(tracer, (3, 3), _EYE3),
+        _objects(tracer, (3, 3), (0.0,) * 9),
+    ),
+    ("M", ((3, 3), ("m1", 0.0, 0.0, 0.0, "m2", 0.0, 0.0, 0.0, "m3")), ("m1", "m2", "m3")),
+    "the 3-axis Cartesian robot (n = m = d = 3)",
 )
-_LYAPUNOV = (
-    ("s", ("s0", "s1")),
-    ("M", ("M00", "M01", "M11")),
-    ("D", ("D00", "D01", "D10", "D11")),
-    ("Gamma", ("G0", "G1")),
-    ("Gamma_n", ("Gn0", "Gn1")),
-    ("n_s", ("ns0", "ns1")),
-    ("n_hat", ("nh0", "nh1")),
-    ("theta", ("tht0", "tht1")),
-    ("theta_hat", ("th0", "th1")),
-    ("delta_F", None),
-    ("delta_x", None),
-    ("df", None),
-    ("I_pot", None),
-    ("kp", None),
-    ("beta", None),
-    ("gamma", None),
-)
+
+
+def _law_params(robot):
+    n = robot.n
+    return (
+        ("terms", robot.terms),
+        ("qd", _vec("qd", n, 1)),
+        ("f", None),
+        ("refs", _refs_names(n)),
+        ("theta_hat", ("th0", "th1")),
+        ("n_hat_s", _vec("nh", n)),
+        ("delta_F", None),
+        ("n0", _vec("n0", n)),
+        ("gains", ("alpha", "beta", "gamma", "k_f", "eps", "mu", "r")),
+        ("D", _matrix("D", n)),
+        ("Gamma", ("G0", "G1")),
+        ("Gamma_n", _vec("Gn", n)),
+    )
+
+
+def _euler_params(d):
+    return (
+        ("theta_hat", ("th0", "th1")),
+        ("n_hat_s", _vec("nh", d)),
+        ("delta_F", None),
+        ("theta_hat_dot", ("thd0", "thd1")),
+        ("n_hat_s_dot", _vec("nd", d)),
+        ("delta_F_dot", None),
+        ("dt", None),
+        ("n0", _vec("n0", d)),
+        ("Gamma_n", _vec("Gn", d)),
+        ("epsilon", None),
+    )
+
+
+def _lyapunov_params(robot):
+    n = robot.n
+    return (
+        ("s", _vec("s", n)),
+        ("M", robot.lyapunov_M[2]),
+        ("D", _matrix("D", n)),
+        ("Gamma", ("G0", "G1")),
+        ("Gamma_n", _vec("Gn", n)),
+        ("n_s", _vec("ns", n)),
+        ("n_hat", _vec("nh", n)),
+        ("theta", ("tht0", "tht1")),
+        ("theta_hat", ("th0", "th1")),
+        ("delta_F", None),
+        ("delta_x", None),
+        ("df", None),
+        ("I_pot", None),
+        ("kp", None),
+        ("beta", None),
+        ("gamma", None),
+    )
 
 
 def _inputs(tracer, params, shapes):
@@ -360,8 +441,8 @@ def _inputs(tracer, params, shapes):
     return out
 
 
-def _law(tracer, blended=False):
-    """law.adaptive_law_into for the planar arm: the plain controller (adapt = engage = 1,
+def _law(tracer, blended=False, robot=PLANAR):
+    """law.adaptive_law_into for the robot: the plain controller (adapt = engage = 1,
     v_approach = 0), or with ``blended`` the supervised one (adapt, engage and v_approach inputs,
     and the singular branch traced: the supervisor turns a singular J into a fault)."""
     kernel = tracer.kernel(
@@ -373,76 +454,92 @@ def _law(tracer, blended=False):
         # The plain controller stops at a singular Jacobian (the vectorised loop stops the lane
         # before it uses the law's outputs), so the law's singular branch is not traced.
         tracer.assumptions.append((_is_singular_test, False))
-    params = _LAW + ((("adapt", None), ("engage", None), ("v_approach", None)) if blended else ())
+    n = robot.n
+    law_params = _law_params(robot)
+    params = law_params + ((("adapt", None), ("engage", None), ("v_approach", None)) if blended else ())
 
     def run():
-        x = _inputs(tracer, params, {"D": ((2, 2), ("D00", "D01", "D10", "D11"))})
-        terms = (
-            _objects(tracer, (2, 2), ("M00", "M01", "M01", "M11")),
-            _objects(tracer, (2, 2), ("C00", "C01", "C10", 0.0)),
-            _objects(tracer, 2, ("g1", "g2")),
-            _objects(tracer, 2, ("px", "py")),
-            _objects(tracer, (2, 2), ("J00", "J01", "J10", "J11")),
-            _objects(tracer, (2, 2), ("Jd00", "Jd01", "Jd10", "Jd11")),
-        )
+        x = _inputs(tracer, params, {"D": ((n, n), _matrix("D", n))})
+        terms = robot.arrays(tracer)
         r = x["refs"]
-        refs = (r[0], r[1], r[2], r[3:5], r[5:7], r[7:9])
-        out = tuple(np.empty(2, dtype=object) for _ in range(6))
-        work = np.empty(law.law_work_shape(2, 2), dtype=object)
-        rest = [x[name] for name, _ in _LAW[4:]]
+        refs = (r[0], r[1], r[2], r[3 : 3 + n], r[3 + n : 3 + 2 * n], r[3 + 2 * n : 3 + 3 * n])
+        out = (
+            np.empty(n, dtype=object),
+            np.empty(2, dtype=object),
+            *(np.empty(n, dtype=object) for _ in range(4)),
+        )
+        work = np.empty(law.law_work_shape(n, n), dtype=object)
+        rest = [x[name] for name, _ in law_params[4:]]
         blend = (x["adapt"], x["engage"], x["v_approach"]) if blended else (1.0, 1.0, 0.0)
-        dF_dot, jm = kernel(out, work, terms, x["qd"], x["f"], refs, *rest, *blend, law.square_resolution(2))
+        dF_dot, jm = kernel(out, work, terms, x["qd"], x["f"], refs, *rest, *blend, law.square_resolution(n))
         u, th_dot, n_dot, s, prd, prdd = out
         return (*u, *th_dot, *n_dot, dF_dot, *s, *prd, *prdd, jm)
 
-    outs = ("u1", "u2", "thd0", "thd1", "nd0", "nd1", "dF_dot", "s0", "s1", "prd0", "prd1")
-    outs += ("prdd0", "prdd1", "jm")
+    outs = (*_vec("u", n, 1), "thd0", "thd1", *_vec("nd", n), "dF_dot", *_vec("s", n), *_vec("prd", n))
+    outs += (*_vec("prdd", n), "jm")
     if blended:
         doc = (
             "law.adaptive_law_into for the planar arm (n = m = d = 2) and the supervised controller\n"
             "    (adapt, engage, v_approach as safety.supervised_step_into passes them), on tuples of\n"
             "    scalars as :func:`adaptive_law_planar`; a singular J gives zero joint rates, as there."
         )
-        return "adaptive_law_planar_blended", params, tracer.explore(run), doc, outs
-    doc = (
-        "law.adaptive_law_into for the planar arm (n = m = d = 2) and the plain controller\n"
-        "    (adapt = engage = 1), on tuples of scalars: terms as robots.kernels.planar2_terms_cs\n"
-        "    returns them (M10 = M01, C11 = 0), refs = (f_d, f_d', f_d'', p_d, p_d', p_d''), D\n"
-        "    row-major. Not for a singular J (jm < SINGULARITY_TOL): the outputs but jm are then void."
-    )
-    return "adaptive_law_planar", _LAW, tracer.explore(run), doc, outs
+        return f"adaptive_law_{robot.name}_blended", params, tracer.explore(run), doc, outs
+    if robot is PLANAR:
+        doc = (
+            "law.adaptive_law_into for the planar arm (n = m = d = 2) and the plain controller\n"
+            "    (adapt = engage = 1), on tuples of scalars: terms as robots.kernels.planar2_terms_cs\n"
+            "    returns them (M10 = M01, C11 = 0), refs = (f_d, f_d', f_d'', p_d, p_d', p_d''), D\n"
+            "    row-major. Not for a singular J (jm < SINGULARITY_TOL): the outputs but jm are then void."
+        )
+    else:
+        doc = (
+            f"law.adaptive_law_into for {robot.what} and the plain\n"
+            "    controller (adapt = engage = 1), on tuples of scalars: terms = (m1, m2, m3, m3 g0, p),\n"
+            "    the entries of robots.kernels.cartesian_terms_into that are not constants; refs =\n"
+            "    (f_d, f_d', f_d'', p_d, p_d', p_d''), D row-major. J = I is never singular."
+        )
+    return f"adaptive_law_{robot.name}", law_params, tracer.explore(run), doc, outs
 
 
 def _law_blended(tracer):
     return _law(tracer, blended=True)
 
 
-def _euler(tracer):
-    """law.euler_update_into for d = 2."""
+def _euler(tracer, d=2, name="euler_update_planar"):
+    """law.euler_update_into for d = 2 (or d)."""
     kernel = tracer.kernel(law.euler_update_into, merged=("project_estimate_into",))
+    params = _euler_params(d)
 
     def run():
-        x = _inputs(tracer, _EULER, {})
-        th, nh = np.empty(2, dtype=object), np.empty(2, dtype=object)
+        x = _inputs(tracer, params, {})
+        th, nh = np.empty(2, dtype=object), np.empty(d, dtype=object)
         dF = kernel(*x.values(), th, nh)
         return (*th, *nh, dF)
 
-    doc = "law.euler_update_into for d = 2, on tuples of scalars: the estimates after a step of dt."
-    return "euler_update_planar", _EULER, tracer.explore(run), doc, ("th0", "th1", "nh0", "nh1", "dF")
+    doc = f"law.euler_update_into for d = {d}, on tuples of scalars: the estimates after a step of dt."
+    return name, params, tracer.explore(run), doc, ("th0", "th1", *_vec("nh", d), "dF")
 
 
-def _lyapunov(tracer):
-    """simulation.lyapunov_terms for n = d = 2."""
-    shapes = {"M": ((2, 2), ("M00", "M01", "M01", "M11")), "D": ((2, 2), ("D00", "D01", "D10", "D11"))}
+def _lyapunov(tracer, robot=PLANAR):
+    """simulation.lyapunov_terms for the robot (n = d)."""
+    n = robot.n
+    shapes = {"M": robot.lyapunov_M[1], "D": ((n, n), _matrix("D", n))}
+    params = _lyapunov_params(robot)
 
     def run():
-        return simulation.lyapunov_terms(*_inputs(tracer, _LYAPUNOV, shapes).values(), True)
+        return simulation.lyapunov_terms(*_inputs(tracer, params, shapes).values(), True)
 
-    doc = (
-        "simulation.lyapunov_terms for n = d = 2, on tuples of scalars (M = (M00, M01, M11)):\n"
-        "    V of eq (29) and W of eq (30)."
-    )
-    return "lyapunov_planar", _LYAPUNOV, tracer.explore(run), doc, ("V", "W")
+    if robot is PLANAR:
+        doc = (
+            "simulation.lyapunov_terms for n = d = 2, on tuples of scalars (M = (M00, M01, M11)):\n"
+            "    V of eq (29) and W of eq (30)."
+        )
+    else:
+        doc = (
+            f"simulation.lyapunov_terms for {robot.what}, on tuples of scalars\n"
+            "    (M = (m1, m2, m3), the diagonal): V of eq (29) and W of eq (30)."
+        )
+    return f"lyapunov_{robot.name}", params, tracer.explore(run), doc, ("V", "W")
 
 
 HEADER = '''"""GENERATED by ``python -m adaptive_contact.fast._specialise``: do not edit.
@@ -463,10 +560,41 @@ from ..controller.law import force_shape
 '''
 
 
-def source() -> str:
-    """The text of ``fast/_planar.py``."""
-    parts = [HEADER]
-    for build in (_law, _law_blended, _euler, _lyapunov):
+CART_HEADER = HEADER.replace(
+    """specialised to the planar
+arm (n = m = d = 2) as straight-line scalar code, one operation per line in the order the array
+kernels perform them, each branch on data a select: what the vectorised loop (:mod:`.lanes`)
+inlines""",
+    """specialised to the 3-axis
+Cartesian robot (n = m = d = 3) as straight-line scalar code, one operation per line in the order
+the array kernels perform them, each branch on data a select: what the vectorised loop
+(:mod:`.lanes_cart`) inlines""",
+).replace(
+    "for how; ``tests/test_layout.py`` checks that\nthis file",
+    "for how;\n``tests/test_layout.py`` checks that this file",
+)
+assert CART_HEADER != HEADER
+
+
+def _cart_law(tracer):
+    return _law(tracer, robot=CARTESIAN3)
+
+
+def _cart_euler(tracer):
+    return _euler(tracer, 3, "euler_update_cart3")
+
+
+def _cart_lyapunov(tracer):
+    return _lyapunov(tracer, CARTESIAN3)
+
+
+def source(robot=PLANAR) -> str:
+    """The text of ``fast/_planar.py`` (or, for CARTESIAN3, ``fast/_cart3.py``)."""
+    if robot is PLANAR:
+        parts, builds = [HEADER], (_law, _law_blended, _euler, _lyapunov)
+    else:
+        parts, builds = [CART_HEADER], (_cart_law, _cart_euler, _cart_lyapunov)
+    for build in builds:
         tracer = _Tracer()
         name, params, outputs, doc, out_names = build(tracer)
         parts.append(_emit_function(tracer, name, params, outputs, doc, out_names))
@@ -474,8 +602,9 @@ def source() -> str:
 
 
 def main() -> None:
-    TARGET.write_text(source())
-    print(f"wrote {TARGET}")
+    for target, robot in ((TARGET, PLANAR), (CART_TARGET, CARTESIAN3)):
+        target.write_text(source(robot))
+        print(f"wrote {target}")
 
 
 if __name__ == "__main__":
