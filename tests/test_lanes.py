@@ -287,11 +287,11 @@ def test_problems_outside_the_plain_lanes_are_told_why_and_equal_the_per_run_loo
     for what, setup in outside.items():
         reason = fb.plain_support(compile_setup(setup))
         assert reason is not None and what in reason, (what, reason)
-    # beyond the plain loop, lanes_full runs all but the other model and the Cartesian robot
+    # beyond the plain loop, lanes_full runs all but the other model (lanes_cart the Cartesian robot)
     setups += list(outside.values())
     reasons = [fb.lane_support(compile_setup(s)) for s in setups]
     kept = {i for i, r in enumerate(reasons) if r is not None}
-    assert kept == {2, setups.index(outside["a controller model that differs"])}, reasons
+    assert kept == {setups.index(outside["a controller model that differs"])}, reasons
     assert all(reasons[i].startswith("the vectorised loop") for i in kept), reasons
     mixed = setups + [paper(duration=0.5)] * 8
     vec, per_run = both(mixed)
@@ -390,3 +390,92 @@ def test_a_lanes_campaign_with_trajectories_is_refused(tmp_path):
     with pytest.raises(campaign.CampaignError, match="keeps no trajectories"):
         campaign.run_campaign(path, tmp_path / "out", workers=1, engine="lanes")
     assert not (tmp_path / "out").exists()
+
+
+# --- The 3-axis Cartesian robot (fast/lanes_cart.py) ---------------------------------------------
+def cartesian(overrides=None, duration=2.0):
+    raw = {"simulation.mode": "sampled", "simulation.duration": duration, **(overrides or {})}
+    return ac.build(ac.load_scenario("cartesian3d", raw))
+
+
+def test_cartesian_blocks_equal_the_per_run_loop():
+    """Every per-lane input of the Cartesian loop in one block (and mu != 1 in a block of its own):
+    surfaces, stiffness, masses, offset, gains, D, Gamma_n, torque limits, references, estimates."""
+    variants = [
+        {},
+        {"surface.normal": [0.0, 0.3, -1.0], "estimates.normal": [0.2, 0.0, -1.0]},
+        {"contact.stiffness": 3e3, "estimates.stiffness": 2e3},
+        {"robot.masses": [1.0, 2.5, 0.7], "robot.offset": [0.1, -0.05, 0.02]},
+        {"controller.alpha": 6.0, "controller.D": [60.0, 140.0, 90.0]},
+        {"controller.Gamma_n": [5.0, 1.0, 0.5], "controller.Gamma": [4e-5, 2e-2]},
+        {"actuators.tau_max": [30.0, 5.0, 40.0]},
+        {"reference.force": {"type": "constant", "value": 6.0}, "fingertip.radius": 0.045},
+        {
+            "reference.position": {
+                "type": "sinusoid",
+                "offset": [0.49, 0.21, 0.14],
+                "amplitude": [0.05, 0.0, 0.01],
+                "omega": 2.0,
+                "phase_deg": [0.0, 30.0, 90.0],
+            }
+        },
+        {"estimates.delta_F": 0.3, "estimates.theta1": 0.01, "controller.epsilon": 0.8},
+    ]
+    power = [
+        {"contact.exponent": 1.5, "controller.mu": 1.5, "contact.stiffness": k, "estimates.stiffness": k}
+        for k in (3e3, 1e4, 1e5)
+    ]
+    setups = [cartesian(v) for v in variants + power]
+    probs = [compile_setup(s) for s in setups]
+    blocks, rest = fb.plan(probs)
+    assert rest == [] and sorted(map(len, blocks)) == [len(power), len(variants)]
+    assert {fb.block_key(p)[0] for p in probs} == {"cart"}
+    records = run_fast_batch(setups)
+    assert {r.engine for r in records} == {"lanes"}
+    vec, per_run = both(setups)
+    assert all(m["samples"] == 2001 for m in vec)
+    for got, want in zip(vec, per_run, strict=True):
+        assert got["outcome"].completed
+        assert_same_metrics(got, want)
+    assert vec[6]["max_abs_torque_Nm"] > 5.0  # the y axis asks for more than its limit
+
+
+def test_cartesian_lanes_that_diverge_or_lose_contact_stop_as_the_per_run_loop_does():
+    # D = 3000 N s/m is far beyond what the 1 kHz loop damps: the run blows up within 15 ms; k_s =
+    # 1e8 bounces the tip off the surface, V's k_s dx^2 / 2 amplifying round-off: the metrics of
+    # these two are not compared (see the planar test). A wrong delta_F(0) loses the contact too.
+    setups = [
+        cartesian({"controller.D": [3000.0, 3000.0, 3000.0]}, duration=1.0),
+        cartesian({"contact.stiffness": 1e8}, duration=1.0),
+        cartesian({"estimates.delta_F": 3.0}, duration=1.0),
+        cartesian(duration=1.0),
+    ]
+    vec, per_run = both(setups)
+    assert vec[0]["outcome"] == "diverged" and vec[0]["duration_s"] < 0.1
+    assert all(vec[i]["contact_lost"] and vec[i]["outcome"] == "contact_lost" for i in (1, 2))
+    assert vec[3]["outcome"].completed
+    keys = ("outcome", "reason", "duration_s", "samples", "contact_lost_at_s")
+    for i, (got, want) in enumerate(zip(vec, per_run, strict=True)):
+        if i < 2:
+            assert [got[k] for k in keys] == [want[k] for k in keys]
+        else:
+            assert_same_metrics(got, want)
+
+
+def test_cartesian_runs_outside_the_plain_case_are_told_why():
+    cases = {
+        "3-axis Cartesian robot in the plain case only": cartesian({"sensors.force.noise_std": 0.1}),
+        "planar arm and the 3-axis Cartesian robot only": ac.build(
+            ac.load_scenario(
+                "paper",
+                {
+                    "simulation.mode": "sampled",
+                    "simulation.duration": 0.5,
+                    "robot": {"type": "cartesian", "masses": [1.0, 1.0], "offset": [0.3, 0.1]},
+                },
+            )
+        ),
+    }
+    for what, setup in cases.items():
+        reason = fb.lane_support(compile_setup(setup))
+        assert reason is not None and what in reason, (what, reason)

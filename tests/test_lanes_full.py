@@ -180,7 +180,9 @@ def test_minimum_jerk_and_piecewise_references_equal_the_per_run_loop_and_the_re
 
 def test_what_stays_outside_the_lanes_is_told_why():
     cases = {
-        "planar arm only": ac.build(ac.load_scenario("cartesian3d", {"simulation.mode": "sampled"})),
+        "Cartesian robot in the plain case only": ac.build(
+            ac.load_scenario("cartesian3d", {"simulation.mode": "sampled", "sensors.force.noise_std": 0.1})
+        ),
         "mu != 1": paper(
             {"contact.exponent": 1.5, "controller.mu": 1.5, "sensors.force.noise_std": 0.1}, 0.5
         ),

@@ -4,8 +4,8 @@ numba stamps a cached function with a hash of the file that defines it, and only
 compiled loop inlines kernels from other modules (``register_jitable``: the controller law, the
 defences, the robot terms, the sensor model, V and W), so an edit there would leave a stale
 loop in the cache. The locators below add a hash of every such file to the stamp. They apply to
-the functions of :mod:`adaptive_contact.fast.loop`, :mod:`.lanes` and :mod:`.lanes_full`
-only; every other cached function keeps
+the functions of :mod:`adaptive_contact.fast.loop`, :mod:`.lanes`, :mod:`.lanes_full` and
+:mod:`.lanes_cart` only; every other cached function keeps
 numba's own locators. If numba's (private) caching layout changes, the fast path still works,
 with numba's default stamp (a warning says so).
 """
@@ -22,6 +22,7 @@ DEPENDENCIES = (
     "fast/loop.py",
     "fast/lanes.py",
     "fast/_planar.py",
+    "fast/_cart3.py",
     "fast/layout.py",
     "controller/law.py",
     "controller/safety.py",
@@ -30,13 +31,16 @@ DEPENDENCIES = (
     "simulation.py",
 )
 # The compiled files and what each one's stamp covers: the per-run loop does not use lanes.py or
-# the planar kernels generated for it, so an edit there leaves the per-run loop's cache valid.
+# the kernels generated for the lanes, so an edit there leaves the per-run loop's cache valid; the
+# planar lanes do not use the Cartesian kernels.
+_PLANAR = tuple(d for d in DEPENDENCIES if d != "fast/_cart3.py")
 _LOOP_FILES = {
     str(_PACKAGE / "fast" / "loop.py"): tuple(
-        d for d in DEPENDENCIES if d not in ("fast/lanes.py", "fast/_planar.py")
+        d for d in DEPENDENCIES if d not in ("fast/lanes.py", "fast/_planar.py", "fast/_cart3.py")
     ),
-    str(_PACKAGE / "fast" / "lanes.py"): DEPENDENCIES,
-    str(_PACKAGE / "fast" / "lanes_full.py"): (*DEPENDENCIES, "fast/lanes_full.py"),
+    str(_PACKAGE / "fast" / "lanes.py"): _PLANAR,
+    str(_PACKAGE / "fast" / "lanes_full.py"): (*_PLANAR, "fast/lanes_full.py"),
+    str(_PACKAGE / "fast" / "lanes_cart.py"): (*DEPENDENCIES, "fast/lanes_cart.py"),
 }
 
 

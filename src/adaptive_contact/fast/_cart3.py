@@ -619,3 +619,59 @@ def lyapunov_cart3(
         t79,  # V
         t27,  # W
     )
+
+
+@register_jitable(inline="always")
+def solve_cart3(
+    M,
+    rhs,
+):
+    """law.solve_into for the 3-axis Cartesian robot's M = diag(m1, m2, m3) (the zeros as
+    constants): x = M^-1 rhs, on tuples of scalars.
+
+    Returns (x0, x1, x2).
+    """
+    m1, m2, m3 = M
+    r1, r2, r3 = rhs
+    t0 = m2 * m3
+    t1 = t0 - 0.0
+    t2 = 0.0 * m3
+    t3 = 0.0 - t2
+    t4 = m2 * 0.0
+    t5 = 0.0 - t4
+    t6 = m1 * t1
+    t7 = 0.0 * t3
+    t8 = t6 + t7
+    t9 = 0.0 * t5
+    t10 = t8 + t9
+    t11 = t1 * r1
+    t12 = t3 * r2
+    t13 = t11 + t12
+    t14 = 0.0 * m2
+    t15 = 0.0 - t14
+    t16 = t15 * r3
+    t17 = t13 + t16
+    t18 = t17 / t10
+    t19 = t3 * r1
+    t20 = m1 * m3
+    t21 = t20 - 0.0
+    t22 = t21 * r2
+    t23 = t19 + t22
+    t24 = m1 * 0.0
+    t25 = 0.0 - t24
+    t26 = t25 * r3
+    t27 = t23 + t26
+    t28 = t27 / t10
+    t29 = t5 * r1
+    t30 = t25 * r2
+    t31 = t29 + t30
+    t32 = m1 * m2
+    t33 = t32 - 0.0
+    t34 = t33 * r3
+    t35 = t31 + t34
+    t36 = t35 / t10
+    return (
+        t18,  # x0
+        t28,  # x1
+        t36,  # x2
+    )

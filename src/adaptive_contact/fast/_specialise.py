@@ -588,12 +588,30 @@ def _cart_lyapunov(tracer):
     return _lyapunov(tracer, CARTESIAN3)
 
 
+def _cart_solve(tracer):
+    """law.solve_into (Cramer's rule, n = 3) on the Cartesian robot's M = diag(m1, m2, m3): the
+    plant's qdd = M^-1 rhs."""
+    params = (("M", ("m1", "m2", "m3")), ("rhs", ("r1", "r2", "r3")))
+
+    def run():
+        A = _objects(tracer, (3, 3), ("m1", 0.0, 0.0, 0.0, "m2", 0.0, 0.0, 0.0, "m3"))
+        x = np.empty(3, dtype=object)
+        law.solve_into(A, _objects(tracer, 3, ("r1", "r2", "r3")), x, None)
+        return tuple(x)
+
+    doc = (
+        "law.solve_into for the 3-axis Cartesian robot's M = diag(m1, m2, m3) (the zeros as\n"
+        "    constants): x = M^-1 rhs, on tuples of scalars."
+    )
+    return "solve_cart3", params, tracer.explore(run), doc, ("x0", "x1", "x2")
+
+
 def source(robot=PLANAR) -> str:
     """The text of ``fast/_planar.py`` (or, for CARTESIAN3, ``fast/_cart3.py``)."""
     if robot is PLANAR:
         parts, builds = [HEADER], (_law, _law_blended, _euler, _lyapunov)
     else:
-        parts, builds = [CART_HEADER], (_cart_law, _cart_euler, _cart_lyapunov)
+        parts, builds = [CART_HEADER], (_cart_law, _cart_euler, _cart_lyapunov, _cart_solve)
     for build in builds:
         tracer = _Tracer()
         name, params, outputs, doc, out_names = build(tracer)

@@ -1,8 +1,9 @@
 """The Python side of the vectorised loops: which problems run in a block of which loop, and
 how a block's arrays are filled.
 
-:mod:`.lanes` (the plain case) and :mod:`.lanes_full` (sensors, the supervisor, contact events,
-jitter, every reference kind) are the compiled loops; this module plans a batch into their
+:mod:`.lanes` (the plain case), :mod:`.lanes_cart` (its 3-D twin for the 3-axis Cartesian robot)
+and :mod:`.lanes_full` (sensors, the supervisor, contact events, jitter, every reference kind)
+are the compiled loops; this module plans a batch into their
 blocks (:func:`plan`), packs a block (:func:`block_arrays`) and runs it (:func:`run_lanes`).
 It is kept apart from the compiled modules so that the numba cache of the loops, stamped with
 their sources, survives an edit here.
@@ -19,7 +20,7 @@ from ..controller import law
 from ..controller import safety as sf
 from ..plants import sensors as sn
 from ..robots.kernels import PLANAR2_NPARAMS
-from . import lanes, lanes_full
+from . import lanes, lanes_cart, lanes_full
 from . import layout as L
 from .lanes import (
     LANES,
@@ -49,8 +50,6 @@ from .lanes import (
     Z_QD2,
     Z_TH0,
     finish_block,
-    run_block,
-    run_block_pow,
     settle_cosine,
 )
 from .lanes_full import (
@@ -93,16 +92,20 @@ def _section(P, slot: int, rows_slot: int, width: int) -> np.ndarray:
     return P[o : o + r * width].reshape(r, width)
 
 
+def _is_cart3(h) -> bool:
+    """Whether the plant and the controller's model are both the 3-axis Cartesian robot."""
+    return h[L.H_ROBOT] == L.ROBOT_CARTESIAN and h[L.H_CROBOT] == L.ROBOT_CARTESIAN and h[L.H_N] == 3
+
+
 def plain_support(prob) -> str | None:
-    """None when the problem runs in this module's loop (the plain case), else why not. Reads
-    the header and the references only (a batch plans every run through here)."""
+    """None when the problem runs in this module's loop (the plain case, on the planar arm or the
+    3-axis Cartesian robot), else why not. Reads the header and the references only (a batch
+    plans every run through here)."""
     h = prob.vector
+    planar = h[L.H_ROBOT] == L.ROBOT_PLANAR2 and h[L.H_CROBOT] == L.ROBOT_PLANAR2
     checks = (
-        (
-            h[L.H_ROBOT] == L.ROBOT_PLANAR2 and h[L.H_CROBOT] == L.ROBOT_PLANAR2,
-            "a robot other than the planar arm",
-        ),
-        (h[L.H_SAME_ROBOT] > 0.0, "a controller model that differs from the plant's arm"),
+        (planar or _is_cart3(h), "a robot other than the planar arm and the 3-axis Cartesian robot"),
+        (h[L.H_SAME_ROBOT] > 0.0, "a controller model that differs from the plant's robot"),
         (h[L.H_EVENTS_ROWS] == 0.0, "contact events"),
         (not h[L.H_SUPERVISED] > 0.0, "the supervised controller"),
         (not h[L.H_SENSED] > 0.0, "sensor models"),
@@ -112,15 +115,17 @@ def plain_support(prob) -> str | None:
         if not ok:
             return f"the vectorised loop does not cover {what}"
     fref = _section(h, L.H_FREF, L.H_FREF_ROWS, L.term_len(1))
-    pref = _section(h, L.H_PREF, L.H_PREF_ROWS, L.term_len(2))
-    return _references_reason(fref.tobytes(), pref.tobytes(), float(h[L.H_DURATION]))
+    m = int(h[L.H_M])
+    pref = _section(h, L.H_PREF, L.H_PREF_ROWS, L.term_len(m))
+    return _references_reason(fref.tobytes(), pref.tobytes(), m, float(h[L.H_DURATION]))
 
 
 @functools.lru_cache(maxsize=256)
-def _references_reason(fref: bytes, pref: bytes, duration: float) -> str | None:
+def _references_reason(fref: bytes, pref: bytes, m: int, duration: float) -> str | None:
     """Why the plain loop cannot evaluate these references (the force and position sections'
-    bytes) over a run of this duration, None when it can; a batch's runs mostly share theirs."""
-    for name, raw, k in (("force", fref, 1), ("position", pref, 2)):
+    bytes, m position coordinates) over a run of this duration, None when it can; a batch's runs
+    mostly share theirs."""
+    for name, raw, k in (("force", fref, 1), ("position", pref, m)):
         terms = np.frombuffer(raw).reshape(-1, L.term_len(k))
         if terms.shape[0] > N_REF_TERMS:
             return f"the vectorised loop takes {N_REF_TERMS} {name} reference terms at most"
@@ -139,8 +144,8 @@ def _references_reason(fref: bytes, pref: bytes, duration: float) -> str | None:
 
 def block_key(prob) -> tuple:
     """Problems with equal keys can share a block (the period loop is the block's); the first
-    entry names the loop ("plain": this module's, "full": :mod:`.lanes_full`'s), the last of a
-    plain key is whether the block needs pow."""
+    entry names the loop ("plain": :mod:`.lanes`'s, "cart": :mod:`.lanes_cart`'s, "full":
+    :mod:`.lanes_full`'s), the last of a plain or cart key is whether the block needs pow."""
     if plain_support(prob) is not None:
         return full_key(prob)
     return _plain_key(prob)
@@ -150,7 +155,8 @@ def _plain_key(prob) -> tuple:
     h = prob.vector
     power = h[L.H_MU_C] != 1.0 or h[int(h[L.H_GAINS]) + law.MU] != 1.0
     ints = (int(h[L.H_SUBSTEPS]), int(h[L.H_WINDOW]))
-    return ("plain", float(h[L.H_DT]), float(h[L.H_DURATION]), *ints, float(h[L.H_FORCE_WINDOW]), bool(power))
+    loop = "cart" if _is_cart3(h) else "plain"
+    return (loop, float(h[L.H_DT]), float(h[L.H_DURATION]), *ints, float(h[L.H_FORCE_WINDOW]), bool(power))
 
 
 def _covered_key(prob) -> tuple | None:
@@ -293,6 +299,77 @@ def _fill_plain(problems, Z, rows: int, refs: bool) -> None:
             P[P_REF:N_PARAMS, b] = seen[key]
 
 
+# The rows of lanes_cart: its parameters C_M1 ... C_MUC (C_G3, C_THT0 and C_THT1 computed, their
+# slots here placeholders) and its state C_Q1 ... C_DF; the rows fold reads (the settling bands,
+# whether the run has wrappers) are lanes'.
+_R3 = range(3)
+assert lanes_cart.C_MUC - lanes_cart.C_M1 == 45 and lanes_cart.C_DF - lanes_cart.C_Q1 == 11
+_CART_ROWS = _gather_plan(
+    (
+        (L.H_ROBOT_P, _R3),  # the masses
+        (L.H_ROBOT_P, [3]),  # m3 g0 (computed)
+        (L.H_ROBOT_P, [4, 5, 6]),  # the offset
+        (L.H_NORMAL0, _R3),
+        (L.H_POINT0, _R3),
+        (L.H_RADIUS, None),
+        (L.H_K0, None),
+        (L.H_K0, None),  # contact.theta (computed)
+        (L.H_K0, None),  # n_s . p_s (computed)
+        (L.H_GAINS, _GAINS),
+        (L.H_DAMPING, range(9)),
+        (L.H_GAMMA, _R2),
+        (L.H_GAMMA_N, _R3),
+        (L.H_N0, _R3),
+        (L.H_TAU_ACT, _R3),
+        (L.H_DIVERGENCE_SPEED, None),
+        (L.H_GAINS, [law.MU]),
+        (L.H_MU_C, None),
+    )
+)
+_CART_STATE = _gather_plan(
+    ((L.H_Q0, _R3), (L.H_QD0, _R3), (L.H_THETA0, _R2), (L.H_NHAT0, _R3), (L.H_DF0, None))
+)
+_SHARED_ROWS = _gather_plan(
+    ((L.H_FORCE_BAND, None), (L.H_TANGENTIAL_BAND, None), (L.H_DIVERGENCE_SPEED, None), (L.H_WRAPPED, None))
+)
+
+
+def cart_arrays(problems, window: int) -> np.ndarray:
+    """Z of a :mod:`.lanes_cart` block of these problems (one block key; a short block padded with
+    copies of its last problem)."""
+    C = lanes_cart
+    Z = np.zeros((C.N_ROWS + window * L.RING_COLS) * LANES)
+    V = _lane_vectors(problems)
+    P = Z[: C.N_ROWS * LANES].reshape(C.N_ROWS, LANES)
+    P[lanes.P_FBAND : lanes.P_WRAPPED + 1] = _gather(V, _SHARED_ROWS)
+    col = P[C.C_M1 : C.C_MUC + 1]
+    col[:] = _gather(V, _CART_ROWS)
+    r = lambda row: row - C.C_M1  # noqa: E731
+    # robots.kernels.cartesian_terms_into's g[2] = m3 g0; contact.theta as loop.fill_row computes
+    # it (one numpy scalar power per lane); n_s . p_s in the per-run loop's order of operations
+    col[r(C.C_G3)] = col[r(C.C_M3)] * col[r(C.C_G3)]
+    k0, mu_c = col[r(C.C_K)], col[r(C.C_MUC)]
+    col[r(C.C_THT0)] = [k ** (-1.0 / mu) for k, mu in zip(k0, mu_c, strict=True)]
+    ns, ps = col[r(C.C_NS0) : r(C.C_NS0) + 3], col[r(C.C_PS0) : r(C.C_PS0) + 3]
+    col[r(C.C_THT1)] = 0.0 + ns[0] * ps[0] + ns[1] * ps[1] + ns[2] * ps[2]
+    P[C.C_Q1 : C.C_DF + 1] = _gather(V, _CART_STATE)
+    P[Z_ALIVE] = 1.0
+    P[Z_OUTCOME] = float(L.OUT_OK)
+    met = P[Z_MET : Z_MET + L.N_METRICS]
+    met[L.MT_MAX_DF] = met[L.MT_MAX_DV] = met[L.MT_MAX_KHAT] = -np.inf
+    met[L.MT_MIN_F] = np.inf
+    met[L.MT_FIRST_LOST_T] = np.nan
+    seen: dict = {}
+    for b, v in enumerate(V):
+        fref = _section(v, L.H_FREF, L.H_FREF_ROWS, L.term_len(1))
+        pref = _section(v, L.H_PREF, L.H_PREF_ROWS, L.term_len(3))
+        key = (fref.tobytes(), pref.tobytes())
+        if key not in seen:  # (4, terms, TERM_LEN) per distinct reference
+            seen[key] = np.concatenate([_ref_rows(fref, 1), _ref_rows(pref, 3)]).ravel()
+        P[C.C_REF : C.C_REF + C.N_CHANNELS * N_REF_TERMS * TERM_LEN, b] = seen[key]
+    return Z
+
+
 def plan(problems) -> tuple[list[list[int]], list[int]]:
     """Split problems into blocks (lists of indices, at most LANES each, of one block_key, every
     problem covered by lane_support) and the rest (indices) for the per-run loop.
@@ -321,11 +398,13 @@ def run_lanes(problems) -> list[tuple[np.ndarray, np.ndarray]]:
     key = block_key(problems[0])
     if key[0] == "full":
         return run_full(problems)
-    _, dt, duration, substeps, window, force_window, power = key
+    loop, dt, duration, substeps, window, force_window, power = key
+    module = lanes_cart if loop == "cart" else lanes
     Z = block_arrays(problems)
-    (run_block_pow if power else run_block)(Z, dt, duration, substeps, window, settle_cosine())
-    met, info = np.empty((L.N_METRICS, LANES)), np.empty((L.info_len(2), LANES))
-    finish_block(Z, N_ROWS, window, force_window, met, info)
+    (module.run_block_pow if power else module.run_block)(Z, dt, duration, substeps, window, settle_cosine())
+    n = 3 if loop == "cart" else 2
+    met, info = np.empty((L.N_METRICS, LANES)), np.zeros((L.info_len(n), LANES))
+    finish_block(Z, module.N_ROWS, window, force_window, met, info)
     return [(met[:, b].copy(), info[:, b].copy()) for b in range(len(problems))]
 
 
@@ -335,6 +414,8 @@ def block_arrays(problems):
     key = block_key(problems[0])
     if key[0] == "full":
         return full_arrays(problems)
+    if key[0] == "cart":
+        return cart_arrays(problems, key[4])
     Z = np.zeros((N_ROWS + key[4] * L.RING_COLS) * LANES)
     _fill_plain(problems, Z, N_ROWS, refs=True)
     return Z
@@ -344,6 +425,9 @@ def warm_up_keys(keys) -> None:
     """Load (or compile) the loops that blocks of these :func:`block_key` keys run."""
     plain = {k[-1] for k in keys if k[0] == "plain"}
     lanes.warm_up(plain=False in plain, power=True in plain)
+    cart = {k[-1] for k in keys if k[0] == "cart"}
+    if cart:
+        lanes_cart.warm_up(plain=False in cart, power=True in cart)
     if any(k[0] == "full" for k in keys):
         lanes_full.warm_up()
 
@@ -357,7 +441,12 @@ def full_support(prob) -> str | None:
     """None when the loop of :mod:`.lanes_full` runs the problem, else why not."""
     pb = prob.unpacked
     if not (pb.robot == L.ROBOT_PLANAR2 and pb.crobot == L.ROBOT_PLANAR2):
-        return "the vectorised loop covers the planar arm only (a Cartesian or URDF robot runs per run)"
+        if _is_cart3(prob.vector):
+            return (
+                "the vectorised loop covers the 3-axis Cartesian robot in the plain case only (no "
+                "sensors, supervisor, events or jitter; references of Constant and Sinusoid terms)"
+            )
+        return "the vectorised loop covers the planar arm and the 3-axis Cartesian robot only"
     if not pb.same_robot:
         return "the vectorised loop needs the controller's model to be the plant's arm"
     if pb.mu_c != 1.0 or pb.gains[law.MU] != 1.0:

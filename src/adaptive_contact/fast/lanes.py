@@ -175,19 +175,26 @@ N_ROWS = Z_MET + L.N_METRICS  # then the ring: window * RING_COLS rows
 
 
 @njit(inline="always", error_model="numpy")
-def _reference(Z, b, channel, t):
-    """One channel of the references at t: trajectories.Sum of Constant / Sinusoid terms, the
-    sums in loop.reference_at's order."""
+def reference_rows(Z, b, row, t):
+    """One channel of the references at t, its N_REF_TERMS terms from row ``row`` on:
+    trajectories.Sum of Constant / Sinusoid terms, the sums in loop.reference_at's order. Every
+    load is made whatever the term's kind (a load under a select is a masked load)."""
     y, yd, ydd = 0.0, 0.0, 0.0
     for j in range(N_REF_TERMS):
-        o = (P_REF + (channel * N_REF_TERMS + j) * TERM_LEN) * LANES + b
+        o = (row + j * TERM_LEN) * LANES + b
         is_sin = Z[o + T_SIN * LANES] > 0.0
         s, c = sincos(Z[o + T_W * LANES] * t + Z[o + T_PH * LANES])
-        off = Z[o + T_OFF * LANES]
-        y += (off + Z[o + T_A * LANES] * s) if is_sin else off
-        yd += Z[o + T_AW * LANES] * c if is_sin else 0.0
-        ydd += Z[o + T_AW2 * LANES] * s if is_sin else 0.0
+        off, a, aw, aw2 = Z[o + T_OFF * LANES], Z[o + T_A * LANES], Z[o + T_AW * LANES], Z[o + T_AW2 * LANES]
+        y += (off + a * s) if is_sin else off
+        yd += aw * c if is_sin else 0.0
+        ydd += aw2 * s if is_sin else 0.0
     return y, yd, ydd
+
+
+@njit(inline="always", error_model="numpy")
+def _reference(Z, b, channel, t):
+    """Channel ``channel`` (0: f_d, 1 and 2: p_d) of the plain loop's references at t."""
+    return reference_rows(Z, b, P_REF + channel * N_REF_TERMS * TERM_LEN, t)
 
 
 @njit(inline="always", error_model="numpy")
@@ -364,8 +371,9 @@ def _control(Z, b, t, dt, cos1, last, power):
 
     record = alive & (not singular)
     # the plain controller's status is 0; its measurement is the force itself
-    state = (px, py, q1, q2, qd1, qd2, nh0, nh1, dF)
-    fold(Z, b, record, t, f, fd, df, e_tan, cang, V, (u1, u2), (th0, th1), mu, f, state, cos1, 0)
+    u_abs, u_finite = max(abs(u1), abs(u2)), _finite(u1) & _finite(u2)
+    finite = series_finite2(px, py, q1, q2, qd1, qd2, nh0, nh1, dF)
+    fold(Z, b, record, t, f, fd, df, e_tan, cang, V, u_abs, u_finite, (th0, th1), mu, f, finite, cos1, 0)
     # A singular Jacobian stops the plain controller before the sample counts (loop.closed_loop).
     stop = alive & singular
     _set(Z, Z_OUTCOME * LANES + b, float(L.OUT_SINGULAR), stop)
@@ -388,20 +396,10 @@ def _control(Z, b, t, dt, cos1, last, power):
 
 
 @njit(inline="always", error_model="numpy")
-def fold(Z, b, record, t, f, fd, df, e_tan, cang, V, u, th, mu, f_meas, state, cos1, code):
-    """Fold lane b's sample at t into its metrics rows where ``record`` (loop.metrics_update, the
-    angle as its cosine cang against cos1), and leave the ring's row for :func:`_ring`. f: the
-    true force, f_meas the reading, u = (u1, u2), th = theta_hat, state = (px, py, q1, q2, qd1,
-    qd2, nh0, nh1, delta_F) for the finiteness of the series, code: the status. Every condition
-    is computed with & and |, every old value loaded up front, every store unconditional: a
-    branch around a load or store keeps LLVM from vectorising."""
-    u1, u2 = u
-    th0, th1 = th
-    px, py, q1, q2, qd1, qd2, nh0, nh1, dF = state
-    finite = (
-        _finite(f)
-        & _finite(e_tan)
-        & _finite(px)
+def series_finite2(px, py, q1, q2, qd1, qd2, nh0, nh1, dF):
+    """Whether the planar arm's recorded state is finite (for :func:`fold`)."""
+    return (
+        _finite(px)
         & _finite(py)
         & _finite(q1)
         & _finite(q2)
@@ -409,10 +407,23 @@ def fold(Z, b, record, t, f, fd, df, e_tan, cang, V, u, th, mu, f_meas, state, c
         & _finite(qd2)
         & _finite(nh0)
         & _finite(nh1)
-        & _finite(th0)
-        & _finite(th1)
         & _finite(dF)
     )
+
+
+@njit(inline="always", error_model="numpy")
+def fold(
+    Z, b, record, t, f, fd, df, e_tan, cang, V, u_abs, u_finite, th, mu, f_meas, state_finite, cos1, code
+):
+    """Fold lane b's sample at t into its metrics rows where ``record`` (loop.metrics_update, the
+    angle as its cosine cang against cos1), and leave the ring's row for :func:`_ring`. f: the
+    true force, f_meas the reading, u_abs = max |u_i| and u_finite whether every u_i is finite
+    (the loop's running max over the u_i of a finite u is the max of the two), th = theta_hat,
+    state_finite whether the rest of the recorded state (p, q, qd, n_hat, delta_F) is finite,
+    code: the status. Every condition is computed with & and |, every old value loaded up front,
+    every store unconditional: a branch around a load or store keeps LLVM from vectorising."""
+    th0, th1 = th
+    finite = state_finite & _finite(f) & _finite(e_tan) & _finite(th0) & _finite(th1)
     mz = Z_MET * LANES + b
     first = Z[mz + L.MT_SAMPLES * LANES] == 0.0
     dV = V - Z[mz + L.MT_V_LAST * LANES]
@@ -438,9 +449,7 @@ def fold(Z, b, record, t, f, fd, df, e_tan, cang, V, u, th, mu, f_meas, state, c
     _set(Z, mz + L.MT_CONTACT_LOST * LANES, 1.0, lost)
     old = Z[mz + L.MT_MIN_F * LANES]
     Z[mz + L.MT_MIN_F * LANES] = f if record & (f < old) else old
-    u_finite = _finite(u1) & _finite(u2)
-    _max(Z, mz + L.MT_MAX_ABS_U * LANES, abs(u1), record & u_finite)  # |u_1| first, as the loop
-    _max(Z, mz + L.MT_MAX_ABS_U * LANES, abs(u2), record & u_finite)
+    _max(Z, mz + L.MT_MAX_ABS_U * LANES, u_abs, record & u_finite)
     _add(Z, mz + L.MT_NONFINITE_U * LANES, record & (not u_finite))
     # numpy's power takes x ** -1.0 as 1 / x: so does loop.metrics_update, for mu = 1
     k_hat = (1.0 / abs(th0) if mu == 1.0 else abs(th0) ** (-mu)) if th0 > 0.0 else np.inf

@@ -408,9 +408,27 @@ def _control(Z, b, dt, duration, cos1, delay, power):
 
     stop = alive & singular & (not sup)  # the plain controller stops at a singular J
     record = alive & (not stop)
-    state = (px, py, q1, q2, qd1, qd2, nh0, nh1, dF)
+    u_abs, u_finite = max(abs(u1), abs(u2)), _finite(u1) & _finite(u2)
+    finite = Ln.series_finite2(px, py, q1, q2, qd1, qd2, nh0, nh1, dF)
     Ln.fold(
-        Z, b, record, t, f_true, fd, df, e_tan, cang, V, (u1, u2), (th0, th1), mu, f_meas, state, cos1, code
+        Z,
+        b,
+        record,
+        t,
+        f_true,
+        fd,
+        df,
+        e_tan,
+        cang,
+        V,
+        u_abs,
+        u_finite,
+        (th0, th1),
+        mu,
+        f_meas,
+        finite,
+        cos1,
+        code,
     )
     _set(Z, Ln.Z_OUTCOME * LANES + b, float(L.OUT_SINGULAR), stop)
     _set(Z, Ln.Z_JM * LANES + b, jm, stop)
