@@ -311,6 +311,17 @@ def test_a_runs_result_does_not_depend_on_its_block_mates():
     first = rows([target] + others)[0]
     last = rows(others + [target])[-1]
     assert alone == first == last
+    # a block mate with two force terms makes the block evaluate two per channel: the target's
+    # second term is a zero row, which changes nothing
+    base = paper(duration=1.0)
+    two = replace(
+        base,
+        references=tr.References(
+            tr.Sum((base.references.force, tr.Sinusoid(0.0, 0.5, 5.0, 0.2))), base.references.position
+        ),
+    )
+    assert [fb.reference_terms([compile_setup(s)]) for s in (target, two)] == [1, 2]
+    assert rows([two, target])[1] == alone
 
 
 def test_run_lanes_rejects_an_empty_or_oversized_block():

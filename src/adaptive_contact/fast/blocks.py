@@ -401,11 +401,20 @@ def run_lanes(problems) -> list[tuple[np.ndarray, np.ndarray]]:
     loop, dt, duration, substeps, window, force_window, power = key
     module = lanes_cart if loop == "cart" else lanes
     Z = block_arrays(problems)
-    (module.run_block_pow if power else module.run_block)(Z, dt, duration, substeps, window, settle_cosine())
+    (module.run_block_pow if power else module.run_block)(
+        Z, dt, duration, substeps, window, settle_cosine(), reference_terms(problems)
+    )
     n = 3 if loop == "cart" else 2
     met, info = np.empty((L.N_METRICS, LANES)), np.zeros((L.info_len(n), LANES))
     finish_block(Z, module.N_ROWS, window, force_window, met, info)
     return [(met[:, b].copy(), info[:, b].copy()) for b in range(len(problems))]
+
+
+def reference_terms(problems) -> int:
+    """The most reference terms any channel of these problems has (the plain loops evaluate as
+    many per channel; at least 1, at most N_REF_TERMS)."""
+    h = [p.vector for p in problems]
+    return max(1, max(max(int(v[L.H_FREF_ROWS]), int(v[L.H_PREF_ROWS])) for v in h))
 
 
 def block_arrays(problems):

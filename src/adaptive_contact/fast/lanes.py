@@ -170,31 +170,52 @@ N_PARAMS = P_REF + 3 * N_REF_TERMS * TERM_LEN
 # Z_RT ... Z_RET, Z_REC: the sample's (t, f - f_d, f_d, cos of the normal-angle error, e_tan) for
 # the ring, and whether it counts.
 Z_TERMS = N_PARAMS + 23  # the 14 robot terms at the sample (M00 ... J11), reused by the first RK4 stage
-Z_MET = Z_TERMS + 14  # then the metrics vector of layout.MT_* (angles as cosines until the end)
+Z_REFS = Z_TERMS + 14  # the references at the sample: (y, y', y'') per channel, 3 channels
+Z_MET = Z_REFS + 9  # then the metrics vector of layout.MT_* (angles as cosines until the end)
 N_ROWS = Z_MET + L.N_METRICS  # then the ring: window * RING_COLS rows
 
 
 @njit(inline="always", error_model="numpy")
-def reference_rows(Z, b, row, t):
-    """One channel of the references at t, its N_REF_TERMS terms from row ``row`` on:
-    trajectories.Sum of Constant / Sinusoid terms, the sums in loop.reference_at's order. Every
-    load is made whatever the term's kind (a load under a select is a masked load)."""
-    y, yd, ydd = 0.0, 0.0, 0.0
-    for j in range(N_REF_TERMS):
-        o = (row + j * TERM_LEN) * LANES + b
-        is_sin = Z[o + T_SIN * LANES] > 0.0
-        s, c = sincos(Z[o + T_W * LANES] * t + Z[o + T_PH * LANES])
-        off, a, aw, aw2 = Z[o + T_OFF * LANES], Z[o + T_A * LANES], Z[o + T_AW * LANES], Z[o + T_AW2 * LANES]
-        y += (off + a * s) if is_sin else off
-        yd += aw * c if is_sin else 0.0
-        ydd += aw2 * s if is_sin else 0.0
-    return y, yd, ydd
+def references_pass(Z, t, ref_row, out_row, channels, nterms):
+    """Every lane's references at t into rows out_row ...: (y, y', y'') per channel, the
+    channels' terms from row ref_row on (N_REF_TERMS per channel, TERM_LEN rows each; see T_SIN
+    ...). trajectories.Sum of Constant / Sinusoid terms, the sums in loop.reference_at's order,
+    over the first ``nterms`` terms of each channel: the most any lane of the block has (a
+    lane's further terms are zero rows, which add +0.0 to a sum that starts at +0.0: nothing).
+    Each term is a loop over the lanes of its own, so that a block of one-term references
+    evaluates one sin/cos per channel, not N_REF_TERMS."""
+    for ch in range(channels):
+        o_out = np.uint64((out_row + 3 * ch) * LANES)  # unsigned: no negative-index wraparound
+        for b in range(LANES):
+            Z[o_out + np.uint64(b)] = 0.0
+            Z[o_out + np.uint64(LANES + b)] = 0.0
+            Z[o_out + np.uint64(2 * LANES + b)] = 0.0
+        for j in range(nterms):
+            o_in = np.uint64((ref_row + (ch * N_REF_TERMS + j) * TERM_LEN) * LANES)
+            for b in range(LANES):
+                _reference_term(Z, o_in + np.uint64(b), o_out + np.uint64(b), t)
 
 
 @njit(inline="always", error_model="numpy")
-def _reference(Z, b, channel, t):
-    """Channel ``channel`` (0: f_d, 1 and 2: p_d) of the plain loop's references at t."""
-    return reference_rows(Z, b, P_REF + channel * N_REF_TERMS * TERM_LEN, t)
+def _reference_term(Z, o, out, t):
+    """One lane's term at row offset o added to its (y, y', y'') at out (see references_pass).
+    Every load is made whatever the term's kind (a load under a select is a masked load)."""
+    L1, L2 = np.uint64(LANES), np.uint64(2 * LANES)
+    is_sin = Z[o + np.uint64(T_SIN * LANES)] > 0.0
+    s, c = sincos(Z[o + np.uint64(T_W * LANES)] * t + Z[o + np.uint64(T_PH * LANES)])
+    off, a = Z[o + np.uint64(T_OFF * LANES)], Z[o + np.uint64(T_A * LANES)]
+    aw, aw2 = Z[o + np.uint64(T_AW * LANES)], Z[o + np.uint64(T_AW2 * LANES)]
+    y, yd, ydd = Z[out], Z[out + L1], Z[out + L2]
+    Z[out] = y + ((off + a * s) if is_sin else off)
+    Z[out + L1] = yd + (aw * c if is_sin else 0.0)
+    Z[out + L2] = ydd + (aw2 * s if is_sin else 0.0)
+
+
+@njit(inline="always", error_model="numpy")
+def _references(Z, b, out_row):
+    """Lane b's (y, y', y'') of the channel at out_row, as :func:`references_pass` left them."""
+    o = out_row * LANES + b
+    return Z[o], Z[o + LANES], Z[o + 2 * LANES]
 
 
 @njit(inline="always", error_model="numpy")
@@ -305,10 +326,10 @@ def _control(Z, b, t, dt, cos1, last, power):
     mu_c = Z[P_MUC * LANES + b] if power else 1.0  # a constant 1 folds every pow away
     f = force_law(k_s, dx_true, mu_c)
 
-    # References.
-    fd, fd_dot, fd_ddot = _reference(Z, b, 0, t)
-    pd0, pdd0, pddd0 = _reference(Z, b, 1, t)
-    pd1, pdd1, pddd1 = _reference(Z, b, 2, t)
+    # References (references_pass left them).
+    fd, fd_dot, fd_ddot = _references(Z, b, Z_REFS)
+    pd0, pdd0, pddd0 = _references(Z, b, Z_REFS + 3)
+    pd1, pdd1, pddd1 = _references(Z, b, Z_REFS + 6)
 
     # The adaptive law: law.adaptive_law_into and law.euler_update_into as ._planar specialises
     # them (adapt = engage = 1; the outputs of a singular step are never used: the lane stops).
@@ -539,22 +560,25 @@ def _max(A, i, v, cond):
 
 @njit(error_model="numpy")
 def _add(A, i, cond):
-    """A[i] += 1 where cond."""
+    """A[i] += 1 where cond (an add of 0.0 or 1.0, always stored: as a select the store
+    becomes a masked store, which measured slower)."""
     A[i] = A[i] + (1.0 if cond else 0.0)
 
 
 @njit(inline="always", error_model="numpy")
-def _run(Z, dt, duration, substeps, window, cos1, power):
+def _run(Z, dt, duration, substeps, window, cos1, nterms, power):
     """Advance a block of LANES runs from their initial state to the end (or their stop). Z:
     ((N_ROWS + window * RING_COLS) * LANES,), the rows of parameters, state and metrics, then
-    the ring of the windowed metrics (:func:`pack` fills it). ``power`` (a constant in each
-    caller): some lane has a force-law exponent mu != 1, so the loops call pow; without it mu = 1
-    is folded in and the loops hold no call. Returns the periods run."""
+    the ring of the windowed metrics (:func:`pack` fills it); nterms: the most reference terms
+    a channel of the block has. ``power`` (a constant in each caller): some lane has a force-law
+    exponent mu != 1, so the loops call pow; without it mu = 1 is folded in and the loops hold no
+    call. Returns the periods run."""
     k = 0
     t = 0.0
     while True:
         last = t >= duration - 1e-9
         h = min(dt, duration - t) if duration - t > 1e-9 else dt
+        references_pass(Z, t, P_REF, Z_REFS, 3, nterms)
         for b in range(LANES):
             _control(Z, b, t, dt, cos1, last, power)
         ring0 = (N_ROWS + (k % window) * L.RING_COLS) * LANES
@@ -579,15 +603,15 @@ def _run(Z, dt, duration, substeps, window, cos1, power):
 
 
 @njit(cache=True, nogil=True, error_model="numpy", _nrt=False, fastmath={"contract"})
-def run_block(Z, dt, duration, substeps, window, cos1):
+def run_block(Z, dt, duration, substeps, window, cos1, nterms):
     """:func:`_run` for blocks whose lanes all have mu = 1: the loop without a call."""
-    return _run(Z, dt, duration, substeps, window, cos1, False)
+    return _run(Z, dt, duration, substeps, window, cos1, nterms, False)
 
 
 @njit(cache=True, nogil=True, error_model="numpy", _nrt=False, fastmath={"contract"})
-def run_block_pow(Z, dt, duration, substeps, window, cos1):
+def run_block_pow(Z, dt, duration, substeps, window, cos1, nterms):
     """:func:`_run` for blocks with a force-law exponent mu != 1 (compiled on first use)."""
-    return _run(Z, dt, duration, substeps, window, cos1, True)
+    return _run(Z, dt, duration, substeps, window, cos1, nterms, True)
 
 
 @njit(cache=True, nogil=True)
@@ -643,6 +667,6 @@ def warm_up(plain: bool = True, power: bool = False) -> None:
     Z = np.zeros((N_ROWS + 3) * LANES)
     for fn, wanted in ((run_block, plain), (run_block_pow, power)):
         if wanted and not fn.signatures:
-            fn(Z, 1.0, 0.0, 1, 1, 0.0)
+            fn(Z, 1.0, 0.0, 1, 1, 0.0, N_REF_TERMS)
     if not finish_block.signatures:
         finish_block(Z, N_ROWS, 1, 1.0, np.empty((L.N_METRICS, LANES)), np.empty((L.info_len(2), LANES)))

@@ -28,7 +28,7 @@ from . import _cache  # noqa: F401  (the dependency-aware cache locators, before
 from . import lanes as Ln
 from . import layout as L
 from ._cart3 import adaptive_law_cart3, euler_update_cart3, lyapunov_cart3, solve_cart3
-from .lanes import LANES, N_REF_TERMS, TERM_LEN, _finite, _set, reference_rows
+from .lanes import LANES, N_REF_TERMS, TERM_LEN, _finite, _references, _set, references_pass
 from .loop import force_law, potential
 
 # --- Rows after lanes.N_ROWS: the parameters, the references, the state ----------------------
@@ -88,7 +88,8 @@ N_CHANNELS = 4
 (C_Q1, C_Q2, C_Q3, C_QD1, C_QD2, C_QD3, C_TH0, C_TH1, C_NH0, C_NH1, C_NH2, C_DF, C_UA1, C_UA2, C_UA3) = range(
     C_REF + N_CHANNELS * N_REF_TERMS * TERM_LEN, C_REF + N_CHANNELS * N_REF_TERMS * TERM_LEN + 15
 )
-N_ROWS = C_UA3 + 1  # then the ring: window * RING_COLS rows
+C_REFS = C_UA3 + 1  # the references at the sample: (y, y', y'') per channel
+N_ROWS = C_REFS + 3 * N_CHANNELS  # then the ring: window * RING_COLS rows
 
 
 @njit(inline="always", error_model="numpy")
@@ -149,10 +150,10 @@ def _control(Z, b, t, dt, cos1, last, power):
     k_s = _row(Z, C_K, b)
     mu_c = _row(Z, C_MUC, b) if power else 1.0
 
-    fd, fd_dot, fd_ddot = reference_rows(Z, b, C_REF, t)
-    pd0, pdd0, pddd0 = reference_rows(Z, b, C_REF + N_REF_TERMS * TERM_LEN, t)
-    pd1, pdd1, pddd1 = reference_rows(Z, b, C_REF + 2 * N_REF_TERMS * TERM_LEN, t)
-    pd2, pdd2, pddd2 = reference_rows(Z, b, C_REF + 3 * N_REF_TERMS * TERM_LEN, t)
+    fd, fd_dot, fd_ddot = _references(Z, b, C_REFS)  # (lanes.references_pass left them)
+    pd0, pdd0, pddd0 = _references(Z, b, C_REFS + 3)
+    pd1, pdd1, pddd1 = _references(Z, b, C_REFS + 6)
+    pd2, pdd2, pddd2 = _references(Z, b, C_REFS + 9)
 
     mu = _row(Z, C_MU, b) if power else 1.0
     beta, gamma, k_f, eps = _row(Z, C_BETA, b), _row(Z, C_GAMMA, b), _row(Z, C_KF, b), _row(Z, C_EPS, b)
@@ -292,13 +293,15 @@ def _plant_step(Z, b, hs, final, t_next, power):
 
 
 @njit(inline="always", error_model="numpy")
-def _run(Z, dt, duration, substeps, window, cos1, power):
-    """:func:`.lanes._run` for this module's lanes. Returns the periods run."""
+def _run(Z, dt, duration, substeps, window, cos1, nterms, power):
+    """:func:`.lanes._run` for this module's lanes (nterms: the most reference terms a channel of
+    the block has). Returns the periods run."""
     k = 0
     t = 0.0
     while True:
         last = t >= duration - 1e-9
         h = min(dt, duration - t) if duration - t > 1e-9 else dt
+        references_pass(Z, t, C_REF, C_REFS, N_CHANNELS, nterms)
         for b in range(LANES):
             _control(Z, b, t, dt, cos1, last, power)
         ring0 = (N_ROWS + (k % window) * L.RING_COLS) * LANES
@@ -323,15 +326,15 @@ def _run(Z, dt, duration, substeps, window, cos1, power):
 
 
 @njit(cache=True, nogil=True, error_model="numpy", _nrt=False, fastmath={"contract"})
-def run_block(Z, dt, duration, substeps, window, cos1):
+def run_block(Z, dt, duration, substeps, window, cos1, nterms):
     """:func:`_run` for blocks whose lanes all have mu = 1 (the loop without a call)."""
-    return _run(Z, dt, duration, substeps, window, cos1, False)
+    return _run(Z, dt, duration, substeps, window, cos1, nterms, False)
 
 
 @njit(cache=True, nogil=True, error_model="numpy", _nrt=False, fastmath={"contract"})
-def run_block_pow(Z, dt, duration, substeps, window, cos1):
+def run_block_pow(Z, dt, duration, substeps, window, cos1, nterms):
     """:func:`_run` for blocks with a force-law exponent mu != 1 (compiled on first use)."""
-    return _run(Z, dt, duration, substeps, window, cos1, True)
+    return _run(Z, dt, duration, substeps, window, cos1, nterms, True)
 
 
 def warm_up(plain: bool = True, power: bool = False) -> None:
@@ -340,4 +343,4 @@ def warm_up(plain: bool = True, power: bool = False) -> None:
     Z = np.zeros((N_ROWS + 3) * LANES)
     for fn, wanted in ((run_block, plain), (run_block_pow, power)):
         if wanted and not fn.signatures:
-            fn(Z, 1.0, 0.0, 1, 1, 0.0)
+            fn(Z, 1.0, 0.0, 1, 1, 0.0, N_REF_TERMS)
