@@ -24,7 +24,6 @@ from . import lanes, lanes_cart, lanes_full
 from . import layout as L
 from .lanes import (
     LANES,
-    N_PARAMS,
     N_REF_TERMS,
     N_ROWS,
     P_ALPHA,
@@ -282,21 +281,34 @@ def _fill_plain(problems, Z, rows: int, refs: bool) -> None:
     ns, ps = col[P_NS0 : P_NS0 + 2], col[P_NS0 + 2 : P_NS0 + 4]
     col[P_RADIUS + 3] = 0.0 + ns[0] * ps[0] + ns[1] * ps[1]
     P[Z_Q1 : Z_DF + 1] = _gather(V, _STATE_ROWS)
+    _start(P)
+    if refs:
+        _fill_references(P, V, P_REF, 2)
+
+
+def _start(P) -> None:
+    """Every lane alive, its outcome ok, its metrics as loop.metrics_init starts them (P: the
+    block's rows, (rows, LANES), zeros)."""
     P[Z_ALIVE] = 1.0
     P[Z_OUTCOME] = float(L.OUT_OK)
     met = P[Z_MET : Z_MET + L.N_METRICS]
     met[L.MT_MAX_DF] = met[L.MT_MAX_DV] = met[L.MT_MAX_KHAT] = -np.inf
     met[L.MT_MIN_F] = np.inf
     met[L.MT_FIRST_LOST_T] = np.nan
-    if refs:
-        seen: dict = {}
-        for b, v in enumerate(V):
-            fref = _section(v, L.H_FREF, L.H_FREF_ROWS, L.term_len(1))
-            pref = _section(v, L.H_PREF, L.H_PREF_ROWS, L.term_len(2))
-            key = (fref.tobytes(), pref.tobytes())
-            if key not in seen:  # (3, terms, TERM_LEN) per distinct reference
-                seen[key] = np.concatenate([_ref_rows(fref, 1), _ref_rows(pref, 2)]).ravel()
-            P[P_REF:N_PARAMS, b] = seen[key]
+
+
+def _fill_references(P, V, row: int, m: int) -> None:
+    """Each lane's reference rows of the plain loops from row ``row`` on: f_d's channel, then
+    the m channels of p_d, N_REF_TERMS terms each (one conversion per distinct reference)."""
+    seen: dict = {}
+    end = row + (1 + m) * N_REF_TERMS * TERM_LEN
+    for b, v in enumerate(V):
+        fref = _section(v, L.H_FREF, L.H_FREF_ROWS, L.term_len(1))
+        pref = _section(v, L.H_PREF, L.H_PREF_ROWS, L.term_len(m))
+        key = (fref.tobytes(), pref.tobytes())
+        if key not in seen:  # (1 + m, terms, TERM_LEN) per distinct reference
+            seen[key] = np.concatenate([_ref_rows(fref, 1), _ref_rows(pref, m)]).ravel()
+        P[row:end, b] = seen[key]
 
 
 # The rows of lanes_cart: its parameters C_M1 ... C_MUC (C_G3, C_THT0 and C_THT1 computed, their
@@ -353,20 +365,8 @@ def cart_arrays(problems, window: int) -> np.ndarray:
     ns, ps = col[r(C.C_NS0) : r(C.C_NS0) + 3], col[r(C.C_PS0) : r(C.C_PS0) + 3]
     col[r(C.C_THT1)] = 0.0 + ns[0] * ps[0] + ns[1] * ps[1] + ns[2] * ps[2]
     P[C.C_Q1 : C.C_DF + 1] = _gather(V, _CART_STATE)
-    P[Z_ALIVE] = 1.0
-    P[Z_OUTCOME] = float(L.OUT_OK)
-    met = P[Z_MET : Z_MET + L.N_METRICS]
-    met[L.MT_MAX_DF] = met[L.MT_MAX_DV] = met[L.MT_MAX_KHAT] = -np.inf
-    met[L.MT_MIN_F] = np.inf
-    met[L.MT_FIRST_LOST_T] = np.nan
-    seen: dict = {}
-    for b, v in enumerate(V):
-        fref = _section(v, L.H_FREF, L.H_FREF_ROWS, L.term_len(1))
-        pref = _section(v, L.H_PREF, L.H_PREF_ROWS, L.term_len(3))
-        key = (fref.tobytes(), pref.tobytes())
-        if key not in seen:  # (4, terms, TERM_LEN) per distinct reference
-            seen[key] = np.concatenate([_ref_rows(fref, 1), _ref_rows(pref, 3)]).ravel()
-        P[C.C_REF : C.C_REF + C.N_CHANNELS * N_REF_TERMS * TERM_LEN, b] = seen[key]
+    _start(P)
+    _fill_references(P, V, C.C_REF, C.N_CHANNELS - 1)
     return Z
 
 

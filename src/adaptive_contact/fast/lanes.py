@@ -565,41 +565,54 @@ def _add(A, i, cond):
     A[i] = A[i] + (1.0 if cond else 0.0)
 
 
-@njit(inline="always", error_model="numpy")
-def _run(Z, dt, duration, substeps, window, cos1, nterms, power):
-    """Advance a block of LANES runs from their initial state to the end (or their stop). Z:
-    ((N_ROWS + window * RING_COLS) * LANES,), the rows of parameters, state and metrics, then
-    the ring of the windowed metrics (:func:`pack` fills it); nterms: the most reference terms
-    a channel of the block has. ``power`` (a constant in each caller): some lane has a force-law
-    exponent mu != 1, so the loops call pow; without it mu = 1 is folded in and the loops hold no
-    call. Returns the periods run."""
-    k = 0
-    t = 0.0
-    while True:
-        last = t >= duration - 1e-9
-        h = min(dt, duration - t) if duration - t > 1e-9 else dt
-        references_pass(Z, t, P_REF, Z_REFS, 3, nterms)
-        for b in range(LANES):
-            _control(Z, b, t, dt, cos1, last, power)
-        ring0 = (N_ROWS + (k % window) * L.RING_COLS) * LANES
-        for b in range(LANES):
-            _ring(Z, b, ring0)
-        if last:
-            break
-        hs = h / substeps
-        t_next = (k + 1) * dt if h == dt else t + h  # a clipped last period ends at the duration
-        for step in range(substeps):
+def period_loop(control, plant_step, ref_row, refs_row, channels, ring_row):
+    """The period loop of a plain block, for the lane functions of a loop: ``control(Z, b, t,
+    dt, cos1, last, power)`` makes lane b's sample, ``plant_step(Z, b, hs, first, final, t_next,
+    power)`` one RK4 step; the references' terms start at row ref_row (``channels`` channels),
+    their values go to refs_row, the ring starts at ring_row. Returns ``run(Z, dt, duration,
+    substeps, window, cos1, nterms, power)``, to be inlined (numba takes the functions and rows
+    as constants)."""
+
+    @njit(inline="always", error_model="numpy")
+    def run(Z, dt, duration, substeps, window, cos1, nterms, power):
+        k = 0
+        t = 0.0
+        while True:
+            last = t >= duration - 1e-9
+            h = min(dt, duration - t) if duration - t > 1e-9 else dt
+            references_pass(Z, t, ref_row, refs_row, channels, nterms)
             for b in range(LANES):
-                _plant_step(Z, b, hs, step == 0, step == substeps - 1, t_next, power)
-        k += 1
-        t = t_next
-        if k % 64 == 0:  # every lane stopped early: nothing left to run
-            alive = 0.0
+                control(Z, b, t, dt, cos1, last, power)
+            ring0 = (ring_row + (k % window) * L.RING_COLS) * LANES
             for b in range(LANES):
-                alive += Z[Z_ALIVE * LANES + b]
-            if alive == 0.0:
+                _ring(Z, b, ring0)
+            if last:
                 break
-    return k + 1
+            hs = h / substeps
+            t_next = (k + 1) * dt if h == dt else t + h  # a clipped last period ends at the duration
+            for step in range(substeps):
+                for b in range(LANES):
+                    plant_step(Z, b, hs, step == 0, step == substeps - 1, t_next, power)
+            k += 1
+            t = t_next
+            if k % 64 == 0:  # every lane stopped early: nothing left to run
+                alive = 0.0
+                for b in range(LANES):
+                    alive += Z[Z_ALIVE * LANES + b]
+                if alive == 0.0:
+                    break
+        return k + 1
+
+    return run
+
+
+# Advance a block of LANES runs from their initial state to the end (or their stop). Z:
+# ((N_ROWS + window * RING_COLS) * LANES,), the rows of parameters, state and metrics, then the
+# ring of the windowed metrics (blocks.block_arrays fills it); nterms: the most reference terms
+# a channel of the block has. ``power`` (a constant in each caller): some lane has a force-law
+# exponent mu != 1, so the loops call pow; without it mu = 1 is folded in and the loops hold no
+# call. Returns the periods run.
+_run = period_loop(_control, _plant_step, P_REF, Z_REFS, 3, N_ROWS)
 
 
 @njit(cache=True, nogil=True, error_model="numpy", _nrt=False, fastmath={"contract"})

@@ -28,7 +28,7 @@ from . import _cache  # noqa: F401  (the dependency-aware cache locators, before
 from . import lanes as Ln
 from . import layout as L
 from ._cart3 import adaptive_law_cart3, euler_update_cart3, lyapunov_cart3, solve_cart3
-from .lanes import LANES, N_REF_TERMS, TERM_LEN, _finite, _references, _set, references_pass
+from .lanes import LANES, N_REF_TERMS, TERM_LEN, _finite, _references, _set
 from .loop import force_law, potential
 
 # --- Rows after lanes.N_ROWS: the parameters, the references, the state ----------------------
@@ -249,9 +249,10 @@ def _control(Z, b, t, dt, cos1, last, power):
 
 
 @njit(inline="always", error_model="numpy")
-def _plant_step(Z, b, hs, final, t_next, power):
-    """One RK4 step of eq (3) over hs for lane b, the torque held (AnalyticPlant.advance). After
-    the ``final`` step, a non-finite or too fast joint state stops the lane as diverged."""
+def _plant_step(Z, b, hs, first, final, t_next, power):
+    """One RK4 step of eq (3) over hs for lane b, the torque held (AnalyticPlant.advance; its
+    first stage recomputes the sample's terms, which cost nothing here, so ``first`` is unused).
+    After the ``final`` step, a non-finite or too fast joint state stops the lane as diverged."""
     go = Z[Ln.Z_ALIVE * LANES + b] > 0.0
     x0, x1, x2 = _row(Z, C_Q1, b), _row(Z, C_Q2, b), _row(Z, C_Q3, b)
     x3, x4, x5 = _row(Z, C_QD1, b), _row(Z, C_QD2, b), _row(Z, C_QD3, b)
@@ -292,37 +293,9 @@ def _plant_step(Z, b, hs, final, t_next, power):
     _set(Z, Ln.Z_ALIVE * LANES + b, 0.0, diverged)
 
 
-@njit(inline="always", error_model="numpy")
-def _run(Z, dt, duration, substeps, window, cos1, nterms, power):
-    """:func:`.lanes._run` for this module's lanes (nterms: the most reference terms a channel of
-    the block has). Returns the periods run."""
-    k = 0
-    t = 0.0
-    while True:
-        last = t >= duration - 1e-9
-        h = min(dt, duration - t) if duration - t > 1e-9 else dt
-        references_pass(Z, t, C_REF, C_REFS, N_CHANNELS, nterms)
-        for b in range(LANES):
-            _control(Z, b, t, dt, cos1, last, power)
-        ring0 = (N_ROWS + (k % window) * L.RING_COLS) * LANES
-        for b in range(LANES):
-            Ln._ring(Z, b, ring0)
-        if last:
-            break
-        hs = h / substeps
-        t_next = (k + 1) * dt if h == dt else t + h  # a clipped last period ends at the duration
-        for step in range(substeps):
-            for b in range(LANES):
-                _plant_step(Z, b, hs, step == substeps - 1, t_next, power)
-        k += 1
-        t = t_next
-        if k % 64 == 0:  # every lane stopped early: nothing left to run
-            alive = 0.0
-            for b in range(LANES):
-                alive += Z[Ln.Z_ALIVE * LANES + b]
-            if alive == 0.0:
-                break
-    return k + 1
+# lanes' period loop on this module's lanes and rows (nterms: the most reference terms a channel
+# of the block has). Returns the periods run.
+_run = Ln.period_loop(_control, _plant_step, C_REF, C_REFS, N_CHANNELS, N_ROWS)
 
 
 @njit(cache=True, nogil=True, error_model="numpy", _nrt=False, fastmath={"contract"})
