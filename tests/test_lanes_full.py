@@ -215,6 +215,18 @@ def test_a_sensed_runs_result_does_not_depend_on_its_block_mates():
     first = rows([target] + others)[0]
     last = rows(others + [target])[-1]
     assert alone == first == last
+    # a block mate with contact events makes the block run its surface passes: the target's
+    # surface, where no event applies, is the fixed one all the same
+    rotating = paper(
+        {
+            "sensors.force.noise_std": 0.2,
+            "surface.events": [{"type": "rotation", "start": 0.3, "duration": 0.4, "rate_deg_s": 5.0}],
+        },
+        duration=1.0,
+    )
+    blocks, rest = fb.plan([compile_setup(s) for s in (rotating, target)])
+    assert blocks == [[0, 1]] and rest == []
+    assert rows([rotating, target])[1] == alone
 
 
 def test_the_block_layout_keeps_the_full_rows_before_the_rings():

@@ -580,8 +580,9 @@ def run_full(problems) -> list[tuple[np.ndarray, np.ndarray]]:
         raise ValueError(f"a block takes 1 to {LANES} problems, got {len(problems)}")
     _, dt, duration, substeps, window, force_window, delay, jitter, _ = full_key(problems[0])
     Z, S, FR, PR, scr = full_arrays(problems)
+    events = any(p.unpacked.events.shape[0] > 0 for p in problems)
     lanes_full.run_block(
-        Z, S, FR, PR, scr, dt, duration, substeps, window, settle_cosine(), delay, not jitter
+        Z, S, FR, PR, scr, dt, duration, substeps, window, settle_cosine(), delay, not jitter, events
     )
     met, info = np.empty((L.N_METRICS, LANES)), np.empty((L.info_len(2), LANES))
     lanes.finish_block(Z, lanes_full.N_ROWS, window, force_window, met, info)

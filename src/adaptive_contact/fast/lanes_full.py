@@ -88,7 +88,8 @@ _NAMES = (
     "QDL1",
     "QDL2",
     # the period's draws (noise, spike, dropout, velocity noise), the reading before and after
-    # the delay line, the references at the lane's time, the surface at the sample
+    # the delay line, the references at the lane's time, the surface (n_s, p_s, k_s, theta0) at
+    # the time of the last surface pass
     "DNF",
     "DSP",
     "DROP",
@@ -102,6 +103,7 @@ _NAMES = (
     "SPS0",
     "SPS1",
     "SK",
+    "STHT",
     # the RK4 stages: the last stage's derivative, and the weighted sum of the derivatives
     "K0",
     "K1",
@@ -124,7 +126,7 @@ F_T, F_H, F_QL1, F_QL2, F_QDL1, F_QDL2 = R["T"], R["H"], R["QL1"], R["QL2"], R["
 F_DNF, F_DSP, F_DROP, F_DV1, F_DV2, F_FNOW, F_FDEL = (
     R[k] for k in ("DNF", "DSP", "DROP", "DV1", "DV2", "FNOW", "FDEL")
 )
-F_SNS0, F_SNS1, F_SPS0, F_SPS1, F_SK = R["SNS0"], R["SNS1"], R["SPS0"], R["SPS1"], R["SK"]
+F_SNS0, F_SNS1, F_SPS0, F_SPS1, F_SK, F_STHT = (R[k] for k in ("SNS0", "SNS1", "SPS0", "SPS1", "SK", "STHT"))
 F_K0, F_ACC0 = R["K0"], R["ACC0"]
 # The side arrays of a block (read by the scalar pre-pass only): per lane the sensor vector,
 # seeds, jitter and NaN bursts in S (LANES, SIDE), the reference terms in FR and PR.
@@ -180,6 +182,37 @@ def _surface(Z, b, t):
 
 
 @njit(inline="always", error_model="numpy")
+def _surface_into(Z, b, t):
+    """Lane b's surface at t (:func:`_surface`) into the rows F_SNS0 ... F_STHT."""
+    n0, n1, p0, p1, k_s, tht0 = _surface(Z, b, t)
+    Z[F_SNS0 * LANES + b], Z[F_SNS1 * LANES + b] = n0, n1
+    Z[F_SPS0 * LANES + b], Z[F_SPS1 * LANES + b] = p0, p1
+    Z[F_SK * LANES + b], Z[F_STHT * LANES + b] = k_s, tht0
+
+
+@njit(inline="always", error_model="numpy")
+def _surface_rows(Z, b):
+    """The surface the last pass left in lane b's rows: (n0, n1, p0, p1, k_s, theta0)."""
+    return (
+        Z[F_SNS0 * LANES + b],
+        Z[F_SNS1 * LANES + b],
+        Z[F_SPS0 * LANES + b],
+        Z[F_SPS1 * LANES + b],
+        Z[F_SK * LANES + b],
+        Z[F_STHT * LANES + b],
+    )
+
+
+@njit(inline="always", error_model="numpy")
+def _stage_time(Z, b, step, stage, substeps):
+    """The time of RK4 stage ``stage`` of step ``step`` for lane b (loop.rk4_advance's)."""
+    t, h = Z[F_T * LANES + b], Z[F_H * LANES + b]
+    hs = h / substeps
+    ti = t + step * hs
+    return ti if stage == 0 else (ti + hs if stage == 3 else ti + 0.5 * hs)
+
+
+@njit(inline="always", error_model="numpy")
 def _quantise(v, step):
     return np.rint(v / step) * step if step > 0.0 else v  # np.round(x) is np.rint(x), half to even
 
@@ -206,7 +239,7 @@ def _control(Z, b, dt, duration, cos1, delay, power):
     # The truth at the sample.
     T = _terms(Z, b, q1, q2, qd1, qd2)
     (M00, M01, M11, C00, C01, C10, g1, g2, px, py, J00, J01, J10, J11, Jd00, Jd01, Jd10, Jd11) = T
-    ns0, ns1, ps0, ps1, k_s, tht0 = _surface(Z, b, t)
+    ns0, ns1, ps0, ps1, k_s, tht0 = _surface_rows(Z, b)  # at t (the period's surface pass)
     dx_true = Z[Ln.P_RADIUS * LANES + b] - (0.0 + ns0 * (ps0 - px) + ns1 * (ps1 - py))
     mu_c = Z[Ln.P_MUC * LANES + b]
     mu_c = mu_c if power else 1.0
@@ -461,22 +494,20 @@ def _control(Z, b, dt, duration, cos1, delay, power):
     _set(Z, F_QL2 * LANES + b, ql2, keep)
     _set(Z, F_QDL1 * LANES + b, qdl1, keep)
     _set(Z, F_QDL2 * LANES + b, qdl2, keep)
-    # The torque the plant gets (plants.sensors.Saturated), the terms and surface its first
-    # stage reuses.
+    # The torque the plant gets (plants.sensors.Saturated), the terms its first stage reuses
+    # (and the surface, still in its rows).
     tau0, tau1 = Z[Ln.P_TAU0 * LANES + b], Z[Ln.P_TAU1 * LANES + b]
     Z[Ln.Z_UA1 * LANES + b] = tau0 if u1 > tau0 else (-tau0 if u1 < -tau0 else u1)
     Z[Ln.Z_UA2 * LANES + b] = tau1 if u2 > tau1 else (-tau1 if u2 < -tau1 else u2)
     store_terms(Z, b, T)
-    Z[F_SNS0 * LANES + b], Z[F_SNS1 * LANES + b] = ns0, ns1
-    Z[F_SPS0 * LANES + b], Z[F_SPS1 * LANES + b] = ps0, ps1
-    Z[F_SK * LANES + b] = k_s
 
 
 @njit(inline="always", error_model="numpy")
-def _plant_stage(Z, b, step, stage, reuse, final, substeps, k, dt, power):
+def _plant_stage(Z, b, stage, reuse, final, substeps, k, dt, power):
     """One stage of one RK4 step of eq (3) over hs = h / substeps for lane b
-    (loop.rk4_advance: the surface and stiffness at the stage's time; the first stage of the
-    first step reuses the sample's terms and surface). The stage derivative goes into the K
+    (loop.rk4_advance: the surface and stiffness at the stage's time, which the stage's surface
+    pass left in the rows; the first stage of the first step reuses the sample's terms and
+    surface). The stage derivative goes into the K
     rows for the next stage, and into the ACC rows in rk4_advance's order ((k1 + 2 k2) + 2 k3)
     + k4; after the fourth stage the state advances, and after the last step the lane's clock
     (loop.closed_loop's rule) and the divergence test. The stages are one loop over the lanes
@@ -484,7 +515,6 @@ def _plant_stage(Z, b, step, stage, reuse, final, substeps, k, dt, power):
     go = Z[Ln.Z_ALIVE * LANES + b] > 0.0
     t, h = Z[F_T * LANES + b], Z[F_H * LANES + b]
     hs = h / substeps
-    ti = t + step * hs
     x0, x1 = Z[Ln.Z_Q1 * LANES + b], Z[Ln.Z_Q2 * LANES + b]
     x2, x3 = Z[Ln.Z_QD1 * LANES + b], Z[Ln.Z_QD2 * LANES + b]
     ua1, ua2 = Z[Ln.Z_UA1 * LANES + b], Z[Ln.Z_UA2 * LANES + b]
@@ -494,14 +524,11 @@ def _plant_stage(Z, b, step, stage, reuse, final, substeps, k, dt, power):
     y0, y1, y2, y3 = (
         (x0, x1, x2, x3) if stage == 0 else (x0 + c * kp0, x1 + c * kp1, x2 + c * kp2, x3 + c * kp3)
     )
-    ts = ti if stage == 0 else (ti + hs if stage == 3 else ti + 0.5 * hs)
     if reuse:  # (a loop-invariant flag, so that LLVM takes the branch out of the lane loop)
         T = load_terms(Z, b)
-        sn0, sn1 = Z[F_SNS0 * LANES + b], Z[F_SNS1 * LANES + b]
-        sp0, sp1, sk = Z[F_SPS0 * LANES + b], Z[F_SPS1 * LANES + b], Z[F_SK * LANES + b]
     else:
         T = _terms(Z, b, y0, y1, y2, y3)[:14]
-        sn0, sn1, sp0, sp1, sk, _ = _surface(Z, b, ts)
+    sn0, sn1, sp0, sp1, sk, _ = _surface_rows(Z, b)  # at the stage's time (its surface pass)
     a0, a1 = accel_at(Z, b, T, y2, y3, ua1, ua2, sn0, sn1, sp0, sp1, sk, power)
     Z[ko], Z[ko + LANES], Z[ko + 2 * LANES], Z[ko + 3 * LANES] = y2, y3, a0, a1
     ao = F_ACC0 * LANES + b
@@ -581,10 +608,12 @@ def prepass(Z, S, FR, PR, scr, k, dt, duration, shared):
 
 
 @njit(cache=True, nogil=True, error_model="numpy", _nrt=False, fastmath={"contract"})
-def run_block(Z, S, FR, PR, scr, dt, duration, substeps, window, cos1, delay, shared):
+def run_block(Z, S, FR, PR, scr, dt, duration, substeps, window, cos1, delay, shared, events):
     """Advance a block of LANES runs to their ends (or stops). Z: the rows of :data:`N_ROWS`,
     the metrics ring (window * RING_COLS rows), the delay line (delay + 1 rows); S, FR, PR the
-    side arrays of :func:`arrays`, scr (9,) scratch. The force-law exponent is 1 in every lane
+    side arrays of :func:`arrays`, scr (9,) scratch; events: some lane has contact events. The
+    surface each lane meets is computed by a pass of its own, before the sample and before each
+    RK4 stage; without events it is the fixed surface, written once. The force-law exponent is 1 in every lane
     (:func:`lane_support`), folded in, so that the lane loop holds no call. Returns the periods
     run. (One entry point, the loop written in it: each level of numba's inlining copies what
     it inlines, and this function is large.)"""
@@ -592,8 +621,15 @@ def run_block(Z, S, FR, PR, scr, dt, duration, substeps, window, cos1, delay, sh
     k = 0
     d0 = N_ROWS + window * L.RING_COLS
     dl = delay + 1
+    for b in range(LANES):  # the fixed surface (what _surface gives where no event applies)
+        Z[F_SNS0 * LANES + b], Z[F_SNS1 * LANES + b] = Z[Ln.P_NS0 * LANES + b], Z[Ln.P_NS1 * LANES + b]
+        Z[F_SPS0 * LANES + b], Z[F_SPS1 * LANES + b] = Z[Ln.P_PS0 * LANES + b], Z[Ln.P_PS1 * LANES + b]
+        Z[F_SK * LANES + b], Z[F_STHT * LANES + b] = Z[Ln.P_K * LANES + b], Z[Ln.P_THT0 * LANES + b]
     while True:
         prepass(Z, S, FR, PR, scr, k, dt, duration, shared)
+        if events:
+            for b in range(LANES):
+                _surface_into(Z, b, Z[F_T * LANES + b])
         fresh = delay == 0 or k == 0  # the first reading until the line fills (sensor_reading)
         if not fresh:
             rd = (d0 + max(0, k - delay) % dl) * LANES
@@ -618,8 +654,11 @@ def run_block(Z, S, FR, PR, scr, dt, duration, substeps, window, cos1, delay, sh
             final = step == substeps - 1
             for stage in range(4):
                 reuse = stage == 0 and step == 0
+                if events and not reuse:  # (the first stage's surface is the sample's)
+                    for b in range(LANES):
+                        _surface_into(Z, b, _stage_time(Z, b, step, stage, substeps))
                 for b in range(LANES):
-                    _plant_stage(Z, b, step, stage, reuse, final, substeps, k, dt, power)
+                    _plant_stage(Z, b, stage, reuse, final, substeps, k, dt, power)
         k += 1
     return k + 1
 
@@ -631,4 +670,4 @@ def warm_up() -> None:
         Z = np.zeros((N_ROWS + L.RING_COLS + 1) * LANES)
         S = np.zeros((LANES, side_len(0)))
         FR, PR = np.zeros((LANES, 1, L.term_len(1))), np.zeros((LANES, 1, L.term_len(2)))
-        run_block(Z, S, FR, PR, np.zeros(9), 1.0, 0.0, 1, 1, 0.0, 0, True)
+        run_block(Z, S, FR, PR, np.zeros(9), 1.0, 0.0, 1, 1, 0.0, 0, True, True)
