@@ -677,7 +677,7 @@ def warm_up(plain: bool = True, power: bool = False) -> None:
     """Load (or compile) the block's compiled functions before threads race for them: the
     mu = 1 loop (``plain``) and the mu != 1 loop (``power``)."""
     settle_cosine()  # compiles angle_deg on the first call
-    Z = np.zeros((N_ROWS + 3) * LANES)
+    Z = np.zeros((N_ROWS + L.RING_COLS) * LANES)  # the parameters, state, metrics and a one-row ring
     for fn, wanted in ((run_block, plain), (run_block_pow, power)):
         if wanted and not fn.signatures:
             fn(Z, 1.0, 0.0, 1, 1, 0.0, N_REF_TERMS)

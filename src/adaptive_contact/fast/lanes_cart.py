@@ -313,7 +313,7 @@ def run_block_pow(Z, dt, duration, substeps, window, cos1, nterms):
 def warm_up(plain: bool = True, power: bool = False) -> None:
     """Load (or compile) this module's block loops: mu = 1 (``plain``) and mu != 1 (``power``)."""
     Ln.warm_up(plain=False, power=False)  # the shared finish
-    Z = np.zeros((N_ROWS + 3) * LANES)
+    Z = np.zeros((N_ROWS + L.RING_COLS) * LANES)  # the parameters, state, metrics and a one-row ring
     for fn, wanted in ((run_block, plain), (run_block_pow, power)):
         if wanted and not fn.signatures:
             fn(Z, 1.0, 0.0, 1, 1, 0.0, N_REF_TERMS)
