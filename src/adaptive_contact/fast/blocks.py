@@ -272,18 +272,23 @@ def _fill_plain(problems, Z, rows: int, refs: bool) -> None:
     reference rows."""
     V = _lane_vectors(problems)
     P = Z[: rows * LANES].reshape(rows, LANES)
-    col = P[: P_MUC + 1]
-    col[:] = _gather(V, _PLAIN_ROWS)
-    # contact.theta, as loop.fill_row computes it (one numpy scalar power per lane), and
-    # n_s . p_s in the per-run loop's order of operations
-    k0, mu_c = col[P_RADIUS + 1], col[P_MUC]
-    col[P_RADIUS + 2] = [k ** (-1.0 / mu) for k, mu in zip(k0, mu_c, strict=True)]
-    ns, ps = col[P_NS0 : P_NS0 + 2], col[P_NS0 + 2 : P_NS0 + 4]
-    col[P_RADIUS + 3] = 0.0 + ns[0] * ps[0] + ns[1] * ps[1]
+    P[: P_MUC + 1] = _gather(V, _PLAIN_ROWS)
+    _contact_theta(P, P_RADIUS + 1, P_MUC, P_RADIUS + 2, P_NS0, P_NS0 + 2, 2)
     P[Z_Q1 : Z_DF + 1] = _gather(V, _STATE_ROWS)
     _start(P)
     if refs:
         _fill_references(P, V, P_REF, 2)
+
+
+def _contact_theta(P, k_row: int, mu_row: int, theta_row: int, ns_row: int, ps_row: int, d: int) -> None:
+    """The rows theta_row and theta_row + 1 of every lane: contact.theta, k_s^(-1/mu), as
+    loop.fill_row computes it (one numpy scalar power per lane), and n_s . p_s in the per-run
+    loop's order of operations (the d entries of n_s and p_s from ns_row and ps_row on)."""
+    P[theta_row] = [k ** (-1.0 / mu) for k, mu in zip(P[k_row], P[mu_row], strict=True)]
+    acc = 0.0
+    for i in range(d):
+        acc = acc + P[ns_row + i] * P[ps_row + i]
+    P[theta_row + 1] = acc
 
 
 def _start(P) -> None:
@@ -354,16 +359,9 @@ def cart_arrays(problems, window: int) -> np.ndarray:
     V = _lane_vectors(problems)
     P = Z[: C.N_ROWS * LANES].reshape(C.N_ROWS, LANES)
     P[lanes.P_FBAND : lanes.P_WRAPPED + 1] = _gather(V, _SHARED_ROWS)
-    col = P[C.C_M1 : C.C_MUC + 1]
-    col[:] = _gather(V, _CART_ROWS)
-    r = lambda row: row - C.C_M1  # noqa: E731
-    # robots.kernels.cartesian_terms_into's g[2] = m3 g0; contact.theta as loop.fill_row computes
-    # it (one numpy scalar power per lane); n_s . p_s in the per-run loop's order of operations
-    col[r(C.C_G3)] = col[r(C.C_M3)] * col[r(C.C_G3)]
-    k0, mu_c = col[r(C.C_K)], col[r(C.C_MUC)]
-    col[r(C.C_THT0)] = [k ** (-1.0 / mu) for k, mu in zip(k0, mu_c, strict=True)]
-    ns, ps = col[r(C.C_NS0) : r(C.C_NS0) + 3], col[r(C.C_PS0) : r(C.C_PS0) + 3]
-    col[r(C.C_THT1)] = 0.0 + ns[0] * ps[0] + ns[1] * ps[1] + ns[2] * ps[2]
+    P[C.C_M1 : C.C_MUC + 1] = _gather(V, _CART_ROWS)
+    P[C.C_G3] = P[C.C_M3] * P[C.C_G3]  # robots.kernels.cartesian_terms_into's g[2] = m3 g0
+    _contact_theta(P, C.C_K, C.C_MUC, C.C_THT0, C.C_NS0, C.C_PS0, 3)
     P[C.C_Q1 : C.C_DF + 1] = _gather(V, _CART_STATE)
     _start(P)
     _fill_references(P, V, C.C_REF, C.N_CHANNELS - 1)

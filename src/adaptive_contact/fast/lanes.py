@@ -299,6 +299,13 @@ def load_terms(Z, b):
     )
 
 
+@njit(inline="always", error_model="numpy")
+def cos_angle(ab, aa, bb):
+    """The cosine of the angle between a and b from a.b, a.a and b.b, clipped to [-1, 1] (the
+    argument of loop.metrics_update's arccos)."""
+    return min(max(ab / (np.sqrt(aa) * np.sqrt(bb)), -1.0), 1.0)
+
+
 @njit(error_model="numpy")
 def _finite(v):
     return (v - v) == 0.0
@@ -388,7 +395,7 @@ def _control(Z, b, t, dt, cos1, last, power):
     ab = 0.0 + nh0 * ns0 + nh1 * ns1
     aa = 0.0 + nh0 * nh0 + nh1 * nh1
     bb = 0.0 + ns0 * ns0 + ns1 * ns1
-    cang = min(max(ab / (np.sqrt(aa) * np.sqrt(bb)), -1.0), 1.0)
+    cang = cos_angle(ab, aa, bb)
 
     record = alive & (not singular)
     # the plain controller's status is 0; its measurement is the force itself

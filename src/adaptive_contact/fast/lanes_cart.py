@@ -120,15 +120,13 @@ def _accel(Z, b, q1, q2, q3, qd1, qd2, qd3, u1, u2, u3, power):
     px, py, pz = _tip(Z, b, q1, q2, q3)
     _, f = _force(Z, b, px, py, pz, power)
     ns0, ns1, ns2 = _row(Z, C_NS0, b), _row(Z, C_NS1, b), _row(Z, C_NS2, b)
-    cq1 = 0.0 + 0.0 * qd1 + 0.0 * qd2 + 0.0 * qd3
-    cq2 = 0.0 + 0.0 * qd1 + 0.0 * qd2 + 0.0 * qd3
-    cq3 = 0.0 + 0.0 * qd1 + 0.0 * qd2 + 0.0 * qd3
+    cq = 0.0 + 0.0 * qd1 + 0.0 * qd2 + 0.0 * qd3  # (C qd)_i, the same sum for every i
     jn1 = 0.0 + 1.0 * ns0 + 0.0 * ns1 + 0.0 * ns2
     jn2 = 0.0 + 0.0 * ns0 + 1.0 * ns1 + 0.0 * ns2
     jn3 = 0.0 + 0.0 * ns0 + 0.0 * ns1 + 1.0 * ns2
-    r1 = u1 - cq1 - 0.0 - jn1 * f
-    r2 = u2 - cq2 - 0.0 - jn2 * f
-    r3 = u3 - cq3 - _row(Z, C_G3, b) - jn3 * f
+    r1 = u1 - cq - 0.0 - jn1 * f
+    r2 = u2 - cq - 0.0 - jn2 * f
+    r3 = u3 - cq - _row(Z, C_G3, b) - jn3 * f
     return solve_cart3((_row(Z, C_M1, b), _row(Z, C_M2, b), _row(Z, C_M3, b)), (r1, r2, r3))
 
 
@@ -221,7 +219,7 @@ def _control(Z, b, t, dt, cos1, last, power):
     ab = 0.0 + nh0 * ns0 + nh1 * ns1 + nh2 * ns2
     aa = 0.0 + nh0 * nh0 + nh1 * nh1 + nh2 * nh2
     bb = 0.0 + ns0 * ns0 + ns1 * ns1 + ns2 * ns2
-    cang = min(max(ab / (np.sqrt(aa) * np.sqrt(bb)), -1.0), 1.0)
+    cang = Ln.cos_angle(ab, aa, bb)
 
     record = alive  # J = I: the plain controller never stops at a singular Jacobian
     u_abs = max(max(abs(u1), abs(u2)), abs(u3))

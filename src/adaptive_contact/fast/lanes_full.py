@@ -437,7 +437,7 @@ def _control(Z, b, dt, duration, cos1, delay, power):
     ab = 0.0 + nh0 * ns0 + nh1 * ns1
     aa = 0.0 + nh0 * nh0 + nh1 * nh1
     bb = 0.0 + ns0 * ns0 + ns1 * ns1
-    cang = min(max(ab / (np.sqrt(aa) * np.sqrt(bb)), -1.0), 1.0)
+    cang = Ln.cos_angle(ab, aa, bb)
 
     stop = alive & singular & (not sup)  # the plain controller stops at a singular J
     record = alive & (not stop)
