@@ -3,13 +3,23 @@ vectorised loop (fast/_specialise.py -> fast/_planar.py). Plain Python: nothing 
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 import adaptive_contact as ac
 from adaptive_contact import simulation
 from adaptive_contact.controller import law
-from adaptive_contact.fast import _cart3, _planar, _specialise, compile_setup
+from adaptive_contact.fast import (
+    FastUnsupported,
+    _cart3,
+    _planar,
+    _specialise,
+    compile_setup,
+    compile_setups,
+    packing,
+)
 from adaptive_contact.fast import layout as L
 from adaptive_contact.robots import CartesianRobot, PlanarTwoLink
 
@@ -46,7 +56,7 @@ def _sections(P):
 def test_pack_then_unpack_gives_every_field_back(dims):
     rng = np.random.default_rng(sum(dims))
     fields = _fields(rng, *dims)
-    pb = L.unpack(L.pack_problem(**fields))
+    pb = L.unpack(packing.pack_problem(**fields))
     assert pb._fields == tuple(name for name, _ in L.PROBLEM)
     for (name, shape), got in zip(L.PROBLEM, pb, strict=True):
         want = fields[name]
@@ -60,7 +70,7 @@ def test_pack_then_unpack_gives_every_field_back(dims):
 
 def test_the_header_slots_and_the_sections_tile_the_problem_vector():
     rng = np.random.default_rng(7)
-    P = L.pack_problem(**_fields(rng, rows={"events": 3, "fref": 0, "robot_p": 11}))
+    P = packing.pack_problem(**_fields(rng, rows={"events": 3, "fref": 0, "robot_p": 11}))
     slots = [s for _, _, s, r in L._FIELDS] + [r for _, _, _, r in L._FIELDS if r is not None]
     assert sorted(slots) == list(range(L.N_HEADER))
     for name, _, slot, rows in L._FIELDS:
@@ -74,7 +84,7 @@ def test_the_header_slots_and_the_sections_tile_the_problem_vector():
 
 
 def test_the_unpacked_sections_are_views_of_the_vector():
-    P = L.pack_problem(**_fields(np.random.default_rng(3)))
+    P = packing.pack_problem(**_fields(np.random.default_rng(3)))
     pb = L.unpack(P)
     for name, shape in L.PROBLEM:
         if not isinstance(shape, str):
@@ -85,16 +95,16 @@ def test_the_unpacked_sections_are_views_of_the_vector():
 def test_the_packer_refuses_what_the_table_does_not_say():
     fields = _fields(np.random.default_rng(1))
     with pytest.raises(TypeError, match="missing 1 required keyword-only argument: 'dt'"):
-        L.pack_problem(**{k: v for k, v in fields.items() if k != "dt"})
+        packing.pack_problem(**{k: v for k, v in fields.items() if k != "dt"})
     with pytest.raises(TypeError, match="unexpected keyword argument 'extra'"):
-        L.pack_problem(**fields, extra=1.0)
+        packing.pack_problem(**fields, extra=1.0)
     with pytest.raises(ValueError, match="damping"):
-        L.pack_problem(**{**fields, "damping": np.zeros(5)})
+        packing.pack_problem(**{**fields, "damping": np.zeros(5)})
     with pytest.raises(ValueError, match="events"):
-        L.pack_problem(**{**fields, "events": np.zeros((2, L.EV_LEN + 1))})
+        packing.pack_problem(**{**fields, "events": np.zeros((2, L.EV_LEN + 1))})
     for bad in (0.5, 2.0**53, np.inf):
         with pytest.raises(ValueError, match="sensor_seed"):
-            L.pack_problem(**{**fields, "sensor_seed": bad})
+            packing.pack_problem(**{**fields, "sensor_seed": bad})
 
 
 @pytest.mark.parametrize("dims", [(2, 2), (3, 3), (4, 3)])
@@ -115,7 +125,7 @@ def test_state_and_record_offsets_are_contiguous(dims):
 
 def test_the_initial_state_is_the_problems_initial_estimates():
     fields = _fields(np.random.default_rng(11), 3, 3, 3)
-    S = L.initial_state(L.pack_problem(**fields))
+    S = L.initial_state(packing.pack_problem(**fields))
     offsets = L.state_layout(3, 3)
     for (name, _, init), start, end in zip(L.STATE, offsets, offsets[1:], strict=False):
         np.testing.assert_array_equal(S[start:end], np.ravel(fields[init]), err_msg=name)
@@ -130,6 +140,83 @@ def test_compile_setup_packs_the_setup():
     np.testing.assert_array_equal(pb.damping, setup.controller.gains.D)
     np.testing.assert_array_equal(pb.normal0, setup.plant.contact.surface.normal)
     assert pb.dt == 1e-3 and pb.max_samples == prob.max_samples and prob.ncols == L.columns(2, 2, 2)[-1]
+
+
+def _shipped_setups():
+    """Every shipped scenario in sampled-data mode, and the cells of every shipped campaign."""
+    from adaptive_contact.batch import build_variant
+    from adaptive_contact.campaign import expand, load_campaign, shipped_campaigns
+
+    setups = [
+        ac.build(ac.load_scenario(name, {"simulation.mode": "sampled"})) for name in ac.shipped_scenarios()
+    ]
+    for name in shipped_campaigns():
+        camp = load_campaign(name)
+        setups += [build_variant(camp.base_raw, {**camp.fixed, **v.overrides}) for v in expand(camp)]
+    return [s for s in setups if isinstance(s.mode, ac.SampledData)]
+
+
+def test_packing_many_rows_gives_each_rows_own_vector():
+    """pack_rows of rows that differ in every dimension, in counted rows, and that share some
+    objects equals packing each row alone, bit for bit."""
+    rng = np.random.default_rng(5)
+    shared = _fields(rng, 2, 2, 2)
+    rows = [
+        packing.problem_row(**_fields(rng, *dims, rows=rows))
+        for dims, rows in (
+            ((2, 2, 2), {"events": 1, "fref": 1, "robot_p": 11}),
+            ((2, 2, 2), {"events": 1, "fref": 1, "robot_p": 11}),
+            ((3, 3, 3), {"events": 0, "fref": 2, "robot_p": 7}),
+            ((2, 2, 2), {"events": 2, "fref": 1, "robot_p": 11}),
+        )
+    ]
+    rows += [packing.problem_row(**shared)] * 3  # one object in every field of these rows
+    rows.append(
+        packing.problem_row(**{**shared, "damping": shared["damping"].ravel(), "q0": list(shared["q0"])})
+    )
+    got = packing.pack_rows(rows)
+    assert len(got) == len(rows)
+    for row, vec in zip(rows, got, strict=True):
+        alone = packing.pack_problem(**dict(zip(packing._NAMES, row, strict=True)))
+        assert vec.shape == alone.shape and vec.tobytes() == alone.tobytes()
+    assert packing.pack_rows([]) == []
+
+
+def test_a_bad_row_is_named_and_leaves_the_others_packed():
+    rng = np.random.default_rng(9)
+    good = _fields(rng, 2, 2, 2)
+    with pytest.raises(ValueError, match="sensor_seed"):
+        packing.pack_rows([packing.problem_row(**good), packing.problem_row(**{**good, "sensor_seed": 0.5})])
+    with pytest.raises(ValueError, match="damping"):
+        packing.pack_rows(
+            [packing.problem_row(**good), packing.problem_row(**{**good, "damping": np.zeros(5)})]
+        )
+    setup = ac.build(ac.load_scenario("paper", {"simulation.mode": "sampled"}))
+    bad = dataclasses.replace(setup, initial=dataclasses.replace(setup.initial, q=np.zeros(3)))
+    probs = compile_setups([setup, bad, setup])
+    assert isinstance(probs[1], FastUnsupported) and "initial q, qd need 2 entries" in str(probs[1])
+    assert probs[0].vector.tobytes() == probs[2].vector.tobytes() == compile_setup(setup).vector.tobytes()
+
+
+def test_compile_setups_packs_every_shipped_set_up_as_compile_setup_does():
+    setups = _shipped_setups()
+    together = compile_setups(setups)
+    for setup, prob in zip(setups, together, strict=True):
+        try:
+            alone = compile_setup(setup)
+        except Exception as exc:  # the URDF arms: the same error, in its place
+            assert type(prob) is type(exc) and str(prob) == str(exc)
+            continue
+        assert prob.vector.tobytes() == alone.vector.tobytes(), setup.scenario.name
+        assert (prob.n, prob.m, prob.d, prob.max_samples, prob.sensed, prob.supervised) == (
+            alone.n,
+            alone.m,
+            alone.d,
+            alone.max_samples,
+            alone.sensed,
+            alone.supervised,
+        )
+        assert prob.meta == alone.meta
 
 
 # --- The planar kernels of the vectorised loop --------------------------------------------------

@@ -37,9 +37,9 @@ Figures (keys of :func:`run_benchmarks`):
 * ``batch_periods_per_s_sensed`` -- the same batch measure on the ``noisy-sensor`` set-up with a
   one-sample force delay (noise, the 30 Hz filter, the delay ring and the supervisor; best of
   two), ``batch_sensed_engines`` the engines that ran it.
-* ``pack_fraction`` -- the Python-side preparation of that batch (``compile_setup`` of every
-  run, ``blocks.plan``, ``blocks.block_arrays`` of every block; ``pack_s``) over the whole
-  batch's time.
+* ``pack_fraction`` -- the Python-side preparation of that batch (``compile_setups`` of its
+  runs, ``blocks.plan``, ``blocks.block_arrays`` of every block; ``pack_s``, best of three)
+  over the whole batch's time.
 * ``lanes_coverage`` -- the fraction of the shipped scenarios (in sampled data) and of the
   shipped campaigns' cells that the vectorised loop runs (``lanes_coverage_without_urdf`` the
   same without the URDF arms, ``lanes_refusals`` why the others are not, with counts).
@@ -337,14 +337,17 @@ def run_benchmarks(
 
     # the batch's Python-side preparation alone: compile_setup per run, plan, pack every block
     from .fast import blocks as fast_blocks
-    from .fast import compile_setup
+    from .fast import compile_setups
 
-    t0 = time.perf_counter()
-    probs = [compile_setup(s, mode) for s in setups]
-    blocks, _rest = fast_blocks.plan(probs)
-    for blk in blocks:
-        fast_blocks.block_arrays([probs[i] for i in blk])
-    pack_s = time.perf_counter() - t0
+    pack_times = []
+    for _ in range(3):  # best of three, as the batch
+        t0 = time.perf_counter()
+        probs = compile_setups(setups, mode)
+        blocks, _rest = fast_blocks.plan(probs)
+        for blk in blocks:
+            fast_blocks.block_arrays([probs[i] for i in blk])
+        pack_times.append(time.perf_counter() - t0)
+    pack_s = min(pack_times)
 
     # the noisy-sensor set-up with a one-sample delay: noise, filter, delay ring and supervisor
     from .scenarios import build, load_scenario

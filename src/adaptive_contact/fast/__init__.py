@@ -43,7 +43,7 @@ from ..outcome import with_outcome
 from ..result import SimulationResult
 from ..simulation import DIVERGENCE_SPEED
 from . import layout as L
-from .problem import FastProblem, FastUnsupported, compile_setup
+from .problem import FastProblem, FastUnsupported, compile_setup, compile_setups
 
 __all__ = [
     "FastController",
@@ -51,6 +51,7 @@ __all__ = [
     "FastUnsupported",
     "WARM_UP_PARTS",
     "compile_setup",
+    "compile_setups",
     "compiled_records",
     "default_threads",
     "run_fast",
@@ -290,14 +291,17 @@ def compiled_records(
         out[i] = RunRecord.from_error(exc, "compiled")
 
     probs: dict[int, FastProblem] = {}
+    analytic = []
     for i, setup in enumerate(setups):
         if _on_mujoco(setup):  # the MuJoCo plant under the compiled controller step, one by one
             out[i] = _mujoco_record(setup, mode, record, criteria)
-            continue
-        try:
-            probs[i] = compile_setup(setup, mode, window)
-        except Exception as exc:  # a set-up's failure is its record's, not the batch's
-            failed(i, exc)
+        else:
+            analytic.append(i)
+    for i, prob in zip(analytic, compile_setups([setups[i] for i in analytic], mode, window), strict=True):
+        if isinstance(prob, Exception):  # a set-up's failure is its record's, not the batch's
+            failed(i, prob)
+        else:
+            probs[i] = prob
     order = list(probs)
     blocks: list[list[int]] = []
     singles = order

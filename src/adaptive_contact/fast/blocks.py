@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import functools
 import math
+import weakref
 
 import numpy as np
 
@@ -91,32 +92,75 @@ def _section(P, slot: int, rows_slot: int, width: int) -> np.ndarray:
     return P[o : o + r * width].reshape(r, width)
 
 
-def _is_cart3(h) -> bool:
-    """Whether the plant and the controller's model are both the 3-axis Cartesian robot."""
-    return h[L.H_ROBOT] == L.ROBOT_CARTESIAN and h[L.H_CROBOT] == L.ROBOT_CARTESIAN and h[L.H_N] == 3
+def _is_cart3(h):
+    """Whether the plant and the controller's model are both the 3-axis Cartesian robot (h: one
+    problem vector's header, or the headers of many as rows)."""
+    return (
+        (h[..., L.H_ROBOT] == L.ROBOT_CARTESIAN)
+        & (h[..., L.H_CROBOT] == L.ROBOT_CARTESIAN)
+        & (h[..., L.H_N] == 3)
+    )
+
+
+def _stacked(problems) -> np.ndarray:
+    """The problems' vectors as the rows of one array (zeros after a shorter one's end)."""
+    vecs = [p.vector for p in problems]
+    width = max((v.size for v in vecs), default=L.N_HEADER)
+    if vecs and all(v.size == width for v in vecs):
+        return np.concatenate(vecs).reshape(len(vecs), width)
+    V = np.zeros((len(vecs), width))
+    for b, v in enumerate(vecs):
+        V[b, : v.size] = v
+    return V
 
 
 def plain_support(prob) -> str | None:
     """None when the problem runs in this module's loop (the plain case, on the planar arm or the
-    3-axis Cartesian robot), else why not. Reads the header and the references only (a batch
-    plans every run through here)."""
-    h = prob.vector
-    planar = h[L.H_ROBOT] == L.ROBOT_PLANAR2 and h[L.H_CROBOT] == L.ROBOT_PLANAR2
+    3-axis Cartesian robot), else why not."""
+    return _plain_reasons(_stacked([prob]))[0]
+
+
+def _plain_reasons(V) -> list:
+    """:func:`plain_support` of each problem (V: their vectors, :func:`_stacked`): the header
+    checks on all of them at once, then the references of those that pass, once per distinct
+    reference (a batch plans every run through here)."""
+    H = V[:, : L.N_HEADER]
+    planar = (H[:, L.H_ROBOT] == L.ROBOT_PLANAR2) & (H[:, L.H_CROBOT] == L.ROBOT_PLANAR2)
     checks = (
-        (planar or _is_cart3(h), "a robot other than the planar arm and the 3-axis Cartesian robot"),
-        (h[L.H_SAME_ROBOT] > 0.0, "a controller model that differs from the plant's robot"),
-        (h[L.H_EVENTS_ROWS] == 0.0, "contact events"),
-        (not h[L.H_SUPERVISED] > 0.0, "the supervised controller"),
-        (not h[L.H_SENSED] > 0.0, "sensor models"),
-        (h[L.H_JITTER] == 0.0, "timing jitter"),
+        (planar | _is_cart3(H), "a robot other than the planar arm and the 3-axis Cartesian robot"),
+        (H[:, L.H_SAME_ROBOT] > 0.0, "a controller model that differs from the plant's robot"),
+        (H[:, L.H_EVENTS_ROWS] == 0.0, "contact events"),
+        (~(H[:, L.H_SUPERVISED] > 0.0), "the supervised controller"),
+        (~(H[:, L.H_SENSED] > 0.0), "sensor models"),
+        (H[:, L.H_JITTER] == 0.0, "timing jitter"),
     )
-    for ok, what in checks:
-        if not ok:
-            return f"the vectorised loop does not cover {what}"
-    fref = _section(h, L.H_FREF, L.H_FREF_ROWS, L.term_len(1))
-    m = int(h[L.H_M])
-    pref = _section(h, L.H_PREF, L.H_PREF_ROWS, L.term_len(m))
-    return _references_reason(fref.tobytes(), pref.tobytes(), m, float(h[L.H_DURATION]))
+    ok = np.array([c for c, _ in checks]).reshape(len(checks), len(V))
+    passed = ok.all(axis=0)
+    out: list = [None] * len(V)
+    if not passed.all():
+        for i, first in zip(
+            np.flatnonzero(~passed).tolist(), np.argmin(ok[:, ~passed], axis=0).tolist(), strict=True
+        ):
+            out[i] = f"the vectorised loop does not cover {checks[first][1]}"
+    idx = np.flatnonzero(passed)
+    if idx.size == 0:
+        return out
+    where = H[idx][:, [L.H_FREF, L.H_FREF_ROWS, L.H_PREF, L.H_PREF_ROWS, L.H_M, L.H_DURATION]]
+    places: dict[tuple, list[int]] = {}
+    for i, place in zip(idx.tolist(), map(tuple, where.tolist()), strict=True):
+        places.setdefault(place, []).append(i)
+    for (fo, fr, po, pr, m, duration), members in places.items():
+        rows = np.array(members)
+        fo, fr, po, pr, m = int(fo), int(fr), int(po), int(pr), int(m)
+        fref, pref = V[rows, fo : fo + fr * L.term_len(1)], V[rows, po : po + pr * L.term_len(m)]
+        bits = np.concatenate((fref, pref), axis=1).view(np.int64)
+        same = np.all(bits == bits[:1], axis=1)  # the first one's references, bit for bit
+        first = _references_reason(fref[0].tobytes(), pref[0].tobytes(), m, duration)
+        for j, (i, shared) in enumerate(zip(rows.tolist(), same.tolist(), strict=True)):
+            out[i] = (
+                first if shared else _references_reason(fref[j].tobytes(), pref[j].tobytes(), m, duration)
+            )
+    return out
 
 
 @functools.lru_cache(maxsize=256)
@@ -145,24 +189,42 @@ def block_key(prob) -> tuple:
     """Problems with equal keys can share a block (the period loop is the block's); the first
     entry names the loop ("plain": :mod:`.lanes`'s, "cart": :mod:`.lanes_cart`'s, "full":
     :mod:`.lanes_full`'s), the last of a plain or cart key is whether the block needs pow."""
+    key = _PLANNED.get(prob)
+    if key is not None:
+        return key
     if plain_support(prob) is not None:
         return full_key(prob)
-    return _plain_key(prob)
+    return _plain_keys(_stacked([prob]))[0]
 
 
-def _plain_key(prob) -> tuple:
-    h = prob.vector
-    power = h[L.H_MU_C] != 1.0 or h[int(h[L.H_GAINS]) + law.MU] != 1.0
-    ints = (int(h[L.H_SUBSTEPS]), int(h[L.H_WINDOW]))
-    loop = "cart" if _is_cart3(h) else "plain"
-    return (loop, float(h[L.H_DT]), float(h[L.H_DURATION]), *ints, float(h[L.H_FORCE_WINDOW]), bool(power))
+# The block keys plan found, by problem (a FastProblem does not change): a block's runs are not
+# keyed again when they are packed and run.
+_PLANNED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
-def _covered_key(prob) -> tuple | None:
-    """The block key of a problem a vectorised loop runs, else None (each check made once)."""
-    if plain_support(prob) is None:
-        return _plain_key(prob)
-    return full_key(prob) if full_support(prob) is None else None
+def _plain_keys(V) -> list:
+    """The block keys of problems the plain loops run (V: their vectors), all at once."""
+    H = V[:, : L.N_HEADER]
+    mu = V[np.arange(len(V)), H[:, L.H_GAINS].astype(np.int64) + law.MU]
+    power = (H[:, L.H_MU_C] != 1.0) | (mu != 1.0)
+    loop = np.where(_is_cart3(H), "cart", "plain").tolist()
+    cols = [H[:, c].tolist() for c in (L.H_DT, L.H_DURATION)]
+    ints = [H[:, c].astype(np.int64).tolist() for c in (L.H_SUBSTEPS, L.H_WINDOW)]
+    return list(zip(loop, *cols, *ints, H[:, L.H_FORCE_WINDOW].tolist(), power.tolist(), strict=True))
+
+
+def _covered_keys(problems) -> list:
+    """The block key of each problem a vectorised loop runs, else None (each check made once)."""
+    V = _stacked(problems)
+    reasons = _plain_reasons(V)
+    plain = [i for i, why in enumerate(reasons) if why is None]
+    out: list = [None] * len(problems)
+    for i, key in zip(plain, _plain_keys(V[plain]), strict=True):
+        out[i] = key
+    for i, why in enumerate(reasons):
+        if why is not None and full_support(problems[i]) is None:
+            out[i] = full_key(problems[i])
+    return out
 
 
 def _ref_rows(terms, k):
@@ -199,23 +261,29 @@ assert (Z_QD2 - Z_Q1, Z_DF - Z_Q1, Z_OUTCOME - Z_ALIVE) == (3, 8, 1) and Z_TH0 =
 _GAINS = [law.ALPHA, law.BETA, law.GAMMA, law.K_F, law.EPSILON, law.RADIUS]
 
 
-def _gather_plan(parts) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Where each row of a lane's column comes from in its problem vector: parts are (header
-    slot, entries) for a section (entries indexing into it) or (header slot, None) for a header
-    scalar. Returns (slot, entry, is_section) per row."""
-    slot, entry, is_sec = [], [], []
-    for s, entries in parts:
-        for e in [0] if entries is None else entries:
+def _gather_plan(*runs) -> tuple[np.ndarray, ...]:
+    """Where each row of a block comes from in its lanes' problem vectors: runs are (first row,
+    parts), the rows from the first on filled by parts in order, each (header slot, entries) for
+    a section (entries indexing into it) or (header slot, None) for a header scalar. Returns
+    (row, slot, entry, is_section) per row."""
+    row, slot, entry, is_sec = [], [], [], []
+    for first, parts in runs:
+        cells = [
+            (s, e, entries is not None) for s, entries in parts for e in ([0] if entries is None else entries)
+        ]
+        for k, (s, e, sec) in enumerate(cells):
+            row.append(first + k)
             slot.append(s)
             entry.append(e)
-            is_sec.append(entries is not None)
-    return np.array(slot), np.array(entry), np.array(is_sec)
+            is_sec.append(sec)
+    return np.array(row), np.array(slot), np.array(entry), np.array(is_sec)
 
 
 # Rows P_L1 ... P_MUC of a lane, the values the plain loop reads in row order; P_THETA0 and the
 # row after it (contact.theta and n_s . p_s) are computed, their slots here are placeholders.
 _R2, _NP = range(2), range(PLANAR2_NPARAMS)
-_PLAIN_ROWS = _gather_plan(
+_PLAIN_ROWS = (
+    0,
     (
         (L.H_ROBOT_P, _NP),
         (L.H_NORMAL0, _R2),
@@ -236,34 +304,32 @@ _PLAIN_ROWS = _gather_plan(
         (L.H_WRAPPED, None),
         (L.H_GAINS, [law.MU]),
         (L.H_MU_C, None),
-    )
+    ),
 )
 # Rows Z_Q1 ... Z_DF of a lane: the initial joint state and estimates.
-_STATE_ROWS = _gather_plan(
-    ((L.H_Q0, _R2), (L.H_QD0, _R2), (L.H_THETA0, _R2), (L.H_NHAT0, _R2), (L.H_DF0, None))
-)
+_STATE_ROWS = (Z_Q1, ((L.H_Q0, _R2), (L.H_QD0, _R2), (L.H_THETA0, _R2), (L.H_NHAT0, _R2), (L.H_DF0, None)))
+_PLAIN_GATHER = _gather_plan(_PLAIN_ROWS, _STATE_ROWS)
 
 
-def _gather(V: np.ndarray, plan) -> np.ndarray:
+def _gather_into(P: np.ndarray, V: np.ndarray, plan) -> None:
     """The rows of plan (see :func:`_gather_plan`) of every lane's problem vector (the rows of
-    V), (rows, lanes): one gather for the block."""
-    slot, entry, is_sec = plan
+    V) into the block's rows P, (rows, lanes): one gather for the block."""
+    row, slot, entry, is_sec = plan
+    offsets = V[:, slot[is_sec]]
+    if np.all(offsets == offsets[0]):  # the sections at the same places in every lane
+        at = slot.copy()
+        at[is_sec] = offsets[0].astype(np.int64) + entry[is_sec]
+        P[row] = V[:, at].T
+        return
     at = np.broadcast_to(slot, (V.shape[0], slot.size)).copy()
-    at[:, is_sec] = V[:, slot[is_sec]].astype(np.int64) + entry[is_sec]  # offsets: exact integers
-    return np.take_along_axis(V, at, axis=1).T
+    at[:, is_sec] = offsets.astype(np.int64) + entry[is_sec]  # offsets: exact integers
+    P[row] = np.take_along_axis(V, at, axis=1).T
 
 
 def _lane_vectors(problems) -> np.ndarray:
     """The block's problem vectors as the rows of one array (LANES, longest), a short block
     padded with copies of its last problem."""
-    vecs = [problems[min(b, len(problems) - 1)].vector for b in range(LANES)]
-    width = max(v.size for v in vecs)
-    if all(v.size == width for v in vecs):
-        return np.stack(vecs)
-    V = np.zeros((LANES, width))
-    for b, v in enumerate(vecs):
-        V[b, : v.size] = v
-    return V
+    return _stacked([problems[min(b, len(problems) - 1)] for b in range(LANES)])
 
 
 def _fill_plain(problems, Z, rows: int, refs: bool) -> None:
@@ -272,9 +338,8 @@ def _fill_plain(problems, Z, rows: int, refs: bool) -> None:
     reference rows."""
     V = _lane_vectors(problems)
     P = Z[: rows * LANES].reshape(rows, LANES)
-    P[: P_MUC + 1] = _gather(V, _PLAIN_ROWS)
+    _gather_into(P, V, _PLAIN_GATHER)
     _contact_theta(P, P_RADIUS + 1, P_MUC, P_RADIUS + 2, P_NS0, P_NS0 + 2, 2)
-    P[Z_Q1 : Z_DF + 1] = _gather(V, _STATE_ROWS)
     _start(P)
     if refs:
         _fill_references(P, V, P_REF, 2)
@@ -284,7 +349,11 @@ def _contact_theta(P, k_row: int, mu_row: int, theta_row: int, ns_row: int, ps_r
     """The rows theta_row and theta_row + 1 of every lane: contact.theta, k_s^(-1/mu), as
     loop.fill_row computes it (one numpy scalar power per lane), and n_s . p_s in the per-run
     loop's order of operations (the d entries of n_s and p_s from ns_row and ps_row on)."""
-    P[theta_row] = [k ** (-1.0 / mu) for k, mu in zip(P[k_row], P[mu_row], strict=True)]
+    ks, mus = P[k_row].tolist(), P[mu_row].tolist()
+    if all(0.0 < k < math.inf for k in ks):  # Python's float power is the C library's pow here
+        P[theta_row] = [k ** (-1.0 / mu) for k, mu in zip(ks, mus, strict=True)]
+    else:  # and numpy's where it is not (0 or inf: inf or 0 rather than an error)
+        P[theta_row] = [k ** (-1.0 / mu) for k, mu in zip(P[k_row], P[mu_row], strict=True)]
     acc = 0.0
     for i in range(d):
         acc = acc + P[ns_row + i] * P[ps_row + i]
@@ -305,15 +374,38 @@ def _start(P) -> None:
 def _fill_references(P, V, row: int, m: int) -> None:
     """Each lane's reference rows of the plain loops from row ``row`` on: f_d's channel, then
     the m channels of p_d, N_REF_TERMS terms each (one conversion per distinct reference)."""
-    seen: dict = {}
     end = row + (1 + m) * N_REF_TERMS * TERM_LEN
+
+    def sections(v):
+        return _section(v, L.H_FREF, L.H_FREF_ROWS, L.term_len(1)), _section(
+            v, L.H_PREF, L.H_PREF_ROWS, L.term_len(m)
+        )
+
+    def rows(fref, pref):  # (1 + m, terms, TERM_LEN) of one lane's references, flat
+        return _lane_references(fref.tobytes(), pref.tobytes(), m)
+
+    slots = [L.H_FREF, L.H_FREF_ROWS, L.H_PREF, L.H_PREF_ROWS]
+    if np.all(V[:, slots] == V[0, slots]):  # the sections at the same places: compare their bits
+        fo, fr, po, pr = V[0, slots].astype(np.int64).tolist()
+        bits = np.concatenate(
+            (V[:, fo : fo + fr * L.term_len(1)], V[:, po : po + pr * L.term_len(m)]), axis=1
+        )
+        if np.all(bits.view(np.int64) == bits[:1].view(np.int64)):  # the block's lanes share them
+            P[row:end] = rows(*sections(V[0]))[:, None]
+            return
     for b, v in enumerate(V):
-        fref = _section(v, L.H_FREF, L.H_FREF_ROWS, L.term_len(1))
-        pref = _section(v, L.H_PREF, L.H_PREF_ROWS, L.term_len(m))
-        key = (fref.tobytes(), pref.tobytes())
-        if key not in seen:  # (1 + m, terms, TERM_LEN) per distinct reference
-            seen[key] = np.concatenate([_ref_rows(fref, 1), _ref_rows(pref, m)]).ravel()
-        P[row:end, b] = seen[key]
+        P[row:end, b] = rows(*sections(v))
+
+
+@functools.lru_cache(maxsize=256)
+def _lane_references(fref: bytes, pref: bytes, m: int) -> np.ndarray:
+    """The plain loops' reference rows of these reference sections (their bytes; one conversion
+    per distinct reference), read-only."""
+    f = np.frombuffer(fref).reshape(-1, L.term_len(1))
+    p = np.frombuffer(pref).reshape(-1, L.term_len(m))
+    out = np.concatenate([_ref_rows(f, 1), _ref_rows(p, m)]).ravel()
+    out.flags.writeable = False
+    return out
 
 
 # The rows of lanes_cart: its parameters C_M1 ... C_MUC (C_G3, C_THT0 and C_THT1 computed, their
@@ -321,7 +413,8 @@ def _fill_references(P, V, row: int, m: int) -> None:
 # whether the run has wrappers) are lanes'.
 _R3 = range(3)
 assert lanes_cart.C_MUC - lanes_cart.C_M1 == 45 and lanes_cart.C_DF - lanes_cart.C_Q1 == 11
-_CART_ROWS = _gather_plan(
+_CART_ROWS = (
+    lanes_cart.C_M1,
     (
         (L.H_ROBOT_P, _R3),  # the masses
         (L.H_ROBOT_P, [3]),  # m3 g0 (computed)
@@ -341,14 +434,17 @@ _CART_ROWS = _gather_plan(
         (L.H_DIVERGENCE_SPEED, None),
         (L.H_GAINS, [law.MU]),
         (L.H_MU_C, None),
-    )
+    ),
 )
-_CART_STATE = _gather_plan(
-    ((L.H_Q0, _R3), (L.H_QD0, _R3), (L.H_THETA0, _R2), (L.H_NHAT0, _R3), (L.H_DF0, None))
+_CART_STATE = (
+    lanes_cart.C_Q1,
+    ((L.H_Q0, _R3), (L.H_QD0, _R3), (L.H_THETA0, _R2), (L.H_NHAT0, _R3), (L.H_DF0, None)),
 )
-_SHARED_ROWS = _gather_plan(
-    ((L.H_FORCE_BAND, None), (L.H_TANGENTIAL_BAND, None), (L.H_DIVERGENCE_SPEED, None), (L.H_WRAPPED, None))
+_SHARED_ROWS = (
+    lanes.P_FBAND,
+    ((L.H_FORCE_BAND, None), (L.H_TANGENTIAL_BAND, None), (L.H_DIVERGENCE_SPEED, None), (L.H_WRAPPED, None)),
 )
+_CART_GATHER = _gather_plan(_SHARED_ROWS, _CART_ROWS, _CART_STATE)
 
 
 def cart_arrays(problems, window: int) -> np.ndarray:
@@ -358,11 +454,9 @@ def cart_arrays(problems, window: int) -> np.ndarray:
     Z = np.zeros((C.N_ROWS + window * L.RING_COLS) * LANES)
     V = _lane_vectors(problems)
     P = Z[: C.N_ROWS * LANES].reshape(C.N_ROWS, LANES)
-    P[lanes.P_FBAND : lanes.P_WRAPPED + 1] = _gather(V, _SHARED_ROWS)
-    P[C.C_M1 : C.C_MUC + 1] = _gather(V, _CART_ROWS)
+    _gather_into(P, V, _CART_GATHER)
     P[C.C_G3] = P[C.C_M3] * P[C.C_G3]  # robots.kernels.cartesian_terms_into's g[2] = m3 g0
     _contact_theta(P, C.C_K, C.C_MUC, C.C_THT0, C.C_NS0, C.C_PS0, 3)
-    P[C.C_Q1 : C.C_DF + 1] = _gather(V, _CART_STATE)
     _start(P)
     _fill_references(P, V, C.C_REF, C.N_CHANNELS - 1)
     return Z
@@ -377,9 +471,9 @@ def plan(problems) -> tuple[list[list[int]], list[int]]:
     campaign's table does not depend on how its runs were batched (or resumed)."""
     groups: dict[tuple, list[int]] = {}
     rest = []
-    for i, prob in enumerate(problems):
-        key = _covered_key(prob)
+    for i, key in enumerate(_covered_keys(problems)):
         if key is not None:
+            _PLANNED[problems[i]] = key
             groups.setdefault(key, []).append(i)
         else:
             rest.append(i)

@@ -8,16 +8,17 @@ are stored as exact floats.
 
 The problem vector, the state vector and the record row are each declared once, as a table of
 (name, shape) below; everything else about them is generated from the table when this module
-is imported: the header slots ``H_<NAME>``, the packer :func:`pack_problem`, the unpacker
+is imported: the header slots ``H_<NAME>``, the unpacker
 :func:`unpack` (the named views the loop reads, as a :data:`Problem` namedtuple), the state's
 offsets :func:`state_layout` and initial value :func:`initial_state_into`, and the record's
-:func:`columns`. :func:`generated_source` shows the generated functions.
+:func:`columns`. :func:`generated_source` shows the generated functions. The packer, which
+fills a problem vector from its fields, is :mod:`.packing`'s (outside the compiled loops' cache
+stamp: packing is Python only).
 """
 
 from __future__ import annotations
 
 import linecache
-import math
 from collections import namedtuple
 
 import numpy as np
@@ -207,14 +208,15 @@ _SCALARS = ("int", "bool", "float")
 _SOURCES: dict[str, str] = {}
 
 
-def _define(name: str, source: str):
-    """Define the generated function ``name`` in this module (its source kept for tracebacks,
-    ``inspect`` and :func:`generated_source`)."""
-    filename = f"<{__name__}: generated {name}>"
+def _define(name: str, source: str, namespace: dict | None = None):
+    """Define the generated function ``name`` in ``namespace`` (default: this module's; its
+    source kept for tracebacks, ``inspect`` and :func:`generated_source`)."""
+    namespace = globals() if namespace is None else namespace
+    filename = f"<{namespace['__name__']}: generated {name}>"
     linecache.cache[filename] = (len(source), None, source.splitlines(True), filename)
-    exec(compile(source, filename, "exec"), globals())
+    exec(compile(source, filename, "exec"), namespace)
     _SOURCES[name] = source
-    return globals()[name]
+    return namespace[name]
 
 
 def generated_source() -> str:
@@ -295,62 +297,6 @@ def _unpack_source() -> str:
 
 
 unpack = register_jitable(_define("unpack", _unpack_source()))
-
-
-def _exact_int(name: str, value) -> float:
-    x = float(value)
-    if not (math.isfinite(x) and x == int(x) and abs(x) < 2**53):
-        raise ValueError(f"{name}: {value!r} is not an integer a float holds exactly")
-    return x
-
-
-def _fit(name: str, a: np.ndarray, want: tuple) -> np.ndarray:
-    try:
-        return a.reshape(want)
-    except ValueError:
-        raise ValueError(f"{name}: shape {a.shape} does not fit {dict(PROBLEM)[name]} = {want}") from None
-
-
-def _pack_source() -> str:
-    """The packer, one statement per field: keyword-only arguments (Python itself names a
-    missing or unknown field), integers checked exact, each section fitted to its shape."""
-    names = [f[0] for f in _FIELDS]
-    lines = [
-        "def pack_problem(*, " + ", ".join(names) + "):",
-        '    """The problem vector of the fields of PROBLEM, by name: scalars as numbers, sections as',
-        '    arrays of their shapes (a counted section\'s rows as given). Generated from PROBLEM."""',
-        "    head = np.zeros(N_HEADER)",
-        "    o = N_HEADER",
-    ]
-    sections = []
-    for name, shape, slot, rows in _FIELDS:
-        if shape == "int":
-            lines += [f"    head[{slot}] = _exact_int({name!r}, {name})", f"    {name} = int(head[{slot}])"]
-            continue
-        if shape == "bool":
-            lines.append(f"    head[{slot}] = 1.0 if {name} else 0.0")
-            continue
-        if shape == "float":
-            lines.append(f"    head[{slot}] = float({name})")
-            continue
-        want = "(" + ", ".join("-1" if x == "*" else str(x) for x in shape) + ",)"
-        tail = "(" + "".join(f"{x}, " for x in shape[1:]).rstrip() + ")"
-        check = f"{name}.shape != {want}" if rows is None else f"{name}.shape[1:] != {tail}"
-        lines += [
-            f"    {name} = np.asarray({name}, dtype=np.float64)",
-            f"    if {name}.ndim != {len(shape)} or {check}:",
-            f"        {name} = _fit({name!r}, {name}, {want})",
-            f"    head[{slot}] = o",
-            f"    o += {name}.size",
-        ]
-        if rows is not None:
-            lines.append(f"    head[{rows}] = {name}.shape[0]")
-        sections.append(f"{name}.reshape(-1)")
-    lines.append("    return np.concatenate((head, " + ", ".join(sections) + "))")
-    return "\n".join(lines).replace('\\"\\"\\"', '"""') + "\n"
-
-
-pack_problem = _define("pack_problem", _pack_source())
 
 
 def _state_sources():

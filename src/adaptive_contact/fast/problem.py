@@ -28,6 +28,7 @@ from ..plants.sensors import N_SP, Saturated, Sensed, burst_samples, sensor_vect
 from ..robots import CartesianRobot, PlanarTwoLink
 from ..simulation import DIVERGENCE_SPEED, SampledData
 from . import layout as L
+from .packing import pack_rows, problem_row
 
 
 class FastUnsupported(TypeError):
@@ -39,7 +40,7 @@ class FastUnsupported(TypeError):
 class FastProblem:
     """One run as the compiled loop sees it.
 
-    vector: the problem vector (:data:`.layout.PROBLEM`, made by :func:`.layout.pack_problem`);
+    vector: the problem vector (:data:`.layout.PROBLEM`, made by :func:`.packing.pack_rows`);
     n, m, d: joints, task and position dimensions; max_samples: an upper bound on the recorded
     samples; sensed: a force reading is recorded (``f_measured``, present when the plant has
     sensor or actuator wrappers); meta: the SimulationResult's meta (scenario name, mu,
@@ -77,31 +78,59 @@ def _robot(robot) -> tuple[int, np.ndarray]:
     )
 
 
-def _terms(trajectory, k: int, what: str) -> list[np.ndarray]:
-    """The trajectory as a list of reference terms of dimension k (a Sum flattens)."""
+@functools.lru_cache(maxsize=32)
+def _constant(shape, value: float) -> np.ndarray:
+    """A read-only array of one value: the fields most runs share are one object (which the
+    packer converts once for all of them)."""
+    out = np.full(shape, value)
+    out.flags.writeable = False
+    return out
+
+
+_ZERO_CFG, _ZERO_SP, _NO_BURSTS, _NO_EVENTS = (
+    _constant(s, 0.0) for s in (N_CFG, N_SP, (0, 2), (0, L.EV_LEN))
+)
+# _terms writes a Constant's and a Sinusoid's term as a literal row in the R_* order
+assert (L.R_KIND, L.R_OMEGA, L.R_T, L.R_T0, L.R_A) == (0, 1, 2, 3, 4)
+
+
+def _vec(v, k: int) -> list:
+    """A reference coefficient as k floats."""
+    if isinstance(v, float | int):
+        return [float(v)] * k
+    if type(v) is np.ndarray and v.shape == (k,) and v.dtype == np.float64:
+        return v.tolist()
+    a = np.asarray(v, dtype=float)
+    if a.ndim == 0:
+        return [float(a)] * k
+    return a.tolist() if a.shape == (k,) else np.broadcast_to(a, (k,)).tolist()
+
+
+def _terms(trajectory, k: int, what: str) -> list[list]:
+    """The trajectory as a list of reference terms of dimension k, each a list of floats (a Sum
+    flattens)."""
+    if isinstance(trajectory, traj.Constant):
+        return [[float(L.REF_CONSTANT), 0.0, 0.0, 0.0, *_vec(trajectory.value, k), *[0.0] * (2 * k)]]
+    if isinstance(trajectory, traj.Sinusoid):
+        return [
+            [
+                float(L.REF_SINUSOID),
+                float(trajectory.omega),
+                0.0,
+                0.0,
+                *_vec(trajectory.offset, k),
+                *_vec(trajectory.amplitude, k),
+                *_vec(trajectory.phase, k),
+            ]
+        ]
     if isinstance(trajectory, traj.Sum):
         return [row for part in trajectory.parts for row in _terms(part, k, what)]
-
-    def vec(v) -> list:  # k floats (a list: a term is filled as a list, then made an array once)
-        if type(v) is float or type(v) is int:
-            return [float(v)] * k
-        a = np.asarray(v, dtype=float)
-        if a.ndim == 0:
-            return [float(a)] * k
-        return a.tolist() if a.shape == (k,) else np.broadcast_to(a, (k,)).tolist()
-
+    a, b = slice(L.R_A, L.R_A + k), slice(L.R_A + k, L.R_A + 2 * k)
     row = [0.0] * L.term_len(k)
-    a, b, c = slice(L.R_A, L.R_A + k), slice(L.R_A + k, L.R_A + 2 * k), slice(L.R_A + 2 * k, None)
-    if isinstance(trajectory, traj.Constant):
-        row[L.R_KIND] = float(L.REF_CONSTANT)
-        row[a] = vec(trajectory.value)
-    elif isinstance(trajectory, traj.Sinusoid):
-        row[L.R_KIND], row[L.R_OMEGA] = float(L.REF_SINUSOID), float(trajectory.omega)
-        row[a], row[b], row[c] = vec(trajectory.offset), vec(trajectory.amplitude), vec(trajectory.phase)
-    elif isinstance(trajectory, traj.MinimumJerk):
+    if isinstance(trajectory, traj.MinimumJerk):
         row[L.R_KIND], row[L.R_T] = float(L.REF_MINJERK), float(trajectory.duration)
         row[L.R_T0] = float(trajectory.t0)
-        row[a], row[b] = vec(trajectory.start), vec(trajectory.end)
+        row[a], row[b] = _vec(trajectory.start, k), _vec(trajectory.end, k)
     elif isinstance(trajectory, traj.PiecewiseLinear):
         # trajectories.PiecewiseLinear.at: the same slopes, computed the same way
         knots = np.asarray(trajectory.times, dtype=float)
@@ -115,20 +144,22 @@ def _terms(trajectory, k: int, what: str) -> list[np.ndarray]:
             seg[L.R_KIND], seg[L.R_T0], seg[L.R_T] = L.REF_SEGMENT, knots[i], knots[i + 1]
             seg[L.R_OMEGA] = 1.0 if i == 0 else 0.0
             seg[a], seg[b] = vals[i], (vals[i + 1] - vals[i]) / (knots[i + 1] - knots[i])
-            rows.append(seg)
+            rows.append(seg.tolist())
         hold = np.zeros(L.term_len(k))
         hold[L.R_KIND], hold[L.R_T0], hold[L.R_T] = L.REF_HOLD, knots[0], knots[-1]
         hold[a], hold[b] = vals[0], vals[-1]
-        return [*rows, hold]
+        return [*rows, hold.tolist()]
     else:
         raise FastUnsupported(
             f"{what}: the fast path evaluates Constant, Sinusoid, MinimumJerk, PiecewiseLinear "
             f"and Sum references, got {type(trajectory).__name__}"
         )
-    return [np.array(row)]
+    return [row]
 
 
 def _events(contact: contact_mod.ContactModel) -> np.ndarray:
+    if not contact.events:
+        return _NO_EVENTS
     rows = []
     for ev in contact.events:
         row = np.zeros(L.EV_LEN)
@@ -176,6 +207,39 @@ def compile_setup(setup, mode=None, force_window_s: float = 1.0) -> FastProblem:
     """The problem vector of ``setup`` run in ``mode`` (default: the setup's own mode, which must
     be :class:`~adaptive_contact.SampledData`). ``force_window_s`` is the window of the
     ``max_rel_force_error_window`` metric (batch.Criteria's force_window_s)."""
+    row, info = _problem_row(setup, mode, force_window_s)
+    return FastProblem(pack_rows([row])[0], *info)
+
+
+def compile_setups(setups, mode=None, force_window_s: float = 1.0) -> list:
+    """:func:`compile_setup` of every set-up, in order, packed together (one numpy operation
+    per field of the problem vector, not per run and field). Each entry is the FastProblem, or
+    the exception compile_setup raises for that set-up: one bad set-up does not stop the rest."""
+    out: list = [None] * len(setups)
+    rows, at = [], []
+    for i, setup in enumerate(setups):
+        try:
+            rows.append(_problem_row(setup, mode, force_window_s))
+            at.append(i)
+        except Exception as exc:  # this set-up's failure only
+            out[i] = exc
+    try:
+        vectors = pack_rows([row for row, _ in rows])
+    except Exception:  # some row's values are bad: pack them one by one to tell which
+        vectors = []
+        for row, _ in rows:
+            try:
+                vectors.append(pack_rows([row])[0])
+            except Exception as exc:
+                vectors.append(exc)
+    for i, (_, info), vec in zip(at, rows, vectors, strict=True):
+        out[i] = vec if isinstance(vec, Exception) else FastProblem(vec, *info)
+    return out
+
+
+def _problem_row(setup, mode, force_window_s: float) -> tuple:
+    """The problem row (:func:`.packing.problem_row`) of the set-up, and the rest of its
+    FastProblem's fields."""
     mode = setup.mode if mode is None else mode
     if not isinstance(mode, SampledData):
         raise FastUnsupported(
@@ -216,23 +280,22 @@ def compile_setup(setup, mode=None, force_window_s: float = 1.0) -> FastProblem:
         cfg, tau_ctrl = ctrl.config.vector(), ctrl.config.tau_limits(n)
         theta_ref, sup0 = state.theta_ref, state.sup
     else:
-        cfg, tau_ctrl = np.zeros(N_CFG), np.array([np.inf] * n)
-        theta_ref, sup0 = inner.theta_hat, np.zeros(SUP_HEAD + 2 * n)
+        cfg, tau_ctrl = _ZERO_CFG, _constant(n, math.inf)
+        theta_ref, sup0 = inner.theta_hat, _constant(SUP_HEAD + 2 * n, 0.0)
     if sensed is not None:
         sp, bursts = sensor_vector(sensed.force, sensed.encoder), burst_samples(sensed.force, sensed.period)
         sensor_seed, delay = _seed(sensed.seed, "sensor seed"), sensed.force.delay_samples
     else:
-        sp, bursts, sensor_seed, delay = np.zeros(N_SP), np.zeros((0, 2)), 0, 0
+        sp, bursts, sensor_seed, delay = _ZERO_SP, _NO_BURSTS, 0, 0
 
-    q0 = np.asarray(setup.initial.q, dtype=float)
-    qd0 = np.asarray(setup.initial.qd, dtype=float)
-    if q0.shape != (n,) or qd0.shape != (n,):
+    q0, qd0 = setup.initial.q, setup.initial.qd
+    if np.shape(q0) != (n,) or np.shape(qd0) != (n,):
         raise FastUnsupported(f"initial q, qd need {n} entries each")
     dt, duration = mode.dt, float(setup.duration)
     bound = sample_bound(duration, dt, mode.jitter)
     window_s = max(L.RMS_WINDOW_S, float(force_window_s))
     g = base.gains
-    vector = L.pack_problem(
+    row = problem_row(
         n=n,
         m=m,
         d=d,
@@ -247,8 +310,8 @@ def compile_setup(setup, mode=None, force_window_s: float = 1.0) -> FastProblem:
         k0=contact.stiffness,
         mu_c=contact.exponent,
         events=_events(contact),
-        fref=np.array(_terms(setup.references.force, 1, "[reference.force]")),
-        pref=np.array(_terms(setup.references.position, m, "[reference.position]")),
+        fref=_terms(setup.references.force, 1, "[reference.force]"),
+        pref=_terms(setup.references.position, m, "[reference.position]"),
         gains=base._gvec,
         damping=g.D,
         Gamma=g.Gamma,
@@ -263,7 +326,7 @@ def compile_setup(setup, mode=None, force_window_s: float = 1.0) -> FastProblem:
         bursts=bursts,
         sensor_seed=sensor_seed,
         delay=delay,
-        tau_act=np.array([np.inf] * n) if sat is None else sat,
+        tau_act=_constant(n, math.inf) if sat is None else sat,
         wrapped=wrapped,
         q0=q0,
         qd0=qd0,
@@ -295,4 +358,4 @@ def compile_setup(setup, mode=None, force_window_s: float = 1.0) -> FastProblem:
             true_stiffness_max=max(ks),
             stiffness_warn_fraction=ctrl.config.stiffness_warn_fraction,
         )
-    return FastProblem(vector, n, m, d, bound, wrapped, supervised, mode.rate_hz, duration, meta)
+    return row, (n, m, d, bound, wrapped, supervised, mode.rate_hz, duration, meta)
