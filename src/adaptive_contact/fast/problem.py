@@ -58,6 +58,25 @@ class FastProblem:
     duration: float
     meta: dict = field(default_factory=dict)
 
+    @classmethod
+    def _of(cls, vector, n, m, d, max_samples, sensed, supervised, rate_hz, duration, meta) -> FastProblem:
+        """The problem of these fields, as the constructor makes it, without its frozen
+        assignments (a batch makes one per run)."""
+        prob = object.__new__(cls)
+        prob.__dict__.update(
+            vector=vector,
+            n=n,
+            m=m,
+            d=d,
+            max_samples=max_samples,
+            sensed=sensed,
+            supervised=supervised,
+            rate_hz=rate_hz,
+            duration=duration,
+            meta=meta,
+        )
+        return prob
+
     @functools.cached_property
     def unpacked(self):
         """The problem vector's fields (:func:`.layout.unpack`), unpacked once."""
@@ -94,9 +113,16 @@ _ZERO_CFG, _ZERO_SP, _NO_BURSTS, _NO_EVENTS = (
 assert (L.R_KIND, L.R_OMEGA, L.R_T, L.R_T0, L.R_A) == (0, 1, 2, 3, 4)
 
 
+_NUMBERS = (float, int)
+
+
+def _shape(a) -> tuple:
+    return a.shape if type(a) is np.ndarray else np.shape(a)
+
+
 def _vec(v, k: int) -> list:
     """A reference coefficient as k floats."""
-    if isinstance(v, float | int):
+    if isinstance(v, _NUMBERS):
         return [float(v)] * k
     if type(v) is np.ndarray and v.shape == (k,) and v.dtype == np.float64:
         return v.tolist()
@@ -208,7 +234,7 @@ def compile_setup(setup, mode=None, force_window_s: float = 1.0) -> FastProblem:
     be :class:`~adaptive_contact.SampledData`). ``force_window_s`` is the window of the
     ``max_rel_force_error_window`` metric (batch.Criteria's force_window_s)."""
     row, info = _problem_row(setup, mode, force_window_s)
-    return FastProblem(pack_rows([row])[0], *info)
+    return FastProblem._of(pack_rows([row])[0], *info)
 
 
 def compile_setups(setups, mode=None, force_window_s: float = 1.0) -> list:
@@ -233,7 +259,7 @@ def compile_setups(setups, mode=None, force_window_s: float = 1.0) -> list:
             except Exception as exc:
                 vectors.append(exc)
     for i, (_, info), vec in zip(at, rows, vectors, strict=True):
-        out[i] = vec if isinstance(vec, Exception) else FastProblem(vec, *info)
+        out[i] = vec if isinstance(vec, Exception) else FastProblem._of(vec, *info)
     return out
 
 
@@ -289,7 +315,7 @@ def _problem_row(setup, mode, force_window_s: float) -> tuple:
         sp, bursts, sensor_seed, delay = _ZERO_SP, _NO_BURSTS, 0, 0
 
     q0, qd0 = setup.initial.q, setup.initial.qd
-    if np.shape(q0) != (n,) or np.shape(qd0) != (n,):
+    if _shape(q0) != (n,) or _shape(qd0) != (n,):
         raise FastUnsupported(f"initial q, qd need {n} entries each")
     dt, duration = mode.dt, float(setup.duration)
     bound = sample_bound(duration, dt, mode.jitter)
