@@ -23,6 +23,7 @@ import adaptive_contact as ac
 from adaptive_contact import trajectories as tr
 from adaptive_contact.fast import blocks as fb
 from adaptive_contact.fast import compile_setup, lanes, run_fast_batch
+from adaptive_contact.fast import layout as L
 from adaptive_contact.geometry import normal_from_angle
 from adaptive_contact.robots import PlanarTwoLink
 
@@ -490,3 +491,31 @@ def test_cartesian_runs_outside_the_plain_case_are_told_why():
     for what, setup in cases.items():
         reason = fb.lane_support(compile_setup(setup))
         assert reason is not None and what in reason, (what, reason)
+
+
+@pytest.mark.parametrize("loop", ["plain", "cart", "full"])
+def test_a_blocks_results_do_not_depend_on_what_its_ring_held(loop):
+    """A block's metrics ring is not set before it runs (a lane writes a ring row before the
+    metrics read it, and they read only the rows written): NaN, huge numbers or zeros there
+    give the same results bit for bit, for a lane that stops before the ring wraps and for
+    lanes that run on past it."""
+    make = cartesian if loop == "cart" else paper
+    extra = {"sensors.force.noise_std": 0.2} if loop == "full" else {}
+    stops = {"controller.D": [3000.0] * 3} if loop == "cart" else {"contact.stiffness": 1e8}  # diverge
+    setups = [make({**extra, **stops}, duration=2.5), make(extra, duration=2.5)]
+    probs = [compile_setup(s) for s in setups]
+    blocks, rest = fb.plan(probs)
+    assert blocks == [[0, 1]] and rest == [] and fb.block_key(probs[0])[0] == loop
+    key = fb.block_key(probs[0])
+    rows_before = {"plain": lanes.N_ROWS, "cart": fb.lanes_cart.N_ROWS, "full": fb.lanes_full.N_ROWS}[loop]
+    ring = slice(rows_before * lanes.LANES, (rows_before + key[4] * 5) * lanes.LANES)
+    results = []
+    for fill in (0.0, np.nan, 1e300):
+        arrays = fb.block_arrays(probs)
+        Z = arrays[0] if loop == "full" else arrays
+        Z[ring] = fill
+        ran = fb.run_lanes(probs, arrays)
+        results.append([(m.tobytes(), i.tobytes()) for m, i in ran])
+    assert results[0] == results[1] == results[2]
+    samples = [int(info[L.I_SAMPLES]) for _, info in ran]
+    assert samples[0] < key[4] < samples[1]  # one lane stopped before the ring wrapped, one after

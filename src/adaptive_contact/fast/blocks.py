@@ -197,8 +197,8 @@ def block_key(prob) -> tuple:
     return _plain_keys(_stacked([prob]))[0]
 
 
-# The block keys plan found, by problem (a FastProblem does not change): a block's runs are not
-# keyed again when they are packed and run.
+# The block keys plan found, by the first problem of each block (a FastProblem does not change):
+# a block is not keyed again when it is packed and run.
 _PLANNED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
@@ -360,6 +360,16 @@ def _contact_theta(P, k_row: int, mu_row: int, theta_row: int, ns_row: int, ps_r
     P[theta_row + 1] = acc
 
 
+def _block_array(rows: int, window: int, tail: int = 0) -> np.ndarray:
+    """A block's Z: ``rows`` rows of zeros, the metrics ring (``window`` * RING_COLS rows, not
+    set: a lane's ring row is written before the metrics read it, and the metrics read only the
+    rows written, as the per-run loop's ring), then ``tail`` rows of zeros."""
+    Z = np.empty((rows + window * L.RING_COLS + tail) * LANES)
+    Z[: rows * LANES] = 0.0
+    Z[(rows + window * L.RING_COLS) * LANES :] = 0.0
+    return Z
+
+
 def _start(P) -> None:
     """Every lane alive, its outcome ok, its metrics as loop.metrics_init starts them (P: the
     block's rows, (rows, LANES), zeros)."""
@@ -451,7 +461,7 @@ def cart_arrays(problems, window: int) -> np.ndarray:
     """Z of a :mod:`.lanes_cart` block of these problems (one block key; a short block padded with
     copies of its last problem)."""
     C = lanes_cart
-    Z = np.zeros((C.N_ROWS + window * L.RING_COLS) * LANES)
+    Z = _block_array(C.N_ROWS, window)
     V = _lane_vectors(problems)
     P = Z[: C.N_ROWS * LANES].reshape(C.N_ROWS, LANES)
     _gather_into(P, V, _CART_GATHER)
@@ -473,26 +483,30 @@ def plan(problems) -> tuple[list[list[int]], list[int]]:
     rest = []
     for i, key in enumerate(_covered_keys(problems)):
         if key is not None:
-            _PLANNED[problems[i]] = key
             groups.setdefault(key, []).append(i)
         else:
             rest.append(i)
-    blocks = [idx[start : start + LANES] for idx in groups.values() for start in range(0, len(idx), LANES)]
+    blocks = []
+    for key, idx in groups.items():
+        for start in range(0, len(idx), LANES):
+            blocks.append(idx[start : start + LANES])
+            _PLANNED[problems[idx[start]]] = key  # a block is keyed by its first problem
     return blocks, rest
 
 
-def run_lanes(problems) -> list[tuple[np.ndarray, np.ndarray]]:
+def run_lanes(problems, arrays=None) -> list[tuple[np.ndarray, np.ndarray]]:
     """One block: up to LANES problems of one :func:`block_key`, each passing
-    :func:`lane_support`, padded to LANES with copies of the last. Returns (metrics vector,
-    info vector) per problem, as loop.run_one fills them with stride 0 (releases the GIL)."""
+    :func:`lane_support`, padded to LANES with copies of the last, run on ``arrays`` (default:
+    :func:`block_arrays` of the problems). Returns (metrics vector, info vector) per problem, as
+    loop.run_one fills them with stride 0 (releases the GIL)."""
     if not 1 <= len(problems) <= LANES:
         raise ValueError(f"a block takes 1 to {LANES} problems, got {len(problems)}")
     key = block_key(problems[0])
     if key[0] == "full":
-        return run_full(problems)
+        return run_full(problems, arrays)
     loop, dt, duration, substeps, window, force_window, power = key
     module = lanes_cart if loop == "cart" else lanes
-    Z = block_arrays(problems)
+    Z = block_arrays(problems) if arrays is None else arrays
     (module.run_block_pow if power else module.run_block)(
         Z, dt, duration, substeps, window, settle_cosine(), reference_terms(problems)
     )
@@ -517,7 +531,7 @@ def block_arrays(problems):
         return full_arrays(problems)
     if key[0] == "cart":
         return cart_arrays(problems, key[4])
-    Z = np.zeros((N_ROWS + key[4] * L.RING_COLS) * LANES)
+    Z = _block_array(N_ROWS, key[4])
     _fill_plain(problems, Z, N_ROWS, refs=True)
     return Z
 
@@ -589,7 +603,7 @@ def full_arrays(problems):
     lanes_pb = [pbs[min(b, len(pbs) - 1)] for b in range(LANES)]
     window, delay = pbs[0].window, pbs[0].delay
     rows = lanes_full.N_ROWS
-    Z = np.zeros((rows + window * L.RING_COLS + delay + 1) * LANES)
+    Z = _block_array(rows, window, delay + 1)
     _fill_plain(problems, Z, rows, refs=False)
     P = Z[: rows * LANES].reshape(rows, LANES)
     P[F_CFG : F_QDL2 + 1] = np.stack([_full_column(pb) for pb in lanes_pb], axis=1)
@@ -666,12 +680,12 @@ assert (F_SUPERVISED, F_JIT, F_ROT, F_T, F_SUP, F_QDL2) == (
 )
 
 
-def run_full(problems) -> list[tuple[np.ndarray, np.ndarray]]:
+def run_full(problems, arrays=None) -> list[tuple[np.ndarray, np.ndarray]]:
     """One block of :mod:`.lanes_full` (see :func:`run_lanes`)."""
     if not 1 <= len(problems) <= LANES:
         raise ValueError(f"a block takes 1 to {LANES} problems, got {len(problems)}")
     _, dt, duration, substeps, window, force_window, delay, jitter, _ = full_key(problems[0])
-    Z, S, FR, PR, scr = full_arrays(problems)
+    Z, S, FR, PR, scr = full_arrays(problems) if arrays is None else arrays
     events = any(p.unpacked.events.shape[0] > 0 for p in problems)
     lanes_full.run_block(
         Z, S, FR, PR, scr, dt, duration, substeps, window, settle_cosine(), delay, not jitter, events

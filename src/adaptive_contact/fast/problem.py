@@ -293,7 +293,7 @@ def _problem_row(setup, mode, force_window_s: float) -> tuple:
         raise FastUnsupported(f"the fast path runs AdaptiveController, got {type(base).__name__}")
     robot, contact = plant.robot, plant.contact
     kind, params = _robot(robot)
-    ckind, cparams = _robot(base.model)
+    ckind, cparams = (kind, params) if base.model is robot else _robot(base.model)
     n, m, d = robot.n_joints, robot.task_dim, robot.position_dim
     if (base.model.n_joints, base.model.task_dim, base.model.position_dim) != (n, m, d):
         raise FastUnsupported("the controller's robot model and the plant's robot differ in dimensions")
@@ -376,7 +376,8 @@ def _problem_row(setup, mode, force_window_s: float) -> tuple:
     )
 
     meta = {"scenario": setup.scenario.name, "mu": base.mu, "robot": setup.scenario.robot.type}
-    limit = getattr(ctrl, "stiffness_limit_at", lambda r: None)(mode.rate_hz)
+    limit_at = getattr(ctrl, "stiffness_limit_at", None)
+    limit = None if limit_at is None else limit_at(mode.rate_hz)
     if limit is not None:  # as simulation._simulate_sampled
         ks = [contact.stiffness] + [getattr(e, "stiffness", 0.0) for e in contact.events]
         meta.update(
