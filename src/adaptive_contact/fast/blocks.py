@@ -221,9 +221,11 @@ def _covered_keys(problems) -> list:
     out: list = [None] * len(problems)
     for i, key in zip(plain, _plain_keys(V[plain]), strict=True):
         out[i] = key
-    for i, why in enumerate(reasons):
-        if why is not None and full_support(problems[i]) is None:
-            out[i] = full_key(problems[i])
+    rest = [i for i, why in enumerate(reasons) if why is not None]
+    if rest:
+        full = [i for i, why in zip(rest, _full_reasons(V[rest]), strict=True) if why is None]
+        for i, key in zip(full, _full_keys(V[full]), strict=True):
+            out[i] = key
     return out
 
 
@@ -314,16 +316,20 @@ _PLAIN_GATHER = _gather_plan(_PLAIN_ROWS, _STATE_ROWS)
 def _gather_into(P: np.ndarray, V: np.ndarray, plan) -> None:
     """The rows of plan (see :func:`_gather_plan`) of every lane's problem vector (the rows of
     V) into the block's rows P, (rows, lanes): one gather for the block."""
-    row, slot, entry, is_sec = plan
+    P[plan[0]] = _gathered(V, plan)
+
+
+def _gathered(V: np.ndarray, plan) -> np.ndarray:
+    """The values of plan's rows in every lane's problem vector, (rows, lanes)."""
+    _, slot, entry, is_sec = plan
     offsets = V[:, slot[is_sec]]
     if np.all(offsets == offsets[0]):  # the sections at the same places in every lane
         at = slot.copy()
         at[is_sec] = offsets[0].astype(np.int64) + entry[is_sec]
-        P[row] = V[:, at].T
-        return
+        return V[:, at].T
     at = np.broadcast_to(slot, (V.shape[0], slot.size)).copy()
     at[:, is_sec] = offsets.astype(np.int64) + entry[is_sec]  # offsets: exact integers
-    P[row] = np.take_along_axis(V, at, axis=1).T
+    return np.take_along_axis(V, at, axis=1).T
 
 
 def _lane_vectors(problems) -> np.ndarray:
@@ -332,11 +338,10 @@ def _lane_vectors(problems) -> np.ndarray:
     return _stacked([problems[min(b, len(problems) - 1)] for b in range(LANES)])
 
 
-def _fill_plain(problems, Z, rows: int, refs: bool) -> None:
-    """The rows every loop reads, for all LANES lanes at once (a short block padded with copies
-    of its last problem): parameters, initial state, metrics; with ``refs`` the plain loop's
+def _fill_plain(V, Z, rows: int, refs: bool) -> None:
+    """The rows every loop reads, for all LANES lanes at once (V: the block's problem vectors,
+    :func:`_lane_vectors`): parameters, initial state, metrics; with ``refs`` the plain loop's
     reference rows."""
-    V = _lane_vectors(problems)
     P = Z[: rows * LANES].reshape(rows, LANES)
     _gather_into(P, V, _PLAIN_GATHER)
     _contact_theta(P, P_RADIUS + 1, P_MUC, P_RADIUS + 2, P_NS0, P_NS0 + 2, 2)
@@ -532,7 +537,7 @@ def block_arrays(problems):
     if key[0] == "cart":
         return cart_arrays(problems, key[4])
     Z = _block_array(N_ROWS, key[4])
-    _fill_plain(problems, Z, N_ROWS, refs=True)
+    _fill_plain(_lane_vectors(problems), Z, N_ROWS, refs=True)
     return Z
 
 
@@ -547,29 +552,56 @@ def warm_up_keys(keys) -> None:
         lanes_full.warm_up()
 
 
-def _events_by_kind(pb):
-    ev = pb.events
-    return tuple(ev[ev[:, L.E_KIND] == kind] for kind in (L.EV_ROTATION, L.EV_SHIFT, L.EV_STIFFNESS))
+def _events_by_kind(events):
+    """A problem's event rows (E_* columns) split into its rotations, shifts and stiffness
+    changes."""
+    return tuple(events[events[:, L.E_KIND] == kind] for kind in (L.EV_ROTATION, L.EV_SHIFT, L.EV_STIFFNESS))
 
 
 def full_support(prob) -> str | None:
     """None when the loop of :mod:`.lanes_full` runs the problem, else why not."""
-    pb = prob.unpacked
-    if not (pb.robot == L.ROBOT_PLANAR2 and pb.crobot == L.ROBOT_PLANAR2):
-        if _is_cart3(prob.vector):
-            return (
-                "the vectorised loop covers the 3-axis Cartesian robot in the plain case only (no "
-                "sensors, supervisor, events or jitter; references of Constant and Sinusoid terms)"
-            )
-        return "the vectorised loop covers the planar arm and the 3-axis Cartesian robot only"
-    if not pb.same_robot:
-        return "the vectorised loop needs the controller's model to be the plant's arm"
-    if pb.mu_c != 1.0 or pb.gains[law.MU] != 1.0:
-        return (
-            "the vectorised loop takes a force-law exponent mu != 1 in the plain case only "
-            "(no sensors, supervisor, events or jitter)"
-        )
-    rot, shift, stiff = _events_by_kind(pb)
+    return _full_reasons(_stacked([prob]))[0]
+
+
+def _full_reasons(V) -> list:
+    """:func:`full_support` of each problem (V: their vectors, :func:`_stacked`): the header
+    checks on all at once, then the events of those that have some."""
+    H = V[:, : L.N_HEADER]
+    planar = (H[:, L.H_ROBOT] == L.ROBOT_PLANAR2) & (H[:, L.H_CROBOT] == L.ROBOT_PLANAR2)
+    cart3 = _is_cart3(H)
+    mu = V[np.arange(len(V)), H[:, L.H_GAINS].astype(np.int64) + law.MU]
+    checks = (
+        (planar | ~cart3, _CART_BEYOND_PLAIN),
+        (planar, "the vectorised loop covers the planar arm and the 3-axis Cartesian robot only"),
+        (
+            H[:, L.H_SAME_ROBOT] > 0.0,
+            "the vectorised loop needs the controller's model to be the plant's arm",
+        ),
+        ((H[:, L.H_MU_C] == 1.0) & (mu == 1.0), _MU_BEYOND_PLAIN),
+    )
+    ok = np.array([c for c, _ in checks]).reshape(len(checks), len(V))
+    out: list = [None] * len(V)
+    failed = ~ok.all(axis=0)
+    for i in np.flatnonzero(failed).tolist():
+        out[i] = checks[int(np.argmin(ok[:, i]))][1]
+    for i in np.flatnonzero(~failed & (H[:, L.H_EVENTS_ROWS] > 0)).tolist():
+        out[i] = _events_reason(_section(V[i], L.H_EVENTS, L.H_EVENTS_ROWS, L.EV_LEN))
+    return out
+
+
+_CART_BEYOND_PLAIN = (
+    "the vectorised loop covers the 3-axis Cartesian robot in the plain case only (no "
+    "sensors, supervisor, events or jitter; references of Constant and Sinusoid terms)"
+)
+_MU_BEYOND_PLAIN = (
+    "the vectorised loop takes a force-law exponent mu != 1 in the plain case only "
+    "(no sensors, supervisor, events or jitter)"
+)
+
+
+def _events_reason(events) -> str | None:
+    """Why lanes_full's event slots cannot hold these events (E_* rows), None when they can."""
+    rot, shift, stiff = _events_by_kind(events)
     for rows, cap, what in (
         (rot, N_ROT, "rotation"),
         (shift, N_SHIFT, "shift"),
@@ -590,49 +622,114 @@ def full_key(prob) -> tuple:
     """The block key of a problem for :mod:`.lanes_full`: problems with equal keys share a block
     (the period loop, the delay line's length and, without jitter, the references, which the
     loop evaluates once for the block)."""
-    pb = prob.unpacked
-    jitter = pb.jitter != 0.0
-    refs = None if jitter else (pb.fref.shape, pb.fref.tobytes(), pb.pref.shape, pb.pref.tobytes())
-    return ("full", pb.dt, pb.duration, pb.substeps, pb.window, pb.force_window, pb.delay, jitter, refs)
+    return _full_keys(_stacked([prob]))[0]
+
+
+def _full_keys(V) -> list:
+    """:func:`full_key` of each problem (V: their vectors), the header read all at once."""
+    H = V[:, : L.N_HEADER]
+    jitter = (H[:, L.H_JITTER] != 0.0).tolist()
+    out = []
+    cols = zip(
+        *(H[:, c].tolist() for c in (L.H_DT, L.H_DURATION)),
+        *(H[:, c].astype(np.int64).tolist() for c in (L.H_SUBSTEPS, L.H_WINDOW)),
+        H[:, L.H_FORCE_WINDOW].tolist(),
+        H[:, L.H_DELAY].astype(np.int64).tolist(),
+        strict=True,
+    )
+    for v, head, jit in zip(V, cols, jitter, strict=True):
+        refs = None
+        if not jit:
+            m = int(v[L.H_M])
+            fref = _section(v, L.H_FREF, L.H_FREF_ROWS, L.term_len(1))
+            pref = _section(v, L.H_PREF, L.H_PREF_ROWS, L.term_len(m))
+            refs = (fref.shape, fref.tobytes(), pref.shape, pref.tobytes())
+        out.append(("full", *head, jit, refs))
+    return out
 
 
 def full_arrays(problems):
     """The block's arrays for up to LANES problems of one :func:`full_key`: Z, S, FR, PR, scr
-    (see :func:`.lanes_full.run_block`)."""
-    pbs = [p.unpacked for p in problems]
-    lanes_pb = [pbs[min(b, len(pbs) - 1)] for b in range(LANES)]
-    window, delay = pbs[0].window, pbs[0].delay
+    (see :func:`.lanes_full.run_block`), filled from the stacked problem vectors."""
+    V = _lane_vectors(problems)
+    H = V[:, : L.N_HEADER]
+    window, delay = int(H[0, L.H_WINDOW]), int(H[0, L.H_DELAY])
     rows = lanes_full.N_ROWS
     Z = _block_array(rows, window, delay + 1)
-    _fill_plain(problems, Z, rows, refs=False)
+    _fill_plain(V, Z, rows, refs=False)
     P = Z[: rows * LANES].reshape(rows, LANES)
-    P[F_CFG : F_QDL2 + 1] = np.stack([_full_column(pb) for pb in lanes_pb], axis=1)
-    nb = max(pb.bursts.shape[0] for pb in pbs)
-    S = np.zeros((LANES, side_len(nb)))
-    S[:, [S_SEED, S_JIT, S_JSEED, S_NB]] = [
-        (pb.sensor_seed, pb.jitter, pb.jitter_seed, pb.bursts.shape[0]) for pb in lanes_pb
+    _gather_into(P, V, _FULL_GATHER)
+    # safety.screen_into's filter coefficient, the same operations (math.exp is the C library's)
+    P[_F_COEF] = [
+        1.0 - math.exp(-2.0 * np.pi * f * dt)
+        for f, dt in zip(P[_F_COEF].tolist(), H[:, L.H_DT].tolist(), strict=True)
     ]
-    S[:, S_SP : S_SP + sn.N_SP] = [pb.sp for pb in lanes_pb]
-    FR = np.zeros((LANES, max(max(pb.fref.shape[0] for pb in pbs), 1), L.term_len(1)))
-    PR = np.zeros((LANES, max(max(pb.pref.shape[0] for pb in pbs), 1), L.term_len(2)))
-    for b, pb in enumerate(lanes_pb):  # zero rows are Constant 0 terms, which add 0.0
-        S[b, S_BURSTS : S_BURSTS + pb.bursts.size] = pb.bursts.ravel()
-        FR[b, : pb.fref.shape[0]] = pb.fref
-        PR[b, : pb.pref.shape[0]] = pb.pref
+    P[F_ROT:F_T] = _NO_EVENTS[:, None]
+    for b in np.flatnonzero(H[:, L.H_EVENTS_ROWS] > 0).tolist():
+        P[F_ROT:F_T, b] = _events_column(
+            _section(V[b], L.H_EVENTS, L.H_EVENTS_ROWS, L.EV_LEN), V[b, L.H_MU_C]
+        )
+    nb = H[:, L.H_BURSTS_ROWS].astype(np.int64)
+    S = np.zeros((LANES, side_len(int(nb.max()))))
+    S[:, [S_SEED, S_JIT, S_JSEED, S_NB]] = H[
+        :, [L.H_SENSOR_SEED, L.H_JITTER, L.H_JITTER_SEED, L.H_BURSTS_ROWS]
+    ]
+    S[:, S_SP : S_SP + sn.N_SP] = _gathered(V, _SP_GATHER).T
+    for b in np.flatnonzero(nb).tolist():
+        S[b, S_BURSTS : S_BURSTS + 2 * nb[b]] = _section(V[b], L.H_BURSTS, L.H_BURSTS_ROWS, 2).ravel()
+    # the references, zero rows past a lane's own (Constant 0 terms, which add 0.0)
+    FR = _terms_array(V, L.H_FREF, L.H_FREF_ROWS, L.term_len(1))
+    PR = _terms_array(V, L.H_PREF, L.H_PREF_ROWS, L.term_len(2))
     return Z, S, FR, PR, np.zeros(9)
+
+
+def _terms_array(V, slot: int, rows_slot: int, width: int) -> np.ndarray:
+    """(LANES, most rows, width): each lane's counted section of reference terms, zero rows after
+    its own."""
+    rows = V[:, rows_slot].astype(np.int64)
+    out = np.zeros((LANES, max(int(rows.max()), 1), width))
+    offsets = V[:, slot].astype(np.int64)
+    if np.all(offsets == offsets[0]) and np.all(rows == rows[0]):  # one slice for all lanes
+        r, o = int(rows[0]), int(offsets[0])
+        out[:, :r] = V[:, o : o + r * width].reshape(LANES, r, width)
+        return out
+    for b in range(LANES):
+        out[b, : rows[b]] = _section(V[b], slot, rows_slot, width)
+    return out
 
 
 _NO_EVENTS = np.array(
     [INF, 0.0, 0.0, 0.0, 0.0, 0.0] * N_ROT + [INF, 0.0, 0.0] * N_SHIFT + [INF, 0.0, 0.0] * N_STIFF
 )
+# Rows F_CFG ... F_QDL2 of a lane (lanes_full's rows in order: the supervisor's configuration, the
+# sensors, the events, the clock and the supervisor's initial memory); the filter coefficient's
+# row (_F_COEF) holds the filter frequency until it is computed, the event and clock rows are
+# filled apart.
+_F_COEF = F_CFG + sf.N_CFG + 5
+_FULL_GATHER = _gather_plan(
+    (
+        F_CFG,
+        (
+            (L.H_CFG, range(sf.N_CFG)),
+            (L.H_SUPERVISED, None),
+            (L.H_TAU_CTRL, _R2),
+            (L.H_THETA_REF, _R2),
+            (L.H_CFG, [sf.C_FILTER_HZ]),  # the filter coefficient (computed)
+            (L.H_SENSED, None),
+            (L.H_SP, [sn.SP_BIAS, sn.SP_RESOLUTION, sn.SP_ENC_RES]),
+            (L.H_JITTER, None),
+        ),
+    ),
+    (F_SUP, ((L.H_SUP0, range(sf.SUP_HEAD + 4)),)),
+)
+_SP_GATHER = _gather_plan((0, ((L.H_SP, range(sn.N_SP)),)))
 
 
-def _events_column(pb) -> np.ndarray:
-    """The event slots of one lane (unused slots start at +inf, so they never apply)."""
+def _events_column(events, mu_c) -> np.ndarray:
+    """The event slots of one lane, from its event rows (E_* columns) and force-law exponent
+    (unused slots start at +inf, so they never apply)."""
     out = _NO_EVENTS.copy()
-    if pb.events.shape[0] == 0:
-        return out
-    rot, shift, stiff = _events_by_kind(pb)
+    rot, shift, stiff = _events_by_kind(events)
     for e, ev in enumerate(rot):
         out[e * ROT_LEN : (e + 1) * ROT_LEN] = (
             ev[L.E_START],
@@ -648,26 +745,8 @@ def _events_column(pb) -> np.ndarray:
     o += N_SHIFT * SHIFT_LEN
     for e, ev in enumerate(stiff):
         k = ev[L.E_VALUE]
-        out[o + e * STIFF_LEN : o + (e + 1) * STIFF_LEN] = (ev[L.E_START], k, k ** (-1.0 / pb.mu_c))
+        out[o + e * STIFF_LEN : o + (e + 1) * STIFF_LEN] = (ev[L.E_START], k, k ** (-1.0 / mu_c))
     return out
-
-
-def _full_column(pb) -> np.ndarray:
-    """Rows F_CFG ... F_QDL2 of one lane (lanes_full's rows in order: the supervisor's
-    configuration, the sensors, the events, the clock and the supervisor's initial memory)."""
-    head = (
-        float(pb.supervised),
-        *pb.tau_ctrl,
-        *pb.theta_ref,
-        # safety.screen_into's filter coefficient, the same operations (math.exp is the C library's)
-        1.0 - math.exp(-2.0 * np.pi * pb.cfg[sf.C_FILTER_HZ] * pb.dt),
-        float(pb.sensed),
-        pb.sp[sn.SP_BIAS],
-        pb.sp[sn.SP_RESOLUTION],
-        pb.sp[sn.SP_ENC_RES],
-        pb.jitter,
-    )
-    return np.concatenate((pb.cfg, head, _events_column(pb), (0.0, 0.0), pb.sup0[: sf.SUP_HEAD + 4]))
 
 
 assert (F_SUPERVISED, F_JIT, F_ROT, F_T, F_SUP, F_QDL2) == (
@@ -684,9 +763,9 @@ def run_full(problems, arrays=None) -> list[tuple[np.ndarray, np.ndarray]]:
     """One block of :mod:`.lanes_full` (see :func:`run_lanes`)."""
     if not 1 <= len(problems) <= LANES:
         raise ValueError(f"a block takes 1 to {LANES} problems, got {len(problems)}")
-    _, dt, duration, substeps, window, force_window, delay, jitter, _ = full_key(problems[0])
+    _, dt, duration, substeps, window, force_window, delay, jitter, _ = block_key(problems[0])
     Z, S, FR, PR, scr = full_arrays(problems) if arrays is None else arrays
-    events = any(p.unpacked.events.shape[0] > 0 for p in problems)
+    events = any(p.vector[L.H_EVENTS_ROWS] > 0.0 for p in problems)
     lanes_full.run_block(
         Z, S, FR, PR, scr, dt, duration, substeps, window, settle_cosine(), delay, not jitter, events
     )
