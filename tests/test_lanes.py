@@ -519,3 +519,13 @@ def test_a_blocks_results_do_not_depend_on_what_its_ring_held(loop):
     assert results[0] == results[1] == results[2]
     samples = [int(info[L.I_SAMPLES]) for _, info in ran]
     assert samples[0] < key[4] < samples[1]  # one lane stopped before the ring wrapped, one after
+
+
+def test_a_contact_theta_beyond_the_floats_range_is_inf_as_in_the_loops():
+    """k_s^(-1/mu) overflows for a soft contact with a small exponent: the block holds inf (as
+    numpy's and the compiled loops' pow give), not an error."""
+    setup = paper(duration=0.01)
+    soft = replace(setup.plant.contact, stiffness=1e-6, exponent=0.01)
+    prob = compile_setup(replace(setup, plant=replace(setup.plant, contact=soft)))
+    Z = fb.block_arrays([prob])
+    assert Z[(lanes.P_RADIUS + 2) * lanes.LANES] == np.inf

@@ -102,9 +102,13 @@ def test_the_packer_refuses_what_the_table_does_not_say():
         packing.pack_problem(**{**fields, "damping": np.zeros(5)})
     with pytest.raises(ValueError, match="events"):
         packing.pack_problem(**{**fields, "events": np.zeros((2, L.EV_LEN + 1))})
-    for bad in (0.5, 2.0**53, np.inf):
+    for bad in (0.5, 2.0**53, np.inf, None):
         with pytest.raises(ValueError, match="sensor_seed"):
             packing.pack_problem(**{**fields, "sensor_seed": bad})
+    for bad in (None, "abc"):  # (numpy would read None as NaN)
+        with pytest.raises(ValueError, match=f"dt: {bad!r} is not a number"):
+            packing.pack_problem(**{**fields, "dt": bad})
+    assert np.isnan(packing.pack_problem(**{**fields, "dt": np.nan})[L.H_DT])
 
 
 @pytest.mark.parametrize("dims", [(2, 2), (3, 3), (4, 3)])

@@ -355,10 +355,13 @@ def _contact_theta(P, k_row: int, mu_row: int, theta_row: int, ns_row: int, ps_r
     loop.fill_row computes it (one numpy scalar power per lane), and n_s . p_s in the per-run
     loop's order of operations (the d entries of n_s and p_s from ns_row and ps_row on)."""
     ks, mus = P[k_row].tolist(), P[mu_row].tolist()
-    if all(0.0 < k < math.inf for k in ks):  # Python's float power is the C library's pow here
+    try:  # Python's float power is the C library's pow where it raises nothing
+        if not all(0.0 < k < math.inf for k in ks):
+            raise ZeroDivisionError
         P[theta_row] = [k ** (-1.0 / mu) for k, mu in zip(ks, mus, strict=True)]
-    else:  # and numpy's where it is not (0 or inf: inf or 0 rather than an error)
-        P[theta_row] = [k ** (-1.0 / mu) for k, mu in zip(P[k_row], P[mu_row], strict=True)]
+    except (ZeroDivisionError, OverflowError):  # numpy's gives inf or 0 there, as the loops
+        with np.errstate(divide="ignore", over="ignore"):
+            P[theta_row] = [k ** (-1.0 / mu) for k, mu in zip(P[k_row], P[mu_row], strict=True)]
     acc = 0.0
     for i in range(d):
         acc = acc + P[ns_row + i] * P[ps_row + i]
@@ -763,7 +766,10 @@ def run_full(problems, arrays=None) -> list[tuple[np.ndarray, np.ndarray]]:
     """One block of :mod:`.lanes_full` (see :func:`run_lanes`)."""
     if not 1 <= len(problems) <= LANES:
         raise ValueError(f"a block takes 1 to {LANES} problems, got {len(problems)}")
-    _, dt, duration, substeps, window, force_window, delay, jitter, _ = block_key(problems[0])
+    key = block_key(problems[0])  # the key plan found, else the problem's full key
+    if key[0] != "full":
+        key = full_key(problems[0])
+    _, dt, duration, substeps, window, force_window, delay, jitter, _ = key
     Z, S, FR, PR, scr = full_arrays(problems) if arrays is None else arrays
     events = any(p.vector[L.H_EVENTS_ROWS] > 0.0 for p in problems)
     lanes_full.run_block(

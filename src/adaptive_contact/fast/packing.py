@@ -52,7 +52,7 @@ class _Ragged(Exception):
 
 
 def _exact_int(name: str, value) -> float:
-    x = float(value)
+    x = _float(name, value)
     if not (math.isfinite(x) and x == int(x) and abs(x) < 2**53):
         raise ValueError(f"{name}: {value!r} is not an integer a float holds exactly")
     return x
@@ -69,12 +69,22 @@ def _exact_ints(name: str, col) -> np.ndarray:
     return a
 
 
-def _floats(col) -> np.ndarray:
+def _float(name: str, value) -> float:
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: {value!r} is not a number") from None
+
+
+def _floats(name: str, col) -> np.ndarray:
+    """A column of float fields (NaN only where a value is NaN: numpy reads None as NaN)."""
     try:
         a = np.array(col, dtype=np.float64)
     except (TypeError, ValueError):
         a = None
-    return a if a is not None and a.ndim == 1 else np.array([float(v) for v in col])
+    if a is None or a.ndim != 1 or np.isnan(a).any():
+        return np.array([_float(name, v) for v in col])
+    return a
 
 
 @functools.lru_cache(maxsize=64)
@@ -158,7 +168,8 @@ def _pack(rows) -> list[np.ndarray]:
         numbers = None
     if numbers is not None and numbers.ndim == 2:
         ints = numbers[: len(_INTS)]
-        if not np.all(np.isfinite(ints) & (ints == np.trunc(ints)) & (np.abs(ints) < 2.0**53)):
+        exact = np.isfinite(ints) & (ints == np.trunc(ints)) & (np.abs(ints) < 2.0**53)
+        if not exact.all() or np.isnan(numbers[len(_INTS) :]).any():  # (None reads as NaN)
             numbers = None
     if numbers is not None and numbers.ndim == 2:
         head[:, _NUMBER_SLOTS] = numbers.T
@@ -166,7 +177,7 @@ def _pack(rows) -> list[np.ndarray]:
         for j, slot in _INTS:
             head[:, slot] = _exact_ints(_NAMES[j], cols[j])
         for j, slot in _FLOATS:
-            head[:, slot] = _floats(cols[j])
+            head[:, slot] = _floats(_NAMES[j], cols[j])
     for j, slot in _BOOLS:
         head[:, slot] = [1.0 if v else 0.0 for v in cols[j]]
     dims = head[:, _DIMS]
