@@ -75,11 +75,10 @@ def _normal_force(plant):
     if m.npair != 1 or np.any(m.geom_contype) or np.any(m.geom_conaffinity):
         return plant.normal_force
     buf = np.zeros(6)
+    contact_force = mujoco.mj_contactForce
 
-    def force() -> float:
-        if d.ncon == 0 or d.contact.efc_address[0] < 0:
-            return 0.0
-        mujoco.mj_contactForce(m, d, 0, buf)
+    def force() -> float:  # (mj_contactForce gives zeros without contact 0 or its constraint rows)
+        contact_force(m, d, 0, buf)
         return abs(float(buf[0]))
 
     return force
