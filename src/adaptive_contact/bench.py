@@ -38,8 +38,8 @@ Figures (keys of :func:`run_benchmarks`):
   one-sample force delay (noise, the 30 Hz filter, the delay ring and the supervisor; best of
   two), ``batch_sensed_engines`` the engines that ran it.
 * ``pack_fraction`` -- the Python-side preparation of that batch (``compile_setups`` of its
-  runs, ``blocks.plan``, ``blocks.block_arrays`` of every block; ``pack_s``, best of three)
-  over the whole batch's time.
+  runs, ``blocks.plan``, ``blocks.block_arrays`` of every block; ``pack_s``, best of six, two
+  timed after each of the three batches) over the whole batch's time.
 * ``lanes_coverage`` -- the fraction of the shipped scenarios (in sampled data) and of the
   shipped campaigns' cells that the vectorised loop runs (``lanes_coverage_without_urdf`` the
   same without the URDF arms, ``lanes_refusals`` why the others are not, with counts).
@@ -306,13 +306,26 @@ def run_benchmarks(
     def batch(which, n, n_threads):
         return [r.metrics for r in run(setups[:n], mode, engine=which, record=False, threads=n_threads)]
 
+    # the batch's Python-side preparation alone: compile_setups, plan, pack every block
+    from .fast import blocks as fast_blocks
+    from .fast import compile_setups
+
+    def pack():
+        t0 = time.perf_counter()
+        probs = compile_setups(setups, mode)
+        blocks, _rest = fast_blocks.plan(probs)
+        for blk in blocks:
+            fast_blocks.block_arrays([probs[i] for i in blk])
+        return time.perf_counter() - t0
+
     batch("lanes", min(2, batch_runs), threads)
-    batch_times = []
-    for _ in range(3):
+    batch_times, pack_times = [], []
+    for _ in range(3):  # each batch timed beside a packing of it: the two see the same machine
         t0 = time.perf_counter()
         rows = batch("lanes", batch_runs, threads)
         batch_times.append(time.perf_counter() - t0)
-    batch_s = min(batch_times)
+        pack_times += [pack(), pack()]
+    batch_s, pack_s = min(batch_times), min(pack_times)
     periods = sum(int(r["samples"]) for r in rows)
     t0 = time.perf_counter()
     rows1 = batch("lanes", max(1, batch_runs // threads), 1)
@@ -334,20 +347,6 @@ def run_benchmarks(
             "final_theta1_hat",
         )
     )
-
-    # the batch's Python-side preparation alone: compile_setup per run, plan, pack every block
-    from .fast import blocks as fast_blocks
-    from .fast import compile_setups
-
-    pack_times = []
-    for _ in range(3):  # best of three, as the batch
-        t0 = time.perf_counter()
-        probs = compile_setups(setups, mode)
-        blocks, _rest = fast_blocks.plan(probs)
-        for blk in blocks:
-            fast_blocks.block_arrays([probs[i] for i in blk])
-        pack_times.append(time.perf_counter() - t0)
-    pack_s = min(pack_times)
 
     # the noisy-sensor set-up with a one-sample delay: noise, filter, delay ring and supervisor
     from .scenarios import build, load_scenario
