@@ -102,6 +102,44 @@ def _is_cart3(h):
     )
 
 
+def _is_planar(H):
+    """Whether the plant and the controller's model are both the planar arm (H: headers as rows)."""
+    return (H[:, L.H_ROBOT] == L.ROBOT_PLANAR2) & (H[:, L.H_CROBOT] == L.ROBOT_PLANAR2)
+
+
+def _law_mu(V) -> np.ndarray:
+    """The law's force exponent mu of each problem (V: their vectors as rows)."""
+    return V[np.arange(len(V)), V[:, L.H_GAINS].astype(np.int64) + law.MU]
+
+
+def _first_failures(checks, n: int) -> list:
+    """Per problem, the message of the first of ``checks`` ((passes, message) pairs, one bool
+    per problem each) that it fails, None where it passes them all."""
+    ok = np.array([c for c, _ in checks]).reshape(len(checks), n)
+    failed = ~ok.all(axis=0)
+    out: list = [None] * n
+    for i, first in zip(
+        np.flatnonzero(failed).tolist(), np.argmin(ok[:, failed], axis=0).tolist(), strict=True
+    ):
+        out[i] = checks[first][1]
+    return out
+
+
+def _references_of(v, m: int) -> tuple[np.ndarray, np.ndarray]:
+    """The force and position reference sections of one problem vector (m position coordinates)."""
+    fref = _section(v, L.H_FREF, L.H_FREF_ROWS, L.term_len(1))
+    return fref, _section(v, L.H_PREF, L.H_PREF_ROWS, L.term_len(m))
+
+
+def _first_ones_references(V, fo: int, fr: int, po: int, pr: int, m: int):
+    """The force and position reference sections of the problems V (rows) that hold them at the
+    same places (offsets fo, po, rows fr, pr), and which of them hold the first one's, bit for
+    bit."""
+    fref, pref = V[:, fo : fo + fr * L.term_len(1)], V[:, po : po + pr * L.term_len(m)]
+    bits = np.concatenate((fref, pref), axis=1).view(np.int64)
+    return fref, pref, np.all(bits == bits[:1], axis=1)
+
+
 def _stacked(problems) -> np.ndarray:
     """The problems' vectors as the rows of one array (zeros after a shorter one's end)."""
     vecs = [p.vector for p in problems]
@@ -125,24 +163,17 @@ def _plain_reasons(V) -> list:
     checks on all of them at once, then the references of those that pass, once per distinct
     reference (a batch plans every run through here)."""
     H = V[:, : L.N_HEADER]
-    planar = (H[:, L.H_ROBOT] == L.ROBOT_PLANAR2) & (H[:, L.H_CROBOT] == L.ROBOT_PLANAR2)
     checks = (
-        (planar | _is_cart3(H), "a robot other than the planar arm and the 3-axis Cartesian robot"),
+        (_is_planar(H) | _is_cart3(H), "a robot other than the planar arm and the 3-axis Cartesian robot"),
         (H[:, L.H_SAME_ROBOT] > 0.0, "a controller model that differs from the plant's robot"),
         (H[:, L.H_EVENTS_ROWS] == 0.0, "contact events"),
         (~(H[:, L.H_SUPERVISED] > 0.0), "the supervised controller"),
         (~(H[:, L.H_SENSED] > 0.0), "sensor models"),
         (H[:, L.H_JITTER] == 0.0, "timing jitter"),
     )
-    ok = np.array([c for c, _ in checks]).reshape(len(checks), len(V))
-    passed = ok.all(axis=0)
-    out: list = [None] * len(V)
-    if not passed.all():
-        for i, first in zip(
-            np.flatnonzero(~passed).tolist(), np.argmin(ok[:, ~passed], axis=0).tolist(), strict=True
-        ):
-            out[i] = f"the vectorised loop does not cover {checks[first][1]}"
-    idx = np.flatnonzero(passed)
+    checks = [(ok, f"the vectorised loop does not cover {what}") for ok, what in checks]
+    out = _first_failures(checks, len(V))
+    idx = np.array([i for i, why in enumerate(out) if why is None], dtype=np.int64)
     if idx.size == 0:
         return out
     where = H[idx][:, [L.H_FREF, L.H_FREF_ROWS, L.H_PREF, L.H_PREF_ROWS, L.H_M, L.H_DURATION]]
@@ -150,13 +181,10 @@ def _plain_reasons(V) -> list:
     for i, place in zip(idx.tolist(), map(tuple, where.tolist()), strict=True):
         places.setdefault(place, []).append(i)
     for (fo, fr, po, pr, m, duration), members in places.items():
-        rows = np.array(members)
-        fo, fr, po, pr, m = int(fo), int(fr), int(po), int(pr), int(m)
-        fref, pref = V[rows, fo : fo + fr * L.term_len(1)], V[rows, po : po + pr * L.term_len(m)]
-        bits = np.concatenate((fref, pref), axis=1).view(np.int64)
-        same = np.all(bits == bits[:1], axis=1)  # the first one's references, bit for bit
+        m = int(m)
+        fref, pref, same = _first_ones_references(V[members], int(fo), int(fr), int(po), int(pr), m)
         first = _references_reason(fref[0].tobytes(), pref[0].tobytes(), m, duration)
-        for j, (i, shared) in enumerate(zip(rows.tolist(), same.tolist(), strict=True)):
+        for j, (i, shared) in enumerate(zip(members, same.tolist(), strict=True)):
             out[i] = (
                 first if shared else _references_reason(fref[j].tobytes(), pref[j].tobytes(), m, duration)
             )
@@ -205,12 +233,22 @@ _PLANNED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 def _plain_keys(V) -> list:
     """The block keys of problems the plain loops run (V: their vectors), all at once."""
     H = V[:, : L.N_HEADER]
-    mu = V[np.arange(len(V)), H[:, L.H_GAINS].astype(np.int64) + law.MU]
-    power = (H[:, L.H_MU_C] != 1.0) | (mu != 1.0)
+    power = (H[:, L.H_MU_C] != 1.0) | (_law_mu(V) != 1.0)
     loop = np.where(_is_cart3(H), "cart", "plain").tolist()
-    cols = [H[:, c].tolist() for c in (L.H_DT, L.H_DURATION)]
-    ints = [H[:, c].astype(np.int64).tolist() for c in (L.H_SUBSTEPS, L.H_WINDOW)]
-    return list(zip(loop, *cols, *ints, H[:, L.H_FORCE_WINDOW].tolist(), power.tolist(), strict=True))
+    return [(a, *clock, p) for a, clock, p in zip(loop, _clocks(H), power.tolist(), strict=True)]
+
+
+def _clocks(H) -> list:
+    """What every block key holds of each problem's header (H: headers as rows): (dt, duration,
+    substeps, window, force_window)."""
+    return list(
+        zip(
+            *(H[:, c].tolist() for c in (L.H_DT, L.H_DURATION)),
+            *(H[:, c].astype(np.int64).tolist() for c in (L.H_SUBSTEPS, L.H_WINDOW)),
+            H[:, L.H_FORCE_WINDOW].tolist(),
+            strict=True,
+        )
+    )
 
 
 def _covered_keys(problems) -> list:
@@ -355,13 +393,16 @@ def _contact_theta(P, k_row: int, mu_row: int, theta_row: int, ns_row: int, ps_r
     loop.fill_row computes it (one numpy scalar power per lane), and n_s . p_s in the per-run
     loop's order of operations (the d entries of n_s and p_s from ns_row and ps_row on)."""
     ks, mus = P[k_row].tolist(), P[mu_row].tolist()
-    try:  # Python's float power is the C library's pow where it raises nothing
-        if not all(0.0 < k < math.inf for k in ks):
-            raise ZeroDivisionError
-        P[theta_row] = [k ** (-1.0 / mu) for k, mu in zip(ks, mus, strict=True)]
-    except (ZeroDivisionError, OverflowError):  # numpy's gives inf or 0 there, as the loops
+    theta = None
+    if all(0.0 < k < math.inf for k in ks):  # Python's float power is the C library's pow here,
+        try:  # where it raises nothing
+            theta = [k ** (-1.0 / mu) for k, mu in zip(ks, mus, strict=True)]
+        except (ZeroDivisionError, OverflowError):
+            pass
+    if theta is None:  # numpy's scalar power gives inf or 0 where Python's raises, as the loops
         with np.errstate(divide="ignore", over="ignore"):
-            P[theta_row] = [k ** (-1.0 / mu) for k, mu in zip(P[k_row], P[mu_row], strict=True)]
+            theta = [k ** (-1.0 / mu) for k, mu in zip(P[k_row], P[mu_row], strict=True)]
+    P[theta_row] = theta
     acc = 0.0
     for i in range(d):
         acc = acc + P[ns_row + i] * P[ps_row + i]
@@ -393,26 +434,15 @@ def _fill_references(P, V, row: int, m: int) -> None:
     """Each lane's reference rows of the plain loops from row ``row`` on: f_d's channel, then
     the m channels of p_d, N_REF_TERMS terms each (one conversion per distinct reference)."""
     end = row + (1 + m) * N_REF_TERMS * TERM_LEN
-
-    def sections(v):
-        return _section(v, L.H_FREF, L.H_FREF_ROWS, L.term_len(1)), _section(
-            v, L.H_PREF, L.H_PREF_ROWS, L.term_len(m)
-        )
-
-    def rows(fref, pref):  # (1 + m, terms, TERM_LEN) of one lane's references, flat
-        return _lane_references(fref.tobytes(), pref.tobytes(), m)
-
     slots = [L.H_FREF, L.H_FREF_ROWS, L.H_PREF, L.H_PREF_ROWS]
     if np.all(V[:, slots] == V[0, slots]):  # the sections at the same places: compare their bits
-        fo, fr, po, pr = V[0, slots].astype(np.int64).tolist()
-        bits = np.concatenate(
-            (V[:, fo : fo + fr * L.term_len(1)], V[:, po : po + pr * L.term_len(m)]), axis=1
-        )
-        if np.all(bits.view(np.int64) == bits[:1].view(np.int64)):  # the block's lanes share them
-            P[row:end] = rows(*sections(V[0]))[:, None]
+        fref, pref, same = _first_ones_references(V, *V[0, slots].astype(np.int64).tolist(), m)
+        if same.all():  # the block's lanes share them: one conversion
+            P[row:end] = _lane_references(fref[0].tobytes(), pref[0].tobytes(), m)[:, None]
             return
     for b, v in enumerate(V):
-        P[row:end, b] = rows(*sections(v))
+        fref, pref = _references_of(v, m)
+        P[row:end, b] = _lane_references(fref.tobytes(), pref.tobytes(), m)
 
 
 @functools.lru_cache(maxsize=256)
@@ -570,25 +600,20 @@ def _full_reasons(V) -> list:
     """:func:`full_support` of each problem (V: their vectors, :func:`_stacked`): the header
     checks on all at once, then the events of those that have some."""
     H = V[:, : L.N_HEADER]
-    planar = (H[:, L.H_ROBOT] == L.ROBOT_PLANAR2) & (H[:, L.H_CROBOT] == L.ROBOT_PLANAR2)
-    cart3 = _is_cart3(H)
-    mu = V[np.arange(len(V)), H[:, L.H_GAINS].astype(np.int64) + law.MU]
+    planar = _is_planar(H)
     checks = (
-        (planar | ~cart3, _CART_BEYOND_PLAIN),
+        (planar | ~_is_cart3(H), _CART_BEYOND_PLAIN),
         (planar, "the vectorised loop covers the planar arm and the 3-axis Cartesian robot only"),
         (
             H[:, L.H_SAME_ROBOT] > 0.0,
             "the vectorised loop needs the controller's model to be the plant's arm",
         ),
-        ((H[:, L.H_MU_C] == 1.0) & (mu == 1.0), _MU_BEYOND_PLAIN),
+        ((H[:, L.H_MU_C] == 1.0) & (_law_mu(V) == 1.0), _MU_BEYOND_PLAIN),
     )
-    ok = np.array([c for c, _ in checks]).reshape(len(checks), len(V))
-    out: list = [None] * len(V)
-    failed = ~ok.all(axis=0)
-    for i in np.flatnonzero(failed).tolist():
-        out[i] = checks[int(np.argmin(ok[:, i]))][1]
-    for i in np.flatnonzero(~failed & (H[:, L.H_EVENTS_ROWS] > 0)).tolist():
-        out[i] = _events_reason(_section(V[i], L.H_EVENTS, L.H_EVENTS_ROWS, L.EV_LEN))
+    out = _first_failures(checks, len(V))
+    for i in np.flatnonzero(H[:, L.H_EVENTS_ROWS] > 0).tolist():
+        if out[i] is None:
+            out[i] = _events_reason(_section(V[i], L.H_EVENTS, L.H_EVENTS_ROWS, L.EV_LEN))
     return out
 
 
@@ -632,22 +657,14 @@ def _full_keys(V) -> list:
     """:func:`full_key` of each problem (V: their vectors), the header read all at once."""
     H = V[:, : L.N_HEADER]
     jitter = (H[:, L.H_JITTER] != 0.0).tolist()
+    delay = H[:, L.H_DELAY].astype(np.int64).tolist()
     out = []
-    cols = zip(
-        *(H[:, c].tolist() for c in (L.H_DT, L.H_DURATION)),
-        *(H[:, c].astype(np.int64).tolist() for c in (L.H_SUBSTEPS, L.H_WINDOW)),
-        H[:, L.H_FORCE_WINDOW].tolist(),
-        H[:, L.H_DELAY].astype(np.int64).tolist(),
-        strict=True,
-    )
-    for v, head, jit in zip(V, cols, jitter, strict=True):
+    for v, clock, dl, jit in zip(V, _clocks(H), delay, jitter, strict=True):
         refs = None
         if not jit:
-            m = int(v[L.H_M])
-            fref = _section(v, L.H_FREF, L.H_FREF_ROWS, L.term_len(1))
-            pref = _section(v, L.H_PREF, L.H_PREF_ROWS, L.term_len(m))
+            fref, pref = _references_of(v, int(v[L.H_M]))
             refs = (fref.shape, fref.tobytes(), pref.shape, pref.tobytes())
-        out.append(("full", *head, jit, refs))
+        out.append(("full", *clock, dl, jit, refs))
     return out
 
 

@@ -28,6 +28,7 @@ _FLOATS = [(i, slot) for i, (_, kind, slot, _) in enumerate(L._FIELDS) if kind =
 _SECTIONS = [(i, f) for i, f in enumerate(L._FIELDS) if not isinstance(f[1], str)]
 _COUNTED = [i for i, (_, _, _, rows) in _SECTIONS if rows is not None]
 _DIMS = [L.H_N, L.H_M, L.H_D]
+assert [name for name, _ in L.PROBLEM[:3]] == ["n", "m", "d"] and _INTS[:3] == list(enumerate(_DIMS))
 _NUMBER_FIELDS = [j for j, _ in _INTS + _FLOATS]
 _NUMBER_SLOTS = [slot for _, slot in _INTS + _FLOATS]
 
@@ -64,9 +65,14 @@ def _exact_ints(name: str, col) -> np.ndarray:
         a = np.array(col, dtype=np.float64)
     except (TypeError, ValueError, OverflowError):
         a = None
-    if a is None or a.ndim != 1 or not np.all(np.isfinite(a) & (a == np.trunc(a)) & (np.abs(a) < 2.0**53)):
+    if a is None or a.ndim != 1 or not _all_exact(a):
         return np.array([_exact_int(name, v) for v in col])
     return a
+
+
+def _all_exact(a: np.ndarray) -> bool:
+    """Whether every entry is an integer a float holds exactly (as _exact_int checks one)."""
+    return bool(np.all(np.isfinite(a) & (a == np.trunc(a)) & (np.abs(a) < 2.0**53)))
 
 
 def _float(name: str, value) -> float:
@@ -151,13 +157,6 @@ def pack_rows(rows) -> list[np.ndarray]:
     return out
 
 
-assert [name for name, _ in L.PROBLEM[:3]] == ["n", "m", "d"] and _INTS[:3] == [
-    (0, L.H_N),
-    (1, L.H_M),
-    (2, L.H_D),
-]
-
-
 def _pack(rows) -> list[np.ndarray]:
     """pack_rows for rows of equal dimensions (else _Ragged)."""
     cols = list(zip(*rows, strict=True))
@@ -167,10 +166,8 @@ def _pack(rows) -> list[np.ndarray]:
     except (TypeError, ValueError, OverflowError):
         numbers = None
     if numbers is not None and numbers.ndim == 2:
-        ints = numbers[: len(_INTS)]
-        exact = np.isfinite(ints) & (ints == np.trunc(ints)) & (np.abs(ints) < 2.0**53)
-        if not exact.all() or np.isnan(numbers[len(_INTS) :]).any():  # (None reads as NaN)
-            numbers = None
+        if not _all_exact(numbers[: len(_INTS)]) or np.isnan(numbers[len(_INTS) :]).any():
+            numbers = None  # (and None reads as NaN)
     if numbers is not None and numbers.ndim == 2:
         head[:, _NUMBER_SLOTS] = numbers.T
     else:
@@ -189,7 +186,7 @@ def _pack(rows) -> list[np.ndarray]:
     ):
         a = _section(name, cols[j], want)
         head[:, slot] = o
-        o += a[0].size if len(rows) else 0
+        o += a[0].size
         if rows_slot is not None:
             head[:, rows_slot] = a.shape[1]
         parts.append(a.reshape(len(rows), -1))

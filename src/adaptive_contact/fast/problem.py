@@ -113,7 +113,7 @@ _ZERO_CFG, _ZERO_SP, _NO_BURSTS, _NO_EVENTS = (
 assert (L.R_KIND, L.R_OMEGA, L.R_T, L.R_T0, L.R_A) == (0, 1, 2, 3, 4)
 
 
-_NUMBERS, _F64 = (float, int), np.dtype(np.float64)
+_NUMBERS = (float, int)
 
 
 def _shape(a) -> tuple:
@@ -124,8 +124,6 @@ def _vec(v, k: int) -> list:
     """A reference coefficient as k floats."""
     if isinstance(v, _NUMBERS):
         return [float(v)] * k
-    if type(v) is np.ndarray and v.dtype is _F64 and v.shape == (k,):
-        return v.tolist()
     a = np.asarray(v, dtype=float)
     if a.ndim == 0:
         return [float(a)] * k
