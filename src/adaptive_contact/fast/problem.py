@@ -239,6 +239,7 @@ def compile_setups(setups, mode=None, force_window_s: float = 1.0) -> list:
     """:func:`compile_setup` of every set-up, in order, packed together (one numpy operation
     per field of the problem vector, not per run and field). Each entry is the FastProblem, or
     the exception compile_setup raises for that set-up: one bad set-up does not stop the rest."""
+    setups = list(setups)
     out: list = [None] * len(setups)
     rows, at = [], []
     for i, setup in enumerate(setups):
