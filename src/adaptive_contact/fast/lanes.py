@@ -317,6 +317,7 @@ def _control(Z, b, t, dt, cos1, last, power):
     the limited torque and the terms at the sample for :func:`_plant_step`. The arithmetic of
     loop.closed_loop for the problems of lane_support; a stopped lane (Z_ALIVE = 0) keeps its
     state (every store is a select)."""
+    nz = keep_zero(dt)
     alive = Z[Z_ALIVE * LANES + b] > 0.0
     q1, q2 = Z[Z_Q1 * LANES + b], Z[Z_Q2 * LANES + b]
     qd1, qd2 = Z[Z_QD1 * LANES + b], Z[Z_QD2 * LANES + b]
@@ -401,21 +402,21 @@ def _control(Z, b, t, dt, cos1, last, power):
     # the plain controller's status is 0; its measurement is the force itself
     u_abs, u_finite = max(abs(u1), abs(u2)), _finite(u1) & _finite(u2)
     finite = series_finite2(px, py, q1, q2, qd1, qd2, nh0, nh1, dF)
-    fold(Z, b, record, t, f, fd, df, e_tan, cang, V, u_abs, u_finite, (th0, th1), mu, f, finite, cos1, 0)
+    fold(Z, b, record, t, f, fd, df, e_tan, cang, V, u_abs, u_finite, (th0, th1), mu, f, finite, cos1, 0, nz)
     # A singular Jacobian stops the plain controller before the sample counts (loop.closed_loop).
     stop = alive & singular
-    _set(Z, Z_OUTCOME * LANES + b, float(L.OUT_SINGULAR), stop)
-    _set(Z, Z_JM * LANES + b, jm, stop)
-    _set(Z, Z_QS1 * LANES + b, q1, stop)
-    _set(Z, Z_QS2 * LANES + b, q2, stop)
-    _set(Z, Z_TSTOP * LANES + b, t, stop)
-    _set(Z, Z_TSTOP * LANES + b, t, record & last)
-    _set(Z, Z_ALIVE * LANES + b, 0.0, stop)
-    _set(Z, Z_TH0 * LANES + b, th0_n, record)  # (written out: a loop over a tuple is a switch,
-    _set(Z, Z_TH1 * LANES + b, th1_n, record)  # which keeps LLVM from vectorising the lane loop)
-    _set(Z, Z_NH0 * LANES + b, nh0_n, record)
-    _set(Z, Z_NH1 * LANES + b, nh1_n, record)
-    _set(Z, Z_DF * LANES + b, dF_n, record)
+    _set(Z, Z_OUTCOME * LANES + b, float(L.OUT_SINGULAR), stop, nz)
+    _set(Z, Z_JM * LANES + b, jm, stop, nz)
+    _set(Z, Z_QS1 * LANES + b, q1, stop, nz)
+    _set(Z, Z_QS2 * LANES + b, q2, stop, nz)
+    _set(Z, Z_TSTOP * LANES + b, t, stop, nz)
+    _set(Z, Z_TSTOP * LANES + b, t, record & last, nz)
+    _set(Z, Z_ALIVE * LANES + b, 0.0, stop, nz)
+    _set(Z, Z_TH0 * LANES + b, th0_n, record, nz)  # (written out: a loop over a tuple is a switch,
+    _set(Z, Z_TH1 * LANES + b, th1_n, record, nz)  # which keeps LLVM from vectorising the lane loop)
+    _set(Z, Z_NH0 * LANES + b, nh0_n, record, nz)
+    _set(Z, Z_NH1 * LANES + b, nh1_n, record, nz)
+    _set(Z, Z_DF * LANES + b, dF_n, record, nz)
     # The torque the plant gets (plants.sensors.Saturated) and the terms its first stage reuses.
     tau0, tau1 = Z[P_TAU0 * LANES + b], Z[P_TAU1 * LANES + b]
     Z[Z_UA1 * LANES + b] = tau0 if u1 > tau0 else (-tau0 if u1 < -tau0 else u1)
@@ -441,49 +442,50 @@ def series_finite2(px, py, q1, q2, qd1, qd2, nh0, nh1, dF):
 
 @njit(inline="always", error_model="numpy")
 def fold(
-    Z, b, record, t, f, fd, df, e_tan, cang, V, u_abs, u_finite, th, mu, f_meas, state_finite, cos1, code
+    Z, b, record, t, f, fd, df, e_tan, cang, V, u_abs, u_finite, th, mu, f_meas, state_finite, cos1, code, nz
 ):
     """Fold lane b's sample at t into its metrics rows where ``record`` (loop.metrics_update, the
     angle as its cosine cang against cos1), and leave the ring's row for :func:`_ring`. f: the
     true force, f_meas the reading, u_abs = max |u_i| and u_finite whether every u_i is finite
     (the loop's running max over the u_i of a finite u is the max of the two), th = theta_hat,
     state_finite whether the rest of the recorded state (p, q, qd, n_hat, delta_F) is finite,
-    code: the status. Every condition is computed with & and |, every old value loaded up front,
-    every store unconditional: a branch around a load or store keeps LLVM from vectorising."""
+    code: the status, nz: see :func:`_set`. Every condition is computed with & and |, every old
+    value loaded up front, every store unconditional: a branch around a load or store keeps LLVM
+    from vectorising."""
     th0, th1 = th
     finite = state_finite & _finite(f) & _finite(e_tan) & _finite(th0) & _finite(th1)
     mz = Z_MET * LANES + b
     first = Z[mz + L.MT_SAMPLES * LANES] == 0.0
     dV = V - Z[mz + L.MT_V_LAST * LANES]
-    _set(Z, mz + L.MT_T_FIRST * LANES, t, record & first)
-    _set(Z, mz + L.MT_ANG_FIRST * LANES, cang, record & first)
-    _set(Z, mz + L.MT_V_FIRST * LANES, V, record & first)
+    _set(Z, mz + L.MT_T_FIRST * LANES, t, record & first, nz)
+    _set(Z, mz + L.MT_ANG_FIRST * LANES, cang, record & first, nz)
+    _set(Z, mz + L.MT_V_FIRST * LANES, V, record & first, nz)
     later = record & (not first)
-    _set(Z, mz + L.MT_DV_NAN * LANES, 1.0, later & (dV != dV))
-    _max(Z, mz + L.MT_MAX_DV * LANES, dV, later)
-    _set(Z, mz + L.MT_V_LAST * LANES, V, record)
-    _set(Z, mz + L.MT_V_NAN * LANES, 1.0, record & (V != V))
-    _max(Z, mz + L.MT_MAX_ABS_V * LANES, abs(V), record)
-    _set(Z, mz + L.MT_T_LAST * LANES, t, record)
-    _set(Z, mz + L.MT_FORCE_SETTLE * LANES, t, record & (abs(df) >= Z[P_FBAND * LANES + b] * fd))
-    _set(Z, mz + L.MT_TAN_SETTLE * LANES, t, record & (abs(e_tan) >= Z[P_TBAND * LANES + b]))
-    _set(Z, mz + L.MT_NORMAL_SETTLE * LANES, t, record & (cang <= cos1))
-    _set(Z, mz + L.MT_ANG_LAST * LANES, cang, record)
-    _max(Z, mz + L.MT_MAX_DF * LANES, df, record)
-    _max(Z, mz + L.MT_MAX_ABS_DF_05 * LANES, abs(df), record & (t >= 0.5))
-    _set(Z, mz + L.MT_ETAN_LAST * LANES, e_tan, record)
+    _set(Z, mz + L.MT_DV_NAN * LANES, 1.0, later & (dV != dV), nz)
+    _max(Z, mz + L.MT_MAX_DV * LANES, dV, later, nz)
+    _set(Z, mz + L.MT_V_LAST * LANES, V, record, nz)
+    _set(Z, mz + L.MT_V_NAN * LANES, 1.0, record & (V != V), nz)
+    _max(Z, mz + L.MT_MAX_ABS_V * LANES, abs(V), record, nz)
+    _set(Z, mz + L.MT_T_LAST * LANES, t, record, nz)
+    _set(Z, mz + L.MT_FORCE_SETTLE * LANES, t, record & (abs(df) >= Z[P_FBAND * LANES + b] * fd), nz)
+    _set(Z, mz + L.MT_TAN_SETTLE * LANES, t, record & (abs(e_tan) >= Z[P_TBAND * LANES + b]), nz)
+    _set(Z, mz + L.MT_NORMAL_SETTLE * LANES, t, record & (cang <= cos1), nz)
+    _set(Z, mz + L.MT_ANG_LAST * LANES, cang, record, nz)
+    _max(Z, mz + L.MT_MAX_DF * LANES, df, record, nz)
+    _max(Z, mz + L.MT_MAX_ABS_DF_05 * LANES, abs(df), record & (t >= 0.5), nz)
+    _set(Z, mz + L.MT_ETAN_LAST * LANES, e_tan, record, nz)
     lost = record & (not f > 0.0)  # a NaN force is no evidence of contact
-    _set(Z, mz + L.MT_FIRST_LOST_T * LANES, t, lost & (Z[mz + L.MT_CONTACT_LOST * LANES] == 0.0))
-    _set(Z, mz + L.MT_CONTACT_LOST * LANES, 1.0, lost)
+    _set(Z, mz + L.MT_FIRST_LOST_T * LANES, t, lost & (Z[mz + L.MT_CONTACT_LOST * LANES] == 0.0), nz)
+    _set(Z, mz + L.MT_CONTACT_LOST * LANES, 1.0, lost, nz)
     old = Z[mz + L.MT_MIN_F * LANES]
-    Z[mz + L.MT_MIN_F * LANES] = f if record & (f < old) else old
-    _max(Z, mz + L.MT_MAX_ABS_U * LANES, u_abs, record & u_finite)
+    Z[mz + L.MT_MIN_F * LANES] = f if record & (f < old) else old + nz
+    _max(Z, mz + L.MT_MAX_ABS_U * LANES, u_abs, record & u_finite, nz)
     _add(Z, mz + L.MT_NONFINITE_U * LANES, record & (not u_finite))
     # numpy's power takes x ** -1.0 as 1 / x: so does loop.metrics_update, for mu = 1
     k_hat = (1.0 / abs(th0) if mu == 1.0 else abs(th0) ** (-mu)) if th0 > 0.0 else np.inf
-    _max(Z, mz + L.MT_MAX_KHAT * LANES, k_hat, record)
-    _set(Z, mz + L.MT_TH0_LAST * LANES, th0, record)
-    _set(Z, mz + L.MT_TH1_LAST * LANES, th1, record)
+    _max(Z, mz + L.MT_MAX_KHAT * LANES, k_hat, record, nz)
+    _set(Z, mz + L.MT_TH0_LAST * LANES, th0, record, nz)
+    _set(Z, mz + L.MT_TH1_LAST * LANES, th1, record, nz)
     _add(
         Z,
         mz + L.MT_NONFINITE_FMEAS * LANES,
@@ -503,6 +505,7 @@ def _plant_step(Z, b, hs, first, final, t_next, power):
     """One RK4 step of eq (3) over hs for lane b, the torque held (AnalyticPlant.advance); the
     first stage of the first step reuses the terms at the sample. After the ``final`` step, a
     non-finite or too fast joint state stops the lane as diverged at t_next."""
+    nz = keep_zero(hs)
     go = Z[Z_ALIVE * LANES + b] > 0.0
     x0, x1 = Z[Z_Q1 * LANES + b], Z[Z_Q2 * LANES + b]
     x2, x3 = Z[Z_QD1 * LANES + b], Z[Z_QD2 * LANES + b]
@@ -526,43 +529,55 @@ def _plant_step(Z, b, hs, first, final, t_next, power):
     x1 = x1 + w6 * (k11 + 2.0 * k21 + 2.0 * k31 + y3)
     x2 = x2 + w6 * (k12 + 2.0 * k22 + 2.0 * k32 + a0)
     x3 = x3 + w6 * (k13 + 2.0 * k23 + 2.0 * k33 + a1)
-    _set(Z, Z_Q1 * LANES + b, x0, go)
-    _set(Z, Z_Q2 * LANES + b, x1, go)
-    _set(Z, Z_QD1 * LANES + b, x2, go)
-    _set(Z, Z_QD2 * LANES + b, x3, go)
+    _set(Z, Z_Q1 * LANES + b, x0, go, nz)
+    _set(Z, Z_Q2 * LANES + b, x1, go, nz)
+    _set(Z, Z_QD1 * LANES + b, x2, go, nz)
+    _set(Z, Z_QD2 * LANES + b, x3, go, nz)
     vmax = Z[P_VMAX * LANES + b]
     ok = _finite(x0) & _finite(x1) & _finite(x2) & _finite(x3) & (abs(x2) < vmax) & (abs(x3) < vmax)
     diverged = go & final & (not ok)
-    _set(Z, Z_OUTCOME * LANES + b, float(L.OUT_DIVERGED), diverged)
-    _set(Z, Z_TSTOP * LANES + b, t_next, diverged)
-    _set(Z, Z_ALIVE * LANES + b, 0.0, diverged)
+    _set(Z, Z_OUTCOME * LANES + b, float(L.OUT_DIVERGED), diverged, nz)
+    _set(Z, Z_TSTOP * LANES + b, t_next, diverged, nz)
+    _set(Z, Z_ALIVE * LANES + b, 0.0, diverged, nz)
 
 
 @njit(inline="always")
-def _ring(Z, b, ring0):
+def _ring(Z, b, ring0, nz):
     """The sample's (t, f - f_d, f_d, cos angle, e_tan) into its ring row at ring0 (a loop of its
     own: an offset known only at run time makes LLVM check overlaps, too many in the big loop)."""
     rec = Z[Z_REC * LANES + b] > 0.0
     i = np.uint64(ring0 + b)  # unsigned: no negative-index wraparound
-    _set(Z, i, Z[Z_RT * LANES + b], rec)
-    _set(Z, i + np.uint64(LANES), Z[Z_RDF * LANES + b], rec)
-    _set(Z, i + np.uint64(2 * LANES), Z[Z_RFD * LANES + b], rec)
-    _set(Z, i + np.uint64(3 * LANES), Z[Z_RANG * LANES + b], rec)
-    _set(Z, i + np.uint64(4 * LANES), Z[Z_RET * LANES + b], rec)
+    _set(Z, i, Z[Z_RT * LANES + b], rec, nz)
+    _set(Z, i + np.uint64(LANES), Z[Z_RDF * LANES + b], rec, nz)
+    _set(Z, i + np.uint64(2 * LANES), Z[Z_RFD * LANES + b], rec, nz)
+    _set(Z, i + np.uint64(3 * LANES), Z[Z_RANG * LANES + b], rec, nz)
+    _set(Z, i + np.uint64(4 * LANES), Z[Z_RET * LANES + b], rec, nz)
+
+
+@njit(inline="always", error_model="numpy")
+def keep_zero(x):
+    """-0.0 for a finite x, as a value LLVM cannot fold: old + keep_zero(x) is old bit for bit
+    (-0.0 and NaN included) but no longer the load itself. LLVM's x86 back end turns
+    ``A[i] = v if cond else A[i]`` into a masked store, which costs this processor (AMD Zen 3)
+    about four times what an add, a blend and a plain store cost; :func:`_set` and :func:`_max`
+    take the old value through it."""
+    return -(x - x)
 
 
 @njit(error_model="numpy")
-def _set(A, i, v, cond):
-    """A[i] = v where cond: the old value loaded first, the store a select (no branch)."""
+def _set(A, i, v, cond, nz):
+    """A[i] = v where cond: the old value loaded first, the store a select (no branch). nz:
+    :func:`keep_zero` of a finite value of the caller's, so that the store stays a plain one."""
     old = A[i]
-    A[i] = v if cond else old
+    A[i] = v if cond else old + nz
 
 
 @njit(error_model="numpy")
-def _max(A, i, v, cond):
-    """A[i] = v where cond and v > A[i] (NaN never wins, as the loop's ``if v > A[i]``)."""
+def _max(A, i, v, cond, nz):
+    """A[i] = v where cond and v > A[i] (NaN never wins, as the loop's ``if v > A[i]``); nz as
+    for :func:`_set`."""
     old = A[i]
-    A[i] = v if cond & (v > old) else old
+    A[i] = v if cond & (v > old) else old + nz
 
 
 @njit(error_model="numpy")
@@ -592,7 +607,7 @@ def period_loop(control, plant_step, ref_row, refs_row, channels, ring_row):
                 control(Z, b, t, dt, cos1, last, power)
             ring0 = (ring_row + (k % window) * L.RING_COLS) * LANES
             for b in range(LANES):
-                _ring(Z, b, ring0)
+                _ring(Z, b, ring0, keep_zero(dt))
             if last:
                 break
             hs = h / substeps

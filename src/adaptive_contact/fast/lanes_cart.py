@@ -135,6 +135,7 @@ def _control(Z, b, t, dt, cos1, last, power):
     """The sample at time t of lane b: measure, control, fold the row into the metrics, leave
     the limited torque for :func:`_plant_step`. The arithmetic of loop.closed_loop for the
     problems this loop covers; a stopped lane (Z_ALIVE = 0) keeps its state."""
+    nz = Ln.keep_zero(dt)
     alive = Z[Ln.Z_ALIVE * LANES + b] > 0.0
     q1, q2, q3 = _row(Z, C_Q1, b), _row(Z, C_Q2, b), _row(Z, C_Q3, b)
     qd1, qd2, qd3 = _row(Z, C_QD1, b), _row(Z, C_QD2, b), _row(Z, C_QD3, b)
@@ -231,14 +232,15 @@ def _control(Z, b, t, dt, cos1, last, power):
         & _finite(qd3)
         & _finite(nh2)
     )
-    Ln.fold(Z, b, record, t, f, fd, df, e_tan, cang, V, u_abs, u_finite, (th0, th1), mu, f, finite, cos1, 0)
-    _set(Z, Ln.Z_TSTOP * LANES + b, t, record & last)
-    _set(Z, C_TH0 * LANES + b, th0_n, record)
-    _set(Z, C_TH1 * LANES + b, th1_n, record)
-    _set(Z, C_NH0 * LANES + b, nh0_n, record)
-    _set(Z, C_NH1 * LANES + b, nh1_n, record)
-    _set(Z, C_NH2 * LANES + b, nh2_n, record)
-    _set(Z, C_DF * LANES + b, dF_n, record)
+    th = (th0, th1)
+    Ln.fold(Z, b, record, t, f, fd, df, e_tan, cang, V, u_abs, u_finite, th, mu, f, finite, cos1, 0, nz)
+    _set(Z, Ln.Z_TSTOP * LANES + b, t, record & last, nz)
+    _set(Z, C_TH0 * LANES + b, th0_n, record, nz)
+    _set(Z, C_TH1 * LANES + b, th1_n, record, nz)
+    _set(Z, C_NH0 * LANES + b, nh0_n, record, nz)
+    _set(Z, C_NH1 * LANES + b, nh1_n, record, nz)
+    _set(Z, C_NH2 * LANES + b, nh2_n, record, nz)
+    _set(Z, C_DF * LANES + b, dF_n, record, nz)
     # The torque the plant gets (plants.sensors.Saturated).
     tau0, tau1, tau2 = _row(Z, C_TAU0, b), _row(Z, C_TAU1, b), _row(Z, C_TAU2, b)
     Z[C_UA1 * LANES + b] = tau0 if u1 > tau0 else (-tau0 if u1 < -tau0 else u1)
@@ -251,6 +253,7 @@ def _plant_step(Z, b, hs, first, final, t_next, power):
     """One RK4 step of eq (3) over hs for lane b, the torque held (AnalyticPlant.advance; its
     first stage recomputes the sample's terms, which cost nothing here, so ``first`` is unused).
     After the ``final`` step, a non-finite or too fast joint state stops the lane as diverged."""
+    nz = Ln.keep_zero(hs)
     go = Z[Ln.Z_ALIVE * LANES + b] > 0.0
     x0, x1, x2 = _row(Z, C_Q1, b), _row(Z, C_Q2, b), _row(Z, C_Q3, b)
     x3, x4, x5 = _row(Z, C_QD1, b), _row(Z, C_QD2, b), _row(Z, C_QD3, b)
@@ -276,19 +279,19 @@ def _plant_step(Z, b, hs, first, final, t_next, power):
     x3 = x3 + w6 * (k13 + 2.0 * k23 + 2.0 * k33 + a0)
     x4 = x4 + w6 * (k14 + 2.0 * k24 + 2.0 * k34 + a1)
     x5 = x5 + w6 * (k15 + 2.0 * k25 + 2.0 * k35 + a2)
-    _set(Z, C_Q1 * LANES + b, x0, go)
-    _set(Z, C_Q2 * LANES + b, x1, go)
-    _set(Z, C_Q3 * LANES + b, x2, go)
-    _set(Z, C_QD1 * LANES + b, x3, go)
-    _set(Z, C_QD2 * LANES + b, x4, go)
-    _set(Z, C_QD3 * LANES + b, x5, go)
+    _set(Z, C_Q1 * LANES + b, x0, go, nz)
+    _set(Z, C_Q2 * LANES + b, x1, go, nz)
+    _set(Z, C_Q3 * LANES + b, x2, go, nz)
+    _set(Z, C_QD1 * LANES + b, x3, go, nz)
+    _set(Z, C_QD2 * LANES + b, x4, go, nz)
+    _set(Z, C_QD3 * LANES + b, x5, go, nz)
     vmax = _row(Z, C_VMAX, b)
     ok = _finite(x0) & _finite(x1) & _finite(x2) & _finite(x3) & _finite(x4) & _finite(x5)
     ok = ok & (abs(x3) < vmax) & (abs(x4) < vmax) & (abs(x5) < vmax)
     diverged = go & final & (not ok)
-    _set(Z, Ln.Z_OUTCOME * LANES + b, float(L.OUT_DIVERGED), diverged)
-    _set(Z, Ln.Z_TSTOP * LANES + b, t_next, diverged)
-    _set(Z, Ln.Z_ALIVE * LANES + b, 0.0, diverged)
+    _set(Z, Ln.Z_OUTCOME * LANES + b, float(L.OUT_DIVERGED), diverged, nz)
+    _set(Z, Ln.Z_TSTOP * LANES + b, t_next, diverged, nz)
+    _set(Z, Ln.Z_ALIVE * LANES + b, 0.0, diverged, nz)
 
 
 # lanes' period loop on this module's lanes and rows (nterms: the most reference terms a channel

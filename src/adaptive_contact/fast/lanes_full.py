@@ -229,6 +229,7 @@ def _control(Z, b, dt, duration, cos1, delay, power):
     defences, the Euler update, the record folded into the metrics; the torque the plant gets
     and the terms and surface its first stage reuses. loop.closed_loop's arithmetic; every store
     a select on the lane being alive."""
+    nz = Ln.keep_zero(dt)
     alive = Z[Ln.Z_ALIVE * LANES + b] > 0.0
     t = Z[F_T * LANES + b]
     q1, q2 = Z[Ln.Z_Q1 * LANES + b], Z[Ln.Z_Q2 * LANES + b]
@@ -462,38 +463,39 @@ def _control(Z, b, dt, duration, cos1, delay, power):
         finite,
         cos1,
         code,
+        nz,
     )
-    _set(Z, Ln.Z_OUTCOME * LANES + b, float(L.OUT_SINGULAR), stop)
-    _set(Z, Ln.Z_JM * LANES + b, jm, stop)
-    _set(Z, Ln.Z_QS1 * LANES + b, qm1, stop)
-    _set(Z, Ln.Z_QS2 * LANES + b, qm2, stop)
-    _set(Z, Ln.Z_TSTOP * LANES + b, t, stop)
+    _set(Z, Ln.Z_OUTCOME * LANES + b, float(L.OUT_SINGULAR), stop, nz)
+    _set(Z, Ln.Z_JM * LANES + b, jm, stop, nz)
+    _set(Z, Ln.Z_QS1 * LANES + b, qm1, stop, nz)
+    _set(Z, Ln.Z_QS2 * LANES + b, qm2, stop, nz)
+    _set(Z, Ln.Z_TSTOP * LANES + b, t, stop, nz)
     last = t >= duration - 1e-9
     done = record & last
-    _set(Z, Ln.Z_TSTOP * LANES + b, t, done)
-    _set(Z, Ln.Z_ALIVE * LANES + b, 0.0, stop | done)
-    _set(Z, Ln.Z_TH0 * LANES + b, th0_n, record)
-    _set(Z, Ln.Z_TH1 * LANES + b, th1_n, record)
-    _set(Z, Ln.Z_NH0 * LANES + b, nh0_n, record)
-    _set(Z, Ln.Z_NH1 * LANES + b, nh1_n, record)
-    _set(Z, Ln.Z_DF * LANES + b, dF_n, record)
+    _set(Z, Ln.Z_TSTOP * LANES + b, t, done, nz)
+    _set(Z, Ln.Z_ALIVE * LANES + b, 0.0, stop | done, nz)
+    _set(Z, Ln.Z_TH0 * LANES + b, th0_n, record, nz)
+    _set(Z, Ln.Z_TH1 * LANES + b, th1_n, record, nz)
+    _set(Z, Ln.Z_NH0 * LANES + b, nh0_n, record, nz)
+    _set(Z, Ln.Z_NH1 * LANES + b, nh1_n, record, nz)
+    _set(Z, Ln.Z_DF * LANES + b, dF_n, record, nz)
     # the supervisor's memory (written only for the supervised controller that recorded)
     keep = record & sup
-    _set(Z, so + sf.S_FFILT * LANES, ffilt, keep)
-    _set(Z, so + sf.S_FLAST * LANES, flast, keep)
-    _set(Z, so + sf.S_INVALID * LANES, invalid, keep)
-    _set(Z, so + sf.S_VALID * LANES, valid, keep)
-    _set(Z, so + sf.S_LOST_T * LANES, lost_t, keep)
-    _set(Z, so + sf.S_MODE * LANES, mode, keep)
-    _set(Z, so + sf.S_ENGAGE * LANES, engage, keep)
-    _set(Z, so + sf.S_FAULT * LANES, fault, keep)
-    _set(Z, so + sf.S_INIT * LANES, 1.0, keep)
-    _set(Z, so + sf.S_APP_NEW * LANES, app_new, keep)
-    _set(Z, so + sf.S_APP_REF * LANES, app_ref, keep)
-    _set(Z, F_QL1 * LANES + b, ql1, keep)
-    _set(Z, F_QL2 * LANES + b, ql2, keep)
-    _set(Z, F_QDL1 * LANES + b, qdl1, keep)
-    _set(Z, F_QDL2 * LANES + b, qdl2, keep)
+    _set(Z, so + sf.S_FFILT * LANES, ffilt, keep, nz)
+    _set(Z, so + sf.S_FLAST * LANES, flast, keep, nz)
+    _set(Z, so + sf.S_INVALID * LANES, invalid, keep, nz)
+    _set(Z, so + sf.S_VALID * LANES, valid, keep, nz)
+    _set(Z, so + sf.S_LOST_T * LANES, lost_t, keep, nz)
+    _set(Z, so + sf.S_MODE * LANES, mode, keep, nz)
+    _set(Z, so + sf.S_ENGAGE * LANES, engage, keep, nz)
+    _set(Z, so + sf.S_FAULT * LANES, fault, keep, nz)
+    _set(Z, so + sf.S_INIT * LANES, 1.0, keep, nz)
+    _set(Z, so + sf.S_APP_NEW * LANES, app_new, keep, nz)
+    _set(Z, so + sf.S_APP_REF * LANES, app_ref, keep, nz)
+    _set(Z, F_QL1 * LANES + b, ql1, keep, nz)
+    _set(Z, F_QL2 * LANES + b, ql2, keep, nz)
+    _set(Z, F_QDL1 * LANES + b, qdl1, keep, nz)
+    _set(Z, F_QDL2 * LANES + b, qdl2, keep, nz)
     # The torque the plant gets (plants.sensors.Saturated), the terms its first stage reuses
     # (and the surface, still in its rows).
     tau0, tau1 = Z[Ln.P_TAU0 * LANES + b], Z[Ln.P_TAU1 * LANES + b]
@@ -512,6 +514,7 @@ def _plant_stage(Z, b, stage, reuse, final, substeps, k, dt, power):
     + k4; after the fourth stage the state advances, and after the last step the lane's clock
     (loop.closed_loop's rule) and the divergence test. The stages are one loop over the lanes
     each, so that each kernel here is inlined once (numba copies what it inlines)."""
+    nz = Ln.keep_zero(dt)
     go = Z[Ln.Z_ALIVE * LANES + b] > 0.0
     t, h = Z[F_T * LANES + b], Z[F_H * LANES + b]
     hs = h / substeps
@@ -543,18 +546,18 @@ def _plant_stage(Z, b, stage, reuse, final, substeps, k, dt, power):
     adv = go & (stage == 3)
     w6 = hs / 6.0
     n0, n1, n2, n3 = x0 + w6 * acc0, x1 + w6 * acc1, x2 + w6 * acc2, x3 + w6 * acc3
-    _set(Z, Ln.Z_Q1 * LANES + b, n0, adv)
-    _set(Z, Ln.Z_Q2 * LANES + b, n1, adv)
-    _set(Z, Ln.Z_QD1 * LANES + b, n2, adv)
-    _set(Z, Ln.Z_QD2 * LANES + b, n3, adv)
+    _set(Z, Ln.Z_Q1 * LANES + b, n0, adv, nz)
+    _set(Z, Ln.Z_Q2 * LANES + b, n1, adv, nz)
+    _set(Z, Ln.Z_QD1 * LANES + b, n2, adv, nz)
+    _set(Z, Ln.Z_QD2 * LANES + b, n3, adv, nz)
     t_next = (k + 1) * dt if (Z[F_JIT * LANES + b] == 0.0) & (h == dt) else t + h
-    _set(Z, F_T * LANES + b, t_next, adv & final)
+    _set(Z, F_T * LANES + b, t_next, adv & final, nz)
     vmax = Z[Ln.P_VMAX * LANES + b]
     ok = _finite(n0) & _finite(n1) & _finite(n2) & _finite(n3) & (abs(n2) < vmax) & (abs(n3) < vmax)
     diverged = adv & final & (not ok)
-    _set(Z, Ln.Z_OUTCOME * LANES + b, float(L.OUT_DIVERGED), diverged)
-    _set(Z, Ln.Z_TSTOP * LANES + b, t_next, diverged)
-    _set(Z, Ln.Z_ALIVE * LANES + b, 0.0, diverged)
+    _set(Z, Ln.Z_OUTCOME * LANES + b, float(L.OUT_DIVERGED), diverged, nz)
+    _set(Z, Ln.Z_TSTOP * LANES + b, t_next, diverged, nz)
+    _set(Z, Ln.Z_ALIVE * LANES + b, 0.0, diverged, nz)
 
 
 @njit(cache=True, nogil=True, error_model="numpy", _nrt=False)
@@ -640,7 +643,7 @@ def run_block(Z, S, FR, PR, scr, dt, duration, substeps, window, cos1, delay, sh
             _control(Z, b, dt, duration, cos1, later, power)
         ring0 = (N_ROWS + (k % window) * L.RING_COLS) * LANES
         for b in range(LANES):
-            Ln._ring(Z, b, ring0)
+            Ln._ring(Z, b, ring0, Ln.keep_zero(dt))
         if delay > 0:
             wr = (d0 + k % dl) * LANES
             for b in range(LANES):
