@@ -501,20 +501,17 @@ def fold(
 
 
 @njit(inline="always", error_model="numpy")
-def _plant_step(Z, b, hs, first, final, t_next, power):
+def _plant_step(Z, b, hs, final, t_next, power):
     """One RK4 step of eq (3) over hs for lane b, the torque held (AnalyticPlant.advance); the
-    first stage of the first step reuses the terms at the sample. After the ``final`` step, a
-    non-finite or too fast joint state stops the lane as diverged at t_next."""
+    first stage takes the terms at the step's start from the Z_TERMS rows (the sample's, which
+    :func:`_control` left, or :func:`_state_terms`'). After the ``final`` step, a non-finite or
+    too fast joint state stops the lane as diverged at t_next."""
     nz = keep_zero(hs)
     go = Z[Z_ALIVE * LANES + b] > 0.0
     x0, x1 = Z[Z_Q1 * LANES + b], Z[Z_Q2 * LANES + b]
     x2, x3 = Z[Z_QD1 * LANES + b], Z[Z_QD2 * LANES + b]
     ua1, ua2 = Z[Z_UA1 * LANES + b], Z[Z_UA2 * LANES + b]
-    if first:
-        T = load_terms(Z, b)
-        a0, a1 = _accel(Z, b, T, x2, x3, ua1, ua2, power)
-    else:
-        a0, a1 = _accel(Z, b, _terms(Z, b, x0, x1, x2, x3), x2, x3, ua1, ua2, power)
+    a0, a1 = _accel(Z, b, load_terms(Z, b), x2, x3, ua1, ua2, power)
     k10, k11, k12, k13 = x2, x3, a0, a1
     y0, y1, y2, y3 = x0 + 0.5 * hs * k10, x1 + 0.5 * hs * k11, x2 + 0.5 * hs * k12, x3 + 0.5 * hs * k13
     a0, a1 = _accel(Z, b, _terms(Z, b, y0, y1, y2, y3), y2, y3, ua1, ua2, power)
@@ -539,6 +536,15 @@ def _plant_step(Z, b, hs, first, final, t_next, power):
     _set(Z, Z_OUTCOME * LANES + b, float(L.OUT_DIVERGED), diverged, nz)
     _set(Z, Z_TSTOP * LANES + b, t_next, diverged, nz)
     _set(Z, Z_ALIVE * LANES + b, 0.0, diverged, nz)
+
+
+@njit(inline="always", error_model="numpy")
+def _state_terms(Z, b):
+    """The terms at lane b's state into the Z_TERMS rows, for the first stage of a step after
+    the first. (Computed in a loop of their own: with a flag choosing between these and the
+    sample's terms inside the step, LLVM computed both and blended them.)"""
+    q1, q2 = Z[Z_Q1 * LANES + b], Z[Z_Q2 * LANES + b]
+    store_terms(Z, b, _terms(Z, b, q1, q2, Z[Z_QD1 * LANES + b], Z[Z_QD2 * LANES + b]))
 
 
 @njit(inline="always")
@@ -587,13 +593,14 @@ def _add(A, i, cond):
     A[i] = A[i] + (1.0 if cond else 0.0)
 
 
-def period_loop(control, plant_step, ref_row, refs_row, channels, ring_row):
+def period_loop(control, plant_step, ref_row, refs_row, channels, ring_row, store_state_terms):
     """The period loop of a plain block, for the lane functions of a loop: ``control(Z, b, t,
-    dt, cos1, last, power)`` makes lane b's sample, ``plant_step(Z, b, hs, first, final, t_next,
-    power)`` one RK4 step; the references' terms start at row ref_row (``channels`` channels),
-    their values go to refs_row, the ring starts at ring_row. Returns ``run(Z, dt, duration,
-    substeps, window, cos1, nterms, power)``, to be inlined (numba takes the functions and rows
-    as constants)."""
+    dt, cos1, last, power)`` makes lane b's sample and leaves the terms at it for the first
+    stage, ``store_state_terms(Z, b)`` leaves them at the state before a later step,
+    ``plant_step(Z, b, hs, final, t_next, power)`` makes one RK4 step; the references' terms
+    start at row ref_row (``channels`` channels), their values go to refs_row, the ring starts
+    at ring_row. Returns ``run(Z, dt, duration, substeps, window, cos1, nterms, power)``, to be
+    inlined (numba takes the functions and rows as constants)."""
 
     @njit(inline="always", error_model="numpy")
     def run(Z, dt, duration, substeps, window, cos1, nterms, power):
@@ -613,8 +620,11 @@ def period_loop(control, plant_step, ref_row, refs_row, channels, ring_row):
             hs = h / substeps
             t_next = (k + 1) * dt if h == dt else t + h  # a clipped last period ends at the duration
             for step in range(substeps):
+                if step > 0:  # the terms at the step's start, for its first stage
+                    for b in range(LANES):
+                        store_state_terms(Z, b)
                 for b in range(LANES):
-                    plant_step(Z, b, hs, step == 0, step == substeps - 1, t_next, power)
+                    plant_step(Z, b, hs, step == substeps - 1, t_next, power)
             k += 1
             t = t_next
             if k % 64 == 0:  # every lane stopped early: nothing left to run
@@ -634,7 +644,7 @@ def period_loop(control, plant_step, ref_row, refs_row, channels, ring_row):
 # a channel of the block has. ``power`` (a constant in each caller): some lane has a force-law
 # exponent mu != 1, so the loops call pow; without it mu = 1 is folded in and the loops hold no
 # call. Returns the periods run.
-_run = period_loop(_control, _plant_step, P_REF, Z_REFS, 3, N_ROWS)
+_run = period_loop(_control, _plant_step, P_REF, Z_REFS, 3, N_ROWS, _state_terms)
 
 
 @njit(cache=True, nogil=True, error_model="numpy", _nrt=False, fastmath={"contract"})

@@ -249,10 +249,10 @@ def _control(Z, b, t, dt, cos1, last, power):
 
 
 @njit(inline="always", error_model="numpy")
-def _plant_step(Z, b, hs, first, final, t_next, power):
+def _plant_step(Z, b, hs, final, t_next, power):
     """One RK4 step of eq (3) over hs for lane b, the torque held (AnalyticPlant.advance; its
-    first stage recomputes the sample's terms, which cost nothing here, so ``first`` is unused).
-    After the ``final`` step, a non-finite or too fast joint state stops the lane as diverged."""
+    first stage recomputes the sample's terms, which cost nothing here). After the ``final``
+    step, a non-finite or too fast joint state stops the lane as diverged."""
     nz = Ln.keep_zero(hs)
     go = Z[Ln.Z_ALIVE * LANES + b] > 0.0
     x0, x1, x2 = _row(Z, C_Q1, b), _row(Z, C_Q2, b), _row(Z, C_Q3, b)
@@ -296,7 +296,12 @@ def _plant_step(Z, b, hs, first, final, t_next, power):
 
 # lanes' period loop on this module's lanes and rows (nterms: the most reference terms a channel
 # of the block has). Returns the periods run.
-_run = Ln.period_loop(_control, _plant_step, C_REF, C_REFS, N_CHANNELS, N_ROWS)
+@njit(inline="always")
+def _no_terms(Z, b):
+    """Nothing: the Cartesian robot's terms are recomputed in each stage (see _plant_step)."""
+
+
+_run = Ln.period_loop(_control, _plant_step, C_REF, C_REFS, N_CHANNELS, N_ROWS, _no_terms)
 
 
 @njit(cache=True, nogil=True, error_model="numpy", _nrt=False, fastmath={"contract"})

@@ -505,11 +505,33 @@ def _control(Z, b, dt, duration, cos1, delay, power):
 
 
 @njit(inline="always", error_model="numpy")
-def _plant_stage(Z, b, stage, reuse, final, substeps, k, dt, power):
+def _stage_point(Z, b, stage, hs):
+    """Lane b's state at RK4 stage ``stage`` of a step over hs: x for the first, x + c k of the
+    stage before for the others (loop.rk4_advance)."""
+    x0, x1 = Z[Ln.Z_Q1 * LANES + b], Z[Ln.Z_Q2 * LANES + b]
+    x2, x3 = Z[Ln.Z_QD1 * LANES + b], Z[Ln.Z_QD2 * LANES + b]
+    ko = F_K0 * LANES + b
+    kp0, kp1, kp2, kp3 = Z[ko], Z[ko + LANES], Z[ko + 2 * LANES], Z[ko + 3 * LANES]
+    c = hs if stage == 3 else 0.5 * hs
+    return (x0, x1, x2, x3) if stage == 0 else (x0 + c * kp0, x1 + c * kp1, x2 + c * kp2, x3 + c * kp3)
+
+
+@njit(inline="always", error_model="numpy")
+def _stage_terms(Z, b, stage, substeps):
+    """The robot terms at lane b's stage point into the Z_TERMS rows, for :func:`_plant_stage`
+    (every stage but the first of the first step, which takes the sample's). A loop of its own:
+    with a flag choosing between these and the sample's terms inside the stage, LLVM computed
+    both and blended them."""
+    y0, y1, y2, y3 = _stage_point(Z, b, stage, Z[F_H * LANES + b] / substeps)
+    store_terms(Z, b, _terms(Z, b, y0, y1, y2, y3))
+
+
+@njit(inline="always", error_model="numpy")
+def _plant_stage(Z, b, stage, final, substeps, k, dt, power):
     """One stage of one RK4 step of eq (3) over hs = h / substeps for lane b
-    (loop.rk4_advance: the surface and stiffness at the stage's time, which the stage's surface
-    pass left in the rows; the first stage of the first step reuses the sample's terms and
-    surface). The stage derivative goes into the K
+    (loop.rk4_advance: the robot terms at the stage point from the Z_TERMS rows, the surface and
+    stiffness at the stage's time, which the stage's surface pass left in the rows; the first
+    stage of the first step reuses the sample's terms and surface). The stage derivative goes into the K
     rows for the next stage, and into the ACC rows in rk4_advance's order ((k1 + 2 k2) + 2 k3)
     + k4; after the fourth stage the state advances, and after the last step the lane's clock
     (loop.closed_loop's rule) and the divergence test. The stages are one loop over the lanes
@@ -522,15 +544,8 @@ def _plant_stage(Z, b, stage, reuse, final, substeps, k, dt, power):
     x2, x3 = Z[Ln.Z_QD1 * LANES + b], Z[Ln.Z_QD2 * LANES + b]
     ua1, ua2 = Z[Ln.Z_UA1 * LANES + b], Z[Ln.Z_UA2 * LANES + b]
     ko = F_K0 * LANES + b
-    kp0, kp1, kp2, kp3 = Z[ko], Z[ko + LANES], Z[ko + 2 * LANES], Z[ko + 3 * LANES]
-    c = hs if stage == 3 else 0.5 * hs
-    y0, y1, y2, y3 = (
-        (x0, x1, x2, x3) if stage == 0 else (x0 + c * kp0, x1 + c * kp1, x2 + c * kp2, x3 + c * kp3)
-    )
-    if reuse:  # (a loop-invariant flag, so that LLVM takes the branch out of the lane loop)
-        T = load_terms(Z, b)
-    else:
-        T = _terms(Z, b, y0, y1, y2, y3)[:14]
+    y0, y1, y2, y3 = _stage_point(Z, b, stage, hs)
+    T = load_terms(Z, b)
     sn0, sn1, sp0, sp1, sk, _ = _surface_rows(Z, b)  # at the stage's time (its surface pass)
     a0, a1 = accel_at(Z, b, T, y2, y3, ua1, ua2, sn0, sn1, sp0, sp1, sk, power)
     Z[ko], Z[ko + LANES], Z[ko + 2 * LANES], Z[ko + 3 * LANES] = y2, y3, a0, a1
@@ -660,8 +675,11 @@ def run_block(Z, S, FR, PR, scr, dt, duration, substeps, window, cos1, delay, sh
                 if events and not reuse:  # (the first stage's surface is the sample's)
                     for b in range(LANES):
                         _surface_into(Z, b, _stage_time(Z, b, step, stage, substeps))
+                if not reuse:  # (the first stage's terms are the sample's)
+                    for b in range(LANES):
+                        _stage_terms(Z, b, stage, substeps)
                 for b in range(LANES):
-                    _plant_stage(Z, b, stage, reuse, final, substeps, k, dt, power)
+                    _plant_stage(Z, b, stage, final, substeps, k, dt, power)
         k += 1
     return k + 1
 
