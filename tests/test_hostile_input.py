@@ -120,6 +120,15 @@ def test_work_past_the_bounds_is_refused_before_it_starts(overrides, says):
     assert says in one_line_error("noisy-sensor" if "sensors" in str(overrides) else "paper", overrides)
 
 
+@pytest.mark.parametrize("rate", [float("inf"), float("nan"), 5e-324, 0.0, -1.0])
+def test_a_sampled_mode_needs_a_finite_rate_with_a_finite_period(rate):
+    """From Python as from a scenario file: an infinite rate (dt = 0, a loop that never
+    advances) or one whose period overflows (dt = inf) is refused, saying what to give."""
+    with pytest.raises(ValueError, match="rate_hz must be a finite number > 0 whose period"):
+        SampledData(rate)
+    assert SampledData(1e6).dt == 1e-6
+
+
 def test_a_run_states_its_cost_and_refuses_past_the_memory_bound():
     setup = build(load_scenario("paper", {"simulation.mode": "sampled", "simulation.duration": 10.0}))
     c = cost.estimate(setup)

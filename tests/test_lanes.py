@@ -349,29 +349,30 @@ def test_sincos_at_the_quadrant_boundaries():
 
 def test_a_conditional_store_keeps_the_old_value_bit_for_bit():
     """The lanes' selects (lanes._set, lanes._max) take a kept value through keep_zero; where the
-    condition is false the old value stays, bits and all: -0.0, NaN payloads, infinities and
-    subnormals included, whatever finite value keep_zero is made from."""
+    condition is false the old value stays, bits and all: -0.0, quiet NaN payloads, infinities
+    and subnormals included, whatever finite value keep_zero is made from."""
     from numba import njit
 
     @njit(error_model="numpy")
-    def store(A, v, cond, source):
+    def store(A, v, cond, source, use_max):
         nz = lanes.keep_zero(source)
         for i in range(A.size):
-            if i % 2:
-                lanes._set(A, i, v, cond, nz)
-            else:
+            if use_max:
                 lanes._max(A, i, v, cond, nz)
+            else:
+                lanes._set(A, i, v, cond, nz)
 
     nan_payload = np.frombuffer(np.uint64(0x7FF8_0000_DEAD_BEEF).tobytes(), dtype=np.float64)[0]
-    old = np.array([-0.0, 0.0, np.nan, nan_payload, -np.inf, np.inf, 5e-324, -2.5e-310, 1.0, -7.0] * 2)
-    for source in (1e-3, -3.0, 0.0, 1e300):
+    old = np.array([-0.0, 0.0, np.nan, nan_payload, -np.inf, np.inf, 5e-324, -2.5e-310, 1.0, -7.0])
+    for use_max in (False, True):
+        for source in (1e-3, -3.0, 0.0, 1e300):
+            A = old.copy()
+            store(A, 99.0, False, source, use_max)
+            assert A.tobytes() == old.tobytes(), (use_max, source)
         A = old.copy()
-        store(A, 99.0, False, source)
-        assert A.tobytes() == old.tobytes()
-    A = old.copy()
-    store(A, 99.0, True, 1e-3)
-    assert np.all(A[1::2] == 99.0)  # _set stores v; _max stores v only where it is larger
-    np.testing.assert_array_equal(A[::2], np.where(99.0 > old[::2], 99.0, old[::2]))
+        store(A, 99.0, True, 1e-3, use_max)  # _set stores v; _max only where it is larger
+        expected = np.where(99.0 > old, 99.0, old) if use_max else np.full_like(old, 99.0)
+        assert A.tobytes() == expected.tobytes(), use_max
 
 
 def test_settle_cosine_is_the_one_degree_threshold_of_the_angle():

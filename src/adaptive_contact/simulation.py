@@ -56,8 +56,13 @@ class SampledData:
     name = "sampled"
 
     def __post_init__(self):
-        if not self.rate_hz > 0:
-            raise ValueError(f"rate_hz must be > 0, got {self.rate_hz}")
+        # a finite rate whose period is finite too: rate_hz = inf would make dt = 0 (a loop that
+        # never advances), a subnormal rate dt = inf
+        if not (self.rate_hz > 0 and np.isfinite(self.rate_hz) and np.isfinite(1.0 / self.rate_hz)):
+            raise ValueError(
+                f"rate_hz must be a finite number > 0 whose period 1/rate_hz is finite "
+                f"(a control rate in Hz, such as 1000), got {self.rate_hz}"
+            )
         if not 0 <= self.jitter < 1:
             raise ValueError(f"jitter must be in [0, 1) of the period, got {self.jitter}")
 

@@ -563,7 +563,8 @@ def _ring(Z, b, ring0, nz):
 @njit(inline="always", error_model="numpy")
 def keep_zero(x):
     """-0.0 for a finite x, as a value LLVM cannot fold: old + keep_zero(x) is old bit for bit
-    (-0.0 and NaN included) but no longer the load itself. LLVM's x86 back end turns
+    (-0.0, quiet NaNs and their payloads included; x86 quiets a signalling NaN, which no
+    arithmetic makes) but no longer the load itself. LLVM's x86 back end turns
     ``A[i] = v if cond else A[i]`` into a masked store, which costs this processor (AMD Zen 3)
     about four times what an add, a blend and a plain store cost; :func:`_set` and :func:`_max`
     take the old value through it."""
