@@ -178,13 +178,46 @@ def test_minimum_jerk_and_piecewise_references_equal_the_per_run_loop_and_the_re
     assert np.max(np.abs(fast.f - slow.f)) < 1e-9
 
 
+MU_FAULTS = [
+    {"sensors.force.noise_std": 0.2, "sensors.seed": 3},
+    {"sensors.force.delay_samples": 2, "safety.force_filter_hz": 25.0},
+    {"safety.tau_max": 4.0, "sensors.force.bias": 0.3},
+    {
+        "surface.events": [
+            {"type": "stiffness", "time": 0.3, "stiffness": 3e3},
+            {"type": "stiffness", "time": 0.8, "stiffness": 2e4},
+        ],
+        "safety.blend_time": 0.02,
+    },
+    {"surface.events": [{"type": "rotation", "start": 0.2, "duration": 0.6, "rate_deg_s": -6.0}]},
+    {"simulation.jitter": 0.1, "simulation.seed": 4, "sensors.force.noise_std": 0.05},
+]
+
+
+@pytest.mark.parametrize("mu", [1.5, 0.8])
+def test_a_force_law_exponent_beyond_one_runs_in_the_lanes_with_every_fault(mu):
+    """mu != 1 in the plant's contact and in the law, with sensors, the supervisor, events and
+    jitter: one block of lanes_full's pow loop, equal to the per-run loop."""
+    law_mu = {"contact.exponent": mu, "controller.mu": mu}
+    setups = [paper({**law_mu, **f}, duration=1.2) for f in MU_FAULTS]
+    setups.append(paper({**law_mu, "sensors.force.noise_std": 0.1, "sensors.seed": 7}, duration=1.2))
+    (blocks, rest), probs = _blocks(setups)
+    assert rest == [] and all(fb.block_key(probs[b[0]])[-1] is True for b in blocks)
+    assert {fb.block_key(probs[b[0]])[0] for b in blocks} == {"full"}
+    vec, per_run = both(setups)
+    for f, got, want in zip(MU_FAULTS + [{}], vec, per_run, strict=True):
+        assert got["outcome"] == want["outcome"], f
+        assert got["samples"] == want["samples"] > 1000, f
+        assert_same_metrics(got, want)
+    # the exponent matters: the same set-up with mu = 1 ends elsewhere
+    plain = rows([paper({"sensors.force.noise_std": 0.2, "sensors.seed": 3}, duration=1.2)])[0]
+    assert abs(plain["V_initial"] - vec[0]["V_initial"]) > 1e-2 * plain["V_initial"]
+
+
 def test_what_stays_outside_the_lanes_is_told_why():
     cases = {
         "Cartesian robot in the plain case only": ac.build(
             ac.load_scenario("cartesian3d", {"simulation.mode": "sampled", "sensors.force.noise_std": 0.1})
-        ),
-        "mu != 1": paper(
-            {"contact.exponent": 1.5, "controller.mu": 1.5, "sensors.force.noise_std": 0.1}, 0.5
         ),
         "2 rotation events at most": paper(
             {

@@ -385,16 +385,17 @@ class FastController:
         return self._u.copy()
 
 
-WARM_UP_PARTS = ("run_one", "lanes", "lanes_pow", "lanes_full", "lanes_cart")
+WARM_UP_PARTS = ("run_one", "lanes", "lanes_pow", "lanes_full", "lanes_full_pow", "lanes_cart")
 
 
 def warm_up(parts=WARM_UP_PARTS) -> None:
     """Load (or, the first time ever, compile) the compiled entry points: of the per-run loop
     and the controller step, which share their compiled closed loop (``run_one``), the
     vectorised loop for mu = 1 (``lanes``) and for mu != 1 (``lanes_pow``), the vectorised loop
-    beyond the plain case (``lanes_full``), the 3-axis Cartesian robot's (``lanes_cart``, both
-    exponents); all of them by default. ``controller_step``, the
-    step's own part before it shared the per-run loop's, is still taken, as ``run_one``."""
+    beyond the plain case for mu = 1 (``lanes_full``) and for mu != 1 (``lanes_full_pow``), the
+    3-axis Cartesian robot's (``lanes_cart``, both exponents); all of them by default.
+    ``controller_step``, the step's own part before it shared the per-run loop's, is still
+    taken, as ``run_one``."""
     parts = {"run_one" if p == "controller_step" else p for p in parts}
     unknown = set(parts) - set(WARM_UP_PARTS)
     if unknown:
@@ -407,10 +408,10 @@ def warm_up(parts=WARM_UP_PARTS) -> None:
         _entry("scratch_size")
     if "lanes" in parts or "lanes_pow" in parts:
         lanes.warm_up(plain="lanes" in parts, power="lanes_pow" in parts)
-    if "lanes_full" in parts:
+    if "lanes_full" in parts or "lanes_full_pow" in parts:
         from . import lanes_full
 
-        lanes_full.warm_up()
+        lanes_full.warm_up(plain="lanes_full" in parts, power="lanes_full_pow" in parts)
     if "lanes_cart" in parts:
         from . import lanes_cart
 

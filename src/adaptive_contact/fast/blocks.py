@@ -216,7 +216,7 @@ def _references_reason(fref: bytes, pref: bytes, m: int, duration: float) -> str
 def block_key(prob) -> tuple:
     """Problems with equal keys can share a block (the period loop is the block's); the first
     entry names the loop ("plain": :mod:`.lanes`'s, "cart": :mod:`.lanes_cart`'s, "full":
-    :mod:`.lanes_full`'s), the last of a plain or cart key is whether the block needs pow."""
+    :mod:`.lanes_full`'s), the last whether the block needs pow (a force-law exponent mu != 1)."""
     key = _PLANNED.get(prob)
     if key is not None:
         return key
@@ -581,8 +581,9 @@ def warm_up_keys(keys) -> None:
     cart = {k[-1] for k in keys if k[0] == "cart"}
     if cart:
         lanes_cart.warm_up(plain=False in cart, power=True in cart)
-    if any(k[0] == "full" for k in keys):
-        lanes_full.warm_up()
+    full = {k[-1] for k in keys if k[0] == "full"}
+    if full:
+        lanes_full.warm_up(plain=False in full, power=True in full)
 
 
 def _events_by_kind(events):
@@ -608,7 +609,6 @@ def _full_reasons(V) -> list:
             H[:, L.H_SAME_ROBOT] > 0.0,
             "the vectorised loop needs the controller's model to be the plant's arm",
         ),
-        ((H[:, L.H_MU_C] == 1.0) & (_law_mu(V) == 1.0), _MU_BEYOND_PLAIN),
     )
     out = _first_failures(checks, len(V))
     for i in np.flatnonzero(H[:, L.H_EVENTS_ROWS] > 0).tolist():
@@ -620,10 +620,6 @@ def _full_reasons(V) -> list:
 _CART_BEYOND_PLAIN = (
     "the vectorised loop covers the 3-axis Cartesian robot in the plain case only (no "
     "sensors, supervisor, events or jitter; references of Constant and Sinusoid terms)"
-)
-_MU_BEYOND_PLAIN = (
-    "the vectorised loop takes a force-law exponent mu != 1 in the plain case only "
-    "(no sensors, supervisor, events or jitter)"
 )
 
 
@@ -648,8 +644,8 @@ def _events_reason(events) -> str | None:
 
 def full_key(prob) -> tuple:
     """The block key of a problem for :mod:`.lanes_full`: problems with equal keys share a block
-    (the period loop, the delay line's length and, without jitter, the references, which the
-    loop evaluates once for the block)."""
+    (the period loop, the delay line's length, without jitter the references, which the loop
+    evaluates once for the block, and whether it needs pow)."""
     return _full_keys(_stacked([prob]))[0]
 
 
@@ -658,13 +654,14 @@ def _full_keys(V) -> list:
     H = V[:, : L.N_HEADER]
     jitter = (H[:, L.H_JITTER] != 0.0).tolist()
     delay = H[:, L.H_DELAY].astype(np.int64).tolist()
+    power = ((H[:, L.H_MU_C] != 1.0) | (_law_mu(V) != 1.0)).tolist()
     out = []
-    for v, clock, dl, jit in zip(V, _clocks(H), delay, jitter, strict=True):
+    for v, clock, dl, jit, p in zip(V, _clocks(H), delay, jitter, power, strict=True):
         refs = None
         if not jit:
             fref, pref = _references_of(v, int(v[L.H_M]))
             refs = (fref.shape, fref.tobytes(), pref.shape, pref.tobytes())
-        out.append(("full", *clock, dl, jit, refs))
+        out.append(("full", *clock, dl, jit, refs, p))
     return out
 
 
@@ -786,10 +783,10 @@ def run_full(problems, arrays=None) -> list[tuple[np.ndarray, np.ndarray]]:
     key = block_key(problems[0])  # the key plan found, else the problem's full key
     if key[0] != "full":
         key = full_key(problems[0])
-    _, dt, duration, substeps, window, force_window, delay, jitter, _ = key
+    _, dt, duration, substeps, window, force_window, delay, jitter, _, power = key
     Z, S, FR, PR, scr = full_arrays(problems) if arrays is None else arrays
     events = any(p.vector[L.H_EVENTS_ROWS] > 0.0 for p in problems)
-    lanes_full.run_block(
+    (lanes_full.run_block_pow if power else lanes_full.run_block)(
         Z, S, FR, PR, scr, dt, duration, substeps, window, settle_cosine(), delay, not jitter, events
     )
     met, info = np.empty((L.N_METRICS, LANES)), np.empty((L.info_len(2), LANES))

@@ -625,17 +625,15 @@ def prepass(Z, S, FR, PR, scr, k, dt, duration, shared):
         Z[ro + 7 * LANES], Z[ro + 8 * LANES] = scr[7], scr[8]  # p_d''
 
 
-@njit(cache=True, nogil=True, error_model="numpy", _nrt=False, fastmath={"contract"})
-def run_block(Z, S, FR, PR, scr, dt, duration, substeps, window, cos1, delay, shared, events):
+@njit(inline="always", error_model="numpy")
+def _run(Z, S, FR, PR, scr, dt, duration, substeps, window, cos1, delay, shared, events, power):
     """Advance a block of LANES runs to their ends (or stops). Z: the rows of :data:`N_ROWS`,
     the metrics ring (window * RING_COLS rows), the delay line (delay + 1 rows); S, FR, PR the
     side arrays of :func:`arrays`, scr (9,) scratch; events: some lane has contact events. The
     surface each lane meets is computed by a pass of its own, before the sample and before each
-    RK4 stage; without events it is the fixed surface, written once. The force-law exponent is 1 in every lane
-    (:func:`lane_support`), folded in, so that the lane loop holds no call. Returns the periods
-    run. (One entry point, the loop written in it: each level of numba's inlining copies what
-    it inlines, and this function is large.)"""
-    power = False
+    RK4 stage; without events it is the fixed surface, written once. ``power`` (a constant in
+    each caller): some lane has a force-law exponent mu != 1, so the lane loops call pow; without
+    it mu = 1 is folded in and they hold no call. Returns the periods run."""
     k = 0
     d0 = N_ROWS + window * L.RING_COLS
     dl = delay + 1
@@ -684,11 +682,25 @@ def run_block(Z, S, FR, PR, scr, dt, duration, substeps, window, cos1, delay, sh
     return k + 1
 
 
-def warm_up() -> None:
-    """Load (or compile) this loop's compiled functions before threads race for them."""
+@njit(cache=True, nogil=True, error_model="numpy", _nrt=False, fastmath={"contract"})
+def run_block(Z, S, FR, PR, scr, dt, duration, substeps, window, cos1, delay, shared, events):
+    """:func:`_run` for blocks whose lanes all have mu = 1: the lane loops without a call."""
+    return _run(Z, S, FR, PR, scr, dt, duration, substeps, window, cos1, delay, shared, events, False)
+
+
+@njit(cache=True, nogil=True, error_model="numpy", _nrt=False, fastmath={"contract"})
+def run_block_pow(Z, S, FR, PR, scr, dt, duration, substeps, window, cos1, delay, shared, events):
+    """:func:`_run` for blocks with a force-law exponent mu != 1 (compiled on first use)."""
+    return _run(Z, S, FR, PR, scr, dt, duration, substeps, window, cos1, delay, shared, events, True)
+
+
+def warm_up(plain: bool = True, power: bool = False) -> None:
+    """Load (or compile) this loop's compiled functions before threads race for them: the
+    mu = 1 loop (``plain``) and the mu != 1 loop (``power``)."""
     Ln.warm_up(plain=False, power=False)
-    if not run_block.signatures:
-        Z = np.zeros((N_ROWS + L.RING_COLS + 1) * LANES)
-        S = np.zeros((LANES, side_len(0)))
-        FR, PR = np.zeros((LANES, 1, L.term_len(1))), np.zeros((LANES, 1, L.term_len(2)))
-        run_block(Z, S, FR, PR, np.zeros(9), 1.0, 0.0, 1, 1, 0.0, 0, True, True)
+    Z = np.zeros((N_ROWS + L.RING_COLS + 1) * LANES)
+    S = np.zeros((LANES, side_len(0)))
+    FR, PR = np.zeros((LANES, 1, L.term_len(1))), np.zeros((LANES, 1, L.term_len(2)))
+    for fn, wanted in ((run_block, plain), (run_block_pow, power)):
+        if wanted and not fn.signatures:
+            fn(Z, S, FR, PR, np.zeros(9), 1.0, 0.0, 1, 1, 0.0, 0, True, True)
