@@ -502,9 +502,8 @@ def test_cartesian_lanes_that_diverge_or_lose_contact_stop_as_the_per_run_loop_d
             assert_same_metrics(got, want)
 
 
-def test_cartesian_runs_outside_the_plain_case_are_told_why():
+def test_a_cartesian_robot_of_other_than_three_axes_is_told_why():
     cases = {
-        "3-axis Cartesian robot in the plain case only": cartesian({"sensors.force.noise_std": 0.1}),
         "planar arm and the 3-axis Cartesian robot only": ac.build(
             ac.load_scenario(
                 "paper",
@@ -521,26 +520,31 @@ def test_cartesian_runs_outside_the_plain_case_are_told_why():
         assert reason is not None and what in reason, (what, reason)
 
 
-@pytest.mark.parametrize("loop", ["plain", "cart", "full"])
+@pytest.mark.parametrize("loop", ["plain", "cart", "full", "full_cart"])
 def test_a_blocks_results_do_not_depend_on_what_its_ring_held(loop):
     """A block's metrics ring is not set before it runs (a lane writes a ring row before the
     metrics read it, and they read only the rows written): NaN, huge numbers or zeros there
     give the same results bit for bit, for a lane that stops before the ring wraps and for
     lanes that run on past it."""
-    make = cartesian if loop == "cart" else paper
-    extra = {"sensors.force.noise_std": 0.2} if loop == "full" else {}
-    stops = {"controller.D": [3000.0] * 3} if loop == "cart" else {"contact.stiffness": 1e8}  # diverge
+    make = cartesian if loop in ("cart", "full_cart") else paper
+    extra = {"sensors.force.noise_std": 0.2} if loop.startswith("full") else {}
+    stops = {"controller.D": [3000.0] * 3} if make is cartesian else {"contact.stiffness": 1e8}  # diverge
     setups = [make({**extra, **stops}, duration=2.5), make(extra, duration=2.5)]
     probs = [compile_setup(s) for s in setups]
     blocks, rest = fb.plan(probs)
     assert blocks == [[0, 1]] and rest == [] and fb.block_key(probs[0])[0] == loop
     key = fb.block_key(probs[0])
-    rows_before = {"plain": lanes.N_ROWS, "cart": fb.lanes_cart.N_ROWS, "full": fb.lanes_full.N_ROWS}[loop]
+    rows_before = {
+        "plain": lanes.N_ROWS,
+        "cart": fb.lanes_cart.N_ROWS,
+        "full": fb.lanes_full.N_ROWS,
+        "full_cart": fb.lanes_full_cart.N_ROWS,
+    }[loop]
     ring = slice(rows_before * lanes.LANES, (rows_before + key[4] * 5) * lanes.LANES)
     results = []
     for fill in (0.0, np.nan, 1e300):
         arrays = fb.block_arrays(probs)
-        Z = arrays[0] if loop == "full" else arrays
+        Z = arrays[0] if loop.startswith("full") else arrays
         Z[ring] = fill
         ran = fb.run_lanes(probs, arrays)
         results.append([(m.tobytes(), i.tobytes()) for m, i in ran])

@@ -138,6 +138,11 @@ def test_jittered_lanes_keep_their_own_clocks():
         for j, s in ((0.05, 1), (0.2, 2), (0.4, 3), (0.4, 4))
     ]
     setups.append(paper({"simulation.jitter": 0.3, "simulation.duration": 0.9}, duration=0.9))
+    # (a clock that the pre-pass's draws put an ulp off the per-run loop's within 0.12 s, had
+    # the pre-pass taken the lane loop's fused multiply-adds)
+    setups.append(
+        paper({"simulation.jitter": 0.2, "simulation.seed": 3, "sensors.force.noise_std": 0.1}, 1.5)
+    )
     (blocks, rest), _ = _blocks(setups)
     assert rest == []
     vec, per_run = both(setups)
@@ -214,11 +219,108 @@ def test_a_force_law_exponent_beyond_one_runs_in_the_lanes_with_every_fault(mu):
     assert abs(plain["V_initial"] - vec[0]["V_initial"]) > 1e-2 * plain["V_initial"]
 
 
+def cart(overrides=None, duration=1.5):
+    raw = {"simulation.mode": "sampled", "simulation.duration": duration, **(overrides or {})}
+    return ac.build(ac.load_scenario("cartesian3d", raw))
+
+
+CART_FAULTS = [
+    {"sensors.force.noise_std": 0.3, "sensors.seed": 4},
+    {"sensors.force.bias": 0.4, "sensors.force.resolution": 0.05},
+    {"sensors.force.spike_prob": 0.02, "sensors.force.spike_magnitude": 3.0, "sensors.seed": 2},
+    {"sensors.force.dropout_prob": 0.01, "sensors.seed": 9, "safety.max_invalid": 5},
+    {
+        "sensors.force.nan_bursts": [[0.3, 8], [0.9, 60]],
+        "safety.max_invalid": 40,
+        "safety.recover_samples": 5,
+    },
+    {"sensors.encoder.resolution": 1e-4, "sensors.encoder.velocity_noise_std": 0.01, "sensors.seed": 5},
+    {"safety.force_filter_hz": 20.0, "sensors.force.noise_std": 0.2, "sensors.force.delay_samples": 3},
+    {"safety.tau_max": 12.0},
+    {"safety.tau_max": 12.0, "safety.anti_windup": False},
+    {"safety.leakage": 0.5, "estimates.stiffness": 2e4},
+    {"surface.events": [{"type": "shift", "start": 0.4, "duration": 0.3, "distance": 0.004}]},
+    {
+        "surface.events": [
+            {"type": "rotation", "start": 0.2, "duration": 0.8, "rate_deg_s": -8.0, "axis": [1, 0.5, 0]}
+        ]
+    },
+    {
+        "surface.events": [
+            {
+                "type": "rotation",
+                "start": 0.1,
+                "duration": 0.5,
+                "rate_deg_s": 6.0,
+                "axis": [0, 1, 0.2],
+                "pivot": [0.5, 0.2, 0.12],
+            }
+        ]
+    },
+    {
+        "surface.events": [
+            {"type": "stiffness", "time": 0.4, "stiffness": 3e3},
+            {"type": "stiffness", "time": 0.9, "stiffness": 2e4},
+        ]
+    },
+    {"actuators.tau_max": 14.0, "sensors.force.noise_std": 0.1},
+    {"safety.supervise_contact": False, "sensors.force.noise_std": 0.1},
+]
+
+
+def test_the_cartesian_robot_beyond_the_plain_case_runs_in_the_lanes_and_equals_the_per_run_loop():
+    """Every fault of the planar arm's block on the 3-axis Cartesian robot: one block of
+    lanes_full_cart's loop, lane by lane equal to the per-run loop."""
+    setups = [cart({"safety.max_invalid": 50, **f}) for f in CART_FAULTS]
+    (blocks, rest), probs = _blocks(setups)
+    assert rest == [] and blocks == [[i for i in range(len(setups)) if i != 6], [6]]  # (6: the delay line)
+    assert fb.block_key(probs[0])[0] == "full_cart"
+    vec, per_run = both(setups)
+    for f, got, want in zip(CART_FAULTS, vec, per_run, strict=True):
+        assert got["outcome"] == want["outcome"], f
+        assert got["samples"] == want["samples"] == 1501, f
+        assert_same_metrics(got, want)
+    statuses = [m["status_counts"] for m in vec]
+    assert statuses[CART_FAULTS.index({"safety.tau_max": 12.0})].get("saturated", 0) > 0
+    assert statuses[4]["hold_invalid"] > 0 and statuses[4]["fault"] > 0
+
+
+def test_the_cartesian_robot_with_jitter_references_and_mu_runs_in_the_lanes():
+    setups = [
+        cart({"simulation.jitter": 0.2, "simulation.seed": 3, "sensors.force.noise_std": 0.1}),
+        cart(
+            {
+                "sensors.force.noise_std": 0.05,
+                "reference.force": {"type": "min_jerk", "start": 4.0, "end": 9.0, "duration": 0.8},
+                "reference.position": {
+                    "type": "piecewise_linear",
+                    "times": [0.2, 0.9],
+                    "values": [[0.49, 0.21, 0.14], [0.51, 0.22, 0.14]],
+                },
+            }
+        ),
+        cart({"contact.exponent": 1.5, "controller.mu": 1.5, "sensors.force.noise_std": 0.1}),
+        cart(
+            {
+                "contact.exponent": 1.5,
+                "controller.mu": 1.5,
+                "surface.events": [{"type": "stiffness", "time": 0.5, "stiffness": 2e4}],
+                "safety.force_filter_hz": 30.0,
+            }
+        ),
+    ]
+    probs = [compile_setup(s) for s in setups]
+    assert all(fb.lane_support(p) is None for p in probs)
+    assert [fb.block_key(p)[0] for p in probs] == ["full_cart"] * 4
+    assert [fb.block_key(p)[-1] for p in probs] == [False, False, True, True]
+    vec, per_run = both(setups)
+    for got, want in zip(vec, per_run, strict=True):
+        assert got["outcome"] == want["outcome"]
+        assert_same_metrics(got, want)
+
+
 def test_what_stays_outside_the_lanes_is_told_why():
     cases = {
-        "Cartesian robot in the plain case only": ac.build(
-            ac.load_scenario("cartesian3d", {"simulation.mode": "sampled", "sensors.force.noise_std": 0.1})
-        ),
         "2 rotation events at most": paper(
             {
                 "surface.events": [

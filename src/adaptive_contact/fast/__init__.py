@@ -385,7 +385,15 @@ class FastController:
         return self._u.copy()
 
 
-WARM_UP_PARTS = ("run_one", "lanes", "lanes_pow", "lanes_full", "lanes_full_pow", "lanes_cart")
+WARM_UP_PARTS = (
+    "run_one",
+    "lanes",
+    "lanes_pow",
+    "lanes_full",
+    "lanes_full_pow",
+    "lanes_cart",
+    "lanes_full_cart",
+)
 
 
 def warm_up(parts=WARM_UP_PARTS) -> None:
@@ -393,7 +401,8 @@ def warm_up(parts=WARM_UP_PARTS) -> None:
     and the controller step, which share their compiled closed loop (``run_one``), the
     vectorised loop for mu = 1 (``lanes``) and for mu != 1 (``lanes_pow``), the vectorised loop
     beyond the plain case for mu = 1 (``lanes_full``) and for mu != 1 (``lanes_full_pow``), the
-    3-axis Cartesian robot's (``lanes_cart``, both exponents); all of them by default.
+    3-axis Cartesian robot's in the plain case (``lanes_cart``) and beyond it
+    (``lanes_full_cart``), both exponents each; all of them by default.
     ``controller_step``, the step's own part before it shared the per-run loop's, is still
     taken, as ``run_one``."""
     parts = {"run_one" if p == "controller_step" else p for p in parts}
@@ -416,3 +425,7 @@ def warm_up(parts=WARM_UP_PARTS) -> None:
         from . import lanes_cart
 
         lanes_cart.warm_up(plain=True, power=True)
+    if "lanes_full_cart" in parts:
+        from . import lanes_full_cart
+
+        lanes_full_cart.warm_up(plain=True, power=True)

@@ -4,8 +4,8 @@ numba stamps a cached function with a hash of the file that defines it, and only
 compiled loop inlines kernels from other modules (``register_jitable``: the controller law, the
 defences, the robot terms, the sensor model, V and W), so an edit there would leave a stale
 loop in the cache. The locators below add a hash of every such file to the stamp. They apply to
-the functions of :mod:`adaptive_contact.fast.loop`, :mod:`.lanes`, :mod:`.lanes_full` and
-:mod:`.lanes_cart` only; every other cached function keeps
+the functions of :mod:`adaptive_contact.fast.loop`, :mod:`.lanes`, :mod:`.lanes_full`,
+:mod:`.lanes_cart` and :mod:`.lanes_full_cart` only; every other cached function keeps
 numba's own locators. If numba's (private) caching layout changes, the fast path still works,
 with numba's default stamp (a warning says so).
 """
@@ -41,6 +41,12 @@ _LOOP_FILES = {
     str(_PACKAGE / "fast" / "lanes.py"): _PLANAR,
     str(_PACKAGE / "fast" / "lanes_full.py"): (*_PLANAR, "fast/lanes_full.py"),
     str(_PACKAGE / "fast" / "lanes_cart.py"): (*DEPENDENCIES, "fast/lanes_cart.py"),
+    str(_PACKAGE / "fast" / "lanes_full_cart.py"): (
+        *DEPENDENCIES,
+        "fast/lanes_cart.py",
+        "fast/lanes_full.py",
+        "fast/lanes_full_cart.py",
+    ),
 }
 
 

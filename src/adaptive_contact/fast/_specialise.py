@@ -477,11 +477,18 @@ def _law(tracer, blended=False, robot=PLANAR):
 
     outs = (*_vec("u", n, 1), "thd0", "thd1", *_vec("nd", n), "dF_dot", *_vec("s", n), *_vec("prd", n))
     outs += (*_vec("prdd", n), "jm")
-    if blended:
+    if blended and robot is PLANAR:
         doc = (
             "law.adaptive_law_into for the planar arm (n = m = d = 2) and the supervised controller\n"
             "    (adapt, engage, v_approach as safety.supervised_step_into passes them), on tuples of\n"
             "    scalars as :func:`adaptive_law_planar`; a singular J gives zero joint rates, as there."
+        )
+        return f"adaptive_law_{robot.name}_blended", params, tracer.explore(run), doc, outs
+    if blended:
+        doc = (
+            f"law.adaptive_law_into for {robot.what} and the supervised\n"
+            "    controller (adapt, engage, v_approach as safety.supervised_step_into passes them), on\n"
+            "    tuples of scalars as :func:`adaptive_law_cart3`."
         )
         return f"adaptive_law_{robot.name}_blended", params, tracer.explore(run), doc, outs
     if robot is PLANAR:
@@ -580,6 +587,10 @@ def _cart_law(tracer):
     return _law(tracer, robot=CARTESIAN3)
 
 
+def _cart_law_blended(tracer):
+    return _law(tracer, blended=True, robot=CARTESIAN3)
+
+
 def _cart_euler(tracer):
     return _euler(tracer, 3, "euler_update_cart3")
 
@@ -611,7 +622,10 @@ def source(robot=PLANAR) -> str:
     if robot is PLANAR:
         parts, builds = [HEADER], (_law, _law_blended, _euler, _lyapunov)
     else:
-        parts, builds = [CART_HEADER], (_cart_law, _cart_euler, _cart_lyapunov, _cart_solve)
+        parts, builds = (
+            [CART_HEADER],
+            (_cart_law, _cart_law_blended, _cart_euler, _cart_lyapunov, _cart_solve),
+        )
     for build in builds:
         tracer = _Tracer()
         name, params, outputs, doc, out_names = build(tracer)

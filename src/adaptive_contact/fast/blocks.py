@@ -21,7 +21,7 @@ from ..controller import law
 from ..controller import safety as sf
 from ..plants import sensors as sn
 from ..robots.kernels import PLANAR2_NPARAMS
-from . import lanes, lanes_cart, lanes_full
+from . import lanes, lanes_cart, lanes_full, lanes_full_cart
 from . import layout as L
 from .lanes import (
     LANES,
@@ -502,12 +502,19 @@ def cart_arrays(problems, window: int) -> np.ndarray:
     Z = _block_array(C.N_ROWS, window)
     V = _lane_vectors(problems)
     P = Z[: C.N_ROWS * LANES].reshape(C.N_ROWS, LANES)
+    _fill_cart(P, V)
+    _fill_references(P, V, C.C_REF, C.N_CHANNELS - 1)
+    return Z
+
+
+def _fill_cart(P, V) -> None:
+    """The rows of :mod:`.lanes_cart` but its references, for all LANES lanes at once (P: the
+    block's rows, (rows, LANES), zeros; V: the block's problem vectors)."""
+    C = lanes_cart
     _gather_into(P, V, _CART_GATHER)
     P[C.C_G3] = P[C.C_M3] * P[C.C_G3]  # robots.kernels.cartesian_terms_into's g[2] = m3 g0
     _contact_theta(P, C.C_K, C.C_MUC, C.C_THT0, C.C_NS0, C.C_PS0, 3)
     _start(P)
-    _fill_references(P, V, C.C_REF, C.N_CHANNELS - 1)
-    return Z
 
 
 def plan(problems) -> tuple[list[list[int]], list[int]]:
@@ -540,7 +547,7 @@ def run_lanes(problems, arrays=None) -> list[tuple[np.ndarray, np.ndarray]]:
     if not 1 <= len(problems) <= LANES:
         raise ValueError(f"a block takes 1 to {LANES} problems, got {len(problems)}")
     key = block_key(problems[0])
-    if key[0] == "full":
+    if key[0] in _FULL_LOOPS:
         return run_full(problems, arrays)
     loop, dt, duration, substeps, window, force_window, power = key
     module = lanes_cart if loop == "cart" else lanes
@@ -565,7 +572,7 @@ def block_arrays(problems):
     """The arrays a block of these problems (one :func:`block_key`) runs on, packed: Z for a
     plain block, (Z, S, FR, PR, scr) for a full one."""
     key = block_key(problems[0])
-    if key[0] == "full":
+    if key[0] in _FULL_LOOPS:
         return full_arrays(problems)
     if key[0] == "cart":
         return cart_arrays(problems, key[4])
@@ -581,9 +588,10 @@ def warm_up_keys(keys) -> None:
     cart = {k[-1] for k in keys if k[0] == "cart"}
     if cart:
         lanes_cart.warm_up(plain=False in cart, power=True in cart)
-    full = {k[-1] for k in keys if k[0] == "full"}
-    if full:
-        lanes_full.warm_up(plain=False in full, power=True in full)
+    for name, module in _FULL_LOOPS.items():
+        full = {k[-1] for k in keys if k[0] == name}
+        if full:
+            module.warm_up(plain=False in full, power=True in full)
 
 
 def _events_by_kind(events):
@@ -601,10 +609,11 @@ def _full_reasons(V) -> list:
     """:func:`full_support` of each problem (V: their vectors, :func:`_stacked`): the header
     checks on all at once, then the events of those that have some."""
     H = V[:, : L.N_HEADER]
-    planar = _is_planar(H)
     checks = (
-        (planar | ~_is_cart3(H), _CART_BEYOND_PLAIN),
-        (planar, "the vectorised loop covers the planar arm and the 3-axis Cartesian robot only"),
+        (
+            _is_planar(H) | _is_cart3(H),
+            "the vectorised loop covers the planar arm and the 3-axis Cartesian robot only",
+        ),
         (
             H[:, L.H_SAME_ROBOT] > 0.0,
             "the vectorised loop needs the controller's model to be the plant's arm",
@@ -615,12 +624,6 @@ def _full_reasons(V) -> list:
         if out[i] is None:
             out[i] = _events_reason(_section(V[i], L.H_EVENTS, L.H_EVENTS_ROWS, L.EV_LEN))
     return out
-
-
-_CART_BEYOND_PLAIN = (
-    "the vectorised loop covers the 3-axis Cartesian robot in the plain case only (no "
-    "sensors, supervisor, events or jitter; references of Constant and Sinusoid terms)"
-)
 
 
 def _events_reason(events) -> str | None:
@@ -655,13 +658,14 @@ def _full_keys(V) -> list:
     jitter = (H[:, L.H_JITTER] != 0.0).tolist()
     delay = H[:, L.H_DELAY].astype(np.int64).tolist()
     power = ((H[:, L.H_MU_C] != 1.0) | (_law_mu(V) != 1.0)).tolist()
+    loop = np.where(_is_cart3(H), "full_cart", "full").tolist()
     out = []
-    for v, clock, dl, jit, p in zip(V, _clocks(H), delay, jitter, power, strict=True):
+    for v, name, clock, dl, jit, p in zip(V, loop, _clocks(H), delay, jitter, power, strict=True):
         refs = None
         if not jit:
             fref, pref = _references_of(v, int(v[L.H_M]))
             refs = (fref.shape, fref.tobytes(), pref.shape, pref.tobytes())
-        out.append(("full", *clock, dl, jit, refs, p))
+        out.append((name, *clock, dl, jit, refs, p))
     return out
 
 
@@ -671,20 +675,26 @@ def full_arrays(problems):
     V = _lane_vectors(problems)
     H = V[:, : L.N_HEADER]
     window, delay = int(H[0, L.H_WINDOW]), int(H[0, L.H_DELAY])
-    rows = lanes_full.N_ROWS
+    cart = bool(_is_cart3(H[0]))
+    module = lanes_full_cart if cart else lanes_full
+    rows, m = module.N_ROWS, 3 if cart else 2
     Z = _block_array(rows, window, delay + 1)
-    _fill_plain(V, Z, rows, refs=False)
     P = Z[: rows * LANES].reshape(rows, LANES)
-    _gather_into(P, V, _FULL_GATHER)
+    if cart:
+        _fill_cart(P, V)
+    else:
+        _fill_plain(V, Z, rows, refs=False)
+    gather, coef, ev_rows = _FULL_CART_PLAN if cart else _FULL_PLAN
+    _gather_into(P, V, gather)
     # safety.screen_into's filter coefficient, the same operations (math.exp is the C library's)
-    P[_F_COEF] = [
+    P[coef] = [
         1.0 - math.exp(-2.0 * np.pi * f * dt)
-        for f, dt in zip(P[_F_COEF].tolist(), H[:, L.H_DT].tolist(), strict=True)
+        for f, dt in zip(P[coef].tolist(), H[:, L.H_DT].tolist(), strict=True)
     ]
-    P[F_ROT:F_T] = _NO_EVENTS[:, None]
+    P[ev_rows] = _events_column(np.zeros((0, L.EV_LEN)), 1.0, m)[:, None]
     for b in np.flatnonzero(H[:, L.H_EVENTS_ROWS] > 0).tolist():
-        P[F_ROT:F_T, b] = _events_column(
-            _section(V[b], L.H_EVENTS, L.H_EVENTS_ROWS, L.EV_LEN), V[b, L.H_MU_C]
+        P[ev_rows, b] = _events_column(
+            _section(V[b], L.H_EVENTS, L.H_EVENTS_ROWS, L.EV_LEN), V[b, L.H_MU_C], m
         )
     nb = H[:, L.H_BURSTS_ROWS].astype(np.int64)
     S = np.zeros((LANES, side_len(int(nb.max()))))
@@ -696,8 +706,8 @@ def full_arrays(problems):
         S[b, S_BURSTS : S_BURSTS + 2 * nb[b]] = _section(V[b], L.H_BURSTS, L.H_BURSTS_ROWS, 2).ravel()
     # the references, zero rows past a lane's own (Constant 0 terms, which add 0.0)
     FR = _terms_array(V, L.H_FREF, L.H_FREF_ROWS, L.term_len(1))
-    PR = _terms_array(V, L.H_PREF, L.H_PREF_ROWS, L.term_len(2))
-    return Z, S, FR, PR, np.zeros(9)
+    PR = _terms_array(V, L.H_PREF, L.H_PREF_ROWS, L.term_len(m))
+    return Z, S, FR, PR, np.zeros(3 + 3 * m)
 
 
 def _terms_array(V, slot: int, rows_slot: int, width: int) -> np.ndarray:
@@ -715,9 +725,6 @@ def _terms_array(V, slot: int, rows_slot: int, width: int) -> np.ndarray:
     return out
 
 
-_NO_EVENTS = np.array(
-    [INF, 0.0, 0.0, 0.0, 0.0, 0.0] * N_ROT + [INF, 0.0, 0.0] * N_SHIFT + [INF, 0.0, 0.0] * N_STIFF
-)
 # Rows F_CFG ... F_QDL2 of a lane (lanes_full's rows in order: the supervisor's configuration, the
 # sensors, the events, the clock and the supervisor's initial memory); the filter coefficient's
 # row (_F_COEF) holds the filter frequency until it is computed, the event and clock rows are
@@ -739,24 +746,59 @@ _FULL_GATHER = _gather_plan(
     ),
     (F_SUP, ((L.H_SUP0, range(sf.SUP_HEAD + 4)),)),
 )
+_FULL_PLAN = (_FULL_GATHER, _F_COEF, slice(F_ROT, F_T))
+_FC = lanes_full_cart
+_FULL_CART_PLAN = (
+    _gather_plan(
+        (
+            _FC.F_CFG,
+            (
+                (L.H_CFG, range(sf.N_CFG)),
+                (L.H_SUPERVISED, None),
+                (L.H_TAU_CTRL, _R3),
+                (L.H_THETA_REF, _R2),
+                (L.H_CFG, [sf.C_FILTER_HZ]),  # the filter coefficient (computed)
+                (L.H_SENSED, None),
+                (L.H_SP, [sn.SP_BIAS, sn.SP_RESOLUTION, sn.SP_ENC_RES]),
+                (L.H_JITTER, None),
+            ),
+        ),
+        (_FC.F_SUP, ((L.H_SUP0, range(sf.SUP_HEAD + 6)),)),
+    ),
+    _FC.F_FILTER_A,
+    slice(_FC.F_ROT, _FC.F_T),
+)
+assert (_FC.F_JIT, _FC.F_T) == (
+    _FC.F_CFG + sf.N_CFG + 11,
+    _FC.F_ROT + N_ROT * _FC.ROT_LEN + N_SHIFT * SHIFT_LEN + N_STIFF * STIFF_LEN,
+)
+_FULL_LOOPS = {"full": lanes_full, "full_cart": lanes_full_cart}
 _SP_GATHER = _gather_plan((0, ((L.H_SP, range(sn.N_SP)),)))
 
 
-def _events_column(events, mu_c) -> np.ndarray:
-    """The event slots of one lane, from its event rows (E_* columns) and force-law exponent
-    (unused slots start at +inf, so they never apply)."""
-    out = _NO_EVENTS.copy()
+def _events_column(events, mu_c, d: int) -> np.ndarray:
+    """The event slots of one lane (d = 2: lanes_full's, d = 3: lanes_full_cart's), from its
+    event rows (E_* columns) and force-law exponent (unused slots start at +inf, so they never
+    apply). A 3-D rotation's slots hold its unit axis, as loop.rotation_into normalises it."""
+    rot_len = ROT_LEN if d == 2 else lanes_full_cart.ROT_LEN
+    out = np.zeros(N_ROT * rot_len + N_SHIFT * SHIFT_LEN + N_STIFF * STIFF_LEN)
+    out[0 : N_ROT * rot_len : rot_len] = INF
+    out[N_ROT * rot_len :: SHIFT_LEN][: N_SHIFT + N_STIFF] = INF
     rot, shift, stiff = _events_by_kind(events)
     for e, ev in enumerate(rot):
-        out[e * ROT_LEN : (e + 1) * ROT_LEN] = (
+        slot = [
             ev[L.E_START],
             ev[L.E_DURATION],
             ev[L.E_VALUE],
             ev[L.E_HAS_PIVOT],
-            ev[L.E_PIVOT],
-            ev[L.E_PIVOT + 1],
-        )
-    o = N_ROT * ROT_LEN
+            *ev[L.E_PIVOT : L.E_PIVOT + d],
+        ]
+        if d == 3:
+            ax, ay, az = ev[L.E_AXIS : L.E_AXIS + 3].tolist()
+            norm = math.sqrt(ax * ax + ay * ay + az * az)
+            slot += [ax / norm, ay / norm, az / norm]
+        out[e * rot_len : (e + 1) * rot_len] = slot
+    o = N_ROT * rot_len
     for e, ev in enumerate(shift):
         out[o + e * SHIFT_LEN : o + (e + 1) * SHIFT_LEN] = (ev[L.E_START], ev[L.E_DURATION], ev[L.E_VALUE])
     o += N_SHIFT * SHIFT_LEN
@@ -781,14 +823,16 @@ def run_full(problems, arrays=None) -> list[tuple[np.ndarray, np.ndarray]]:
     if not 1 <= len(problems) <= LANES:
         raise ValueError(f"a block takes 1 to {LANES} problems, got {len(problems)}")
     key = block_key(problems[0])  # the key plan found, else the problem's full key
-    if key[0] != "full":
+    if key[0] not in _FULL_LOOPS:
         key = full_key(problems[0])
-    _, dt, duration, substeps, window, force_window, delay, jitter, _, power = key
+    loop, dt, duration, substeps, window, force_window, delay, jitter, _, power = key
+    module = _FULL_LOOPS[loop]
     Z, S, FR, PR, scr = full_arrays(problems) if arrays is None else arrays
     events = any(p.vector[L.H_EVENTS_ROWS] > 0.0 for p in problems)
-    (lanes_full.run_block_pow if power else lanes_full.run_block)(
+    (module.run_block_pow if power else module.run_block)(
         Z, S, FR, PR, scr, dt, duration, substeps, window, settle_cosine(), delay, not jitter, events
     )
-    met, info = np.empty((L.N_METRICS, LANES)), np.empty((L.info_len(2), LANES))
-    lanes.finish_block(Z, lanes_full.N_ROWS, window, force_window, met, info)
+    n = 3 if loop == "full_cart" else 2
+    met, info = np.empty((L.N_METRICS, LANES)), np.zeros((L.info_len(n), LANES))
+    lanes.finish_block(Z, module.N_ROWS, window, force_window, met, info)
     return [(met[:, b].copy(), info[:, b].copy()) for b in range(len(problems))]

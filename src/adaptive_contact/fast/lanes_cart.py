@@ -104,22 +104,40 @@ def _tip(Z, b, q1, q2, q3):
 
 
 @njit(inline="always", error_model="numpy")
-def _force(Z, b, px, py, pz, power):
-    """(dx, f) at the tip p: loop.deformation and loop.force_law on the lane's fixed surface."""
-    acc = 0.0 + _row(Z, C_NS0, b) * (_row(Z, C_PS0, b) - px)
-    acc += _row(Z, C_NS1, b) * (_row(Z, C_PS1, b) - py)
-    acc += _row(Z, C_NS2, b) * (_row(Z, C_PS2, b) - pz)
+def force_at(Z, b, px, py, pz, ns0, ns1, ns2, ps0, ps1, ps2, k_s, power):
+    """(dx, f) at the tip p: loop.deformation and loop.force_law on the surface (n_s, p_s, k_s)."""
+    acc = 0.0 + ns0 * (ps0 - px)
+    acc += ns1 * (ps1 - py)
+    acc += ns2 * (ps2 - pz)
     dx = _row(Z, C_RADIUS, b) - acc
-    return dx, force_law(_row(Z, C_K, b), dx, _row(Z, C_MUC, b) if power else 1.0)
+    return dx, force_law(k_s, dx, _row(Z, C_MUC, b) if power else 1.0)
+
+
+@njit(inline="always", error_model="numpy")
+def _force(Z, b, px, py, pz, power):
+    """:func:`force_at` on the lane's fixed surface."""
+    ns0, ns1, ns2 = _row(Z, C_NS0, b), _row(Z, C_NS1, b), _row(Z, C_NS2, b)
+    ps0, ps1, ps2 = _row(Z, C_PS0, b), _row(Z, C_PS1, b), _row(Z, C_PS2, b)
+    return force_at(Z, b, px, py, pz, ns0, ns1, ns2, ps0, ps1, ps2, _row(Z, C_K, b), power)
 
 
 @njit(inline="always", error_model="numpy")
 def _accel(Z, b, q1, q2, q3, qd1, qd2, qd3, u1, u2, u3, power):
-    """qdd of eq (3), M qdd = u - C qd - g - J^T n f (loop.plant_accel with the robot's terms:
-    C = 0, g = (0, 0, m3 g0), J = I; the zeros multiplied as the per-run loop multiplies them)."""
-    px, py, pz = _tip(Z, b, q1, q2, q3)
-    _, f = _force(Z, b, px, py, pz, power)
+    """:func:`accel_at` on the lane's fixed surface."""
     ns0, ns1, ns2 = _row(Z, C_NS0, b), _row(Z, C_NS1, b), _row(Z, C_NS2, b)
+    ps0, ps1, ps2 = _row(Z, C_PS0, b), _row(Z, C_PS1, b), _row(Z, C_PS2, b)
+    surface = (ns0, ns1, ns2, ps0, ps1, ps2, _row(Z, C_K, b))
+    return accel_at(Z, b, q1, q2, q3, qd1, qd2, qd3, u1, u2, u3, surface, power)
+
+
+@njit(inline="always", error_model="numpy")
+def accel_at(Z, b, q1, q2, q3, qd1, qd2, qd3, u1, u2, u3, surface, power):
+    """qdd of eq (3), M qdd = u - C qd - g - J^T n f (loop.plant_accel with the robot's terms:
+    C = 0, g = (0, 0, m3 g0), J = I; the zeros multiplied as the per-run loop multiplies them),
+    on the surface (n_s, p_s, k_s) = (ns0, ns1, ns2, ps0, ps1, ps2, k_s)."""
+    ns0, ns1, ns2, ps0, ps1, ps2, k_s = surface
+    px, py, pz = _tip(Z, b, q1, q2, q3)
+    _, f = force_at(Z, b, px, py, pz, ns0, ns1, ns2, ps0, ps1, ps2, k_s, power)
     cq = 0.0 + 0.0 * qd1 + 0.0 * qd2 + 0.0 * qd3  # (C qd)_i, the same sum for every i
     jn1 = 0.0 + 1.0 * ns0 + 0.0 * ns1 + 0.0 * ns2
     jn2 = 0.0 + 0.0 * ns0 + 1.0 * ns1 + 0.0 * ns2

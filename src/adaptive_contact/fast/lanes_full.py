@@ -204,9 +204,10 @@ def _surface_rows(Z, b):
 
 
 @njit(inline="always", error_model="numpy")
-def _stage_time(Z, b, step, stage, substeps):
-    """The time of RK4 stage ``stage`` of step ``step`` for lane b (loop.rk4_advance's)."""
-    t, h = Z[F_T * LANES + b], Z[F_H * LANES + b]
+def _stage_time(Z, b, step, stage, substeps, r_t):
+    """The time of RK4 stage ``stage`` of step ``step`` for lane b (loop.rk4_advance's; r_t:
+    the loop's clock row, its period in the row after)."""
+    t, h = Z[r_t * LANES + b], Z[(r_t + 1) * LANES + b]
     hs = h / substeps
     ti = t + step * hs
     return ti if stage == 0 else (ti + hs if stage == 3 else ti + 0.5 * hs)
@@ -221,6 +222,110 @@ def _quantise(v, step):
 def _nan_to_num(v):
     big = 1.7976931348623157e308
     return 0.0 if v != v else (big if v == np.inf else (-big if v == -np.inf else v))
+
+
+@njit(inline="always", error_model="numpy")
+def screen_force(Z, so, cf, init, f_meas, valid_q, dt, filter_a):
+    """safety.screen_into (and supervisor_init_into at the first sample, ``init``) but for the
+    joint state, as selects, for any n: the supervisor's memory (from Z[so], rows of LANES) and
+    configuration (from Z[cf]) and the measured force; valid_q: whether the joint state is
+    finite; filter_a: the force filter's coefficient. Returns (held, fault, approach, adapt,
+    mem), mem the memory after the sample in MEM order (f_used is mem[0], engage
+    mem[6]). MEM order: (ffilt, flast, invalid, valid, lost_t, mode, engage, fault, app_new,
+    app_ref), safety's S_* rows but S_INIT."""
+    f0 = f_meas if _finite(f_meas) else 0.0
+    ffilt, flast = Z[so + sf.S_FFILT * LANES], Z[so + sf.S_FLAST * LANES]
+    invalid, valid = Z[so + sf.S_INVALID * LANES], Z[so + sf.S_VALID * LANES]
+    lost_t, mode = Z[so + sf.S_LOST_T * LANES], Z[so + sf.S_MODE * LANES]
+    engage, fault = Z[so + sf.S_ENGAGE * LANES], Z[so + sf.S_FAULT * LANES]
+    app_new, app_ref = Z[so + sf.S_APP_NEW * LANES], Z[so + sf.S_APP_REF * LANES]
+    ffilt = f0 if init else ffilt
+    flast = f0 if init else flast
+    invalid = 0.0 if init else invalid
+    valid = 0.0 if init else valid
+    lost_t = 0.0 if init else lost_t
+    mode = sf.MODE_CONTACT if init else mode
+    engage = 1.0 if init else engage
+    fault = 0.0 if init else fault
+    app_new = 0.0 if init else app_new
+    app_ref = 0.0 if init else app_ref
+
+    valid_f = _finite(f_meas)
+    held = not (valid_f & valid_q)
+    f_raw = f_meas if valid_f else flast
+    flast = f_meas if valid_f else flast
+    invalid = invalid + 1.0 if held else 0.0
+    valid = 0.0 if held else valid + 1.0
+    clear = (fault > 0.0) & (valid >= Z[cf + sf.C_RECOVER * LANES])
+    fault = 1.0 if invalid >= Z[cf + sf.C_MAX_INVALID * LANES] else (0.0 if clear else fault)
+    fhz = Z[cf + sf.C_FILTER_HZ * LANES]
+    filtered = ffilt + filter_a * (f_raw - ffilt)
+    ffilt = filtered if (fhz > 0.0) & (not held) else (f_raw if fhz <= 0.0 else ffilt)
+    f_sup = ffilt
+    watch = Z[cf + sf.C_SUPERVISE * LANES] > 0.0
+    lost_n = lost_t + dt if f_sup < Z[cf + sf.C_F_LOST * LANES] else 0.0
+    to_app = (mode != sf.MODE_APPROACH) & (lost_n >= Z[cf + sf.C_T_LOST * LANES])
+    to_blend = (not to_app) & (mode == sf.MODE_APPROACH) & (f_sup >= Z[cf + sf.C_F_CONTACT * LANES])
+    mode_n = sf.MODE_APPROACH if to_app else (sf.MODE_BLEND if to_blend else mode)
+    engage_n = 0.0 if to_app else engage
+    app_new_n = 1.0 if to_app else app_new
+    blending = mode_n == sf.MODE_BLEND
+    t_blend = Z[cf + sf.C_T_BLEND * LANES]
+    engage_n = min(1.0, engage_n + dt / t_blend) if blending else engage_n
+    mode_n = sf.MODE_CONTACT if blending & (engage_n >= 1.0) else mode_n
+    lost_t = lost_n if watch else lost_t
+    mode = mode_n if watch else mode
+    engage = engage_n if watch else engage
+    app_new = app_new_n if watch else app_new
+    is_fault = fault > 0.0
+    approach = mode != sf.MODE_CONTACT
+    adapt = 0.0 if (held | is_fault | approach) else 1.0
+    mem = (ffilt, flast, invalid, valid, lost_t, mode, engage, fault, app_new, app_ref)
+    return held, is_fault, approach, adapt, mem
+
+
+@njit(inline="always", error_model="numpy")
+def approach_point(Z, cf, depth, approach, mem, dt):
+    """safety.approach_speed as selects: the approach speed at the tip's depth along n_hat,
+    and the memory (MEM order) with the approach point advanced."""
+    app_new, app_ref = mem[8], mem[9]
+    v_app = Z[cf + sf.C_V_APPROACH * LANES]
+    app_ref = depth if approach & (app_new > 0.0) else app_ref
+    app_new = 0.0 if approach else app_new
+    app_ref = app_ref + v_app * dt if approach else app_ref
+    k_app = Z[cf + sf.C_K_APPROACH * LANES]
+    v_app = v_app + k_app * (app_ref - depth) if approach else v_app
+    return v_app, (*mem[:8], app_new, app_ref)
+
+
+@njit(inline="always", error_model="numpy")
+def store_supervisor(Z, so, mem, keep, nz):
+    """The supervisor's memory (MEM order) into its rows where ``keep``, and its
+    first sample marked done."""
+    ffilt, flast, invalid, valid, lost_t, mode, engage, fault, app_new, app_ref = mem
+    _set(Z, so + sf.S_FFILT * LANES, ffilt, keep, nz)
+    _set(Z, so + sf.S_FLAST * LANES, flast, keep, nz)
+    _set(Z, so + sf.S_INVALID * LANES, invalid, keep, nz)
+    _set(Z, so + sf.S_VALID * LANES, valid, keep, nz)
+    _set(Z, so + sf.S_LOST_T * LANES, lost_t, keep, nz)
+    _set(Z, so + sf.S_MODE * LANES, mode, keep, nz)
+    _set(Z, so + sf.S_ENGAGE * LANES, engage, keep, nz)
+    _set(Z, so + sf.S_FAULT * LANES, fault, keep, nz)
+    _set(Z, so + sf.S_INIT * LANES, 1.0, keep, nz)
+    _set(Z, so + sf.S_APP_NEW * LANES, app_new, keep, nz)
+    _set(Z, so + sf.S_APP_REF * LANES, app_ref, keep, nz)
+
+
+@njit(inline="always", error_model="numpy")
+def end_sample(Z, b, stop, record, t, duration, jm, nz):
+    """How lane b's sample at t ends it: a stop (singular, with its Jacobian measure jm), or the
+    last sample recorded; either way the lane is no longer alive."""
+    _set(Z, Ln.Z_OUTCOME * LANES + b, float(L.OUT_SINGULAR), stop, nz)
+    _set(Z, Ln.Z_JM * LANES + b, jm, stop, nz)
+    _set(Z, Ln.Z_TSTOP * LANES + b, t, stop, nz)
+    done = record & (t >= duration - 1e-9)
+    _set(Z, Ln.Z_TSTOP * LANES + b, t, done, nz)
+    _set(Z, Ln.Z_ALIVE * LANES + b, 0.0, stop | done, nz)
 
 
 @njit(inline="always", error_model="numpy")
@@ -266,81 +371,32 @@ def _control(Z, b, dt, duration, cos1, delay, power):
     so = F_SUP * LANES + b
     cf = F_CFG * LANES + b
     init = Z[so + sf.S_INIT * LANES] == 0.0
-    f0 = f_meas if _finite(f_meas) else 0.0
     # (every value loaded before it is selected: a load inside a branch keeps LLVM from
     # vectorising the lane loop)
-    ffilt, flast = Z[so + sf.S_FFILT * LANES], Z[so + sf.S_FLAST * LANES]
-    invalid, valid = Z[so + sf.S_INVALID * LANES], Z[so + sf.S_VALID * LANES]
-    lost_t, mode = Z[so + sf.S_LOST_T * LANES], Z[so + sf.S_MODE * LANES]
-    engage, fault = Z[so + sf.S_ENGAGE * LANES], Z[so + sf.S_FAULT * LANES]
-    app_new, app_ref = Z[so + sf.S_APP_NEW * LANES], Z[so + sf.S_APP_REF * LANES]
     ql1, ql2 = Z[F_QL1 * LANES + b], Z[F_QL2 * LANES + b]
     qdl1, qdl2 = Z[F_QDL1 * LANES + b], Z[F_QDL2 * LANES + b]
-    ffilt = f0 if init else ffilt
-    flast = f0 if init else flast
-    invalid = 0.0 if init else invalid
-    valid = 0.0 if init else valid
-    lost_t = 0.0 if init else lost_t
-    mode = sf.MODE_CONTACT if init else mode
-    engage = 1.0 if init else engage
-    fault = 0.0 if init else fault
-    app_new = 0.0 if init else app_new
-    app_ref = 0.0 if init else app_ref
     ql1 = _nan_to_num(qm1) if init else ql1
     ql2 = _nan_to_num(qm2) if init else ql2
     qdl1 = _nan_to_num(qdm1) if init else qdl1
     qdl2 = _nan_to_num(qdm2) if init else qdl2
-
-    valid_f = _finite(f_meas)
     valid_q = _finite(qm1) & _finite(qm2) & _finite(qdm1) & _finite(qdm2)
-    held = not (valid_f & valid_q)
+    held, is_fault, approach, adapt, mem = screen_force(
+        Z, so, cf, init, f_meas, valid_q, dt, Z[F_FILTER_A * LANES + b]
+    )
     qu1, qu2 = (qm1, qm2) if valid_q else (ql1, ql2)
     qdu1, qdu2 = (qdm1, qdm2) if valid_q else (qdl1, qdl2)
-    f_raw = f_meas if valid_f else flast
     ql1, ql2, qdl1, qdl2 = qu1, qu2, qdu1, qdu2
-    flast = f_meas if valid_f else flast
-    invalid = invalid + 1.0 if held else 0.0
-    valid = 0.0 if held else valid + 1.0
-    clear = (fault > 0.0) & (valid >= Z[cf + sf.C_RECOVER * LANES])
-    fault = 1.0 if invalid >= Z[cf + sf.C_MAX_INVALID * LANES] else (0.0 if clear else fault)
-    fhz = Z[cf + sf.C_FILTER_HZ * LANES]
-    filtered = ffilt + Z[F_FILTER_A * LANES + b] * (f_raw - ffilt)
-    ffilt = filtered if (fhz > 0.0) & (not held) else (f_raw if fhz <= 0.0 else ffilt)
-    f_sup = ffilt
-    watch = Z[cf + sf.C_SUPERVISE * LANES] > 0.0
-    lost_n = lost_t + dt if f_sup < Z[cf + sf.C_F_LOST * LANES] else 0.0
-    to_app = (mode != sf.MODE_APPROACH) & (lost_n >= Z[cf + sf.C_T_LOST * LANES])
-    to_blend = (not to_app) & (mode == sf.MODE_APPROACH) & (f_sup >= Z[cf + sf.C_F_CONTACT * LANES])
-    mode_n = sf.MODE_APPROACH if to_app else (sf.MODE_BLEND if to_blend else mode)
-    engage_n = 0.0 if to_app else engage
-    app_new_n = 1.0 if to_app else app_new
-    blending = mode_n == sf.MODE_BLEND
-    t_blend = Z[cf + sf.C_T_BLEND * LANES]
-    engage_n = min(1.0, engage_n + dt / t_blend) if blending else engage_n
-    mode_n = sf.MODE_CONTACT if blending & (engage_n >= 1.0) else mode_n
-    lost_t = lost_n if watch else lost_t
-    mode = mode_n if watch else mode
-    engage = engage_n if watch else engage
-    app_new = app_new_n if watch else app_new
-    is_fault = fault > 0.0
-    approach = mode != sf.MODE_CONTACT
-    adapt = 0.0 if (held | is_fault | approach) else 1.0
     # the plain controller: the measurement as it is
     qu1, qu2, qdu1, qdu2 = (qu1, qu2, qdu1, qdu2) if sup else (qm1, qm2, qdm1, qdm2)
-    f_use = f_sup if sup else f_meas
+    f_use = mem[0] if sup else f_meas
     adapt = adapt if sup else 1.0
-    engage = engage if sup else 1.0
+    engage = mem[6] if sup else 1.0
 
     # The controller's model at the joint state it uses (the same arm: the same function).
     Tc = _terms(Z, b, qu1, qu2, qdu1, qdu2)
     pxc, pyc = Tc[8], Tc[9]
-    v_app = Z[cf + sf.C_V_APPROACH * LANES]
     depth = (0.0 + nh0 * pxc + nh1 * pyc) / np.sqrt(0.0 + nh0 * nh0 + nh1 * nh1)
-    app_ref = depth if approach & (app_new > 0.0) else app_ref
-    app_new = 0.0 if approach else app_new
-    app_ref = app_ref + v_app * dt if approach else app_ref
-    k_app = Z[cf + sf.C_K_APPROACH * LANES]
-    v_app = v_app + k_app * (app_ref - depth) if approach else v_app
+    v_app, mem = approach_point(Z, cf, depth, approach, mem, dt)
     v_app = v_app if sup else 0.0
 
     # References at the lane's time (the pre-pass's rows).
@@ -465,15 +521,9 @@ def _control(Z, b, dt, duration, cos1, delay, power):
         code,
         nz,
     )
-    _set(Z, Ln.Z_OUTCOME * LANES + b, float(L.OUT_SINGULAR), stop, nz)
-    _set(Z, Ln.Z_JM * LANES + b, jm, stop, nz)
     _set(Z, Ln.Z_QS1 * LANES + b, qm1, stop, nz)
     _set(Z, Ln.Z_QS2 * LANES + b, qm2, stop, nz)
-    _set(Z, Ln.Z_TSTOP * LANES + b, t, stop, nz)
-    last = t >= duration - 1e-9
-    done = record & last
-    _set(Z, Ln.Z_TSTOP * LANES + b, t, done, nz)
-    _set(Z, Ln.Z_ALIVE * LANES + b, 0.0, stop | done, nz)
+    end_sample(Z, b, stop, record, t, duration, jm, nz)
     _set(Z, Ln.Z_TH0 * LANES + b, th0_n, record, nz)
     _set(Z, Ln.Z_TH1 * LANES + b, th1_n, record, nz)
     _set(Z, Ln.Z_NH0 * LANES + b, nh0_n, record, nz)
@@ -481,17 +531,7 @@ def _control(Z, b, dt, duration, cos1, delay, power):
     _set(Z, Ln.Z_DF * LANES + b, dF_n, record, nz)
     # the supervisor's memory (written only for the supervised controller that recorded)
     keep = record & sup
-    _set(Z, so + sf.S_FFILT * LANES, ffilt, keep, nz)
-    _set(Z, so + sf.S_FLAST * LANES, flast, keep, nz)
-    _set(Z, so + sf.S_INVALID * LANES, invalid, keep, nz)
-    _set(Z, so + sf.S_VALID * LANES, valid, keep, nz)
-    _set(Z, so + sf.S_LOST_T * LANES, lost_t, keep, nz)
-    _set(Z, so + sf.S_MODE * LANES, mode, keep, nz)
-    _set(Z, so + sf.S_ENGAGE * LANES, engage, keep, nz)
-    _set(Z, so + sf.S_FAULT * LANES, fault, keep, nz)
-    _set(Z, so + sf.S_INIT * LANES, 1.0, keep, nz)
-    _set(Z, so + sf.S_APP_NEW * LANES, app_new, keep, nz)
-    _set(Z, so + sf.S_APP_REF * LANES, app_ref, keep, nz)
+    store_supervisor(Z, so, mem, keep, nz)
     _set(Z, F_QL1 * LANES + b, ql1, keep, nz)
     _set(Z, F_QL2 * LANES + b, ql2, keep, nz)
     _set(Z, F_QDL1 * LANES + b, qdl1, keep, nz)
@@ -575,20 +615,26 @@ def _plant_stage(Z, b, stage, final, substeps, k, dt, power):
     _set(Z, Ln.Z_ALIVE * LANES + b, 0.0, diverged, nz)
 
 
-@njit(cache=True, nogil=True, error_model="numpy", _nrt=False)
-def prepass(Z, S, FR, PR, scr, k, dt, duration, shared):
+# fastmath=False stated: numba compiles a callee that leaves it unset with its caller's flags, and
+# the lane loop's fused multiply-adds would move h and the references off the per-run loop's
+@njit(cache=True, nogil=True, error_model="numpy", _nrt=False, fastmath=False)
+def prepass(Z, S, FR, PR, scr, k, dt, duration, shared, m, r_sensed, r_draws, r_t, r_h, r_ref):
     """Per lane, the period's inputs that are not arithmetic: the sensor draws of sample k
     (plants.sensors.sensor_reading's, made only where enabled), the NaN bursts, the period h
     (loop.closed_loop's jitter and clipping) and the references at the lane's time; when
     ``shared`` (the lanes' references are the same), once per distinct time (the lanes that are
     still running share theirs; a stopped lane's clock stays where it stopped). A function of
     its own, called once per period: compiled without the lane loop's fused multiply-adds, so
-    that h and the references are the per-run loop's to the last bit."""
+    that h and the references are the per-run loop's to the last bit. The rows are the loop's
+    (m joints and position coordinates): r_sensed whether the lane has sensors, from r_draws the
+    force noise, spike, dropout and m velocity-noise draws, r_t and r_h the clock and period,
+    from r_ref the 3 + 3 m reference values (scr: their scratch)."""
     t_ref = np.nan
     for b in range(LANES):
-        dnf, dsp, drop, dv1, dv2 = 0.0, 0.0, 0.0, 0.0, 0.0
-        if Z[F_SENSED * LANES + b] > 0.0:
-            seed = int(S[b, S_SEED])
+        dnf, dsp, drop = 0.0, 0.0, 0.0
+        sensed = Z[r_sensed * LANES + b] > 0.0
+        seed = int(S[b, S_SEED])
+        if sensed:
             noise, spike_p = S[b, S_SP + sn.SP_NOISE], S[b, S_SP + sn.SP_SPIKE_P]
             if noise > 0.0:
                 dnf = noise * sn.normal_draw(seed, k, sn.NORMAL_FORCE)
@@ -602,84 +648,110 @@ def prepass(Z, S, FR, PR, scr, k, dt, duration, shared):
                 if first <= k < first + count:
                     dropped = True
             drop = 1.0 if dropped else 0.0
-            vel = S[b, S_SP + sn.SP_VEL_STD]
-            if vel > 0.0:
-                dv1 = vel * sn.normal_draw(seed, k, sn.NORMAL_VELOCITY)
-                dv2 = vel * sn.normal_draw(seed, k, sn.NORMAL_VELOCITY + 1)
-        Z[F_DNF * LANES + b], Z[F_DSP * LANES + b], Z[F_DROP * LANES + b] = dnf, dsp, drop
-        Z[F_DV1 * LANES + b], Z[F_DV2 * LANES + b] = dv1, dv2
-        t, jit = Z[F_T * LANES + b], S[b, S_JIT]
+        vel = S[b, S_SP + sn.SP_VEL_STD] if sensed else 0.0
+        for i in range(m):
+            dv = vel * sn.normal_draw(seed, k, sn.NORMAL_VELOCITY + i) if vel > 0.0 else 0.0
+            Z[(r_draws + 3 + i) * LANES + b] = dv
+        Z[r_draws * LANES + b], Z[(r_draws + 1) * LANES + b], Z[(r_draws + 2) * LANES + b] = dnf, dsp, drop
+        t, jit = Z[r_t * LANES + b], S[b, S_JIT]
         if jit != 0:
             h = dt * (1.0 + jit * (2.0 * sn.uniform_draw(int(S[b, S_JSEED]), k, sn.JITTER_STREAM) - 1.0))
         else:
             h = dt
-        Z[F_H * LANES + b] = min(h, duration - t) if duration - t > 1e-9 else h
+        Z[r_h * LANES + b] = min(h, duration - t) if duration - t > 1e-9 else h
         if not shared or t != t_ref:
             reference_at(FR[b], t, scr[0:1], scr[1:2], scr[2:3])
-            reference_at(PR[b], t, scr[3:5], scr[5:7], scr[7:9])
+            reference_at(PR[b], t, scr[3 : 3 + m], scr[3 + m : 3 + 2 * m], scr[3 + 2 * m : 3 + 3 * m])
             t_ref = t
-        ro = F_REF * LANES + b
-        Z[ro], Z[ro + LANES], Z[ro + 2 * LANES] = scr[0], scr[1], scr[2]  # f_d, f_d', f_d''
-        Z[ro + 3 * LANES], Z[ro + 4 * LANES] = scr[3], scr[4]  # p_d
-        Z[ro + 5 * LANES], Z[ro + 6 * LANES] = scr[5], scr[6]  # p_d'
-        Z[ro + 7 * LANES], Z[ro + 8 * LANES] = scr[7], scr[8]  # p_d''
+        for i in range(3 + 3 * m):  # f_d, f_d', f_d'', p_d, p_d', p_d''
+            Z[(r_ref + i) * LANES + b] = scr[i]
+
+
+def full_period_loop(control, fixed_surface, surface_into, stage_terms, plant_stage, rows):
+    """The period loop of a block beyond the plain case, for the lane functions of a loop:
+    ``control(Z, b, dt, duration, cos1, delay, power)`` makes lane b's sample,
+    ``fixed_surface(Z, b)`` writes its fixed surface into its surface rows and
+    ``surface_into(Z, b, t)`` its surface at t, ``stage_terms(Z, b, stage, substeps)`` leaves
+    the robot terms at a stage point, ``plant_stage(Z, b, stage, final, substeps, k, dt,
+    power)`` makes one RK4 stage. rows = (the loop's N_ROWS, m, and its rows of the sensors'
+    flag, the draws, the clock, the period, the references, the reading now and the delayed
+    reading). Returns ``run(Z, S, FR, PR, scr, dt, duration, substeps, window, cos1, delay,
+    shared, events, power)``, to be inlined (numba takes the functions and rows as constants)."""
+    n_rows, m, r_sensed, r_draws, r_t, r_h, r_ref, r_fnow, r_fdel = rows
+
+    @njit(inline="always", error_model="numpy")
+    def run(Z, S, FR, PR, scr, dt, duration, substeps, window, cos1, delay, shared, events, power):
+        k = 0
+        d0 = n_rows + window * L.RING_COLS
+        dl = delay + 1
+        for b in range(LANES):  # the fixed surface (what surface_into gives where no event applies)
+            fixed_surface(Z, b)
+        while True:
+            prepass(Z, S, FR, PR, scr, k, dt, duration, shared, m, r_sensed, r_draws, r_t, r_h, r_ref)
+            if events:
+                for b in range(LANES):
+                    surface_into(Z, b, Z[r_t * LANES + b])
+            fresh = delay == 0 or k == 0  # the first reading until the line fills (sensor_reading)
+            if not fresh:
+                rd = (d0 + max(0, k - delay) % dl) * LANES
+                for b in range(LANES):
+                    Z[r_fdel * LANES + b] = Z[rd + b]
+            later = 0 if fresh else 1
+            for b in range(LANES):
+                control(Z, b, dt, duration, cos1, later, power)
+            ring0 = (n_rows + (k % window) * L.RING_COLS) * LANES
+            for b in range(LANES):
+                Ln._ring(Z, b, ring0, Ln.keep_zero(dt))
+            if delay > 0:
+                wr = (d0 + k % dl) * LANES
+                for b in range(LANES):
+                    Z[wr + b] = Z[r_fnow * LANES + b]
+            alive = 0.0
+            for b in range(LANES):
+                alive += Z[Ln.Z_ALIVE * LANES + b]
+            if alive == 0.0:
+                break
+            for step in range(substeps):
+                final = step == substeps - 1
+                for stage in range(4):
+                    reuse = stage == 0 and step == 0
+                    if events and not reuse:  # (the first stage's surface is the sample's)
+                        for b in range(LANES):
+                            surface_into(Z, b, _stage_time(Z, b, step, stage, substeps, r_t))
+                    if not reuse:  # (the first stage's terms are the sample's)
+                        for b in range(LANES):
+                            stage_terms(Z, b, stage, substeps)
+                    for b in range(LANES):
+                        plant_stage(Z, b, stage, final, substeps, k, dt, power)
+            k += 1
+        return k + 1
+
+    return run
 
 
 @njit(inline="always", error_model="numpy")
-def _run(Z, S, FR, PR, scr, dt, duration, substeps, window, cos1, delay, shared, events, power):
-    """Advance a block of LANES runs to their ends (or stops). Z: the rows of :data:`N_ROWS`,
-    the metrics ring (window * RING_COLS rows), the delay line (delay + 1 rows); S, FR, PR the
-    side arrays of :func:`arrays`, scr (9,) scratch; events: some lane has contact events. The
-    surface each lane meets is computed by a pass of its own, before the sample and before each
-    RK4 stage; without events it is the fixed surface, written once. ``power`` (a constant in
-    each caller): some lane has a force-law exponent mu != 1, so the lane loops call pow; without
-    it mu = 1 is folded in and they hold no call. Returns the periods run."""
-    k = 0
-    d0 = N_ROWS + window * L.RING_COLS
-    dl = delay + 1
-    for b in range(LANES):  # the fixed surface (what _surface gives where no event applies)
-        Z[F_SNS0 * LANES + b], Z[F_SNS1 * LANES + b] = Z[Ln.P_NS0 * LANES + b], Z[Ln.P_NS1 * LANES + b]
-        Z[F_SPS0 * LANES + b], Z[F_SPS1 * LANES + b] = Z[Ln.P_PS0 * LANES + b], Z[Ln.P_PS1 * LANES + b]
-        Z[F_SK * LANES + b], Z[F_STHT * LANES + b] = Z[Ln.P_K * LANES + b], Z[Ln.P_THT0 * LANES + b]
-    while True:
-        prepass(Z, S, FR, PR, scr, k, dt, duration, shared)
-        if events:
-            for b in range(LANES):
-                _surface_into(Z, b, Z[F_T * LANES + b])
-        fresh = delay == 0 or k == 0  # the first reading until the line fills (sensor_reading)
-        if not fresh:
-            rd = (d0 + max(0, k - delay) % dl) * LANES
-            for b in range(LANES):
-                Z[F_FDEL * LANES + b] = Z[rd + b]
-        later = 0 if fresh else 1
-        for b in range(LANES):
-            _control(Z, b, dt, duration, cos1, later, power)
-        ring0 = (N_ROWS + (k % window) * L.RING_COLS) * LANES
-        for b in range(LANES):
-            Ln._ring(Z, b, ring0, Ln.keep_zero(dt))
-        if delay > 0:
-            wr = (d0 + k % dl) * LANES
-            for b in range(LANES):
-                Z[wr + b] = Z[F_FNOW * LANES + b]
-        alive = 0.0
-        for b in range(LANES):
-            alive += Z[Ln.Z_ALIVE * LANES + b]
-        if alive == 0.0:
-            break
-        for step in range(substeps):
-            final = step == substeps - 1
-            for stage in range(4):
-                reuse = stage == 0 and step == 0
-                if events and not reuse:  # (the first stage's surface is the sample's)
-                    for b in range(LANES):
-                        _surface_into(Z, b, _stage_time(Z, b, step, stage, substeps))
-                if not reuse:  # (the first stage's terms are the sample's)
-                    for b in range(LANES):
-                        _stage_terms(Z, b, stage, substeps)
-                for b in range(LANES):
-                    _plant_stage(Z, b, stage, final, substeps, k, dt, power)
-        k += 1
-    return k + 1
+def _fixed_surface(Z, b):
+    """The fixed surface into lane b's surface rows (what _surface gives where no event applies)."""
+    Z[F_SNS0 * LANES + b], Z[F_SNS1 * LANES + b] = Z[Ln.P_NS0 * LANES + b], Z[Ln.P_NS1 * LANES + b]
+    Z[F_SPS0 * LANES + b], Z[F_SPS1 * LANES + b] = Z[Ln.P_PS0 * LANES + b], Z[Ln.P_PS1 * LANES + b]
+    Z[F_SK * LANES + b], Z[F_STHT * LANES + b] = Z[Ln.P_K * LANES + b], Z[Ln.P_THT0 * LANES + b]
+
+
+# Advance a block of LANES runs to their ends (or stops). Z: the rows of N_ROWS, the metrics
+# ring (window * RING_COLS rows), the delay line (delay + 1 rows); S, FR, PR the side arrays of
+# blocks.full_arrays, scr (9,) scratch; events: some lane has contact events. The surface each
+# lane meets is computed by a pass of its own, before the sample and before each RK4 stage;
+# without events it is the fixed surface, written once. ``power`` (a constant in each caller):
+# some lane has a force-law exponent mu != 1, so the lane loops call pow; without it mu = 1 is
+# folded in and they hold no call. Returns the periods run.
+_run = full_period_loop(
+    _control,
+    _fixed_surface,
+    _surface_into,
+    _stage_terms,
+    _plant_stage,
+    (N_ROWS, 2, F_SENSED, F_DNF, F_T, F_H, F_REF, F_FNOW, F_FDEL),
+)
 
 
 @njit(cache=True, nogil=True, error_model="numpy", _nrt=False, fastmath={"contract"})
