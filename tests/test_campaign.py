@@ -461,15 +461,19 @@ def test_the_sweep_default_engine_is_auto_and_each_row_names_its_engine(tmp_path
         "simulation.duration" = 0.05
         "sensors.force.noise_std" = 0.1
         [[grid]]
-        field = "contact.exponent"
-        values = [1.0, 1.5]
+        field = "surface.events"
+        values = [[], [
+            {type = "rotation", start = 0.01, duration = 0.01, rate_deg_s = 1.0},
+            {type = "rotation", start = 0.02, duration = 0.01, rate_deg_s = 1.0},
+            {type = "rotation", start = 0.03, duration = 0.01, rate_deg_s = 1.0},
+        ]]
         """,
     )
     res = CliRunner().invoke(app, ["sweep", str(path), "--out", str(tmp_path / "o"), "--workers", "1"])
     assert res.exit_code == 0, res.output
     assert json.loads((tmp_path / "o" / "manifest.json").read_text())["engine"] == "auto"
     cols = campaign.read_results(tmp_path / "o").to_pydict()
-    # the vectorised loop covers mu != 1 with sensors in no block: that cell runs per run
+    # the vectorised loop takes two rotation events at most: the cell with three runs per run
     assert cols["engine"] == ["lanes", "compiled"]
 
 

@@ -1,9 +1,10 @@
 """The Python side of the vectorised loops: which problems run in a block of which loop, and
 how a block's arrays are filled.
 
-:mod:`.lanes` (the plain case), :mod:`.lanes_cart` (its 3-D twin for the 3-axis Cartesian robot)
-and :mod:`.lanes_full` (sensors, the supervisor, contact events, jitter, every reference kind)
-are the compiled loops; this module plans a batch into their
+:mod:`.lanes` (the plain case), :mod:`.lanes_cart` (its 3-D twin for the 3-axis Cartesian robot),
+:mod:`.lanes_full` (sensors, the supervisor, contact events, jitter, every reference kind) and
+:mod:`.lanes_full_cart` (the same for the Cartesian robot) are the compiled loops; this module
+plans a batch into their
 blocks (:func:`plan`), packs a block (:func:`block_arrays`) and runs it (:func:`run_lanes`).
 It is kept apart from the compiled modules so that the numba cache of the loops, stamped with
 their sources, survives an edit here.
@@ -78,8 +79,8 @@ from .lanes_full import (
 
 
 def lane_support(prob) -> str | None:
-    """None when the problem (a :class:`~.problem.FastProblem`) runs in a block, of this loop
-    or of :mod:`.lanes_full`'s, else why not."""
+    """None when the problem (a :class:`~.problem.FastProblem`) runs in a block of one of the
+    vectorised loops, else why not."""
     if plain_support(prob) is None:
         return None
     return full_support(prob)
@@ -216,7 +217,8 @@ def _references_reason(fref: bytes, pref: bytes, m: int, duration: float) -> str
 def block_key(prob) -> tuple:
     """Problems with equal keys can share a block (the period loop is the block's); the first
     entry names the loop ("plain": :mod:`.lanes`'s, "cart": :mod:`.lanes_cart`'s, "full":
-    :mod:`.lanes_full`'s), the last whether the block needs pow (a force-law exponent mu != 1)."""
+    :mod:`.lanes_full`'s, "full_cart": :mod:`.lanes_full_cart`'s), the last whether the block
+    needs pow (a force-law exponent mu != 1)."""
     key = _PLANNED.get(prob)
     if key is not None:
         return key
@@ -601,7 +603,8 @@ def _events_by_kind(events):
 
 
 def full_support(prob) -> str | None:
-    """None when the loop of :mod:`.lanes_full` runs the problem, else why not."""
+    """None when the loop of :mod:`.lanes_full` (or, for the 3-axis Cartesian robot,
+    :mod:`.lanes_full_cart`) runs the problem, else why not."""
     return _full_reasons(_stacked([prob]))[0]
 
 

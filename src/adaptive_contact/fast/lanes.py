@@ -594,17 +594,24 @@ def _add(A, i, cond):
     A[i] = A[i] + (1.0 if cond else 0.0)
 
 
-def period_loop(control, plant_step, ref_row, refs_row, channels, ring_row, store_state_terms):
+# How every period loop is compiled (see period_loop).
+LOOP_OPTIONS = {"nogil": True, "error_model": "numpy", "_nrt": False, "fastmath": {"contract"}}
+
+
+def period_loop(control, plant_step, ref_row, refs_row, channels, ring_row, store_state_terms, power):
     """The period loop of a plain block, for the lane functions of a loop: ``control(Z, b, t,
     dt, cos1, last, power)`` makes lane b's sample and leaves the terms at it for the first
     stage, ``store_state_terms(Z, b)`` leaves them at the state before a later step,
     ``plant_step(Z, b, hs, final, t_next, power)`` makes one RK4 step; the references' terms
     start at row ref_row (``channels`` channels), their values go to refs_row, the ring starts
-    at ring_row. Returns ``run(Z, dt, duration, substeps, window, cos1, nterms, power)``, to be
-    inlined (numba takes the functions and rows as constants)."""
+    at ring_row; ``power``: whether some lane has a force-law exponent mu != 1 (the loops then
+    call pow; without it mu = 1 is folded in and they hold no call). Returns the compiled
+    ``run(Z, dt, duration, substeps, window, cos1, nterms)`` (numba takes the functions, rows
+    and power as constants), which a cached entry point calls. Not inlined into that entry
+    point: a level of numba's inlining costs about as much compile time again as the loop's
+    own typing (the lanes_full loop took 70 s inlined and 46 s called, side by side)."""
 
-    @njit(inline="always", error_model="numpy")
-    def run(Z, dt, duration, substeps, window, cos1, nterms, power):
+    def run(Z, dt, duration, substeps, window, cos1, nterms):
         k = 0
         t = 0.0
         while True:
@@ -636,28 +643,27 @@ def period_loop(control, plant_step, ref_row, refs_row, channels, ring_row, stor
                     break
         return k + 1
 
-    return run
+    return njit(**LOOP_OPTIONS)(run)
 
 
 # Advance a block of LANES runs from their initial state to the end (or their stop). Z:
 # ((N_ROWS + window * RING_COLS) * LANES,), the rows of parameters, state and metrics, then the
 # ring of the windowed metrics (blocks.block_arrays fills it); nterms: the most reference terms
-# a channel of the block has. ``power`` (a constant in each caller): some lane has a force-law
-# exponent mu != 1, so the loops call pow; without it mu = 1 is folded in and the loops hold no
-# call. Returns the periods run.
-_run = period_loop(_control, _plant_step, P_REF, Z_REFS, 3, N_ROWS, _state_terms)
+# a channel of the block has. Returns the periods run.
+_run = period_loop(_control, _plant_step, P_REF, Z_REFS, 3, N_ROWS, _state_terms, False)
+_run_pow = period_loop(_control, _plant_step, P_REF, Z_REFS, 3, N_ROWS, _state_terms, True)
 
 
 @njit(cache=True, nogil=True, error_model="numpy", _nrt=False, fastmath={"contract"})
 def run_block(Z, dt, duration, substeps, window, cos1, nterms):
     """:func:`_run` for blocks whose lanes all have mu = 1: the loop without a call."""
-    return _run(Z, dt, duration, substeps, window, cos1, nterms, False)
+    return _run(Z, dt, duration, substeps, window, cos1, nterms)
 
 
 @njit(cache=True, nogil=True, error_model="numpy", _nrt=False, fastmath={"contract"})
 def run_block_pow(Z, dt, duration, substeps, window, cos1, nterms):
     """:func:`_run` for blocks with a force-law exponent mu != 1 (compiled on first use)."""
-    return _run(Z, dt, duration, substeps, window, cos1, nterms, True)
+    return _run_pow(Z, dt, duration, substeps, window, cos1, nterms)
 
 
 @njit(cache=True, nogil=True)

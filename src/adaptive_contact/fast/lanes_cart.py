@@ -319,19 +319,20 @@ def _no_terms(Z, b):
     """Nothing: the Cartesian robot's terms are recomputed in each stage (see _plant_step)."""
 
 
-_run = Ln.period_loop(_control, _plant_step, C_REF, C_REFS, N_CHANNELS, N_ROWS, _no_terms)
+_run = Ln.period_loop(_control, _plant_step, C_REF, C_REFS, N_CHANNELS, N_ROWS, _no_terms, False)
+_run_pow = Ln.period_loop(_control, _plant_step, C_REF, C_REFS, N_CHANNELS, N_ROWS, _no_terms, True)
 
 
 @njit(cache=True, nogil=True, error_model="numpy", _nrt=False, fastmath={"contract"})
 def run_block(Z, dt, duration, substeps, window, cos1, nterms):
     """:func:`_run` for blocks whose lanes all have mu = 1 (the loop without a call)."""
-    return _run(Z, dt, duration, substeps, window, cos1, nterms, False)
+    return _run(Z, dt, duration, substeps, window, cos1, nterms)
 
 
 @njit(cache=True, nogil=True, error_model="numpy", _nrt=False, fastmath={"contract"})
 def run_block_pow(Z, dt, duration, substeps, window, cos1, nterms):
     """:func:`_run` for blocks with a force-law exponent mu != 1 (compiled on first use)."""
-    return _run(Z, dt, duration, substeps, window, cos1, nterms, True)
+    return _run_pow(Z, dt, duration, substeps, window, cos1, nterms)
 
 
 def warm_up(plain: bool = True, power: bool = False) -> None:

@@ -667,7 +667,7 @@ def prepass(Z, S, FR, PR, scr, k, dt, duration, shared, m, r_sensed, r_draws, r_
             Z[(r_ref + i) * LANES + b] = scr[i]
 
 
-def full_period_loop(control, fixed_surface, surface_into, stage_terms, plant_stage, rows):
+def full_period_loop(control, fixed_surface, surface_into, stage_terms, plant_stage, rows, power):
     """The period loop of a block beyond the plain case, for the lane functions of a loop:
     ``control(Z, b, dt, duration, cos1, delay, power)`` makes lane b's sample,
     ``fixed_surface(Z, b)`` writes its fixed surface into its surface rows and
@@ -675,12 +675,12 @@ def full_period_loop(control, fixed_surface, surface_into, stage_terms, plant_st
     the robot terms at a stage point, ``plant_stage(Z, b, stage, final, substeps, k, dt,
     power)`` makes one RK4 stage. rows = (the loop's N_ROWS, m, and its rows of the sensors'
     flag, the draws, the clock, the period, the references, the reading now and the delayed
-    reading). Returns ``run(Z, S, FR, PR, scr, dt, duration, substeps, window, cos1, delay,
-    shared, events, power)``, to be inlined (numba takes the functions and rows as constants)."""
+    reading); power: whether some lane has mu != 1. Returns the compiled ``run(Z, S, FR, PR, scr,
+    dt, duration, substeps, window, cos1, delay, shared, events)``, which a cached entry point
+    calls (see :func:`.lanes.period_loop`)."""
     n_rows, m, r_sensed, r_draws, r_t, r_h, r_ref, r_fnow, r_fdel = rows
 
-    @njit(inline="always", error_model="numpy")
-    def run(Z, S, FR, PR, scr, dt, duration, substeps, window, cos1, delay, shared, events, power):
+    def run(Z, S, FR, PR, scr, dt, duration, substeps, window, cos1, delay, shared, events):
         k = 0
         d0 = n_rows + window * L.RING_COLS
         dl = delay + 1
@@ -726,7 +726,7 @@ def full_period_loop(control, fixed_surface, surface_into, stage_terms, plant_st
             k += 1
         return k + 1
 
-    return run
+    return njit(**Ln.LOOP_OPTIONS)(run)
 
 
 @njit(inline="always", error_model="numpy")
@@ -741,29 +741,40 @@ def _fixed_surface(Z, b):
 # ring (window * RING_COLS rows), the delay line (delay + 1 rows); S, FR, PR the side arrays of
 # blocks.full_arrays, scr (9,) scratch; events: some lane has contact events. The surface each
 # lane meets is computed by a pass of its own, before the sample and before each RK4 stage;
-# without events it is the fixed surface, written once. ``power`` (a constant in each caller):
-# some lane has a force-law exponent mu != 1, so the lane loops call pow; without it mu = 1 is
-# folded in and they hold no call. Returns the periods run.
+# without events it is the fixed surface, written once. _run is the loop for mu = 1 (folded in:
+# the lane loops hold no call), _run_pow the one for mu != 1. They return the periods run.
+_FULL_ROWS = (N_ROWS, 2, F_SENSED, F_DNF, F_T, F_H, F_REF, F_FNOW, F_FDEL)
 _run = full_period_loop(
     _control,
     _fixed_surface,
     _surface_into,
     _stage_terms,
     _plant_stage,
-    (N_ROWS, 2, F_SENSED, F_DNF, F_T, F_H, F_REF, F_FNOW, F_FDEL),
+    _FULL_ROWS,
+    False,
+)
+
+_run_pow = full_period_loop(
+    _control,
+    _fixed_surface,
+    _surface_into,
+    _stage_terms,
+    _plant_stage,
+    _FULL_ROWS,
+    True,
 )
 
 
 @njit(cache=True, nogil=True, error_model="numpy", _nrt=False, fastmath={"contract"})
 def run_block(Z, S, FR, PR, scr, dt, duration, substeps, window, cos1, delay, shared, events):
     """:func:`_run` for blocks whose lanes all have mu = 1: the lane loops without a call."""
-    return _run(Z, S, FR, PR, scr, dt, duration, substeps, window, cos1, delay, shared, events, False)
+    return _run(Z, S, FR, PR, scr, dt, duration, substeps, window, cos1, delay, shared, events)
 
 
 @njit(cache=True, nogil=True, error_model="numpy", _nrt=False, fastmath={"contract"})
 def run_block_pow(Z, S, FR, PR, scr, dt, duration, substeps, window, cos1, delay, shared, events):
     """:func:`_run` for blocks with a force-law exponent mu != 1 (compiled on first use)."""
-    return _run(Z, S, FR, PR, scr, dt, duration, substeps, window, cos1, delay, shared, events, True)
+    return _run_pow(Z, S, FR, PR, scr, dt, duration, substeps, window, cos1, delay, shared, events)
 
 
 def warm_up(plain: bool = True, power: bool = False) -> None:

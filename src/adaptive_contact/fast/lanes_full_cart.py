@@ -541,13 +541,25 @@ def _plant_stage(Z, b, stage, final, substeps, k, dt, power):
     _set(Z, Ln.Z_ALIVE * LANES + b, 0.0, diverged, nz)
 
 
+_ROWS = (N_ROWS, 3, F_SENSED, F_DNF, F_T, F_H, F_REF, F_FNOW, F_FDEL)
 _run = full_period_loop(
     _control,
     _fixed_surface,
     _surface_into,
     _no_terms,
     _plant_stage,
-    (N_ROWS, 3, F_SENSED, F_DNF, F_T, F_H, F_REF, F_FNOW, F_FDEL),
+    _ROWS,
+    False,
+)
+
+_run_pow = full_period_loop(
+    _control,
+    _fixed_surface,
+    _surface_into,
+    _no_terms,
+    _plant_stage,
+    _ROWS,
+    True,
 )
 
 
@@ -556,13 +568,13 @@ def run_block(Z, S, FR, PR, scr, dt, duration, substeps, window, cos1, delay, sh
     """The period loop (:func:`.lanes_full.full_period_loop`) for blocks whose lanes all have
     mu = 1: the lane loops without a call. The arrays as :func:`.lanes_full.run_block`'s, scr
     (12,). Returns the periods run."""
-    return _run(Z, S, FR, PR, scr, dt, duration, substeps, window, cos1, delay, shared, events, False)
+    return _run(Z, S, FR, PR, scr, dt, duration, substeps, window, cos1, delay, shared, events)
 
 
 @njit(cache=True, nogil=True, error_model="numpy", _nrt=False, fastmath={"contract"})
 def run_block_pow(Z, S, FR, PR, scr, dt, duration, substeps, window, cos1, delay, shared, events):
     """:func:`run_block` for blocks with a force-law exponent mu != 1 (compiled on first use)."""
-    return _run(Z, S, FR, PR, scr, dt, duration, substeps, window, cos1, delay, shared, events, True)
+    return _run_pow(Z, S, FR, PR, scr, dt, duration, substeps, window, cos1, delay, shared, events)
 
 
 def warm_up(plain: bool = True, power: bool = False) -> None:
