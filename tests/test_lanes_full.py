@@ -312,7 +312,7 @@ def test_the_cartesian_robot_with_jitter_references_and_mu_runs_in_the_lanes():
     probs = [compile_setup(s) for s in setups]
     assert all(fb.lane_support(p) is None for p in probs)
     assert [fb.block_key(p)[0] for p in probs] == ["full_cart"] * 4
-    assert [fb.block_key(p)[-1] for p in probs] == [False, False, True, True]
+    assert {fb.block_key(p)[-1] for p in probs} == {True}  # (one loop, with pow, for every mu)
     vec, per_run = both(setups)
     for got, want in zip(vec, per_run, strict=True):
         assert got["outcome"] == want["outcome"]

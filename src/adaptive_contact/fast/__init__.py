@@ -401,8 +401,8 @@ def warm_up(parts=WARM_UP_PARTS) -> None:
     and the controller step, which share their compiled closed loop (``run_one``), the
     vectorised loop for mu = 1 (``lanes``) and for mu != 1 (``lanes_pow``), the vectorised loop
     beyond the plain case for mu = 1 (``lanes_full``) and for mu != 1 (``lanes_full_pow``), the
-    3-axis Cartesian robot's in the plain case (``lanes_cart``) and beyond it
-    (``lanes_full_cart``), both exponents each; all of them by default.
+    3-axis Cartesian robot's in the plain case (``lanes_cart``, both exponents) and beyond it
+    (``lanes_full_cart``, one loop for every exponent); all of them by default.
     ``controller_step``, the step's own part before it shared the per-run loop's, is still
     taken, as ``run_one``."""
     parts = {"run_one" if p == "controller_step" else p for p in parts}

@@ -660,8 +660,10 @@ def _full_keys(V) -> list:
     H = V[:, : L.N_HEADER]
     jitter = (H[:, L.H_JITTER] != 0.0).tolist()
     delay = H[:, L.H_DELAY].astype(np.int64).tolist()
-    power = ((H[:, L.H_MU_C] != 1.0) | (_law_mu(V) != 1.0)).tolist()
-    loop = np.where(_is_cart3(H), "full_cart", "full").tolist()
+    cart = _is_cart3(H)
+    # (lanes_full_cart has one loop, with pow, for every exponent)
+    power = (cart | (H[:, L.H_MU_C] != 1.0) | (_law_mu(V) != 1.0)).tolist()
+    loop = np.where(cart, "full_cart", "full").tolist()
     out = []
     for v, name, clock, dl, jit, p in zip(V, loop, _clocks(H), delay, jitter, power, strict=True):
         refs = None

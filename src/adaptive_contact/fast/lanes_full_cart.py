@@ -6,7 +6,7 @@ What :mod:`.lanes_full` runs for the planar arm, this module runs for the 3-axis
 same SIMD lanes: the force sensor and encoders, the supervised controller, contact events (the
 surface rotations about their axes, by Rodrigues' formula as ``loop.rotation_into`` builds it,
 the shifts and the stiffness changes), timing jitter, every reference kind the compiled loops
-evaluate, and any force-law exponent (a second compiled version of the loop for mu != 1).
+evaluate, and any force-law exponent (one compiled loop, which calls pow, for every mu).
 
 Its rows extend :mod:`.lanes_cart`'s (the robot's parameters and state, at the same rows), which
 extend :mod:`.lanes`'s (the metrics, the stop and the ring, folded by :func:`.lanes.fold` and
@@ -116,7 +116,7 @@ F_DNF, F_DV1, F_FNOW, F_FDEL, F_REF = R["DNF"], R["DV1"], R["FNOW"], R["FDEL"], 
 F_SNS0, F_SPS0, F_SK, F_STHT = R["SNS0"], R["SPS0"], R["SK"], R["STHT"]
 F_K0, F_ACC0 = R["K0"], R["ACC0"]
 assert (F_H, F_DV1, F_QDL1, F_QL1) == (F_T + 1, F_DNF + 3, F_QL1 + 3, F_SUP + sf.SUP_HEAD)
-__all__ = ["N_ROWS", "ROT_LEN", "run_block", "run_block_pow", "side_len", "warm_up"]
+__all__ = ["N_ROWS", "ROT_LEN", "run_block_pow", "side_len", "warm_up"]
 
 
 @njit(inline="always", error_model="numpy")
@@ -199,10 +199,10 @@ def _surface(Z, b, t):
 
 @njit(inline="always", error_model="numpy")
 def _put_surface(Z, b, surface):
-    for i in range(3):
-        Z[(F_SNS0 + i) * LANES + b] = surface[i]
-        Z[(F_SPS0 + i) * LANES + b] = surface[3 + i]
-    Z[F_SK * LANES + b], Z[F_STHT * LANES + b] = surface[6], surface[7]
+    n0, n1, n2, p0, p1, p2, k_s, tht0 = surface
+    Z[F_SNS0 * LANES + b], Z[(F_SNS0 + 1) * LANES + b], Z[(F_SNS0 + 2) * LANES + b] = n0, n1, n2
+    Z[F_SPS0 * LANES + b], Z[(F_SPS0 + 1) * LANES + b], Z[(F_SPS0 + 2) * LANES + b] = p0, p1, p2
+    Z[F_SK * LANES + b], Z[F_STHT * LANES + b] = k_s, tht0
 
 
 @njit(inline="always", error_model="numpy")
@@ -265,7 +265,8 @@ def _control(Z, b, dt, duration, cos1, delay, power):
     f_s = f_s + _row(Z, F_DNF + 1, b)
     f_s = _quantise(f_s, _row(Z, F_RES, b))
     Z[F_FNOW * LANES + b] = f_s
-    f_read = _row(Z, F_FDEL, b) if delay > 0 else f_s
+    f_del = _row(Z, F_FDEL, b)  # (loaded before it is selected, as every value here)
+    f_read = f_del if delay > 0 else f_s
     f_m = np.nan if _row(Z, F_DNF + 2, b) > 0.0 else f_read
     sensed = _row(Z, F_SENSED, b) > 0.0
     f_meas = f_m if sensed else f_true
@@ -489,50 +490,44 @@ def _plant_stage(Z, b, stage, final, substeps, k, dt, power):
     go = Z[Ln.Z_ALIVE * LANES + b] > 0.0
     t, h = _row(Z, F_T, b), _row(Z, F_H, b)
     hs = h / substeps
-    x = (
-        _row(Z, C.C_Q1, b),
-        _row(Z, C.C_Q2, b),
-        _row(Z, C.C_Q3, b),
-        _row(Z, C.C_QD1, b),
-        _row(Z, C.C_QD2, b),
-        _row(Z, C.C_QD3, b),
-    )
+    x0, x1, x2 = _row(Z, C.C_Q1, b), _row(Z, C.C_Q2, b), _row(Z, C.C_Q3, b)
+    x3, x4, x5 = _row(Z, C.C_QD1, b), _row(Z, C.C_QD2, b), _row(Z, C.C_QD3, b)
     ko = F_K0 * LANES + b
-    kp = (Z[ko], Z[ko + LANES], Z[ko + 2 * LANES], Z[ko + 3 * LANES], Z[ko + 4 * LANES], Z[ko + 5 * LANES])
     c = hs if stage == 3 else 0.5 * hs
-    y0, y1, y2, y3, y4, y5 = (
-        x
-        if stage == 0
-        else (
-            x[0] + c * kp[0],
-            x[1] + c * kp[1],
-            x[2] + c * kp[2],
-            x[3] + c * kp[3],
-            x[4] + c * kp[4],
-            x[5] + c * kp[5],
-        )
-    )
+    first = stage == 0
+    # (every value loaded before it is selected: a load inside a branch keeps the loop scalar)
+    k0, k1, k2 = Z[ko], Z[ko + LANES], Z[ko + 2 * LANES]
+    k3, k4, k5 = Z[ko + 3 * LANES], Z[ko + 4 * LANES], Z[ko + 5 * LANES]
+    y0, y1, y2 = (x0, x1, x2) if first else (x0 + c * k0, x1 + c * k1, x2 + c * k2)
+    y3, y4, y5 = (x3, x4, x5) if first else (x3 + c * k3, x4 + c * k4, x5 + c * k5)
     surface = _surface_rows(Z, b)  # at the stage's time (its surface pass)
     u1, u2, u3 = _row(Z, C.C_UA1, b), _row(Z, C.C_UA2, b), _row(Z, C.C_UA3, b)
     a0, a1, a2 = C.accel_at(Z, b, y0, y1, y2, y3, y4, y5, u1, u2, u3, surface[:7], power)
-    der = (y3, y4, y5, a0, a1, a2)
+    Z[ko], Z[ko + LANES], Z[ko + 2 * LANES] = y3, y4, y5
+    Z[ko + 3 * LANES], Z[ko + 4 * LANES], Z[ko + 5 * LANES] = a0, a1, a2
     ao = F_ACC0 * LANES + b
     w = 1.0 if stage == 0 or stage == 3 else 2.0
-    for i in range(6):
-        Z[ko + i * LANES] = der[i]
-        acc = Z[ao + i * LANES]
-        Z[ao + i * LANES] = der[i] if stage == 0 else acc + w * der[i]
+    c0, c1, c2 = Z[ao], Z[ao + LANES], Z[ao + 2 * LANES]
+    c3, c4, c5 = Z[ao + 3 * LANES], Z[ao + 4 * LANES], Z[ao + 5 * LANES]
+    s0, s1, s2 = (y3, y4, y5) if first else (c0 + w * y3, c1 + w * y4, c2 + w * y5)
+    s3, s4, s5 = (a0, a1, a2) if first else (c3 + w * a0, c4 + w * a1, c5 + w * a2)
+    Z[ao], Z[ao + LANES], Z[ao + 2 * LANES] = s0, s1, s2
+    Z[ao + 3 * LANES], Z[ao + 4 * LANES], Z[ao + 5 * LANES] = s3, s4, s5
     # After the fourth stage the state advances; after the last step's, the clock and the
     # divergence test. Every store a select.
     adv = go & (stage == 3)
     w6 = hs / 6.0
-    rows = (C.C_Q1, C.C_Q2, C.C_Q3, C.C_QD1, C.C_QD2, C.C_QD3)
-    ok = True
+    n0, n1, n2 = x0 + w6 * s0, x1 + w6 * s1, x2 + w6 * s2
+    n3, n4, n5 = x3 + w6 * s3, x4 + w6 * s4, x5 + w6 * s5
+    _set(Z, C.C_Q1 * LANES + b, n0, adv, nz)
+    _set(Z, C.C_Q2 * LANES + b, n1, adv, nz)
+    _set(Z, C.C_Q3 * LANES + b, n2, adv, nz)
+    _set(Z, C.C_QD1 * LANES + b, n3, adv, nz)
+    _set(Z, C.C_QD2 * LANES + b, n4, adv, nz)
+    _set(Z, C.C_QD3 * LANES + b, n5, adv, nz)
     vmax = _row(Z, C.C_VMAX, b)
-    for i in range(6):
-        xn = x[i] + w6 * Z[ao + i * LANES]
-        _set(Z, rows[i] * LANES + b, xn, adv, nz)
-        ok = ok & _finite(xn) & ((i < 3) | (abs(xn) < vmax))
+    ok = _finite(n0) & _finite(n1) & _finite(n2) & _finite(n3) & _finite(n4) & _finite(n5)
+    ok = ok & (abs(n3) < vmax) & (abs(n4) < vmax) & (abs(n5) < vmax)
     t_next = (k + 1) * dt if (_row(Z, F_JIT, b) == 0.0) & (h == dt) else t + h
     _set(Z, F_T * LANES + b, t_next, adv & final, nz)
     diverged = adv & final & (not ok)
@@ -541,49 +536,34 @@ def _plant_stage(Z, b, stage, final, substeps, k, dt, power):
     _set(Z, Ln.Z_ALIVE * LANES + b, 0.0, diverged, nz)
 
 
-_ROWS = (N_ROWS, 3, F_SENSED, F_DNF, F_T, F_H, F_REF, F_FNOW, F_FDEL)
-_run = full_period_loop(
-    _control,
-    _fixed_surface,
-    _surface_into,
-    _no_terms,
-    _plant_stage,
-    _ROWS,
-    False,
-)
-
+# One compiled loop for every exponent: the one that calls pow. With mu = 1 its pow calls give
+# the per-run loop's numbers (which calls pow with mu at run time too), at about 0.85 times the
+# speed of a loop with mu = 1 folded in (see docs/performance.md); that second loop would cost
+# a minute of compile time on a cold cache, for a case no shipped campaign has.
 _run_pow = full_period_loop(
     _control,
     _fixed_surface,
     _surface_into,
     _no_terms,
     _plant_stage,
-    _ROWS,
+    (N_ROWS, 3, F_SENSED, F_DNF, F_T, F_H, F_REF, F_FNOW, F_FDEL),
     True,
 )
 
 
 @njit(cache=True, nogil=True, error_model="numpy", _nrt=False, fastmath={"contract"})
-def run_block(Z, S, FR, PR, scr, dt, duration, substeps, window, cos1, delay, shared, events):
-    """The period loop (:func:`.lanes_full.full_period_loop`) for blocks whose lanes all have
-    mu = 1: the lane loops without a call. The arrays as :func:`.lanes_full.run_block`'s, scr
-    (12,). Returns the periods run."""
-    return _run(Z, S, FR, PR, scr, dt, duration, substeps, window, cos1, delay, shared, events)
-
-
-@njit(cache=True, nogil=True, error_model="numpy", _nrt=False, fastmath={"contract"})
 def run_block_pow(Z, S, FR, PR, scr, dt, duration, substeps, window, cos1, delay, shared, events):
-    """:func:`run_block` for blocks with a force-law exponent mu != 1 (compiled on first use)."""
+    """The period loop (:func:`.lanes_full.full_period_loop`) for any force-law exponent mu.
+    The arrays as :func:`.lanes_full.run_block`'s, scr (12,). Returns the periods run."""
     return _run_pow(Z, S, FR, PR, scr, dt, duration, substeps, window, cos1, delay, shared, events)
 
 
 def warm_up(plain: bool = True, power: bool = False) -> None:
-    """Load (or compile) this loop's compiled functions before threads race for them: the
-    mu = 1 loop (``plain``) and the mu != 1 loop (``power``)."""
+    """Load (or compile) this loop's compiled function before threads race for it (one for
+    every exponent: ``plain`` and ``power`` are the other loops' flags, either loads it)."""
     Ln.warm_up(plain=False, power=False)
-    Z = np.zeros((N_ROWS + L.RING_COLS + 1) * LANES)
-    S = np.zeros((LANES, side_len(0)))
-    FR, PR = np.zeros((LANES, 1, L.term_len(1))), np.zeros((LANES, 1, L.term_len(3)))
-    for fn, wanted in ((run_block, plain), (run_block_pow, power)):
-        if wanted and not fn.signatures:
-            fn(Z, S, FR, PR, np.zeros(12), 1.0, 0.0, 1, 1, 0.0, 0, True, True)
+    if (plain or power) and not run_block_pow.signatures:
+        Z = np.zeros((N_ROWS + L.RING_COLS + 1) * LANES)
+        S = np.zeros((LANES, side_len(0)))
+        FR, PR = np.zeros((LANES, 1, L.term_len(1))), np.zeros((LANES, 1, L.term_len(3)))
+        run_block_pow(Z, S, FR, PR, np.zeros(12), 1.0, 0.0, 1, 1, 0.0, 0, True, True)
