@@ -502,6 +502,27 @@ def test_cartesian_lanes_that_diverge_or_lose_contact_stop_as_the_per_run_loop_d
             assert_same_metrics(got, want)
 
 
+def test_every_period_loop_compiles_under_a_name_of_its_own():
+    """numba names a compiled callee's symbol after its module, its qualified name and a counter
+    of the compiling process, and links a symbol once per process: two loops of one factory
+    (same module, same qualified name, the same argument types) in two cached entry points,
+    compiled in different processes, could meet under one symbol, and one entry point would run
+    the other's loop. Every period loop has a name of its own."""
+    from adaptive_contact.fast import lanes_full_cart
+
+    loops = [
+        lanes._run,
+        lanes._run_pow,
+        fb.lanes_cart._run,
+        fb.lanes_cart._run_pow,
+        fb.lanes_full._run,
+        fb.lanes_full._run_pow,
+        lanes_full_cart._run_pow,
+    ]
+    names = {(f.py_func.__module__, f.py_func.__qualname__) for f in loops}
+    assert len(names) == len(loops)
+
+
 def test_a_cartesian_robot_of_other_than_three_axes_is_told_why():
     cases = {
         "planar arm and the 3-axis Cartesian robot only": ac.build(

@@ -598,7 +598,18 @@ def _add(A, i, cond):
 LOOP_OPTIONS = {"nogil": True, "error_model": "numpy", "_nrt": False, "fastmath": {"contract"}}
 
 
-def period_loop(control, plant_step, ref_row, refs_row, channels, ring_row, store_state_terms, power):
+def compile_loop(run, name: str):
+    """The period loop ``run`` (a closure of a loop factory) compiled with LOOP_OPTIONS under
+    ``name``, which must be unique among the loops. numba names a compiled function's symbol
+    after its module, its qualified name and a counter of the process that compiles it, and
+    links a callee's symbol once per process (linkonce_odr): two loops of one factory share
+    module and qualified name, so two cached entry points, compiled in different processes,
+    could each hold its own loop under one symbol, and the second would run the first's."""
+    run.__name__ = run.__qualname__ = name
+    return njit(**LOOP_OPTIONS)(run)
+
+
+def period_loop(control, plant_step, ref_row, refs_row, channels, ring_row, store_state_terms, power, name):
     """The period loop of a plain block, for the lane functions of a loop: ``control(Z, b, t,
     dt, cos1, last, power)`` makes lane b's sample and leaves the terms at it for the first
     stage, ``store_state_terms(Z, b)`` leaves them at the state before a later step,
@@ -607,7 +618,8 @@ def period_loop(control, plant_step, ref_row, refs_row, channels, ring_row, stor
     at ring_row; ``power``: whether some lane has a force-law exponent mu != 1 (the loops then
     call pow; without it mu = 1 is folded in and they hold no call). Returns the compiled
     ``run(Z, dt, duration, substeps, window, cos1, nterms)`` (numba takes the functions, rows
-    and power as constants), which a cached entry point calls. Not inlined into that entry
+    and power as constants; :func:`compile_loop` names it ``name``), which a cached entry point
+    calls. Not inlined into that entry
     point: a level of numba's inlining costs about as much compile time again as the loop's
     own typing (the lanes_full loop took 70 s inlined and 46 s called, side by side)."""
 
@@ -643,15 +655,15 @@ def period_loop(control, plant_step, ref_row, refs_row, channels, ring_row, stor
                     break
         return k + 1
 
-    return njit(**LOOP_OPTIONS)(run)
+    return compile_loop(run, name)
 
 
 # Advance a block of LANES runs from their initial state to the end (or their stop). Z:
 # ((N_ROWS + window * RING_COLS) * LANES,), the rows of parameters, state and metrics, then the
 # ring of the windowed metrics (blocks.block_arrays fills it); nterms: the most reference terms
 # a channel of the block has. Returns the periods run.
-_run = period_loop(_control, _plant_step, P_REF, Z_REFS, 3, N_ROWS, _state_terms, False)
-_run_pow = period_loop(_control, _plant_step, P_REF, Z_REFS, 3, N_ROWS, _state_terms, True)
+_run = period_loop(_control, _plant_step, P_REF, Z_REFS, 3, N_ROWS, _state_terms, False, "lanes_loop")
+_run_pow = period_loop(_control, _plant_step, P_REF, Z_REFS, 3, N_ROWS, _state_terms, True, "lanes_loop_pow")
 
 
 @njit(cache=True, nogil=True, error_model="numpy", _nrt=False, fastmath={"contract"})

@@ -149,6 +149,35 @@ def accel_at(Z, b, q1, q2, q3, qd1, qd2, qd3, u1, u2, u3, surface, power):
 
 
 @njit(inline="always", error_model="numpy")
+def tangential_error(p, pd, ns):
+    """loop.tangential_error for d = 3: ||Q_s (p - p_d)||, Q_s = I - n_s n_s^T."""
+    e0, e1, e2 = p[0] - pd[0], p[1] - pd[1], p[2] - pd[2]
+    ndp = 0.0 + ns[0] * e0 + ns[1] * e1 + ns[2] * e2
+    t0, t1, t2 = e0 - ns[0] * ndp, e1 - ns[1] * ndp, e2 - ns[2] * ndp
+    return np.sqrt(0.0 + t0 * t0 + t1 * t1 + t2 * t2)
+
+
+@njit(inline="always", error_model="numpy")
+def row_checks(nh, ns, u, p, q, qd, dF):
+    """What the metrics read of a recorded row (loop.fill_row, n = d = 3) besides its values:
+    the cosine of the angle between n_hat and n_s, max |u|, whether u is finite, whether the
+    series (p, q, qd, n_hat, delta_F) are."""
+    ab = 0.0 + nh[0] * ns[0] + nh[1] * ns[1] + nh[2] * ns[2]
+    aa = 0.0 + nh[0] * nh[0] + nh[1] * nh[1] + nh[2] * nh[2]
+    bb = 0.0 + ns[0] * ns[0] + ns[1] * ns[1] + ns[2] * ns[2]
+    u_abs = max(max(abs(u[0]), abs(u[1])), abs(u[2]))
+    u_finite = _finite(u[0]) & _finite(u[1]) & _finite(u[2])
+    finite = (
+        Ln.series_finite2(p[0], p[1], q[0], q[1], qd[0], qd[1], nh[0], nh[1], dF)
+        & _finite(p[2])
+        & _finite(q[2])
+        & _finite(qd[2])
+        & _finite(nh[2])
+    )
+    return Ln.cos_angle(ab, aa, bb), u_abs, u_finite, finite
+
+
+@njit(inline="always", error_model="numpy")
 def _control(Z, b, t, dt, cos1, last, power):
     """The sample at time t of lane b: measure, control, fold the row into the metrics, leave
     the limited torque for :func:`_plant_step`. The arithmetic of loop.closed_loop for the
@@ -209,10 +238,7 @@ def _control(Z, b, t, dt, cos1, last, power):
 
     # The recorded row's V (loop.fill_row), e_tan (loop.tangential_error, d = 3), the metrics.
     df = f - fd
-    e0, e1, e2 = px - pd0, py - pd1, pz - pd2
-    ndp = 0.0 + ns0 * e0 + ns1 * e1 + ns2 * e2
-    t0, t1, t2 = e0 - ns0 * ndp, e1 - ns1 * ndp, e2 - ns2 * ndp
-    e_tan = np.sqrt(0.0 + t0 * t0 + t1 * t1 + t2 * t2)
+    e_tan = tangential_error((px, py, pz), (pd0, pd1, pd2), (ns0, ns1, ns2))
     tht0, tht1 = _row(Z, C_THT0, b), _row(Z, C_THT1, b)
     h, _, _ = law.force_shape(fd, fd_dot, fd_ddot, mu)
     dx_d = tht0 * h
@@ -235,21 +261,10 @@ def _control(Z, b, t, dt, cos1, last, power):
         beta,
         gamma,
     )
-    ab = 0.0 + nh0 * ns0 + nh1 * ns1 + nh2 * ns2
-    aa = 0.0 + nh0 * nh0 + nh1 * nh1 + nh2 * nh2
-    bb = 0.0 + ns0 * ns0 + ns1 * ns1 + ns2 * ns2
-    cang = Ln.cos_angle(ab, aa, bb)
-
-    record = alive  # J = I: the plain controller never stops at a singular Jacobian
-    u_abs = max(max(abs(u1), abs(u2)), abs(u3))
-    u_finite = _finite(u1) & _finite(u2) & _finite(u3)
-    finite = (
-        Ln.series_finite2(px, py, q1, q2, qd1, qd2, nh0, nh1, dF)
-        & _finite(pz)
-        & _finite(q3)
-        & _finite(qd3)
-        & _finite(nh2)
+    cang, u_abs, u_finite, finite = row_checks(
+        (nh0, nh1, nh2), (ns0, ns1, ns2), (u1, u2, u3), (px, py, pz), (q1, q2, q3), (qd1, qd2, qd3), dF
     )
+    record = alive  # J = I: the plain controller never stops at a singular Jacobian
     th = (th0, th1)
     Ln.fold(Z, b, record, t, f, fd, df, e_tan, cang, V, u_abs, u_finite, th, mu, f, finite, cos1, 0, nz)
     _set(Z, Ln.Z_TSTOP * LANES + b, t, record & last, nz)
@@ -319,8 +334,9 @@ def _no_terms(Z, b):
     """Nothing: the Cartesian robot's terms are recomputed in each stage (see _plant_step)."""
 
 
-_run = Ln.period_loop(_control, _plant_step, C_REF, C_REFS, N_CHANNELS, N_ROWS, _no_terms, False)
-_run_pow = Ln.period_loop(_control, _plant_step, C_REF, C_REFS, N_CHANNELS, N_ROWS, _no_terms, True)
+_LOOP = (_control, _plant_step, C_REF, C_REFS, N_CHANNELS, N_ROWS, _no_terms)
+_run = Ln.period_loop(*_LOOP, False, "lanes_cart_loop")
+_run_pow = Ln.period_loop(*_LOOP, True, "lanes_cart_loop_pow")
 
 
 @njit(cache=True, nogil=True, error_model="numpy", _nrt=False, fastmath={"contract"})

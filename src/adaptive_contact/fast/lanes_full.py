@@ -667,7 +667,7 @@ def prepass(Z, S, FR, PR, scr, k, dt, duration, shared, m, r_sensed, r_draws, r_
             Z[(r_ref + i) * LANES + b] = scr[i]
 
 
-def full_period_loop(control, fixed_surface, surface_into, stage_terms, plant_stage, rows, power):
+def full_period_loop(control, fixed_surface, surface_into, stage_terms, plant_stage, rows, power, name):
     """The period loop of a block beyond the plain case, for the lane functions of a loop:
     ``control(Z, b, dt, duration, cos1, delay, power)`` makes lane b's sample,
     ``fixed_surface(Z, b)`` writes its fixed surface into its surface rows and
@@ -676,8 +676,8 @@ def full_period_loop(control, fixed_surface, surface_into, stage_terms, plant_st
     power)`` makes one RK4 stage. rows = (the loop's N_ROWS, m, and its rows of the sensors'
     flag, the draws, the clock, the period, the references, the reading now and the delayed
     reading); power: whether some lane has mu != 1. Returns the compiled ``run(Z, S, FR, PR, scr,
-    dt, duration, substeps, window, cos1, delay, shared, events)``, which a cached entry point
-    calls (see :func:`.lanes.period_loop`)."""
+    dt, duration, substeps, window, cos1, delay, shared, events)``, named ``name``, which a cached
+    entry point calls (see :func:`.lanes.period_loop` and :func:`.lanes.compile_loop`)."""
     n_rows, m, r_sensed, r_draws, r_t, r_h, r_ref, r_fnow, r_fdel = rows
 
     def run(Z, S, FR, PR, scr, dt, duration, substeps, window, cos1, delay, shared, events):
@@ -726,7 +726,7 @@ def full_period_loop(control, fixed_surface, surface_into, stage_terms, plant_st
             k += 1
         return k + 1
 
-    return njit(**Ln.LOOP_OPTIONS)(run)
+    return Ln.compile_loop(run, name)
 
 
 @njit(inline="always", error_model="numpy")
@@ -752,6 +752,7 @@ _run = full_period_loop(
     _plant_stage,
     _FULL_ROWS,
     False,
+    "lanes_full_loop",
 )
 
 _run_pow = full_period_loop(
@@ -762,6 +763,7 @@ _run_pow = full_period_loop(
     _plant_stage,
     _FULL_ROWS,
     True,
+    "lanes_full_loop_pow",
 )
 
 

@@ -391,10 +391,7 @@ def _control(Z, b, dt, duration, cos1, delay, power):
 
     # The record (loop.fill_row: the truth at t, the estimates before the step) into the metrics.
     df = f_true - fd
-    e0, e1, e2 = px - pd[0], py - pd[1], pz - pd[2]
-    ndp = 0.0 + ns0 * e0 + ns1 * e1 + ns2 * e2
-    t0, t1, t2 = e0 - ns0 * ndp, e1 - ns1 * ndp, e2 - ns2 * ndp
-    e_tan = np.sqrt(0.0 + t0 * t0 + t1 * t1 + t2 * t2)
+    e_tan = C.tangential_error((px, py, pz), pd, (ns0, ns1, ns2))
     h, _, _ = law.force_shape(fd, fd_dot, fd_ddot, mu)
     dx_d = tht0 * h
     i_pot = potential(k_s, dx_true, mu_c) - potential(k_s, dx_d, mu_c) - fd * (dx_true - dx_d)
@@ -416,22 +413,11 @@ def _control(Z, b, dt, duration, cos1, delay, power):
         beta,
         gamma,
     )
-    ab = 0.0 + nh0 * ns0 + nh1 * ns1 + nh2 * ns2
-    aa = 0.0 + nh0 * nh0 + nh1 * nh1 + nh2 * nh2
-    bb = 0.0 + ns0 * ns0 + ns1 * ns1 + ns2 * ns2
-    cang = Ln.cos_angle(ab, aa, bb)
-
+    cang, u_abs, u_finite, finite = C.row_checks(
+        (nh0, nh1, nh2), (ns0, ns1, ns2), (u1, u2, u3), (px, py, pz), (q1, q2, q3), (qd1, qd2, qd3), dF
+    )
     stop = alive & singular & (not sup)  # the plain controller stops at a singular J
     record = alive & (not stop)
-    u_abs = max(max(abs(u1), abs(u2)), abs(u3))
-    u_finite = _finite(u1) & _finite(u2) & _finite(u3)
-    finite = (
-        Ln.series_finite2(px, py, q1, q2, qd1, qd2, nh0, nh1, dF)
-        & _finite(pz)
-        & _finite(q3)
-        & _finite(qd3)
-        & _finite(nh2)
-    )
     Ln.fold(
         Z,
         b,
@@ -548,6 +534,7 @@ _run_pow = full_period_loop(
     _plant_stage,
     (N_ROWS, 3, F_SENSED, F_DNF, F_T, F_H, F_REF, F_FNOW, F_FDEL),
     True,
+    "lanes_full_cart_loop_pow",
 )
 
 
