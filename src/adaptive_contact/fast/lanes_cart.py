@@ -104,8 +104,18 @@ def _tip(Z, b, q1, q2, q3):
 
 
 @njit(inline="always", error_model="numpy")
-def force_at(Z, b, px, py, pz, ns0, ns1, ns2, ps0, ps1, ps2, k_s, power):
-    """(dx, f) at the tip p: loop.deformation and loop.force_law on the surface (n_s, p_s, k_s)."""
+def fixed_surface(Z, b):
+    """Lane b's fixed surface (n_s, p_s, k_s) as 7 values."""
+    ns0, ns1, ns2 = _row(Z, C_NS0, b), _row(Z, C_NS1, b), _row(Z, C_NS2, b)
+    ps0, ps1, ps2 = _row(Z, C_PS0, b), _row(Z, C_PS1, b), _row(Z, C_PS2, b)
+    return ns0, ns1, ns2, ps0, ps1, ps2, _row(Z, C_K, b)
+
+
+@njit(inline="always", error_model="numpy")
+def force_at(Z, b, px, py, pz, surface, power):
+    """(dx, f) at the tip p: loop.deformation and loop.force_law on the surface (n_s, p_s, k_s) =
+    (ns0, ns1, ns2, ps0, ps1, ps2, k_s)."""
+    ns0, ns1, ns2, ps0, ps1, ps2, k_s = surface
     acc = 0.0 + ns0 * (ps0 - px)
     acc += ns1 * (ps1 - py)
     acc += ns2 * (ps2 - pz)
@@ -114,20 +124,9 @@ def force_at(Z, b, px, py, pz, ns0, ns1, ns2, ps0, ps1, ps2, k_s, power):
 
 
 @njit(inline="always", error_model="numpy")
-def _force(Z, b, px, py, pz, power):
-    """:func:`force_at` on the lane's fixed surface."""
-    ns0, ns1, ns2 = _row(Z, C_NS0, b), _row(Z, C_NS1, b), _row(Z, C_NS2, b)
-    ps0, ps1, ps2 = _row(Z, C_PS0, b), _row(Z, C_PS1, b), _row(Z, C_PS2, b)
-    return force_at(Z, b, px, py, pz, ns0, ns1, ns2, ps0, ps1, ps2, _row(Z, C_K, b), power)
-
-
-@njit(inline="always", error_model="numpy")
 def _accel(Z, b, q1, q2, q3, qd1, qd2, qd3, u1, u2, u3, power):
     """:func:`accel_at` on the lane's fixed surface."""
-    ns0, ns1, ns2 = _row(Z, C_NS0, b), _row(Z, C_NS1, b), _row(Z, C_NS2, b)
-    ps0, ps1, ps2 = _row(Z, C_PS0, b), _row(Z, C_PS1, b), _row(Z, C_PS2, b)
-    surface = (ns0, ns1, ns2, ps0, ps1, ps2, _row(Z, C_K, b))
-    return accel_at(Z, b, q1, q2, q3, qd1, qd2, qd3, u1, u2, u3, surface, power)
+    return accel_at(Z, b, q1, q2, q3, qd1, qd2, qd3, u1, u2, u3, fixed_surface(Z, b), power)
 
 
 @njit(inline="always", error_model="numpy")
@@ -135,9 +134,9 @@ def accel_at(Z, b, q1, q2, q3, qd1, qd2, qd3, u1, u2, u3, surface, power):
     """qdd of eq (3), M qdd = u - C qd - g - J^T n f (loop.plant_accel with the robot's terms:
     C = 0, g = (0, 0, m3 g0), J = I; the zeros multiplied as the per-run loop multiplies them),
     on the surface (n_s, p_s, k_s) = (ns0, ns1, ns2, ps0, ps1, ps2, k_s)."""
-    ns0, ns1, ns2, ps0, ps1, ps2, k_s = surface
+    ns0, ns1, ns2 = surface[0], surface[1], surface[2]
     px, py, pz = _tip(Z, b, q1, q2, q3)
-    _, f = force_at(Z, b, px, py, pz, ns0, ns1, ns2, ps0, ps1, ps2, k_s, power)
+    _, f = force_at(Z, b, px, py, pz, surface, power)
     cq = 0.0 + 0.0 * qd1 + 0.0 * qd2 + 0.0 * qd3  # (C qd)_i, the same sum for every i
     jn1 = 0.0 + 1.0 * ns0 + 0.0 * ns1 + 0.0 * ns2
     jn2 = 0.0 + 0.0 * ns0 + 1.0 * ns1 + 0.0 * ns2
@@ -191,7 +190,7 @@ def _control(Z, b, t, dt, cos1, last, power):
 
     # The truth at the sample (the controller's model is the same robot, the measurement exact).
     px, py, pz = _tip(Z, b, q1, q2, q3)
-    dx_true, f = _force(Z, b, px, py, pz, power)
+    dx_true, f = force_at(Z, b, px, py, pz, fixed_surface(Z, b), power)
     ns0, ns1, ns2 = _row(Z, C_NS0, b), _row(Z, C_NS1, b), _row(Z, C_NS2, b)
     k_s = _row(Z, C_K, b)
     mu_c = _row(Z, C_MUC, b) if power else 1.0

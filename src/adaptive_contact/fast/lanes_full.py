@@ -743,28 +743,16 @@ def _fixed_surface(Z, b):
 # lane meets is computed by a pass of its own, before the sample and before each RK4 stage;
 # without events it is the fixed surface, written once. _run is the loop for mu = 1 (folded in:
 # the lane loops hold no call), _run_pow the one for mu != 1. They return the periods run.
-_FULL_ROWS = (N_ROWS, 2, F_SENSED, F_DNF, F_T, F_H, F_REF, F_FNOW, F_FDEL)
-_run = full_period_loop(
+_LOOP = (
     _control,
     _fixed_surface,
     _surface_into,
     _stage_terms,
     _plant_stage,
-    _FULL_ROWS,
-    False,
-    "lanes_full_loop",
+    (N_ROWS, 2, F_SENSED, F_DNF, F_T, F_H, F_REF, F_FNOW, F_FDEL),
 )
-
-_run_pow = full_period_loop(
-    _control,
-    _fixed_surface,
-    _surface_into,
-    _stage_terms,
-    _plant_stage,
-    _FULL_ROWS,
-    True,
-    "lanes_full_loop_pow",
-)
+_run = full_period_loop(*_LOOP, False, "lanes_full_loop")
+_run_pow = full_period_loop(*_LOOP, True, "lanes_full_loop_pow")
 
 
 @njit(cache=True, nogil=True, error_model="numpy", _nrt=False, fastmath={"contract"})
@@ -779,13 +767,20 @@ def run_block_pow(Z, S, FR, PR, scr, dt, duration, substeps, window, cos1, delay
     return _run_pow(Z, S, FR, PR, scr, dt, duration, substeps, window, cos1, delay, shared, events)
 
 
+def warm_up_block(fn, n_rows: int, m: int) -> None:
+    """Load (or compile) the block loop ``fn`` of a module whose rows end at n_rows (m joints and
+    position coordinates), by running it on a block of zeros over no time."""
+    if not fn.signatures:
+        Z = np.zeros((n_rows + L.RING_COLS + 1) * LANES)
+        S = np.zeros((LANES, side_len(0)))
+        FR, PR = np.zeros((LANES, 1, L.term_len(1))), np.zeros((LANES, 1, L.term_len(m)))
+        fn(Z, S, FR, PR, np.zeros(3 + 3 * m), 1.0, 0.0, 1, 1, 0.0, 0, True, True)
+
+
 def warm_up(plain: bool = True, power: bool = False) -> None:
     """Load (or compile) this loop's compiled functions before threads race for them: the
     mu = 1 loop (``plain``) and the mu != 1 loop (``power``)."""
     Ln.warm_up(plain=False, power=False)
-    Z = np.zeros((N_ROWS + L.RING_COLS + 1) * LANES)
-    S = np.zeros((LANES, side_len(0)))
-    FR, PR = np.zeros((LANES, 1, L.term_len(1))), np.zeros((LANES, 1, L.term_len(2)))
     for fn, wanted in ((run_block, plain), (run_block_pow, power)):
-        if wanted and not fn.signatures:
-            fn(Z, S, FR, PR, np.zeros(9), 1.0, 0.0, 1, 1, 0.0, 0, True, True)
+        if wanted:
+            warm_up_block(fn, N_ROWS, 2)

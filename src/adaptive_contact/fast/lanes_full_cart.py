@@ -46,8 +46,8 @@ from .lanes_full import (
     end_sample,
     full_period_loop,
     screen_force,
-    side_len,
     store_supervisor,
+    warm_up_block,
 )
 from .loop import potential
 
@@ -116,7 +116,7 @@ F_DNF, F_DV1, F_FNOW, F_FDEL, F_REF = R["DNF"], R["DV1"], R["FNOW"], R["FDEL"], 
 F_SNS0, F_SPS0, F_SK, F_STHT = R["SNS0"], R["SPS0"], R["SK"], R["STHT"]
 F_K0, F_ACC0 = R["K0"], R["ACC0"]
 assert (F_H, F_DV1, F_QDL1, F_QL1) == (F_T + 1, F_DNF + 3, F_QL1 + 3, F_SUP + sf.SUP_HEAD)
-__all__ = ["N_ROWS", "ROT_LEN", "run_block_pow", "side_len", "warm_up"]
+__all__ = ["N_ROWS", "ROT_LEN", "run_block_pow", "warm_up"]
 
 
 @njit(inline="always", error_model="numpy")
@@ -214,9 +214,7 @@ def _surface_into(Z, b, t):
 @njit(inline="always", error_model="numpy")
 def _fixed_surface(Z, b):
     """The fixed surface into lane b's surface rows (what _surface gives where no event applies)."""
-    ns = (_row(Z, C.C_NS0, b), _row(Z, C.C_NS1, b), _row(Z, C.C_NS2, b))
-    ps = (_row(Z, C.C_PS0, b), _row(Z, C.C_PS1, b), _row(Z, C.C_PS2, b))
-    _put_surface(Z, b, (*ns, *ps, _row(Z, C.C_K, b), _row(Z, C.C_THT0, b)))
+    _put_surface(Z, b, (*C.fixed_surface(Z, b), _row(Z, C.C_THT0, b)))
 
 
 @njit(inline="always", error_model="numpy")
@@ -256,7 +254,7 @@ def _control(Z, b, dt, duration, cos1, delay, power):
     # The truth at the sample.
     px, py, pz = C._tip(Z, b, q1, q2, q3)
     ns0, ns1, ns2, ps0, ps1, ps2, k_s, tht0 = _surface_rows(Z, b)  # at t (the period's pass)
-    dx_true, f_true = C.force_at(Z, b, px, py, pz, ns0, ns1, ns2, ps0, ps1, ps2, k_s, power)
+    dx_true, f_true = C.force_at(Z, b, px, py, pz, (ns0, ns1, ns2, ps0, ps1, ps2, k_s), power)
     mu_c = _row(Z, C.C_MUC, b) if power else 1.0
 
     # What the robot reports (plants.sensors.sensor_reading; the draws made by the pre-pass).
@@ -549,8 +547,5 @@ def warm_up(plain: bool = True, power: bool = False) -> None:
     """Load (or compile) this loop's compiled function before threads race for it (one for
     every exponent: ``plain`` and ``power`` are the other loops' flags, either loads it)."""
     Ln.warm_up(plain=False, power=False)
-    if (plain or power) and not run_block_pow.signatures:
-        Z = np.zeros((N_ROWS + L.RING_COLS + 1) * LANES)
-        S = np.zeros((LANES, side_len(0)))
-        FR, PR = np.zeros((LANES, 1, L.term_len(1))), np.zeros((LANES, 1, L.term_len(3)))
-        run_block_pow(Z, S, FR, PR, np.zeros(12), 1.0, 0.0, 1, 1, 0.0, 0, True, True)
+    if plain or power:
+        warm_up_block(run_block_pow, N_ROWS, 3)
