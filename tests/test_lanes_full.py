@@ -388,3 +388,37 @@ def test_a_lane_that_stops_leaves_its_block_mates_references_running():
     # sample does move its block mates by round-off, 1e-14 relative: see docs/performance.md)
     for got, want in zip(vec_all[1:], per_run, strict=True):
         assert_same_metrics(got, want)
+
+
+def test_the_prepass_draws_are_the_sensor_models_numbers_bit_for_bit():
+    """The draws, made lane by lane in vector instructions, are plants.sensors' (the readable
+    path's and the per-run loop's): noise, spikes, dropouts and velocity noise, each lane its
+    own seed, one lane without sensors."""
+    from adaptive_contact.plants import sensors as sn
+
+    lanes_of = [
+        {"sensors.force.noise_std": 0.3, "sensors.seed": 4},
+        {"sensors.force.spike_prob": 0.3, "sensors.force.spike_magnitude": 3.0, "sensors.seed": 2},
+        {"sensors.force.dropout_prob": 0.4, "sensors.seed": 9},
+        {"sensors.encoder.velocity_noise_std": 0.01, "sensors.force.noise_std": 0.1, "sensors.seed": 5},
+        {"safety.tau_max": 4.0},
+    ]
+    probs = [compile_setup(paper(o, duration=0.1)) for o in lanes_of]
+    Z, S, FR, PR, scr = fb.full_arrays(probs)
+    F = lanes_full
+    L = lanes.LANES
+    hits = np.zeros(2)
+    for k in range(12):
+        F.prepass(Z, S, FR, PR, scr, k, 1e-3, 0.1, True, 2, F.F_SENSED, F.F_DNF, F.F_T, F.F_H, F.F_REF)
+        draws = Z[F.F_DNF * L : (F.F_DNF + 5) * L].reshape(5, L)[:, : len(lanes_of)]
+        noise = [0.3 * sn.normal_draw(4, k, 0), 0.0, 0.0, 0.1 * sn.normal_draw(5, k, 0), 0.0]
+        assert draws[0].tolist() == noise
+        spike = 3.0 * (1.0 if sn.uniform_draw(2, k, sn.UNIFORM_SPIKE_SIGN) < 0.5 else -1.0)
+        spike = spike if sn.uniform_draw(2, k, sn.UNIFORM_SPIKE) < 0.3 else 0.0
+        assert draws[1].tolist() == [0.0, spike, 0.0, 0.0, 0.0]
+        dropped = 1.0 if sn.uniform_draw(9, k, sn.UNIFORM_DROPOUT) < 0.4 else 0.0
+        assert draws[2].tolist() == [0.0, 0.0, dropped, 0.0, 0.0]
+        velocity = [0.01 * sn.normal_draw(5, k, sn.NORMAL_VELOCITY + i) for i in range(2)]
+        assert draws[3:, 3].tolist() == velocity and not draws[3:, [0, 1, 2, 4]].any()
+        hits += [spike != 0.0, dropped]
+    assert hits.min() > 0  # spikes and dropouts were drawn

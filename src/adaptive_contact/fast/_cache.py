@@ -29,6 +29,7 @@ DEPENDENCIES = (
     "robots/kernels.py",
     "plants/sensors.py",
     "simulation.py",
+    "vmath.py",
 )
 # The compiled files and what each one's stamp covers: the per-run loop does not use lanes.py or
 # the kernels generated for the lanes, so an edit there leaves the per-run loop's cache valid; the

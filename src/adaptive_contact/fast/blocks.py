@@ -712,7 +712,7 @@ def full_arrays(problems):
     # the references, zero rows past a lane's own (Constant 0 terms, which add 0.0)
     FR = _terms_array(V, L.H_FREF, L.H_FREF_ROWS, L.term_len(1))
     PR = _terms_array(V, L.H_PREF, L.H_PREF_ROWS, L.term_len(m))
-    return Z, S, FR, PR, np.zeros(3 + 3 * m)
+    return Z, S, FR, PR, np.zeros(lanes_full.scratch_len(m))
 
 
 def _terms_array(V, slot: int, rows_slot: int, width: int) -> np.ndarray:

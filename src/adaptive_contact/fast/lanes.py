@@ -39,6 +39,7 @@ from numba import njit
 
 from ..controller import law
 from ..robots.kernels import planar2_terms_cs
+from ..vmath import SINCOS_MAX_ARG, sincos  # noqa: F401  (re-exported for the loops and blocks)
 from . import _cache  # noqa: F401  (the dependency-aware cache locators, before @njit)
 from . import layout as L
 from ._planar import adaptive_law_planar, euler_update_planar, lyapunov_planar
@@ -46,42 +47,7 @@ from .loop import force_law, metrics_finish, potential
 
 LANES = 32  # runs per block: a multiple of the vector width (8 doubles with AVX-512)
 
-# --- sin and cos as vectorisable arithmetic --------------------------------------------------
-# x = k pi/2 + r, |r| <= pi/4: pi/2 in three parts (Cody-Waite). _P1 keeps 33 bits, so k * _P1
-# is exact for |k| < 2^20; _P3 is the rounding error of the double pi/2 (sin(pi_double) / 2).
-_HALF_PI = math.pi / 2.0
-_m, _e = math.frexp(_HALF_PI)
-_P1 = math.ldexp(math.floor(_m * 2.0**33) / 2.0**33, _e)
-_P2 = _HALF_PI - _P1
-_P3 = math.sin(math.pi) / 2.0
-_TWO_OVER_PI = 2.0 / math.pi
-# Taylor coefficients: on |r| <= pi/4 the first omitted terms are below 1e-16 (r^17/17!, r^18/18!).
-_S1, _S2, _S3, _S4, _S5, _S6, _S7 = [(-1.0) ** k / math.factorial(2 * k + 1) for k in range(1, 8)]
-_C1, _C2, _C3, _C4, _C5, _C6, _C7, _C8 = [(-1.0) ** k / math.factorial(2 * k) for k in range(1, 9)]
-
-
-# Beyond about 3e6 rad the reduction's error grows (9e-10 at 1e7): references whose argument
-# omega t + phi can pass this bound run in the per-run loop (joint angles stay far below it).
-SINCOS_MAX_ARG = 1e5
-
-
-@njit(inline="always", error_model="numpy")
-def sincos(x):
-    """(sin x, cos x) within about 1 ulp for |x| up to about 1e5, as arithmetic and selects only."""
-    k = np.floor(x * _TWO_OVER_PI + 0.5)
-    r = ((x - k * _P1) - k * _P2) - k * _P3
-    z = r * r
-    s = r + r * z * (_S1 + z * (_S2 + z * (_S3 + z * (_S4 + z * (_S5 + z * (_S6 + z * _S7))))))
-    c = 1.0 + z * (_C1 + z * (_C2 + z * (_C3 + z * (_C4 + z * (_C5 + z * (_C6 + z * (_C7 + z * _C8)))))))
-    quadrant = k - 4.0 * np.floor(k * 0.25)
-    odd = quadrant == 1.0 or quadrant == 3.0
-    sx = c if odd else s
-    cx = s if odd else c
-    if quadrant >= 2.0:
-        sx = -sx
-    if quadrant == 1.0 or quadrant == 2.0:
-        cx = -cx
-    return sx, cx
+# sin and cos as vectorisable arithmetic: vmath.sincos (SINCOS_MAX_ARG bounds its argument).
 
 
 # --- The block's one array Z[row * LANES + lane]: parameters, state, metrics, ring ------------
@@ -176,39 +142,67 @@ N_ROWS = Z_MET + L.N_METRICS  # then the ring: window * RING_COLS rows
 
 
 @njit(inline="always", error_model="numpy")
-def references_pass(Z, t, ref_row, out_row, channels, nterms):
+def references_shared(Z, ref_row, channels):
+    """Whether every lane's reference terms (``channels`` channels from row ref_row on) equal
+    lane 0's, so that one evaluation serves the block (compared as values: a sum starts at
+    +0.0, so a term of -0.0 and one of +0.0 give the same bits)."""
+    for r in range(ref_row, ref_row + channels * N_REF_TERMS * TERM_LEN):
+        v = Z[r * LANES]
+        for b in range(1, LANES):
+            if Z[r * LANES + b] != v:
+                return False
+    return True
+
+
+@njit(inline="always", error_model="numpy")
+def references_pass(Z, t, ref_row, out_row, channels, nterms, shared):
     """Every lane's references at t into rows out_row ...: (y, y', y'') per channel, the
     channels' terms from row ref_row on (N_REF_TERMS per channel, TERM_LEN rows each; see T_SIN
     ...). trajectories.Sum of Constant / Sinusoid terms, the sums in loop.reference_at's order,
     over the first ``nterms`` terms of each channel: the most any lane of the block has (a
     lane's further terms are zero rows, which add +0.0 to a sum that starts at +0.0: nothing).
-    Each term is a loop over the lanes of its own, so that a block of one-term references
-    evaluates one sin/cos per channel, not N_REF_TERMS."""
-    for ch in range(channels):
-        o_out = np.uint64((out_row + 3 * ch) * LANES)  # unsigned: no negative-index wraparound
+    Where the lanes' references are the same (``shared``, :func:`references_shared`; the
+    lanes share one clock), lane 0's are evaluated and copied to the others: the same
+    operations, so the same bits. Every row offset is a constant of the compiled loop (an offset
+    known only at run time makes LLVM check the rows for overlaps before it vectorises)."""
+    if shared:
+        _channels_into(Z, 0, t, ref_row, out_row, channels, nterms > 1)
+        for r in range(out_row * LANES, (out_row + 3 * channels) * LANES, LANES):
+            v = Z[r]
+            for b in range(1, LANES):
+                Z[r + b] = v
+    elif nterms == 1:
         for b in range(LANES):
-            Z[o_out + np.uint64(b)] = 0.0
-            Z[o_out + np.uint64(LANES + b)] = 0.0
-            Z[o_out + np.uint64(2 * LANES + b)] = 0.0
-        for j in range(nterms):
-            o_in = np.uint64((ref_row + (ch * N_REF_TERMS + j) * TERM_LEN) * LANES)
-            for b in range(LANES):
-                _reference_term(Z, o_in + np.uint64(b), o_out + np.uint64(b), t)
+            _channels_into(Z, b, t, ref_row, out_row, channels, False)
+    else:
+        for b in range(LANES):
+            _channels_into(Z, b, t, ref_row, out_row, channels, True)
 
 
 @njit(inline="always", error_model="numpy")
-def _reference_term(Z, o, out, t):
-    """One lane's term at row offset o added to its (y, y', y'') at out (see references_pass).
-    Every load is made whatever the term's kind (a load under a select is a masked load)."""
-    L1, L2 = np.uint64(LANES), np.uint64(2 * LANES)
-    is_sin = Z[o + np.uint64(T_SIN * LANES)] > 0.0
-    s, c = sincos(Z[o + np.uint64(T_W * LANES)] * t + Z[o + np.uint64(T_PH * LANES)])
-    off, a = Z[o + np.uint64(T_OFF * LANES)], Z[o + np.uint64(T_A * LANES)]
-    aw, aw2 = Z[o + np.uint64(T_AW * LANES)], Z[o + np.uint64(T_AW2 * LANES)]
-    y, yd, ydd = Z[out], Z[out + L1], Z[out + L2]
-    Z[out] = y + ((off + a * s) if is_sin else off)
-    Z[out + L1] = yd + (aw * c if is_sin else 0.0)
-    Z[out + L2] = ydd + (aw2 * s if is_sin else 0.0)
+def _channels_into(Z, b, t, ref_row, out_row, channels, two):
+    """Lane b's (y, y', y'') of every channel at t (see references_pass): its first term, and
+    its second where ``two``."""
+    for ch in range(channels):
+        o = (ref_row + ch * N_REF_TERMS * TERM_LEN) * LANES + b
+        y, yd, ydd = _reference_term(Z, o, t)
+        y, yd, ydd = 0.0 + y, 0.0 + yd, 0.0 + ydd
+        if two:
+            y2, yd2, ydd2 = _reference_term(Z, o + TERM_LEN * LANES, t)
+            y, yd, ydd = y + y2, yd + yd2, ydd + ydd2
+        out = (out_row + 3 * ch) * LANES + b
+        Z[out], Z[out + LANES], Z[out + 2 * LANES] = y, yd, ydd
+
+
+@njit(inline="always", error_model="numpy")
+def _reference_term(Z, o, t):
+    """(y, y', y'') of one lane's term at row offset o (see references_pass). Every load is
+    made whatever the term's kind (a load under a select is a masked load)."""
+    is_sin = Z[o + T_SIN * LANES] > 0.0
+    s, c = sincos(Z[o + T_W * LANES] * t + Z[o + T_PH * LANES])
+    off, a = Z[o + T_OFF * LANES], Z[o + T_A * LANES]
+    aw, aw2 = Z[o + T_AW * LANES], Z[o + T_AW2 * LANES]
+    return ((off + a * s) if is_sin else off), (aw * c if is_sin else 0.0), (aw2 * s if is_sin else 0.0)
 
 
 @njit(inline="always", error_model="numpy")
@@ -626,10 +620,11 @@ def period_loop(control, plant_step, ref_row, refs_row, channels, ring_row, stor
     def run(Z, dt, duration, substeps, window, cos1, nterms):
         k = 0
         t = 0.0
+        shared = references_shared(Z, ref_row, channels)
         while True:
             last = t >= duration - 1e-9
             h = min(dt, duration - t) if duration - t > 1e-9 else dt
-            references_pass(Z, t, ref_row, refs_row, channels, nterms)
+            references_pass(Z, t, ref_row, refs_row, channels, nterms, shared)
             for b in range(LANES):
                 control(Z, b, t, dt, cos1, last, power)
             ring0 = (ring_row + (k % window) * L.RING_COLS) * LANES

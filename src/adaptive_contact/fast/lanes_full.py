@@ -16,12 +16,14 @@ the problems that have any of:
 * timing jitter (each lane keeps its own clock) and references of every kind the compiled
   loops evaluate (Constant, Sinusoid, MinimumJerk, PiecewiseLinear and their Sum).
 
-What a period needs that is not arithmetic is done outside the lane loop, once per period, in
-small scalar loops: the counter-based random draws (``plants.sensors.normal_draw`` and
-``uniform_draw``, the very functions the per-run loop calls, so every draw is the same number
-whatever block a run is in), each lane's period under jitter, the references (once per
-distinct lane time when the block's lanes share them, else per lane; ``loop.reference_at``),
-all in :func:`prepass`, and the delay line's read and write (its row depends on the period).
+What a period needs besides the lane loop is done once per period in :func:`prepass`: the
+counter-based random draws (``plants.sensors.normal_draw`` and ``uniform_draw``, the very
+functions the per-run loop calls, so every draw is the same number whatever block a run is
+in; they are arithmetic, splitmix64 and :mod:`adaptive_contact.vmath`'s log and cosine, so
+each kind of draw is one vectorised loop over the lanes), and in small scalar loops each
+lane's NaN bursts and period under jitter and the references (once per distinct lane time
+when the block's lanes share them, else per lane; ``loop.reference_at``); the delay line's
+read and write follow (their row depends on the period).
 The lane loop itself holds only arithmetic and selects. The law is
 ``._planar.adaptive_law_planar_blended``, generated from ``law.adaptive_law_into`` with the
 supervisor's adapt, engage and approach speed as inputs (the plain controller passes 1, 1, 0,
@@ -620,7 +622,7 @@ def _plant_stage(Z, b, stage, final, substeps, k, dt, power):
 @njit(cache=True, nogil=True, error_model="numpy", _nrt=False, fastmath=False)
 def prepass(Z, S, FR, PR, scr, k, dt, duration, shared, m, r_sensed, r_draws, r_t, r_h, r_ref):
     """Per lane, the period's inputs that are not arithmetic: the sensor draws of sample k
-    (plants.sensors.sensor_reading's, made only where enabled), the NaN bursts, the period h
+    (plants.sensors.sensor_reading's, :func:`_draws`), the NaN bursts, the period h
     (loop.closed_loop's jitter and clipping) and the references at the lane's time; when
     ``shared`` (the lanes' references are the same), once per distinct time (the lanes that are
     still running share theirs; a stopped lane's clock stays where it stopped). A function of
@@ -628,31 +630,17 @@ def prepass(Z, S, FR, PR, scr, k, dt, duration, shared, m, r_sensed, r_draws, r_
     that h and the references are the per-run loop's to the last bit. The rows are the loop's
     (m joints and position coordinates): r_sensed whether the lane has sensors, from r_draws the
     force noise, spike, dropout and m velocity-noise draws, r_t and r_h the clock and period,
-    from r_ref the 3 + 3 m reference values (scr: their scratch)."""
+    from r_ref the 3 + 3 m reference values (scr: see :func:`scratch_len`)."""
+    if k == 0:
+        stage_draws(Z, S, scr, m, r_sensed)
+    _draws(Z, scr, k, m, r_draws)
     t_ref = np.nan
     for b in range(LANES):
-        dnf, dsp, drop = 0.0, 0.0, 0.0
-        sensed = Z[r_sensed * LANES + b] > 0.0
-        seed = int(S[b, S_SEED])
-        if sensed:
-            noise, spike_p = S[b, S_SP + sn.SP_NOISE], S[b, S_SP + sn.SP_SPIKE_P]
-            if noise > 0.0:
-                dnf = noise * sn.normal_draw(seed, k, sn.NORMAL_FORCE)
-            if spike_p > 0.0 and sn.uniform_draw(seed, k, sn.UNIFORM_SPIKE) < spike_p:
-                sign = 1.0 if sn.uniform_draw(seed, k, sn.UNIFORM_SPIKE_SIGN) < 0.5 else -1.0
-                dsp = S[b, S_SP + sn.SP_SPIKE_MAG] * sign
-            p_drop = S[b, S_SP + sn.SP_DROPOUT]
-            dropped = p_drop > 0.0 and sn.uniform_draw(seed, k, sn.UNIFORM_DROPOUT) < p_drop
+        if Z[r_sensed * LANES + b] > 0.0:  # the NaN bursts (a lane's own number of them)
             for j in range(int(S[b, S_NB])):
                 first, count = S[b, S_BURSTS + 2 * j], S[b, S_BURSTS + 2 * j + 1]
                 if first <= k < first + count:
-                    dropped = True
-            drop = 1.0 if dropped else 0.0
-        vel = S[b, S_SP + sn.SP_VEL_STD] if sensed else 0.0
-        for i in range(m):
-            dv = vel * sn.normal_draw(seed, k, sn.NORMAL_VELOCITY + i) if vel > 0.0 else 0.0
-            Z[(r_draws + 3 + i) * LANES + b] = dv
-        Z[r_draws * LANES + b], Z[(r_draws + 1) * LANES + b], Z[(r_draws + 2) * LANES + b] = dnf, dsp, drop
+                    Z[(r_draws + 2) * LANES + b] = 1.0
         t, jit = Z[r_t * LANES + b], S[b, S_JIT]
         if jit != 0:
             h = dt * (1.0 + jit * (2.0 * sn.uniform_draw(int(S[b, S_JSEED]), k, sn.JITTER_STREAM) - 1.0))
@@ -665,6 +653,77 @@ def prepass(Z, S, FR, PR, scr, k, dt, duration, shared, m, r_sensed, r_draws, r_
             t_ref = t
         for i in range(3 + 3 * m):  # f_d, f_d', f_d'', p_d, p_d', p_d''
             Z[(r_ref + i) * LANES + b] = scr[i]
+
+
+# The scratch array scr: the references' 3 + 3 m values (reference_at's outputs), then the draws'
+# inputs by lane (rows of LANES: seed, then the force noise, spike probability, spike magnitude,
+# dropout probability and velocity noise of the lanes with sensors, 0 for the others), then
+# whether some lane has each of the five effects.
+(D_SEED, D_NOISE, D_SPIKE_P, D_SPIKE_MAG, D_DROP, D_VEL) = range(6)
+_D_SP = (-1, sn.SP_NOISE, sn.SP_SPIKE_P, sn.SP_SPIKE_MAG, sn.SP_DROPOUT, sn.SP_VEL_STD)
+
+
+def scratch_len(m: int) -> int:
+    """The length of a block's scratch array scr for m position coordinates."""
+    return 3 + 3 * m + 6 * LANES + 6
+
+
+@njit(inline="always", error_model="numpy")
+def stage_draws(Z, S, scr, m, r_sensed):
+    """The draws' inputs into scr (see scratch_len), once per block: contiguous rows, so that the
+    draws' lane loops are vector instructions (S's rows are the lanes)."""
+    o = 3 + 3 * m
+    for j in range(6):
+        scr[o + 6 * LANES + j] = 0.0
+    for b in range(LANES):
+        sensed = Z[r_sensed * LANES + b] > 0.0
+        scr[o + b] = S[b, S_SEED]
+        for j in range(1, 6):
+            v = S[b, S_SP + _D_SP[j]] if sensed else 0.0
+            scr[o + j * LANES + b] = v
+            if v > 0.0:
+                scr[o + 6 * LANES + j] = 1.0
+
+
+@njit(inline="always", error_model="numpy")
+def _draws(Z, scr, k, m, r_draws):
+    """The sensor draws of sample k into the draw rows (force noise, spike, dropout and the m
+    velocity noises; 0 where a lane has no such effect), as plants.sensors.sensor_reading makes
+    them, from the inputs :func:`stage_draws` left. Each kind is one loop over the lanes, run
+    where some lane has that effect: the draws are arithmetic (splitmix64 and vmath's log and
+    cosine), so the loop is vector instructions, every lane drawing and a select keeping the
+    lanes that use the draw."""
+    d = 3 + 3 * m
+    flag = d + 6 * LANES
+    o = r_draws * LANES
+    for b in range(LANES):
+        Z[o + b], Z[o + LANES + b], Z[o + 2 * LANES + b] = 0.0, 0.0, 0.0
+    if scr[flag + D_NOISE] > 0.0:
+        for b in range(LANES):
+            noise = scr[d + D_NOISE * LANES + b]
+            dnf = noise * sn.normal_draw(int(scr[d + b]), k, sn.NORMAL_FORCE)
+            Z[o + b] = dnf if noise > 0.0 else 0.0
+    if scr[flag + D_SPIKE_P] > 0.0:
+        for b in range(LANES):
+            seed, spike_p = int(scr[d + b]), scr[d + D_SPIKE_P * LANES + b]
+            hit = (spike_p > 0.0) & (sn.uniform_draw(seed, k, sn.UNIFORM_SPIKE) < spike_p)
+            sign = 1.0 if sn.uniform_draw(seed, k, sn.UNIFORM_SPIKE_SIGN) < 0.5 else -1.0
+            Z[o + LANES + b] = scr[d + D_SPIKE_MAG * LANES + b] * sign if hit else 0.0
+    if scr[flag + D_DROP] > 0.0:
+        for b in range(LANES):
+            p_drop = scr[d + D_DROP * LANES + b]
+            hit = (p_drop > 0.0) & (sn.uniform_draw(int(scr[d + b]), k, sn.UNIFORM_DROPOUT) < p_drop)
+            Z[o + 2 * LANES + b] = 1.0 if hit else 0.0
+    for i in range(m):
+        ov = (r_draws + 3 + i) * LANES
+        if scr[flag + D_VEL] > 0.0:
+            for b in range(LANES):
+                vel = scr[d + D_VEL * LANES + b]
+                dv = vel * sn.normal_draw(int(scr[d + b]), k, sn.NORMAL_VELOCITY + i)
+                Z[ov + b] = dv if vel > 0.0 else 0.0
+        else:
+            for b in range(LANES):
+                Z[ov + b] = 0.0
 
 
 def full_period_loop(control, fixed_surface, surface_into, stage_terms, plant_stage, rows, power, name):
@@ -774,7 +833,7 @@ def warm_up_block(fn, n_rows: int, m: int) -> None:
         Z = np.zeros((n_rows + L.RING_COLS + 1) * LANES)
         S = np.zeros((LANES, side_len(0)))
         FR, PR = np.zeros((LANES, 1, L.term_len(1))), np.zeros((LANES, 1, L.term_len(m)))
-        fn(Z, S, FR, PR, np.zeros(3 + 3 * m), 1.0, 0.0, 1, 1, 0.0, 0, True, True)
+        fn(Z, S, FR, PR, np.zeros(scratch_len(m)), 1.0, 0.0, 1, 1, 0.0, 0, True, True)
 
 
 def warm_up(plain: bool = True, power: bool = False) -> None:

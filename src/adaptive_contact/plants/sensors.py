@@ -8,7 +8,7 @@ stays readable through ``truth`` for V, W and the metrics.
 Sensor wrappers are for the sampled-data loop (one ``measure`` call per control period).
 
 Random numbers are counter-based: every draw is a hash (splitmix64) of (seed, sample index,
-stream), turned into a uniform in (0, 1) or, by Box-Muller, a standard normal. A draw therefore
+stream), turned into a uniform in (0, 1] or, by Box-Muller, a standard normal. A draw therefore
 depends on nothing but its coordinates, so the readable wrapper here and the compiled loop of
 :mod:`adaptive_contact.fast` draw the very same numbers, and so does the sampled loop's timing
 jitter (:data:`JITTER_STREAM`). The corruption of one sample is written once, in
@@ -24,6 +24,7 @@ from numba.extending import overload, register_jitable
 
 from ..cost import MAX_DELAY_SAMPLES
 from ..errors import ScenarioError
+from ..vmath import cos_turns, log_unit
 from .base import PlantWrapper
 
 MASK64 = 0xFFFFFFFFFFFFFFFF
@@ -61,21 +62,24 @@ def splitmix64(z):
     return z ^ (z >> 31)
 
 
-@register_jitable
+@register_jitable(inline="always")
 def uniform_draw(seed, k, stream):
-    """Uniform in the open interval (0, 1) at (seed, sample index k, stream): 53 random bits."""
+    """Uniform in (0, 1] at (seed, sample index k, stream), from 53 random bits (1.0 is the top
+    value's rounding, once in 2^53)."""
     z = splitmix64(to_u64(seed))
     z = splitmix64(z ^ to_u64(k))
     z = splitmix64(z ^ to_u64(stream))
     return ((z >> 11) + 0.5) * _TWO_M53
 
 
-@register_jitable
+@register_jitable(inline="always")
 def normal_draw(seed, k, stream):
-    """Standard normal at (seed, k, normal stream): Box-Muller on uniform streams 2 j, 2 j + 1."""
+    """Standard normal at (seed, k, normal stream): Box-Muller on uniform streams 2 j, 2 j + 1,
+    with the log and cosine of :mod:`adaptive_contact.vmath` (arithmetic only: the vectorised
+    loop draws these numbers lane by lane in vector instructions, to the same bits)."""
     u1 = uniform_draw(seed, k, 2 * stream)
     u2 = uniform_draw(seed, k, 2 * stream + 1)
-    return np.sqrt(-2.0 * np.log(u1)) * np.cos(2.0 * np.pi * u2)
+    return np.sqrt(-2.0 * log_unit(u1)) * cos_turns(u2)
 
 
 @dataclass(frozen=True)
