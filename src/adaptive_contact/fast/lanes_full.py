@@ -632,49 +632,75 @@ def prepass(Z, S, FR, PR, scr, k, dt, duration, shared, m, r_sensed, r_draws, r_
     force noise, spike, dropout and m velocity-noise draws, r_t and r_h the clock and period,
     from r_ref the 3 + 3 m reference values (scr: see :func:`scratch_len`)."""
     if k == 0:
-        stage_draws(Z, S, scr, m, r_sensed)
+        stage_inputs(Z, S, scr, m, r_sensed)
     _draws(Z, scr, k, m, r_draws)
+    d = 3 + 3 * m
+    flag = d + N_STAGED * LANES
+    if scr[flag + D_BURSTS] > 0.0:  # the NaN bursts (a lane's own number of them)
+        for b in range(LANES):
+            if Z[r_sensed * LANES + b] > 0.0:
+                for j in range(int(S[b, S_NB])):
+                    first, count = S[b, S_BURSTS + 2 * j], S[b, S_BURSTS + 2 * j + 1]
+                    if first <= k < first + count:
+                        Z[(r_draws + 2) * LANES + b] = 1.0
+    if scr[flag + D_JIT] > 0.0:  # the period, clipped at the end (loop.closed_loop's)
+        for b in range(LANES):
+            t, jit = Z[r_t * LANES + b], scr[d + D_JIT * LANES + b]
+            u = sn.uniform_draw(int(scr[d + D_JSEED * LANES + b]), k, sn.JITTER_STREAM)
+            h = dt * (1.0 + jit * (2.0 * u - 1.0)) if jit != 0 else dt
+            Z[r_h * LANES + b] = min(h, duration - t) if duration - t > 1e-9 else h
+    else:
+        for b in range(LANES):
+            t = Z[r_t * LANES + b]
+            Z[r_h * LANES + b] = min(dt, duration - t) if duration - t > 1e-9 else dt
+    t0 = Z[r_t * LANES]
+    one_time = shared
+    for b in range(LANES):
+        one_time &= Z[r_t * LANES + b] == t0
+    if one_time:  # one evaluation for the block, copied to every lane
+        reference_at(FR[0], t0, scr[0:1], scr[1:2], scr[2:3])
+        reference_at(PR[0], t0, scr[3 : 3 + m], scr[3 + m : 3 + 2 * m], scr[3 + 2 * m : 3 + 3 * m])
+        for i in range(3 + 3 * m):  # f_d, f_d', f_d'', p_d, p_d', p_d''
+            v = scr[i]
+            for b in range(LANES):
+                Z[(r_ref + i) * LANES + b] = v
+        return
     t_ref = np.nan
     for b in range(LANES):
-        if Z[r_sensed * LANES + b] > 0.0:  # the NaN bursts (a lane's own number of them)
-            for j in range(int(S[b, S_NB])):
-                first, count = S[b, S_BURSTS + 2 * j], S[b, S_BURSTS + 2 * j + 1]
-                if first <= k < first + count:
-                    Z[(r_draws + 2) * LANES + b] = 1.0
-        t, jit = Z[r_t * LANES + b], S[b, S_JIT]
-        if jit != 0:
-            h = dt * (1.0 + jit * (2.0 * sn.uniform_draw(int(S[b, S_JSEED]), k, sn.JITTER_STREAM) - 1.0))
-        else:
-            h = dt
-        Z[r_h * LANES + b] = min(h, duration - t) if duration - t > 1e-9 else h
+        t = Z[r_t * LANES + b]
         if not shared or t != t_ref:
             reference_at(FR[b], t, scr[0:1], scr[1:2], scr[2:3])
             reference_at(PR[b], t, scr[3 : 3 + m], scr[3 + m : 3 + 2 * m], scr[3 + 2 * m : 3 + 3 * m])
             t_ref = t
-        for i in range(3 + 3 * m):  # f_d, f_d', f_d'', p_d, p_d', p_d''
+        for i in range(3 + 3 * m):
             Z[(r_ref + i) * LANES + b] = scr[i]
 
 
-# The scratch array scr: the references' 3 + 3 m values (reference_at's outputs), then the draws'
-# inputs by lane (rows of LANES: seed, then the force noise, spike probability, spike magnitude,
-# dropout probability and velocity noise of the lanes with sensors, 0 for the others), then
-# whether some lane has each of the five effects.
-(D_SEED, D_NOISE, D_SPIKE_P, D_SPIKE_MAG, D_DROP, D_VEL) = range(6)
+# The scratch array scr: the references' 3 + 3 m values (reference_at's outputs), then the
+# per-lane inputs of the pre-pass staged once per block (N_STAGED rows of LANES: the seed, then
+# the force noise, spike probability, spike magnitude, dropout probability and velocity noise
+# of the lanes with sensors, 0 for the others, the jitter and its seed), then whether some lane
+# has each (N_STAGED entries; at D_BURSTS, NaN bursts).
+(D_SEED, D_NOISE, D_SPIKE_P, D_SPIKE_MAG, D_DROP, D_VEL, D_JIT, D_JSEED) = range(8)
+N_STAGED = 8
+D_BURSTS = D_SEED
 _D_SP = (-1, sn.SP_NOISE, sn.SP_SPIKE_P, sn.SP_SPIKE_MAG, sn.SP_DROPOUT, sn.SP_VEL_STD)
 
 
 def scratch_len(m: int) -> int:
     """The length of a block's scratch array scr for m position coordinates."""
-    return 3 + 3 * m + 6 * LANES + 6
+    return 3 + 3 * m + N_STAGED * (LANES + 1)
 
 
 @njit(inline="always", error_model="numpy")
-def stage_draws(Z, S, scr, m, r_sensed):
-    """The draws' inputs into scr (see scratch_len), once per block: contiguous rows, so that the
-    draws' lane loops are vector instructions (S's rows are the lanes)."""
+def stage_inputs(Z, S, scr, m, r_sensed):
+    """The pre-pass's per-lane inputs into scr (see scratch_len), once per block: contiguous
+    rows, so that the loops over the lanes that read them are vector instructions (S's rows are
+    the lanes)."""
     o = 3 + 3 * m
-    for j in range(6):
-        scr[o + 6 * LANES + j] = 0.0
+    flag = o + N_STAGED * LANES
+    for j in range(N_STAGED):
+        scr[flag + j] = 0.0
     for b in range(LANES):
         sensed = Z[r_sensed * LANES + b] > 0.0
         scr[o + b] = S[b, S_SEED]
@@ -682,19 +708,24 @@ def stage_draws(Z, S, scr, m, r_sensed):
             v = S[b, S_SP + _D_SP[j]] if sensed else 0.0
             scr[o + j * LANES + b] = v
             if v > 0.0:
-                scr[o + 6 * LANES + j] = 1.0
+                scr[flag + j] = 1.0
+        scr[o + D_JIT * LANES + b], scr[o + D_JSEED * LANES + b] = S[b, S_JIT], S[b, S_JSEED]
+        if S[b, S_JIT] != 0:
+            scr[flag + D_JIT] = 1.0
+        if sensed and S[b, S_NB] > 0:
+            scr[flag + D_BURSTS] = 1.0
 
 
 @njit(inline="always", error_model="numpy")
 def _draws(Z, scr, k, m, r_draws):
     """The sensor draws of sample k into the draw rows (force noise, spike, dropout and the m
     velocity noises; 0 where a lane has no such effect), as plants.sensors.sensor_reading makes
-    them, from the inputs :func:`stage_draws` left. Each kind is one loop over the lanes, run
+    them, from the inputs :func:`stage_inputs` left. Each kind is one loop over the lanes, run
     where some lane has that effect: the draws are arithmetic (splitmix64 and vmath's log and
     cosine), so the loop is vector instructions, every lane drawing and a select keeping the
     lanes that use the draw."""
     d = 3 + 3 * m
-    flag = d + 6 * LANES
+    flag = d + N_STAGED * LANES
     o = r_draws * LANES
     for b in range(LANES):
         Z[o + b], Z[o + LANES + b], Z[o + 2 * LANES + b] = 0.0, 0.0, 0.0

@@ -114,6 +114,7 @@ assert (L.R_KIND, L.R_OMEGA, L.R_T, L.R_T0, L.R_A) == (0, 1, 2, 3, 4)
 
 
 _NUMBERS = (float, int)
+_F64 = np.dtype(np.float64)
 
 
 def _shape(a) -> tuple:
@@ -122,6 +123,10 @@ def _shape(a) -> tuple:
 
 def _vec(v, k: int) -> list:
     """A reference coefficient as k floats."""
+    if type(v) is float:
+        return [v] * k
+    if type(v) is np.ndarray and v.dtype is _F64 and v.shape == (k,):
+        return v.tolist()
     if isinstance(v, _NUMBERS):
         return [float(v)] * k
     a = np.asarray(v, dtype=float)
