@@ -396,7 +396,8 @@ def _control(Z, b, t, dt, cos1, last, power):
     # the plain controller's status is 0; its measurement is the force itself
     u_abs, u_finite = max(abs(u1), abs(u2)), _finite(u1) & _finite(u2)
     finite = series_finite2(px, py, q1, q2, qd1, qd2, nh0, nh1, dF)
-    fold(Z, b, record, t, f, fd, df, e_tan, cang, V, u_abs, u_finite, (th0, th1), mu, f, finite, cos1, 0, nz)
+    th = (th0, th1)
+    fold(Z, b, record, t, f, fd, df, e_tan, cang, V, u_abs, u_finite, th, mu, f, finite, cos1, 0, 1, nz)
     # A singular Jacobian stops the plain controller before the sample counts (loop.closed_loop).
     stop = alive & singular
     _set(Z, Z_OUTCOME * LANES + b, float(L.OUT_SINGULAR), stop, nz)
@@ -436,16 +437,36 @@ def series_finite2(px, py, q1, q2, qd1, qd2, nh0, nh1, dF):
 
 @njit(inline="always", error_model="numpy")
 def fold(
-    Z, b, record, t, f, fd, df, e_tan, cang, V, u_abs, u_finite, th, mu, f_meas, state_finite, cos1, code, nz
+    Z,
+    b,
+    record,
+    t,
+    f,
+    fd,
+    df,
+    e_tan,
+    cang,
+    V,
+    u_abs,
+    u_finite,
+    th,
+    mu,
+    f_meas,
+    state_finite,
+    cos1,
+    code,
+    codes,
+    nz,
 ):
     """Fold lane b's sample at t into its metrics rows where ``record`` (loop.metrics_update, the
     angle as its cosine cang against cos1), and leave the ring's row for :func:`_ring`. f: the
     true force, f_meas the reading, u_abs = max |u_i| and u_finite whether every u_i is finite
     (the loop's running max over the u_i of a finite u is the max of the two), th = theta_hat,
     state_finite whether the rest of the recorded state (p, q, qd, n_hat, delta_F) is finite,
-    code: the status, nz: see :func:`_set`. Every condition is computed with & and |, every old
-    value loaded up front, every store unconditional: a branch around a load or store keeps LLVM
-    from vectorising."""
+    code: the status, codes: how many status codes to count (L.N_STATUS, or 1 where the status is
+    always 0: the plain controller's), nz: see :func:`_set`. Every condition is computed with &
+    and |, every old value loaded up front, every store unconditional: a branch around a load or
+    store keeps LLVM from vectorising."""
     th0, th1 = th
     finite = state_finite & _finite(f) & _finite(e_tan) & _finite(th0) & _finite(th1)
     mz = Z_MET * LANES + b
@@ -486,7 +507,7 @@ def fold(
         record & (Z[P_WRAPPED * LANES + b] > 0.0) & (not _finite(f_meas)),
     )
     _add(Z, mz + L.MT_NONFINITE_SERIES * LANES, record & (not finite))
-    for c in range(L.N_STATUS):  # status_counts (a range loop: LLVM unrolls it)
+    for c in range(codes):  # status_counts (a range loop: LLVM unrolls it)
         _add(Z, mz + (L.MT_STATUS + c) * LANES, record & (code == c))
     Z[Z_RT * LANES + b], Z[Z_RDF * LANES + b], Z[Z_RFD * LANES + b] = t, df, fd  # see _ring
     Z[Z_RANG * LANES + b], Z[Z_RET * LANES + b] = cang, e_tan

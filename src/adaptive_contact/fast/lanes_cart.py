@@ -265,7 +265,7 @@ def _control(Z, b, t, dt, cos1, last, power):
     )
     record = alive  # J = I: the plain controller never stops at a singular Jacobian
     th = (th0, th1)
-    Ln.fold(Z, b, record, t, f, fd, df, e_tan, cang, V, u_abs, u_finite, th, mu, f, finite, cos1, 0, nz)
+    Ln.fold(Z, b, record, t, f, fd, df, e_tan, cang, V, u_abs, u_finite, th, mu, f, finite, cos1, 0, 1, nz)
     _set(Z, Ln.Z_TSTOP * LANES + b, t, record & last, nz)
     _set(Z, C_TH0 * LANES + b, th0_n, record, nz)
     _set(Z, C_TH1 * LANES + b, th1_n, record, nz)

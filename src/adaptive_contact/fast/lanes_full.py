@@ -521,6 +521,7 @@ def _control(Z, b, dt, duration, cos1, delay, power):
         finite,
         cos1,
         code,
+        L.N_STATUS,
         nz,
     )
     _set(Z, Ln.Z_QS1 * LANES + b, qm1, stop, nz)

@@ -435,6 +435,7 @@ def _control(Z, b, dt, duration, cos1, delay, power):
         finite,
         cos1,
         code,
+        L.N_STATUS,
         nz,
     )
     end_sample(Z, b, stop, record, t, duration, jm, nz)
