@@ -1,15 +1,15 @@
 """Elementary functions as arithmetic and selects only: no call to the C library, so a loop over
 many runs that uses them compiles to vector instructions, and the same operations evaluated by
-Python, by the per-run compiled loop and by the vectorised loop give the same bits (where the
-compiled code does not fuse multiply-adds: see :mod:`adaptive_contact.fast.lanes`).
+the readable path, the per-run compiled loop and the vectorised loop give the same bits (where
+the compiled code does not fuse multiply-adds: see :mod:`adaptive_contact.fast.lanes`).
 
 - :func:`sincos`: (sin x, cos x) for |x| up to about 1e5, within about 1 ulp.
 - :func:`log_unit`: the natural log of u in [2^-54, 1] (the range of the counter-based uniform
   draws of :mod:`adaptive_contact.plants.sensors`), within about 2 ulp.
 - :func:`cos_turns`: cos(2 pi u) for u in [0, 1], within about 2 ulp.
 
-The kernels are ``register_jitable`` (``inline="always"``): plain Python functions when called
-from Python, inlined into whatever compiled loop calls them.
+The kernels are compiled functions that numba inlines into whatever compiled loop calls them
+(``inline="always"``); called from Python (the readable path's draws), they run compiled.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba.extending import register_jitable
+from numba import njit
 
 # --- sin and cos --------------------------------------------------------------------------------
 # x = k pi/2 + r, |r| <= pi/4: pi/2 in three parts (Cody-Waite). _P1 keeps 33 bits, so k * _P1
@@ -38,7 +38,7 @@ _C1, _C2, _C3, _C4, _C5, _C6, _C7, _C8 = [(-1.0) ** k / math.factorial(2 * k) fo
 SINCOS_MAX_ARG = 1e5
 
 
-@register_jitable(inline="always")
+@njit(inline="always", error_model="numpy")
 def _sin_cos_reduced(r):
     """(sin r, cos r) for |r| <= pi/4 (a little beyond is as good): the Taylor polynomials."""
     z = r * r
@@ -47,7 +47,7 @@ def _sin_cos_reduced(r):
     return s, c
 
 
-@register_jitable(inline="always")
+@njit(inline="always", error_model="numpy")
 def _in_quadrant(s, c, quadrant):
     """(sin, cos) of r + quadrant pi/2 from (sin r, cos r), quadrant in {0, 1, 2, 3}."""
     odd = quadrant == 1.0 or quadrant == 3.0
@@ -60,16 +60,28 @@ def _in_quadrant(s, c, quadrant):
     return sx, cx
 
 
-@register_jitable(inline="always")
+@njit(inline="always", error_model="numpy")
 def sincos(x):
-    """(sin x, cos x) within about 1 ulp for |x| up to about 1e5, as arithmetic and selects only."""
+    """(sin x, cos x) within about 1 ulp for |x| up to about 1e5, as arithmetic and selects only.
+    (:func:`_sin_cos_reduced` and :func:`_in_quadrant` written out: every level of numba's
+    inlining is typed again at each call site, and the loops call this one many times.)"""
     k = np.floor(x * _TWO_OVER_PI + 0.5)
     r = ((x - k * _P1) - k * _P2) - k * _P3
-    s, c = _sin_cos_reduced(r)
-    return _in_quadrant(s, c, k - 4.0 * np.floor(k * 0.25))
+    z = r * r
+    s = r + r * z * (_S1 + z * (_S2 + z * (_S3 + z * (_S4 + z * (_S5 + z * (_S6 + z * _S7))))))
+    c = 1.0 + z * (_C1 + z * (_C2 + z * (_C3 + z * (_C4 + z * (_C5 + z * (_C6 + z * (_C7 + z * _C8)))))))
+    quadrant = k - 4.0 * np.floor(k * 0.25)
+    odd = quadrant == 1.0 or quadrant == 3.0
+    sx = c if odd else s
+    cx = s if odd else c
+    if quadrant >= 2.0:
+        sx = -sx
+    if quadrant == 1.0 or quadrant == 2.0:
+        cx = -cx
+    return sx, cx
 
 
-@register_jitable(inline="always")
+@njit(inline="always", error_model="numpy")
 def cos_turns(u):
     """cos(2 pi u) for u in [0, 1]: u - j / 4 is exact (Sterbenz) for the nearest quarter j / 4,
     so the one rounding of the reduced argument is that of its product with 2 pi."""
@@ -88,7 +100,7 @@ _SQRT_HALF = math.sqrt(0.5)
 _A0, _A1, _A2, _A3, _A4, _A5, _A6, _A7, _A8, _A9, _A10 = [2.0 / (2 * k + 1) for k in range(11)]
 
 
-@register_jitable(inline="always")
+@njit(inline="always", error_model="numpy")
 def log_unit(u):
     """The natural log of u in [2^-54, 1], as arithmetic and selects: u scaled by powers of two
     (exactly) into [sqrt 1/2, sqrt 2), then the atanh series."""

@@ -165,18 +165,18 @@ def references_pass(Z, t, ref_row, out_row, channels, nterms, shared):
     lanes share one clock), lane 0's are evaluated and copied to the others: the same
     operations, so the same bits. Every row offset is a constant of the compiled loop (an offset
     known only at run time makes LLVM check the rows for overlaps before it vectorises)."""
+    lanes = 1 if shared else LANES
+    if nterms == 1:
+        for b in range(lanes):
+            _channels_into(Z, b, t, ref_row, out_row, channels, False)
+    else:
+        for b in range(lanes):
+            _channels_into(Z, b, t, ref_row, out_row, channels, True)
     if shared:
-        _channels_into(Z, 0, t, ref_row, out_row, channels, nterms > 1)
         for r in range(out_row * LANES, (out_row + 3 * channels) * LANES, LANES):
             v = Z[r]
             for b in range(1, LANES):
                 Z[r + b] = v
-    elif nterms == 1:
-        for b in range(LANES):
-            _channels_into(Z, b, t, ref_row, out_row, channels, False)
-    else:
-        for b in range(LANES):
-            _channels_into(Z, b, t, ref_row, out_row, channels, True)
 
 
 @njit(inline="always", error_model="numpy")

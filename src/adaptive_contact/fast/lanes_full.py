@@ -647,7 +647,7 @@ def prepass(Z, S, FR, PR, scr, k, dt, duration, shared, m, r_sensed, r_draws, r_
     if scr[flag + D_JIT] > 0.0:  # the period, clipped at the end (loop.closed_loop's)
         for b in range(LANES):
             t, jit = Z[r_t * LANES + b], scr[d + D_JIT * LANES + b]
-            u = sn.uniform_draw(int(scr[d + D_JSEED * LANES + b]), k, sn.JITTER_STREAM)
+            u = _uniform_draw(int(scr[d + D_JSEED * LANES + b]), k, sn.JITTER_STREAM)
             h = dt * (1.0 + jit * (2.0 * u - 1.0)) if jit != 0 else dt
             Z[r_h * LANES + b] = min(h, duration - t) if duration - t > 1e-9 else h
     else:
@@ -717,6 +717,12 @@ def stage_inputs(Z, S, scr, m, r_sensed):
             scr[flag + D_BURSTS] = 1.0
 
 
+# The sensor model's draws inlined into the pre-pass's lane loops, so that they vectorise (the
+# per-run loop calls them as functions: inlined there too, they cost it compile time for nothing).
+_normal_draw = njit(inline="always", error_model="numpy")(sn.normal_draw)
+_uniform_draw = njit(inline="always", error_model="numpy")(sn.uniform_draw)
+
+
 @njit(inline="always", error_model="numpy")
 def _draws(Z, scr, k, m, r_draws):
     """The sensor draws of sample k into the draw rows (force noise, spike, dropout and the m
@@ -733,25 +739,25 @@ def _draws(Z, scr, k, m, r_draws):
     if scr[flag + D_NOISE] > 0.0:
         for b in range(LANES):
             noise = scr[d + D_NOISE * LANES + b]
-            dnf = noise * sn.normal_draw(int(scr[d + b]), k, sn.NORMAL_FORCE)
+            dnf = noise * _normal_draw(int(scr[d + b]), k, sn.NORMAL_FORCE)
             Z[o + b] = dnf if noise > 0.0 else 0.0
     if scr[flag + D_SPIKE_P] > 0.0:
         for b in range(LANES):
             seed, spike_p = int(scr[d + b]), scr[d + D_SPIKE_P * LANES + b]
-            hit = (spike_p > 0.0) & (sn.uniform_draw(seed, k, sn.UNIFORM_SPIKE) < spike_p)
-            sign = 1.0 if sn.uniform_draw(seed, k, sn.UNIFORM_SPIKE_SIGN) < 0.5 else -1.0
+            hit = (spike_p > 0.0) & (_uniform_draw(seed, k, sn.UNIFORM_SPIKE) < spike_p)
+            sign = 1.0 if _uniform_draw(seed, k, sn.UNIFORM_SPIKE_SIGN) < 0.5 else -1.0
             Z[o + LANES + b] = scr[d + D_SPIKE_MAG * LANES + b] * sign if hit else 0.0
     if scr[flag + D_DROP] > 0.0:
         for b in range(LANES):
             p_drop = scr[d + D_DROP * LANES + b]
-            hit = (p_drop > 0.0) & (sn.uniform_draw(int(scr[d + b]), k, sn.UNIFORM_DROPOUT) < p_drop)
+            hit = (p_drop > 0.0) & (_uniform_draw(int(scr[d + b]), k, sn.UNIFORM_DROPOUT) < p_drop)
             Z[o + 2 * LANES + b] = 1.0 if hit else 0.0
     for i in range(m):
         ov = (r_draws + 3 + i) * LANES
         if scr[flag + D_VEL] > 0.0:
             for b in range(LANES):
                 vel = scr[d + D_VEL * LANES + b]
-                dv = vel * sn.normal_draw(int(scr[d + b]), k, sn.NORMAL_VELOCITY + i)
+                dv = vel * _normal_draw(int(scr[d + b]), k, sn.NORMAL_VELOCITY + i)
                 Z[ov + b] = dv if vel > 0.0 else 0.0
         else:
             for b in range(LANES):

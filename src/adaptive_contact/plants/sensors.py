@@ -62,7 +62,7 @@ def splitmix64(z):
     return z ^ (z >> 31)
 
 
-@register_jitable(inline="always")
+@register_jitable
 def uniform_draw(seed, k, stream):
     """Uniform in (0, 1] at (seed, sample index k, stream), from 53 random bits (1.0 is the top
     value's rounding, once in 2^53)."""
@@ -72,11 +72,12 @@ def uniform_draw(seed, k, stream):
     return ((z >> 11) + 0.5) * _TWO_M53
 
 
-@register_jitable(inline="always")
+@register_jitable
 def normal_draw(seed, k, stream):
     """Standard normal at (seed, k, normal stream): Box-Muller on uniform streams 2 j, 2 j + 1,
     with the log and cosine of :mod:`adaptive_contact.vmath` (arithmetic only: the vectorised
-    loop draws these numbers lane by lane in vector instructions, to the same bits)."""
+    loop inlines this function and draws these numbers lane by lane in vector instructions, to
+    the same bits)."""
     u1 = uniform_draw(seed, k, 2 * stream)
     u2 = uniform_draw(seed, k, 2 * stream + 1)
     return np.sqrt(-2.0 * log_unit(u1)) * cos_turns(u2)
