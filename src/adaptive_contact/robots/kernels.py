@@ -39,7 +39,7 @@ def planar2_terms_cs(l1, l2, m1, m2, lc1, lc2, I1, I2, g0, base_x, base_y, c1, s
     """The arm's terms from the sines and cosines of the joint angles, as scalars: the one place
     the formulas live. Returns (M00, M01, M11, C00, C01, C10, g1, g2, px, py, J00, J01, J10,
     J11, Jd00, Jd01, Jd10, Jd11); M10 = M01 and C11 = 0. The per-run loop passes np.sin/np.cos,
-    the vectorised batch loop (fast/lanes.py) its own vectorisable sin/cos."""
+    the vectorised batch loops vmath.sincos, a vectorisable polynomial."""
     c12, s12 = c1 * c2 - s1 * s2, s1 * c2 + c1 * s2  # cos, sin of q1 + q2 (angle sum)
     w12 = qd1 + qd2
     M00 = m1 * lc1 * lc1 + I1 + m2 * (l1 * l1 + lc2 * lc2 + 2.0 * l1 * lc2 * c2) + I2
