@@ -16,6 +16,8 @@ import hashlib
 import warnings
 from pathlib import Path
 
+from . import _inline_copy  # noqa: F401  (numba's inliner with one memo per IR copy, before @njit)
+
 _PACKAGE = Path(__file__).resolve().parent.parent
 # Every module whose register_jitable kernels the compiled loop inlines, and the loop itself.
 DEPENDENCIES = (
