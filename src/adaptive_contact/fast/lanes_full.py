@@ -778,7 +778,8 @@ def full_period_loop(control, fixed_surface, surface_into, stage_terms, plant_st
     n_rows, m, r_sensed, r_draws, r_t, r_h, r_ref, r_fnow, r_fdel = rows
 
     def run(Z, S, FR, PR, scr, dt, duration, substeps, window, cos1, delay, shared, events):
-        k = 0
+        # np.int64: a literal 0 would have numba compile the pre-pass twice, for k = 0 and for k
+        k = np.int64(0)
         d0 = n_rows + window * L.RING_COLS
         dl = delay + 1
         for b in range(LANES):  # the fixed surface (what surface_into gives where no event applies)
