@@ -58,19 +58,35 @@ def paper_sampled(paper_setup, tmp_path_factory) -> ac.SimulationResult:
     return _shared(tmp_path_factory, "paper_sampled", lambda: paper_setup.simulate(ac.SampledData(1000.0)))
 
 
+def _compile_urdf_law():
+    """The law URDF arms run compiled (AdaptiveController(compiled=True)), loaded or compiled by
+    a two-period panda-wipe run: its argument layouts are those of a real arm's terms."""
+    overrides = {"simulation.mode": "sampled", "simulation.duration": 0.002}
+    ac.build(ac.load_scenario("panda-wipe", overrides)).run()
+
+
 @pytest.fixture(scope="module")
 def compiled_loop(tmp_path_factory):
-    """Load the compiled loops from numba's cache before a module's tests. When the cache is
-    cold they compile (about five minutes of one core in all): each part under its own lock,
-    the xdist workers starting from opposite ends of the list, so that two workers compile
-    different parts at once and then load the other's from the cache."""
+    """Load the compiled loops, and the compiled law of the URDF arms, from numba's cache before
+    a module's tests. When the cache is cold they compile (about seven minutes of one core in
+    all): each part under its own lock, the xdist workers starting from opposite ends of the
+    list, so that two workers compile different parts at once and then load the other's from
+    the cache."""
     from adaptive_contact.fast import WARM_UP_PARTS, warm_up
 
+    parts = [*WARM_UP_PARTS, "urdf_law"]  # run_one takes about as long as the next four together
+
+    def load(part):
+        if part == "urdf_law":
+            _compile_urdf_law()
+        else:
+            warm_up((part,))
+
     if fcntl is None:
-        warm_up()
+        for part in parts:
+            load(part)
         return
     worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")
-    parts = list(WARM_UP_PARTS)  # run_one takes about as long as the three lanes parts together
     if int(worker.lstrip("gw") or 0) % 2:
         parts.reverse()
     root = tmp_path_factory.getbasetemp().parent
@@ -78,6 +94,6 @@ def compiled_loop(tmp_path_factory):
         with open(root / f"fast-compile-{part}.lock", "w") as lock:
             fcntl.flock(lock, fcntl.LOCK_EX)
             try:
-                warm_up((part,))
+                load(part)
             finally:
                 fcntl.flock(lock, fcntl.LOCK_UN)

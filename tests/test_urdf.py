@@ -9,6 +9,10 @@ from adaptive_contact.robots import PlanarTwoLink
 from adaptive_contact.robots.urdf import UrdfRobot, example_robot_data_root, urdf_path
 from adaptive_contact.scenarios import build, load_scenario
 
+# the compiled law of the URDF arms (and the loops), loaded or compiled once under the suite's
+# lock before this module's runs
+pytestmark = pytest.mark.usefixtures("compiled_loop")
+
 pytest.importorskip("pinocchio")
 
 RNG = np.random.default_rng(12)
