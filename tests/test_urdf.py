@@ -16,6 +16,14 @@ pytestmark = pytest.mark.usefixtures("compiled_loop")
 pytest.importorskip("pinocchio")
 
 RNG = np.random.default_rng(12)
+
+
+@pytest.fixture(autouse=True)
+def _seeded_draws():
+    """Each test's draws start from the same seed, whichever tests its xdist worker ran before."""
+    RNG.bit_generator.state = np.random.default_rng(12).bit_generator.state
+
+
 WRISTS = (("wrist_1_joint", -np.pi / 2), ("wrist_2_joint", -np.pi / 2))
 
 
