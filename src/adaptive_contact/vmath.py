@@ -39,17 +39,12 @@ SINCOS_MAX_ARG = 1e5
 
 
 @njit(inline="always", error_model="numpy")
-def _sin_cos_reduced(r):
-    """(sin r, cos r) for |r| <= pi/4 (a little beyond is as good): the Taylor polynomials."""
+def _sin_cos_in_quadrant(r, quadrant):
+    """(sin, cos) of r + quadrant pi/2, |r| <= pi/4 (a little beyond is as good) and quadrant in
+    {0, 1, 2, 3}: the Taylor polynomials of r, then the quadrant's swap and signs."""
     z = r * r
     s = r + r * z * (_S1 + z * (_S2 + z * (_S3 + z * (_S4 + z * (_S5 + z * (_S6 + z * _S7))))))
     c = 1.0 + z * (_C1 + z * (_C2 + z * (_C3 + z * (_C4 + z * (_C5 + z * (_C6 + z * (_C7 + z * _C8)))))))
-    return s, c
-
-
-@njit(inline="always", error_model="numpy")
-def _in_quadrant(s, c, quadrant):
-    """(sin, cos) of r + quadrant pi/2 from (sin r, cos r), quadrant in {0, 1, 2, 3}."""
     odd = quadrant == 1.0 or quadrant == 3.0
     sx = c if odd else s
     cx = s if odd else c
@@ -62,23 +57,10 @@ def _in_quadrant(s, c, quadrant):
 
 @njit(inline="always", error_model="numpy")
 def sincos(x):
-    """(sin x, cos x) within about 1 ulp for |x| up to about 1e5, as arithmetic and selects only.
-    (:func:`_sin_cos_reduced` and :func:`_in_quadrant` written out: every level of numba's
-    inlining is typed again at each call site, and the loops call this one many times.)"""
+    """(sin x, cos x) within about 1 ulp for |x| up to about 1e5, as arithmetic and selects only."""
     k = np.floor(x * _TWO_OVER_PI + 0.5)
     r = ((x - k * _P1) - k * _P2) - k * _P3
-    z = r * r
-    s = r + r * z * (_S1 + z * (_S2 + z * (_S3 + z * (_S4 + z * (_S5 + z * (_S6 + z * _S7))))))
-    c = 1.0 + z * (_C1 + z * (_C2 + z * (_C3 + z * (_C4 + z * (_C5 + z * (_C6 + z * (_C7 + z * _C8)))))))
-    quadrant = k - 4.0 * np.floor(k * 0.25)
-    odd = quadrant == 1.0 or quadrant == 3.0
-    sx = c if odd else s
-    cx = s if odd else c
-    if quadrant >= 2.0:
-        sx = -sx
-    if quadrant == 1.0 or quadrant == 2.0:
-        cx = -cx
-    return sx, cx
+    return _sin_cos_in_quadrant(r, k - 4.0 * np.floor(k * 0.25))
 
 
 @njit(inline="always", error_model="numpy")
@@ -86,8 +68,7 @@ def cos_turns(u):
     """cos(2 pi u) for u in [0, 1]: u - j / 4 is exact (Sterbenz) for the nearest quarter j / 4,
     so the one rounding of the reduced argument is that of its product with 2 pi."""
     j = np.floor(4.0 * u + 0.5)
-    s, c = _sin_cos_reduced((u - 0.25 * j) * _TWO_PI)
-    return _in_quadrant(s, c, j - 4.0 * np.floor(j * 0.25))[1]
+    return _sin_cos_in_quadrant((u - 0.25 * j) * _TWO_PI, j - 4.0 * np.floor(j * 0.25))[1]
 
 
 # --- log ----------------------------------------------------------------------------------------
