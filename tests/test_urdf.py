@@ -280,9 +280,8 @@ def test_a_pose_task_appends_true_orientation_coordinates(name):
         Jdot_fd = (robot.jacobian(q + h * qd) - robot.jacobian(q - h * qd)) / (2 * h)
         np.testing.assert_allclose(Jdot, Jdot_fd, atol=1e-7)
     # log3 returns the rotation vector of norm <= pi: the comparison holds on that ball, where the
-    # controller's log(R_ref^T R) lies (a seeded draw of its own, whatever ran before in this worker)
-    rng = np.random.default_rng(7)
-    axes = rng.normal(size=(6, 3))
+    # controller's log(R_ref^T R) lies
+    axes = RNG.normal(size=(6, 3))
     axes /= np.linalg.norm(axes, axis=1, keepdims=True)
     for phi in axes * np.array([1e-5, 0.3, 1.0, 2.0, 2.9, 3.1])[:, None]:
         np.testing.assert_allclose(right_jacobian_inverse(phi), pin.Jlog3(pin.exp3(phi)), atol=1e-12)
