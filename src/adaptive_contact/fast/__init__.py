@@ -279,7 +279,9 @@ def compiled_records(
     covers (:func:`.blocks.lane_support`) run there, LANES runs side by side in SIMD lanes, when
     ``vectorize``; the others one by one in the per-run loop. record=True: the full
     SimulationResult from the per-run loop. A set-up neither loop runs is a failed record whose
-    error is the :class:`FastUnsupported` saying why; one bad run never stops the batch.
+    error is the :class:`FastUnsupported` saying why; one bad run never stops the batch. The
+    set-ups are compiled LANES x threads at a time, and each block starts once it is full, so
+    the first blocks run while the rest of the batch is compiled.
     """
     from ..runner import RunRecord
 
@@ -297,20 +299,6 @@ def compiled_records(
             out[i] = _mujoco_record(setup, mode, record, criteria)
         else:
             analytic.append(i)
-    for i, prob in zip(analytic, compile_setups([setups[i] for i in analytic], mode, window), strict=True):
-        if isinstance(prob, Exception):  # a set-up's failure is its record's, not the batch's
-            failed(i, prob)
-        else:
-            probs[i] = prob
-    order = list(probs)
-    blocks: list[list[int]] = []
-    singles = order
-    if stride == 0 and vectorize and order:
-        from . import blocks as lane_blocks
-
-        local_blocks, local_rest = lane_blocks.plan([probs[i] for i in order])
-        blocks = [[order[j] for j in blk] for blk in local_blocks]
-        singles = [order[j] for j in local_rest]
 
     def one(i):
         try:
@@ -322,7 +310,7 @@ def compiled_records(
         except Exception as exc:
             failed(i, exc)
 
-    def block(idx):  # lane_blocks is imported above whenever there are blocks
+    def block(idx):
         try:
             ran = lane_blocks.run_lanes([probs[i] for i in idx])
             done = [_metrics(probs[i], met, info, criteria) for i, (met, info) in zip(idx, ran, strict=True)]
@@ -333,19 +321,92 @@ def compiled_records(
         for i, m in zip(idx, done, strict=True):
             out[i] = RunRecord.from_metrics(m, None, "lanes")
 
-    tasks = [(block, idx) for idx in blocks] + [(one, i) for i in singles]
+    from . import blocks as lane_blocks
+
+    vectorize = stride == 0 and vectorize
+    planner = lane_blocks.Planner()
     n_threads = default_threads() if threads is None else max(1, int(threads))
-    if n_threads == 1 or len(tasks) <= 1:
-        for fn, arg in tasks:
-            fn(arg)
-        return out
-    if singles:
-        _entry("run_one")  # load (or compile) once, before the threads race for it
-    if blocks:
-        lane_blocks.warm_up_keys({lane_blocks.block_key(probs[b[0]]) for b in blocks})
-    with ThreadPoolExecutor(max_workers=min(n_threads, len(tasks))) as pool:
-        list(pool.map(lambda task: task[0](task[1]), tasks))
+    # The set-ups are compiled a chunk at a time and each full block starts as soon as it is
+    # planned, so that the threads run the first blocks while the rest is being compiled.
+    chunk = lane_blocks.LANES * n_threads if vectorize and n_threads > 1 else max(1, len(analytic))
+    with _Tasks(n_threads) as tasks:
+        for at in range(0, len(analytic), chunk):
+            part = analytic[at : at + chunk]
+            compiled = []
+            for i, prob in zip(part, compile_setups([setups[i] for i in part], mode, window), strict=True):
+                if isinstance(prob, Exception):  # a set-up's failure is its record's, not the batch's
+                    failed(i, prob)
+                else:
+                    probs[i] = prob
+                    compiled.append(i)
+            if vectorize:
+                ready, singles = planner.add([(i, probs[i]) for i in compiled])
+            else:
+                ready, singles = [], compiled
+            tasks.blocks(block, ready, [probs[idx[0]] for idx in ready])
+            tasks.singles(one, singles)
+        closing = planner.close()
+        tasks.blocks(block, closing, [probs[idx[0]] for idx in closing])
     return out
+
+
+class _Tasks:
+    """The block and per-run tasks of :func:`compiled_records`, run over ``n`` Python threads
+    as they are handed in; a lone task (a single run) runs in the caller's thread, as do all of
+    them with n = 1. Each compiled loop a task needs is loaded before the task is handed on, so
+    that threads never race to load it."""
+
+    def __init__(self, n: int) -> None:
+        self._n = n
+        self._pool: ThreadPoolExecutor | None = None
+        self._held: list = []  # the first task, until a second one says a pool is worth it
+        self._futures: list = []
+        self._keys: set = set()
+        self._run_one = False
+
+    def __enter__(self) -> _Tasks:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for fn, arg in self._held:
+            fn(arg)
+        if self._pool is not None:
+            try:
+                for f in self._futures:
+                    f.result()
+            finally:
+                self._pool.shutdown()
+
+    def _submit(self, fn, arg) -> None:
+        if self._n == 1:
+            fn(arg)
+        elif self._pool is None and not self._held:
+            self._held.append((fn, arg))
+        else:
+            if self._pool is None:
+                self._pool = ThreadPoolExecutor(max_workers=self._n)
+                self._futures = [self._pool.submit(*task) for task in self._held]
+                self._held.clear()
+            self._futures.append(self._pool.submit(fn, arg))
+
+    def blocks(self, fn, blocks, firsts) -> None:
+        """fn(block) for each block (a list of indices), ``firsts`` their first problems."""
+        from . import blocks as lane_blocks
+
+        keys = {lane_blocks.block_key(p) for p in firsts} - self._keys
+        if keys:
+            lane_blocks.warm_up_keys(keys)
+            self._keys |= keys
+        for idx in blocks:
+            self._submit(fn, idx)
+
+    def singles(self, fn, indices) -> None:
+        """fn(i) for each index of a run for the per-run loop."""
+        if indices and not self._run_one:
+            _entry("run_one")
+            self._run_one = True
+        for i in indices:
+            self._submit(fn, i)
 
 
 class FastController:

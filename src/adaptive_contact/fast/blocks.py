@@ -526,19 +526,48 @@ def plan(problems) -> tuple[list[list[int]], list[int]]:
     Every covered problem goes into a block, a short last block padded with copies: the lanes
     never mix, so a run's result is the same bit for bit whatever runs share its block, and a
     campaign's table does not depend on how its runs were batched (or resumed)."""
-    groups: dict[tuple, list[int]] = {}
-    rest = []
-    for i, key in enumerate(_covered_keys(problems)):
-        if key is not None:
-            groups.setdefault(key, []).append(i)
-        else:
-            rest.append(i)
-    blocks = []
-    for key, idx in groups.items():
-        for start in range(0, len(idx), LANES):
-            blocks.append(idx[start : start + LANES])
-            _PLANNED[problems[idx[start]]] = key  # a block is keyed by its first problem
-    return blocks, rest
+    planner = Planner()
+    blocks, rest = planner.add(list(enumerate(problems)))
+    return blocks + planner.close(), rest
+
+
+class Planner:
+    """:func:`plan` for problems that come in parts: :meth:`add` returns the blocks that are
+    full (LANES problems of one key) as soon as they are, :meth:`close` the short ones left, so
+    that a batch's first blocks can run while the rest of it is still being compiled. Each
+    problem comes with the caller's index, which the blocks hold."""
+
+    def __init__(self) -> None:
+        self._open: dict[tuple, list] = {}
+
+    def add(self, items) -> tuple[list[list], list]:
+        """Take (index, problem) pairs: the blocks now full, and the indices of the problems no
+        vectorised loop runs."""
+        items = list(items)
+        if not items:
+            return [], []
+        blocks, rest = [], []
+        for (i, prob), key in zip(items, _covered_keys([p for _, p in items]), strict=True):
+            if key is None:
+                rest.append(i)
+                continue
+            group = self._open.setdefault(key, [])
+            group.append((i, prob))
+            if len(group) == LANES:
+                blocks.append(self._block(key, group))
+                del self._open[key]
+        return blocks, rest
+
+    def close(self) -> list[list]:
+        """The short blocks left, one per key (every problem added is then in a block)."""
+        blocks = [self._block(key, group) for key, group in self._open.items()]
+        self._open.clear()
+        return blocks
+
+    @staticmethod
+    def _block(key: tuple, group: list) -> list:
+        _PLANNED[group[0][1]] = key  # a block is keyed by its first problem
+        return [i for i, _ in group]
 
 
 def run_lanes(problems, arrays=None) -> list[tuple[np.ndarray, np.ndarray]]:

@@ -698,18 +698,28 @@ def run_block_pow(Z, dt, duration, substeps, window, cos1, nterms):
 def finish_block(Z, ring_row, window, force_window, met, info):
     """Per lane: the metrics vector met (N_METRICS, LANES) with the angles in degrees and the
     windowed metrics, and the info vector info (info_len(2), LANES) of loop.closed_loop. The
-    ring of the windowed metrics starts at row ``ring_row`` (N_ROWS here, lanes_full.N_ROWS)."""
-    ring = np.empty((window, L.RING_COLS))
+    ring of the windowed metrics starts at row ``ring_row`` (N_ROWS here, lanes_full.N_ROWS).
+
+    The ring is read row by row for every lane at once (a lane's column of it, read alone,
+    strides through the whole ring), and the angle is taken (arccos) only of the rows in the
+    force window, the only ones of which metrics_finish reads it."""
+    rings = np.empty((LANES, window, L.RING_COLS))
+    for j in range(window):
+        for c in range(L.RING_COLS):
+            o = (ring_row + j * L.RING_COLS + c) * LANES
+            for b in range(LANES):
+                rings[b, j, c] = Z[o + b]
     m = np.empty(L.N_METRICS)
     for b in range(LANES):
         for i in range(L.N_METRICS):
             m[i] = Z[(Z_MET + i) * LANES + b]
         for i in (L.MT_ANG_FIRST, L.MT_ANG_LAST):
             m[i] = np.degrees(np.arccos(m[i]))
-        for j in range(window):
-            for c in range(L.RING_COLS):
-                ring[j, c] = Z[(ring_row + j * L.RING_COLS + c) * LANES + b]
-            ring[j, 3] = np.degrees(np.arccos(ring[j, 3]))  # the cosine as the loop's angle
+        ring = rings[b]
+        t_from = m[L.MT_T_LAST] - force_window  # metrics_finish's test of the force window
+        for j in range(min(int(m[L.MT_SAMPLES]), window)):
+            if ring[j, 0] >= t_from:
+                ring[j, 3] = np.degrees(np.arccos(ring[j, 3]))  # the cosine as the loop's angle
         metrics_finish(m, ring, force_window)
         for i in range(L.N_METRICS):
             met[i, b] = m[i]
