@@ -325,6 +325,29 @@ def test_a_runs_result_does_not_depend_on_its_block_mates():
     assert rows([two, target])[1] == alone
 
 
+def test_a_batch_planned_as_it_is_compiled_gives_the_rows_of_one_planned_at_once():
+    """Blocks start as soon as they are full while the rest of the batch compiles (two threads
+    compile LANES x 2 set-ups at a time): with two block keys interleaved, the blocks of the
+    first part run before the rest is planned and the short ones after it, and every run's row
+    is the one of the batch planned in one piece (one thread) bit for bit."""
+    n = 2 * lanes.LANES + 6
+    setups = [paper({"controller.alpha": 4.0 + 0.01 * i}, duration=0.2 if i % 2 else 0.3) for i in range(n)]
+    probs = [compile_setup(s) for s in setups]
+    planner = fb.Planner()
+    early, rest = planner.add(list(enumerate(probs))[: 2 * lanes.LANES])
+    late, rest2 = planner.add(list(enumerate(probs))[2 * lanes.LANES :])
+    short = planner.close()
+    assert rest == rest2 == [] and late == [] and planner.close() == []
+    assert [len(b) for b in early] == [lanes.LANES, lanes.LANES] and [len(b) for b in short] == [3, 3]
+    assert sorted(i for b in early + short for i in b) == list(range(n))
+    for blk in early + short:
+        assert len({fb.block_key(probs[i])[2] for i in blk}) == 1  # one duration: one key a block
+    assert sorted(map(sorted, early + short)) == sorted(map(sorted, fb.plan(probs)[0]))
+    streamed, whole = rows(setups, threads=2), rows(setups, threads=1)
+    assert streamed == whole
+    assert {r.engine for r in run_fast_batch(setups[:3], threads=2)} == {"lanes"}
+
+
 def test_run_lanes_rejects_an_empty_or_oversized_block():
     with pytest.raises(ValueError, match="a block takes 1 to"):
         fb.run_lanes([])
