@@ -734,24 +734,28 @@ def _draws(Z, scr, k, m, r_draws):
     d = 3 + 3 * m
     flag = d + N_STAGED * LANES
     o = r_draws * LANES
-    for b in range(LANES):
-        Z[o + b], Z[o + LANES + b], Z[o + 2 * LANES + b] = 0.0, 0.0, 0.0
     if scr[flag + D_NOISE] > 0.0:
         for b in range(LANES):
             noise = scr[d + D_NOISE * LANES + b]
             dnf = noise * _normal_draw(int(scr[d + b]), k, sn.NORMAL_FORCE)
             Z[o + b] = dnf if noise > 0.0 else 0.0
+    else:
+        _zero_row(Z, o)
     if scr[flag + D_SPIKE_P] > 0.0:
         for b in range(LANES):
             seed, spike_p = int(scr[d + b]), scr[d + D_SPIKE_P * LANES + b]
             hit = (spike_p > 0.0) & (_uniform_draw(seed, k, sn.UNIFORM_SPIKE) < spike_p)
             sign = 1.0 if _uniform_draw(seed, k, sn.UNIFORM_SPIKE_SIGN) < 0.5 else -1.0
             Z[o + LANES + b] = scr[d + D_SPIKE_MAG * LANES + b] * sign if hit else 0.0
+    else:
+        _zero_row(Z, o + LANES)
     if scr[flag + D_DROP] > 0.0:
         for b in range(LANES):
             p_drop = scr[d + D_DROP * LANES + b]
             hit = (p_drop > 0.0) & (_uniform_draw(int(scr[d + b]), k, sn.UNIFORM_DROPOUT) < p_drop)
             Z[o + 2 * LANES + b] = 1.0 if hit else 0.0
+    else:
+        _zero_row(Z, o + 2 * LANES)
     for i in range(m):
         ov = (r_draws + 3 + i) * LANES
         if scr[flag + D_VEL] > 0.0:
@@ -760,8 +764,14 @@ def _draws(Z, scr, k, m, r_draws):
                 dv = vel * _normal_draw(int(scr[d + b]), k, sn.NORMAL_VELOCITY + i)
                 Z[ov + b] = dv if vel > 0.0 else 0.0
         else:
-            for b in range(LANES):
-                Z[ov + b] = 0.0
+            _zero_row(Z, ov)
+
+
+@njit(inline="always")
+def _zero_row(Z, o):
+    """Every lane's entry of the row at offset o to 0."""
+    for b in range(LANES):
+        Z[o + b] = 0.0
 
 
 def full_period_loop(control, fixed_surface, surface_into, stage_terms, plant_stage, rows, power, name):
