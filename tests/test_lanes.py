@@ -348,6 +348,25 @@ def test_a_batch_planned_as_it_is_compiled_gives_the_rows_of_one_planned_at_once
     assert {r.engine for r in run_fast_batch(setups[:3], threads=2)} == {"lanes"}
 
 
+@pytest.mark.parametrize("threads", [1, 2])
+def test_a_block_loop_that_does_not_load_sends_its_runs_to_the_per_run_loop(monkeypatch, threads):
+    """A vectorised loop that fails to load (a compiler error, say) costs its blocks' runs the
+    vector speed, not their records: they run in the per-run loop, one thread or several."""
+
+    class Broken:
+        signatures: list = []
+
+        def __call__(self, *args):
+            raise RuntimeError("the block loop failed to compile")
+
+    setups = [paper({"controller.alpha": 4.0 + 0.01 * i}, duration=0.2) for i in range(3)]
+    want = rows(setups, vectorize=False)
+    monkeypatch.setattr(lanes, "run_block", Broken())
+    records = run_fast_batch(setups, threads=threads)
+    assert [r.engine for r in records] == ["compiled"] * 3
+    assert rows(setups, threads=threads) == want
+
+
 def test_run_lanes_rejects_an_empty_or_oversized_block():
     with pytest.raises(ValueError, match="a block takes 1 to"):
         fb.run_lanes([])

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import os
 import sys
+import threading
 import warnings
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -85,10 +86,15 @@ def _entry(name: str):
     if not fn.signatures:
         from numba.core.errors import NumbaIRAssumptionWarning
 
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", NumbaIRAssumptionWarning)
-            fn.compile(_SIGNATURES[name])
+        with _ENTRY_LOCK:  # threads that get here together (warnings' filters are global)
+            if not fn.signatures:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", NumbaIRAssumptionWarning)
+                    fn.compile(_SIGNATURES[name])
     return fn
+
+
+_ENTRY_LOCK = threading.Lock()
 
 
 def _stop_reason(prob: FastProblem, info: np.ndarray) -> str:
@@ -279,9 +285,10 @@ def compiled_records(
     covers (:func:`.blocks.lane_support`) run there, LANES runs side by side in SIMD lanes, when
     ``vectorize``; the others one by one in the per-run loop. record=True: the full
     SimulationResult from the per-run loop. A set-up neither loop runs is a failed record whose
-    error is the :class:`FastUnsupported` saying why; one bad run never stops the batch. The
-    set-ups are compiled LANES x threads at a time, and each block starts once it is full, so
-    the first blocks run while the rest of the batch is compiled.
+    error is the :class:`FastUnsupported` saying why; one bad run never stops the batch.
+    Vectorising over several threads, the set-ups are compiled LANES x threads at a time and
+    each block is handed to the threads once it is full, so the first blocks run while the rest
+    of the batch is compiled.
     """
     from ..runner import RunRecord
 
@@ -321,13 +328,15 @@ def compiled_records(
         for i, m in zip(idx, done, strict=True):
             out[i] = RunRecord.from_metrics(m, None, "lanes")
 
-    from . import blocks as lane_blocks
+    vectorize = stride == 0 and vectorize and bool(analytic)
+    if vectorize:
+        from . import blocks as lane_blocks
 
-    vectorize = stride == 0 and vectorize
-    planner = lane_blocks.Planner()
+        planner = lane_blocks.Planner()
     n_threads = default_threads() if threads is None else max(1, int(threads))
-    # The set-ups are compiled a chunk at a time and each full block starts as soon as it is
-    # planned, so that the threads run the first blocks while the rest is being compiled.
+    # Vectorising over threads, the set-ups are compiled a chunk at a time and each full block
+    # is handed on once planned, so that the threads run the first blocks while the rest is
+    # being compiled.
     chunk = lane_blocks.LANES * n_threads if vectorize and n_threads > 1 else max(1, len(analytic))
     with _Tasks(n_threads) as tasks:
         for at in range(0, len(analytic), chunk):
@@ -345,16 +354,19 @@ def compiled_records(
                 ready, singles = [], compiled
             tasks.blocks(block, ready, [probs[idx[0]] for idx in ready])
             tasks.singles(one, singles)
-        closing = planner.close()
-        tasks.blocks(block, closing, [probs[idx[0]] for idx in closing])
+        if vectorize:
+            closing = planner.close()
+            tasks.blocks(block, closing, [probs[idx[0]] for idx in closing])
     return out
 
 
 class _Tasks:
     """The block and per-run tasks of :func:`compiled_records`, run over ``n`` Python threads
-    as they are handed in; a lone task (a single run) runs in the caller's thread, as do all of
-    them with n = 1. Each compiled loop a task needs is loaded before the task is handed on, so
-    that threads never race to load it."""
+    as they are handed in. The first task waits for a second before a pool starts, so a lone
+    task (a single run, one block) runs in the caller's thread, as do all of them with n = 1.
+    Each compiled loop a task needs is loaded before the task is handed on (a block that falls
+    back to the per-run loop loads it under :func:`_entry`'s lock). Leaving on an error, the
+    tasks not yet started are dropped."""
 
     def __init__(self, n: int) -> None:
         self._n = n
@@ -367,7 +379,12 @@ class _Tasks:
     def __enter__(self) -> _Tasks:
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is not None:
+            self._held.clear()
+            if self._pool is not None:
+                self._pool.shutdown(cancel_futures=True)
+            return
         for fn, arg in self._held:
             fn(arg)
         if self._pool is not None:
@@ -375,7 +392,7 @@ class _Tasks:
                 for f in self._futures:
                     f.result()
             finally:
-                self._pool.shutdown()
+                self._pool.shutdown(cancel_futures=True)
 
     def _submit(self, fn, arg) -> None:
         if self._n == 1:
@@ -391,12 +408,16 @@ class _Tasks:
 
     def blocks(self, fn, blocks, firsts) -> None:
         """fn(block) for each block (a list of indices), ``firsts`` their first problems."""
+        if not blocks:
+            return
         from . import blocks as lane_blocks
 
         keys = {lane_blocks.block_key(p) for p in firsts} - self._keys
-        if keys:
+        try:
             lane_blocks.warm_up_keys(keys)
             self._keys |= keys
+        except Exception:  # a loop that does not load: each block's own try (fn) sends its
+            pass  # runs to the per-run loop
         for idx in blocks:
             self._submit(fn, idx)
 
