@@ -545,11 +545,10 @@ def test_cartesian_lanes_that_diverge_or_lose_contact_stop_as_the_per_run_loop_d
 
 
 def test_every_period_loop_compiles_under_a_name_of_its_own():
-    """numba names a compiled callee's symbol after its module, its qualified name and a counter
-    of the compiling process, and links a symbol once per process: two loops of one factory
-    (same module, same qualified name, the same argument types) in two cached entry points,
-    compiled in different processes, could meet under one symbol, and one entry point would run
-    the other's loop. Every period loop has a name of its own."""
+    """Every period loop has a name of its own, and is inlined into its cached entry point:
+    called, it would be compiled twice (on its own, and linked into the entry point's module),
+    the compiling process running one copy and the processes that load the cache the other,
+    with other round-off (docs/performance.md, "Compilation and the on-disk cache")."""
     from adaptive_contact.fast import lanes_full_cart
 
     loops = [
@@ -561,6 +560,7 @@ def test_every_period_loop_compiles_under_a_name_of_its_own():
         fb.lanes_full._run_pow,
         lanes_full_cart._run_pow,
     ]
+    assert [f.targetoptions.get("inline") for f in loops] == ["always"] * len(loops)
     names = {(f.py_func.__module__, f.py_func.__qualname__) for f in loops}
     assert len(names) == len(loops)
 

@@ -525,9 +525,8 @@ def plan(problems) -> tuple[list[list[int]], list[int]]:
 
     Every covered problem goes into a block, a short last block padded with copies: the lanes
     never mix, so a run's result is the same bit for bit whatever runs share its block, and a
-    campaign's table does not depend on how its runs were batched (or resumed; but a loop
-    beyond the plain case runs other round-off in the process that compiles it than in those
-    that load it from the cache: docs/performance.md, "Compilation and the on-disk cache")."""
+    campaign's table does not depend on how its runs were batched (or resumed: the process that
+    compiles a loop runs the machine code the cache holds, see :func:`.lanes.compile_loop`)."""
     planner = Planner()
     blocks, rest = planner.add(list(enumerate(problems)))
     return blocks + planner.close(), rest

@@ -614,14 +614,16 @@ LOOP_OPTIONS = {"nogil": True, "error_model": "numpy", "_nrt": False, "fastmath"
 
 
 def compile_loop(run, name: str):
-    """The period loop ``run`` (a closure of a loop factory) compiled with LOOP_OPTIONS under
-    ``name``, which must be unique among the loops. numba names a compiled function's symbol
-    after its module, its qualified name and a counter of the process that compiles it, and
-    links a callee's symbol once per process (linkonce_odr): two loops of one factory share
-    module and qualified name, so two cached entry points, compiled in different processes,
-    could each hold its own loop under one symbol, and the second would run the first's."""
+    """The period loop ``run`` (a closure of a loop factory) as a function numba inlines into
+    the cached entry point that calls it (LOOP_OPTIONS, ``inline="always"``), named ``name``
+    (unique among the loops). Inlined, the loop's machine code is the entry point's own, in the
+    process that compiles it and in those that load it from the cache alike. Called instead, a
+    loop was compiled twice: on its own, and linked into the entry point's module, where numba
+    optimised it again; the compiling process ran the first copy (numba's JIT resolves the
+    call to the first definition of a symbol), later processes the cached second one, and
+    their round-off differed (up to 8.8e-12 relative in a metric of the ``lanes_full`` loop)."""
     run.__name__ = run.__qualname__ = name
-    return njit(**LOOP_OPTIONS)(run)
+    return njit(inline="always", **LOOP_OPTIONS)(run)
 
 
 def period_loop(control, plant_step, ref_row, refs_row, channels, ring_row, store_state_terms, power, name):
@@ -634,9 +636,7 @@ def period_loop(control, plant_step, ref_row, refs_row, channels, ring_row, stor
     call pow; without it mu = 1 is folded in and they hold no call). Returns the compiled
     ``run(Z, dt, duration, substeps, window, cos1, nterms)`` (numba takes the functions, rows
     and power as constants; :func:`compile_loop` names it ``name``), which a cached entry point
-    calls. Not inlined into that entry
-    point: a level of numba's inlining costs about as much compile time again as the loop's
-    own typing (the lanes_full loop took 70 s inlined and 46 s called, side by side)."""
+    inlines into its body (see :func:`compile_loop`)."""
 
     def run(Z, dt, duration, substeps, window, cos1, nterms):
         k = 0

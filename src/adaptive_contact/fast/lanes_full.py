@@ -784,7 +784,7 @@ def full_period_loop(control, fixed_surface, surface_into, stage_terms, plant_st
     flag, the draws, the clock, the period, the references, the reading now and the delayed
     reading); power: whether some lane has mu != 1. Returns the compiled ``run(Z, S, FR, PR, scr,
     dt, duration, substeps, window, cos1, delay, shared, events)``, named ``name``, which a cached
-    entry point calls (see :func:`.lanes.period_loop` and :func:`.lanes.compile_loop`)."""
+    entry point inlines (see :func:`.lanes.period_loop` and :func:`.lanes.compile_loop`)."""
     n_rows, m, r_sensed, r_draws, r_t, r_h, r_ref, r_fnow, r_fdel = rows
 
     def run(Z, S, FR, PR, scr, dt, duration, substeps, window, cos1, delay, shared, events):
