@@ -352,11 +352,11 @@ def compiled_records(
                 ready, singles = planner.add([(i, probs[i]) for i in compiled])
             else:
                 ready, singles = [], compiled
-            tasks.blocks(block, ready, [probs[idx[0]] for idx in ready])
+            tasks.blocks(block, ready, probs)
             tasks.singles(one, singles)
         if vectorize:
             closing = planner.close()
-            tasks.blocks(block, closing, [probs[idx[0]] for idx in closing])
+            tasks.blocks(block, closing, probs)
     return out
 
 
@@ -374,7 +374,6 @@ class _Tasks:
         self._held: list = []  # the first task, until a second one says a pool is worth it
         self._futures: list = []
         self._keys: set = set()
-        self._run_one = False
 
     def __enter__(self) -> _Tasks:
         return self
@@ -406,13 +405,13 @@ class _Tasks:
                 self._held.clear()
             self._futures.append(self._pool.submit(fn, arg))
 
-    def blocks(self, fn, blocks, firsts) -> None:
-        """fn(block) for each block (a list of indices), ``firsts`` their first problems."""
+    def blocks(self, fn, blocks, probs) -> None:
+        """fn(block) for each block (a list of indices into ``probs``, the problems)."""
         if not blocks:
             return
         from . import blocks as lane_blocks
 
-        keys = {lane_blocks.block_key(p) for p in firsts} - self._keys
+        keys = {lane_blocks.block_key(probs[idx[0]]) for idx in blocks} - self._keys
         try:
             lane_blocks.warm_up_keys(keys)
             self._keys |= keys
@@ -423,9 +422,8 @@ class _Tasks:
 
     def singles(self, fn, indices) -> None:
         """fn(i) for each index of a run for the per-run loop."""
-        if indices and not self._run_one:
-            _entry("run_one")
-            self._run_one = True
+        if indices:
+            _entry("run_one")  # (a dict lookup once it is loaded)
         for i in indices:
             self._submit(fn, i)
 
