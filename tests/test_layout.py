@@ -146,6 +146,27 @@ def test_compile_setup_packs_the_setup():
     assert pb.dt == 1e-3 and pb.max_samples == prob.max_samples and prob.ncols == L.columns(2, 2, 2)[-1]
 
 
+def test_the_problem_row_of_a_set_up_lists_the_fields_in_the_tables_order():
+    """fast.problem builds its row as a tuple of locals named as PROBLEM's fields (a keyword call
+    of 49 fields costs more than the rest of the row): the names, read from the source, are the
+    table's, in its order."""
+    import ast
+    import inspect
+    import textwrap
+
+    from adaptive_contact.fast import problem
+
+    tree = ast.parse(textwrap.dedent(inspect.getsource(problem._problem_row)))
+    rows = [
+        node.value
+        for node in ast.walk(tree)
+        if isinstance(node, ast.Assign) and [getattr(t, "id", None) for t in node.targets] == ["row"]
+    ]
+    assert len(rows) == 1 and isinstance(rows[0], ast.Tuple)
+    assert all(isinstance(e, ast.Name) for e in rows[0].elts)
+    assert tuple(e.id for e in rows[0].elts) == packing._NAMES
+
+
 def _shipped_setups():
     """Every shipped scenario in sampled-data mode, and the cells of every shipped campaign."""
     from adaptive_contact.batch import build_variant

@@ -28,7 +28,7 @@ from ..plants.sensors import N_SP, Saturated, Sensed, burst_samples, sensor_vect
 from ..robots import CartesianRobot, PlanarTwoLink
 from ..simulation import DIVERGENCE_SPEED, SampledData
 from . import layout as L
-from .packing import pack_rows, problem_row
+from .packing import pack_rows
 
 
 class FastUnsupported(TypeError):
@@ -114,6 +114,8 @@ assert (L.R_KIND, L.R_OMEGA, L.R_T, L.R_T0, L.R_A) == (0, 1, 2, 3, 4)
 
 
 _NUMBERS = (float, int)
+_WRAPPERS = (Sensed, Saturated)
+_CONSTANT, _SINUSOID = float(L.REF_CONSTANT), float(L.REF_SINUSOID)
 _F64 = np.dtype(np.float64)
 
 
@@ -138,20 +140,16 @@ def _vec(v, k: int) -> list:
 def _terms(trajectory, k: int, what: str) -> list[list]:
     """The trajectory as a list of reference terms of dimension k, each a list of floats (a Sum
     flattens)."""
-    if isinstance(trajectory, traj.Constant):
-        return [[float(L.REF_CONSTANT), 0.0, 0.0, 0.0, *_vec(trajectory.value, k), *[0.0] * (2 * k)]]
-    if isinstance(trajectory, traj.Sinusoid):
+    kind = type(trajectory)
+    if kind is traj.Sinusoid or (kind is not traj.Constant and isinstance(trajectory, traj.Sinusoid)):
         return [
-            [
-                float(L.REF_SINUSOID),
-                float(trajectory.omega),
-                0.0,
-                0.0,
-                *_vec(trajectory.offset, k),
-                *_vec(trajectory.amplitude, k),
-                *_vec(trajectory.phase, k),
-            ]
+            [_SINUSOID, float(trajectory.omega), 0.0, 0.0]
+            + _vec(trajectory.offset, k)
+            + _vec(trajectory.amplitude, k)
+            + _vec(trajectory.phase, k)
         ]
+    if kind is traj.Constant or isinstance(trajectory, traj.Constant):
+        return [[_CONSTANT, 0.0, 0.0, 0.0] + _vec(trajectory.value, k) + [0.0] * (2 * k)]
     if isinstance(trajectory, traj.Sum):
         return [row for part in trajectory.parts for row in _terms(part, k, what)]
     a, b = slice(L.R_A, L.R_A + k), slice(L.R_A + k, L.R_A + 2 * k)
@@ -276,14 +274,14 @@ def _problem_row(setup, mode, force_window_s: float) -> tuple:
             f"the fast path runs sampled-data mode only, got {type(mode).__name__}; "
             "pass mode=SampledData(rate_hz)"
         )
-    plant, sensed, sat = setup.plant, None, None
+    plant, sensor, sat = setup.plant, None, None
     wrapped = False
-    while isinstance(plant, Sensed | Saturated):
+    while isinstance(plant, _WRAPPERS):
         wrapped = True
         if isinstance(plant, Sensed):
-            if sensed is not None:
+            if sensor is not None:
                 raise FastUnsupported("the fast path supports one Sensed wrapper")
-            sensed = plant
+            sensor = plant
         else:
             lim = np.broadcast_to(np.asarray(plant.tau_max, dtype=float), (plant.n_joints,))
             sat = lim.copy() if sat is None else np.minimum(sat, lim)
@@ -295,14 +293,15 @@ def _problem_row(setup, mode, force_window_s: float) -> tuple:
     base = ctrl.controller if supervised else ctrl
     if not isinstance(base, AdaptiveController):
         raise FastUnsupported(f"the fast path runs AdaptiveController, got {type(base).__name__}")
-    robot, contact = plant.robot, plant.contact
-    kind, params = _robot(robot)
-    ckind, cparams = (kind, params) if base.model is robot else _robot(base.model)
-    n, m, d = robot.n_joints, robot.task_dim, robot.position_dim
-    if (base.model.n_joints, base.model.task_dim, base.model.position_dim) != (n, m, d):
+    arm, contact, model = plant.robot, plant.contact, base.model
+    robot, robot_p = _robot(arm)
+    crobot, crobot_p = (robot, robot_p) if model is arm else _robot(model)
+    n, m, d = arm.n_joints, arm.task_dim, arm.position_dim
+    if (model.n_joints, model.task_dim, model.position_dim) != (n, m, d):
         raise FastUnsupported("the controller's robot model and the plant's robot differ in dimensions")
     if contact.dim != d:
         raise FastUnsupported(f"the surface is {contact.dim}-D but the robot's positions are {d}-D")
+    same_robot = robot == crobot and (model is arm or np.array_equal(robot_p, crobot_p))
 
     state = setup.initial.controller
     inner = state.inner if isinstance(state, SupervisedState) else state
@@ -312,72 +311,47 @@ def _problem_row(setup, mode, force_window_s: float) -> tuple:
     else:
         cfg, tau_ctrl = _ZERO_CFG, _constant(n, math.inf)
         theta_ref, sup0 = inner.theta_hat, _constant(SUP_HEAD + 2 * n, 0.0)
-    if sensed is not None:
-        sp, bursts = sensor_vector(sensed.force, sensed.encoder), burst_samples(sensed.force, sensed.period)
-        sensor_seed, delay = _seed(sensed.seed, "sensor seed"), sensed.force.delay_samples
+    sensed = sensor is not None
+    if sensed:
+        sp, bursts = sensor_vector(sensor.force, sensor.encoder), burst_samples(sensor.force, sensor.period)
+        sensor_seed, delay = _seed(sensor.seed, "sensor seed"), sensor.force.delay_samples
     else:
         sp, bursts, sensor_seed, delay = _ZERO_SP, _NO_BURSTS, 0, 0
 
     q0, qd0 = setup.initial.q, setup.initial.qd
     if _shape(q0) != (n,) or _shape(qd0) != (n,):
         raise FastUnsupported(f"initial q, qd need {n} entries each")
-    dt, duration = mode.dt, float(setup.duration)
-    bound = sample_bound(duration, dt, mode.jitter)
+    dt, jitter, duration = mode.dt, mode.jitter, float(setup.duration)
+    max_samples = sample_bound(duration, dt, jitter)
     window_s = max(L.RMS_WINDOW_S, float(force_window_s))
+    window = min(max_samples, int(math.floor(window_s / (dt * (1.0 - jitter)))) + 3)
+    surface = contact.surface
+    normal0, point0 = surface.normal, surface.point
+    radius, k0, mu_c = contact.radius, contact.stiffness, contact.exponent
+    events = _events(contact)
+    fref = _terms(setup.references.force, 1, "[reference.force]")
+    pref = _terms(setup.references.position, m, "[reference.position]")
     g = base.gains
-    row = problem_row(
-        n=n,
-        m=m,
-        d=d,
-        robot=kind,
-        robot_p=params,
-        crobot=ckind,
-        crobot_p=cparams,
-        same_robot=kind == ckind and (robot is base.model or np.array_equal(params, cparams)),
-        normal0=contact.surface.normal,
-        point0=contact.surface.point,
-        radius=contact.radius,
-        k0=contact.stiffness,
-        mu_c=contact.exponent,
-        events=_events(contact),
-        fref=_terms(setup.references.force, 1, "[reference.force]"),
-        pref=_terms(setup.references.position, m, "[reference.position]"),
-        gains=base._gvec,
-        damping=g.D,
-        Gamma=g.Gamma,
-        Gamma_n=g.Gamma_n,
-        supervised=supervised,
-        cfg=cfg,
-        tau_ctrl=tau_ctrl,
-        theta_ref=theta_ref,
-        sup0=sup0,
-        sensed=sensed is not None,
-        sp=sp,
-        bursts=bursts,
-        sensor_seed=sensor_seed,
-        delay=delay,
-        tau_act=_constant(n, math.inf) if sat is None else sat,
-        wrapped=wrapped,
-        q0=q0,
-        qd0=qd0,
-        theta0=inner.theta_hat,
-        nhat0=inner.n_hat,
-        dF0=inner.delta_F,
-        n0=inner.n0,
-        dt=dt,
-        jitter=mode.jitter,
-        jitter_seed=_seed(mode.seed, "jitter seed"),
-        duration=duration,
-        substeps=plant.substeps,
-        max_samples=bound,
-        window=min(bound, int(math.floor(window_s / (dt * (1.0 - mode.jitter)))) + 3),
-        force_window=force_window_s,
-        # Constants of other modules travel as data, so that editing those modules (metrics.py,
-        # say) does not invalidate the compiled loop.
-        force_band=metrics.FORCE_BAND,
-        tangential_band=metrics.TANGENTIAL_BAND,
-        divergence_speed=DIVERGENCE_SPEED,
-    )
+    gains, damping, Gamma, Gamma_n = base._gvec, g.D, g.Gamma, g.Gamma_n
+    tau_act = _constant(n, math.inf) if sat is None else sat
+    theta0, nhat0, dF0, n0 = inner.theta_hat, inner.n_hat, inner.delta_F, inner.n0
+    jitter_seed = _seed(mode.seed, "jitter seed")
+    substeps = plant.substeps
+    force_window = force_window_s
+    # Constants of other modules travel as data, so that editing those modules (metrics.py,
+    # say) does not invalidate the compiled loop.
+    force_band, tangential_band = metrics.FORCE_BAND, metrics.TANGENTIAL_BAND
+    divergence_speed = DIVERGENCE_SPEED
+    # The row, as packing.problem_row(**fields) makes it: each local is named as its field, in
+    # PROBLEM's order (tests/test_layout.py holds this tuple to that order). A call by keyword
+    # of 49 fields costs about 4 us a run, this tuple nothing.
+    row = (
+        n, m, d, robot, robot_p, crobot, crobot_p, same_robot, normal0, point0, radius, k0, mu_c,
+        events, fref, pref, gains, damping, Gamma, Gamma_n, supervised, cfg, tau_ctrl, theta_ref,
+        sup0, sensed, sp, bursts, sensor_seed, delay, tau_act, wrapped, q0, qd0, theta0, nhat0,
+        dF0, n0, dt, jitter, jitter_seed, duration, substeps, max_samples, window, force_window,
+        force_band, tangential_band, divergence_speed,
+    )  # fmt: skip
 
     meta = {"scenario": setup.scenario.name, "mu": base.mu, "robot": setup.scenario.robot.type}
     limit_at = getattr(ctrl, "stiffness_limit_at", None)
@@ -389,4 +363,4 @@ def _problem_row(setup, mode, force_window_s: float) -> tuple:
             true_stiffness_max=max(ks),
             stiffness_warn_fraction=ctrl.config.stiffness_warn_fraction,
         )
-    return row, (n, m, d, bound, wrapped, supervised, mode.rate_hz, duration, meta)
+    return row, (n, m, d, max_samples, wrapped, supervised, mode.rate_hz, duration, meta)
