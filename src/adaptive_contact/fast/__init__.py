@@ -27,6 +27,7 @@ Supported set-ups: see :mod:`.problem`; others raise :class:`FastUnsupported`.
 
 from __future__ import annotations
 
+import math
 import os
 import sys
 import threading
@@ -139,6 +140,7 @@ def _metrics(prob: FastProblem, met: np.ndarray, info: np.ndarray, criteria=None
     """The dict of :func:`~adaptive_contact.compute_metrics` from the online accumulators, with
     the outcome judged against ``criteria`` (whose force window the problem was built with)."""
     stop = _stop_reason(prob, info)
+    met = met.tolist()  # Python floats: one conversion, not one per entry read
     k = int(met[L.MT_SAMPLES])
     if k == 0:
         raise SimulationError("the simulation stopped before its first sample: " + stop)
@@ -184,7 +186,7 @@ def _metrics(prob: FastProblem, met: np.ndarray, info: np.ndarray, criteria=None
     out.update(
         samples=k,
         finite_series=not met[L.MT_NONFINITE_SERIES],
-        contact_lost_at_s=None if np.isnan(lost_t) else lost_t,
+        contact_lost_at_s=None if math.isnan(lost_t) else lost_t,
         force_window_s=float(prob.vector[L.H_FORCE_WINDOW]),
         max_rel_force_error_window=float(met[L.MT_MAX_REL_WINDOW]),
         normal_angle_error_window_max_deg=float(met[L.MT_ANG_WIN_MAX]),
