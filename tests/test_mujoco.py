@@ -366,6 +366,78 @@ def test_a_diverging_run_on_mujoco_stops_on_the_compiled_loop_as_on_the_readable
     np.testing.assert_allclose(fast.result.q, readable.result.q, rtol=1e-9, atol=1e-12)
 
 
+_SERIES = ("t", "q", "qd", "f", "u", "theta_hat", "n_hat", "delta_F", "status", "p", "e_tan")
+
+
+def _mujoco_loops(overrides, friction=0.0):
+    """The compiled MuJoCo loop (mujoco_native) and its Python twin on one set-up, each on a
+    fresh plant."""
+    from dataclasses import replace
+
+    from adaptive_contact import SampledData
+    from adaptive_contact.fast import FastController, mujoco_native
+    from adaptive_contact.fast.mujoco_loop import simulate_mujoco
+    from adaptive_contact.plants.mujoco_plant import mujoco_plant_for
+
+    setup = build(load_scenario("paper", {"simulation.mode": "sampled", **overrides}))
+    mode = SampledData(1000.0)
+    assert mujoco_native.functions(FastController(setup, mode)._step) is not None  # MuJoCo's library found
+    return [
+        simulate_mujoco(
+            replace(setup, plant=mujoco_plant_for(setup, friction=friction)), mode, native_loop=native
+        )
+        for native in (True, False)
+    ]
+
+
+@pytest.mark.parametrize("friction", [0.0, 0.3])
+def test_the_compiled_mujoco_loop_gives_the_python_loops_series_bit_for_bit(friction):
+    """mujoco_native.run_periods (MuJoCo and the controller step through their addresses, the
+    GIL released) makes the Python loop's calls in its order: the same series, bit for bit."""
+    native, python = _mujoco_loops({"simulation.duration": 1.0}, friction)
+    assert native.stop_reason == python.stop_reason == ""
+    for name in _SERIES:
+        a, b = getattr(native, name), getattr(python, name)
+        assert a.shape == b.shape and a.tobytes() == b.tobytes(), name
+
+
+def test_the_compiled_mujoco_loop_stops_a_diverging_run_where_the_python_loop_does(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # MuJoCo writes its instability warning to MUJOCO_LOG.TXT here
+    native, python = _mujoco_loops({"controller.D": [7.5, 100.0], "simulation.duration": 1.0})
+    assert native.stop_reason.startswith("diverged") and native.stop_reason == python.stop_reason
+    for name in _SERIES:
+        a, b = getattr(native, name), getattr(python, name)
+        assert a.shape == b.shape and a.tobytes() == b.tobytes(), name
+
+
+def test_compiled_mujoco_runs_on_threads_give_each_runs_own_result():
+    """Runs of the compiled MuJoCo loop on two threads at once (each on its own plant) give what
+    they give one after the other."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from adaptive_contact import SampledData, run
+    from adaptive_contact.plants.mujoco_plant import mujoco_plant_for
+
+    setups = [
+        build(
+            load_scenario(
+                "paper", {"simulation.mode": "sampled", "simulation.duration": 0.5, "surface.angle_deg": a}
+            )
+        )
+        for a in (95.0, 105.0, 115.0, 100.0)
+    ]
+
+    def one(setup):
+        rec = run(setup, SampledData(1000.0), engine="compiled", plant=mujoco_plant_for(setup))
+        assert rec.engine == "compiled", rec.reason
+        return rec.result.f.tobytes(), rec.result.q.tobytes()
+
+    alone = [one(s) for s in setups]
+    with ThreadPoolExecutor(2) as ex:
+        assert list(ex.map(one, setups)) == alone
+    assert len(set(alone)) == len(setups)
+
+
 def test_what_the_compiled_mujoco_loop_does_not_cover_falls_back_to_the_readable_loop():
     from adaptive_contact import SampledData, run
     from adaptive_contact.fast import FastUnsupported

@@ -1,7 +1,11 @@
-"""The MuJoCo plant driven by the compiled controller step: one ``mj_forward`` and one
-``mj_step(m, d, nstep)`` per control period, the readings written into preallocated arrays.
+"""The MuJoCo plant driven by the compiled controller step: one ``mj_forward`` and ``nstep``
+``mj_step`` calls per control period, the readings written into preallocated arrays.
 
-It runs what the readable path (:func:`adaptive_contact.simulate` with a
+The periods run in compiled code (:mod:`.mujoco_native`: MuJoCo's C functions and the
+controller step through their addresses, the GIL released), or, where that loop does not run
+(a force reader other than contact 0, no MuJoCo library found), in :func:`_python_periods`,
+which makes the same calls through the bindings; the two give the same series bit for bit.
+Either runs what the readable path (:func:`adaptive_contact.simulate` with a
 :class:`~adaptive_contact.plants.mujoco_plant.MujocoPlant`) runs, in the same order of MuJoCo
 calls, so the two agree sample for sample; the readable path stays the reference. Covered: a
 bare MuJoCo plant (no sensor or actuator wrapper) whose contact is constant in time with a
@@ -9,7 +13,6 @@ linear force law, under any controller :class:`~adaptive_contact.fast.FastContro
 in sampled data without jitter. V and W are not computed on this path (NaN); the readable path
 computes them.
 """
-
 from __future__ import annotations
 
 import math
@@ -65,15 +68,22 @@ def _references(refs, t: np.ndarray):
         return np.array([r.fd for r in at]), np.array([r.pd for r in at], dtype=float)
 
 
+def _contact_zero_only(plant) -> bool:
+    """Whether the fingertip-surface pair is the model's only source of contacts (every geom's
+    contype and conaffinity 0, one pair): contact 0 is then that pair."""
+    m = plant.model
+    return m.npair == 1 and not np.any(m.geom_contype) and not np.any(m.geom_conaffinity)
+
+
 def _normal_force(plant):
-    """A reader of MuJoCo's normal contact force magnitude (N) after a forward pass. When the
-    fingertip-surface pair is the model's only source of contacts (every geom's contype and
-    conaffinity 0, one pair), contact 0 is that pair; otherwise ``plant.normal_force``."""
+    """A reader of MuJoCo's normal contact force magnitude (N) after a forward pass: one
+    mj_contactForce call for contact 0 where :func:`_contact_zero_only`, otherwise
+    ``plant.normal_force``."""
     import mujoco
 
-    m, d = plant.model, plant.data
-    if m.npair != 1 or np.any(m.geom_contype) or np.any(m.geom_conaffinity):
+    if not _contact_zero_only(plant):
         return plant.normal_force
+    m, d = plant.model, plant.data
     buf = np.zeros(6)
     contact_force = mujoco.mj_contactForce
 
@@ -84,13 +94,58 @@ def _normal_force(plant):
     return force
 
 
-def simulate_mujoco(setup, mode=None, duration: float | None = None) -> SimulationResult:
-    """Run ``setup`` (its plant a :class:`MujocoPlant`) with the compiled controller step."""
+def _python_periods(plant, steps, views, force, ctrl, dt, top, series):
+    """The periods of :func:`.mujoco_native.run_periods` in Python (MuJoCo through its
+    bindings, the step through its dispatcher): the same calls in the same order, and the same
+    (T, how). Runs where the native loop cannot (another force reader, no MuJoCo library)."""
     import mujoco
 
+    from .mujoco_native import COMPLETED, DIVERGED, SINGULAR
+
+    m, d = plant.model, plant.data
+    qpos, qvel, qfrc = views
+    Q, QD, U, F, status, states = series
+    step, P, scr, state = ctrl._step, ctrl._P, ctrl._scr, ctrl.state
+    forward, mj_step = mujoco.mj_forward, mujoco.mj_step
+    total = Q.shape[0]
+    for k in range(total):
+        t = k * dt
+        d.time = t
+        forward(m, d)  # the contact force under the torque being applied, as measure() reads it
+        q, qd, u = Q[k], QD[k], U[k]
+        q[:] = qpos
+        qd[:] = qvel
+        f = force()
+        states[k] = state
+        code = step(P, state, scr, q, qd, f, t, u)
+        if code < 0:
+            return k, SINGULAR
+        F[k], status[k] = f, code
+        if k == total - 1:
+            break
+        qfrc[:] = u
+        mj_step(m, d, steps)
+        # every |qd_i| < speed and every q_i and u_i finite (the readable loop tests its state
+        # (q, qd, u)), on Python floats: small lists cost less than numpy's reductions
+        if not (
+            all(-top < v < top for v in qvel.tolist())
+            and all(map(math.isfinite, qpos.tolist()))
+            and all(map(math.isfinite, u.tolist()))
+        ):
+            return k + 1, DIVERGED
+    return total, COMPLETED
+
+
+def simulate_mujoco(
+    setup, mode=None, duration: float | None = None, native_loop: bool = True
+) -> SimulationResult:
+    """Run ``setup`` (its plant a :class:`MujocoPlant`) with the compiled controller step: in
+    the compiled loop of :mod:`.mujoco_native` where it runs (``native_loop``), else in
+    :func:`_python_periods`; the two give the same series bit for bit."""
     from ..plants.analytic import AnalyticPlant
     from ..robots.base import effort_limit, fk_many
     from . import FastController
+    from . import mujoco_native as native
 
     mode = mode if mode is not None else setup.mode
     supports(setup, mode)
@@ -109,48 +164,29 @@ def simulate_mujoco(setup, mode=None, duration: float | None = None) -> Simulati
     # the arm's joints are contiguous, so these are views, not copies)
     qadr, vadr = _as_slice(plant._qadr), _as_slice(plant._vadr)
     qpos, qvel, qfrc = d.qpos[qadr], d.qvel[vadr], d.qfrc_applied[vadr]
-    force = _normal_force(plant)
-    step, P, scr = ctrl._step, ctrl._P, ctrl._scr  # the compiled step, called as FastController.step does
-    state = ctrl.state
     Q, QD, U = np.empty((total, n)), np.empty((total, n)), np.empty((total, n))
     F, status = np.empty(total), np.empty(total)
     states = np.empty((total, ctrl.state.size))
-    top = DIVERGENCE_SPEED
-    forward, mj_step = mujoco.mj_forward, mujoco.mj_step
-    stop, k = "", 0
-    for k in range(total):
-        t = k * dt
-        d.time = t
-        forward(m, d)  # the contact force under the torque being applied, as measure() reads it
-        q, qd, u = Q[k], QD[k], U[k]
-        q[:] = qpos
-        qd[:] = qvel
-        f = force()
-        states[k] = state
-        code = step(P, state, scr, q, qd, f, t, u)
-        if code < 0:
-            stop = f"singular: {SingularityError(singular_reason(t, q))}"
-            break
-        F[k], status[k] = f, code
-        if k == total - 1:
-            k += 1
-            break
-        qfrc[:] = u
-        mj_step(m, d, steps)
-        # every |qd_i| < speed and every q_i and u_i finite (the readable loop tests its state
-        # (q, qd, u)), on Python floats: small lists cost less than numpy's reductions
-        if not (
-            all(-top < v < top for v in qvel.tolist())
-            and all(map(math.isfinite, qpos.tolist()))
-            and all(map(math.isfinite, u.tolist()))
-        ):
-            stop = (
-                f"diverged: joint state became non-finite or faster than {DIVERGENCE_SPEED:g} "
-                f"at t = {(k + 1) * dt:.4f} s"
-            )
-            k += 1
-            break
-    T = k
+    series = (Q, QD, U, F, status, states)
+    fns = native.functions(ctrl._step) if native_loop and _contact_zero_only(plant) else None
+    if fns is not None:  # the compiled loop, the GIL released
+        T, how = native.run_periods(
+            fns, m._address, d._address, steps, qpos, qvel, qfrc, np.zeros(6), ctrl._P, ctrl.state,
+            ctrl._scr, dt, DIVERGENCE_SPEED, *series,
+        )  # fmt: skip
+        d.time = max(T - 1, 0) * dt
+    else:
+        T, how = _python_periods(
+            plant, steps, (qpos, qvel, qfrc), _normal_force(plant), ctrl, dt, DIVERGENCE_SPEED, series
+        )
+    stop = ""
+    if how == native.SINGULAR:
+        stop = f"singular: {SingularityError(singular_reason(T * dt, Q[T]))}"
+    elif how == native.DIVERGED:
+        stop = (
+            f"diverged: joint state became non-finite or faster than {DIVERGENCE_SPEED:g} "
+            f"at t = {T * dt:.4f} s"
+        )
     if T == 0:
         from ..errors import SimulationError
 

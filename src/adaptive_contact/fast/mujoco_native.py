@@ -1,0 +1,165 @@
+"""The MuJoCo loop of :mod:`.mujoco_loop` as compiled code: MuJoCo's C functions and the
+compiled controller step called through their addresses, the GIL released for the whole run.
+
+The loop makes the calls the Python loop makes, in its order (``mj_forward``, the force reading
+``mj_contactForce``, the controller step, ``mj_step`` once per physics step of the period), on
+the same mjModel and mjData (their addresses: ``MjModel._address``), so the two give the same
+series bit for bit (tests/test_mujoco.py). The controller step is the one
+:class:`~adaptive_contact.fast.FastController` calls, reached through the C wrapper numba
+compiles beside every function (``llvm_cfunc_wrapper_name``): one machine code for both paths,
+and this module's loop compiles in seconds, without a second copy of the closed loop.
+
+MuJoCo's functions come from the library the ``mujoco`` package ships and has loaded
+(``ctypes`` opens the same file, which the dynamic loader does not load twice). Where it is not
+found, :func:`functions` returns None and the Python loop runs. A MuJoCo warning prints as it
+does on the Python path; a fatal MuJoCo error (``mju_error``, which the bindings turn into a
+Python exception) has no Python frame to go to here and ends the process: neither arises for
+the arms this loop runs (one contact pair, a fixed-size arena), but a model built by hand could
+exceed its arena.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+import math
+from pathlib import Path
+
+import numpy as np
+from llvmlite import ir
+from numba import njit, types
+from numba.extending import intrinsic
+
+# How the loop ended (the second value run_periods returns).
+COMPLETED, SINGULAR, DIVERGED = 0, 1, 2
+
+_VOIDP = ir.IntType(8).as_pointer()
+
+
+@intrinsic
+def _call_md(typingctx, fn, m, d):
+    """``void fn(const mjModel* m, mjData* d)`` at address fn (mj_forward, mj_step)."""
+    sig = types.void(types.int64, types.int64, types.int64)
+
+    def codegen(context, builder, signature, args):
+        fnty = ir.FunctionType(ir.VoidType(), [_VOIDP, _VOIDP])
+        f = builder.inttoptr(args[0], fnty.as_pointer())
+        builder.call(f, [builder.inttoptr(args[1], _VOIDP), builder.inttoptr(args[2], _VOIDP)])
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@intrinsic
+def _call_contact_force(typingctx, fn, m, d, i, out):
+    """``void mj_contactForce(const mjModel* m, const mjData* d, int id, mjtNum out[6])`` at
+    address fn (out: the address of 6 doubles)."""
+    sig = types.void(types.int64, types.int64, types.int64, types.int64, types.int64)
+
+    def codegen(context, builder, signature, args):
+        i32 = ir.IntType(32)
+        fnty = ir.FunctionType(ir.VoidType(), [_VOIDP, _VOIDP, i32, _VOIDP])
+        f = builder.inttoptr(args[0], fnty.as_pointer())
+        m_, d_, out_ = (builder.inttoptr(args[k], _VOIDP) for k in (1, 2, 4))
+        builder.call(f, [m_, d_, builder.trunc(args[3], i32), out_])
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@intrinsic
+def _call_step(typingctx, fn, P, S, scr, q, qd, f, t, u):
+    """The compiled controller step (``loop.controller_step``) through the address of its C
+    wrapper, which takes each argument as numba passes it by value."""
+    sig = types.int64(fn, P, S, scr, q, qd, f, t, u)
+
+    def codegen(context, builder, signature, args):
+        ll_args = [context.get_value_type(a) for a in signature.args[1:]]
+        fnty = ir.FunctionType(context.get_value_type(types.int64), ll_args)
+        return builder.call(builder.inttoptr(args[0], fnty.as_pointer()), list(args[1:]))
+
+    return sig, codegen
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def run_periods(fns, m, d, steps, qpos, qvel, qfrc, buf, P, S, scr, dt, top, Q, QD, U, F, status, states):
+    """Periods 0, 1, ... of a run until its end or its stop: at each, mj_forward, the joint state
+    (qpos, qvel: views of mjData's arrays) into Q[k] and QD[k], the force from mj_contactForce of
+    contact 0 into buf, the estimates S into states[k], the controller step (torque into U[k]),
+    then qfrc (mjData's qfrc_applied) = U[k] and ``steps`` mj_step calls. fns: the addresses of
+    mj_forward, mj_step, mj_contactForce and the step's C wrapper; m, d: mjModel's and mjData's.
+    Returns (T, how): T samples recorded, how COMPLETED, SINGULAR (at sample T, not recorded) or
+    DIVERGED (after the step from sample T - 1)."""
+    forward, step, contact_force, control = fns[0], fns[1], fns[2], fns[3]
+    n = qpos.size
+    total = Q.shape[0]
+    out = buf.ctypes.data
+    for k in range(total):
+        t = k * dt
+        _call_md(forward, m, d)
+        for i in range(n):
+            Q[k, i] = qpos[i]
+            QD[k, i] = qvel[i]
+        _call_contact_force(contact_force, m, d, 0, out)
+        f = abs(buf[0])
+        states[k, :] = S
+        code = _call_step(control, P, S, scr, Q[k], QD[k], f, t, U[k])
+        if code < 0:
+            return k, SINGULAR
+        F[k], status[k] = f, code
+        if k == total - 1:
+            return total, COMPLETED
+        for i in range(n):
+            qfrc[i] = U[k, i]
+        for _ in range(steps):
+            _call_md(step, m, d)
+        ok = True
+        for i in range(n):
+            ok = ok and -top < qvel[i] < top and math.isfinite(qpos[i]) and math.isfinite(U[k, i])
+        if not ok:
+            return k + 1, DIVERGED
+    return total, COMPLETED
+
+
+def _library() -> Path | None:
+    """The MuJoCo shared library inside the ``mujoco`` package, None if there is none."""
+    import mujoco
+
+    here = Path(mujoco.__file__).parent
+    found = (
+        sorted(here.glob("libmujoco.so*"))
+        + sorted(here.glob("libmujoco*.dylib"))
+        + sorted(here.glob("mujoco.dll"))
+    )
+    return found[0] if found else None
+
+
+@functools.lru_cache(maxsize=1)
+def _mujoco_functions() -> tuple[int, int, int] | None:
+    path = _library()
+    if path is None:
+        return None
+    try:
+        lib = ctypes.CDLL(str(path))
+        return tuple(
+            ctypes.cast(getattr(lib, name), ctypes.c_void_p).value
+            for name in ("mj_forward", "mj_step", "mj_contactForce")
+        )
+    except (OSError, AttributeError):
+        return None
+
+
+def step_address(step) -> int:
+    """The address of the C wrapper of the compiled controller step ``step`` (a dispatcher with
+    one signature, loaded)."""
+    cres = step.overloads[step.signatures[0]]
+    return cres.library.get_pointer_to_function(cres.fndesc.llvm_cfunc_wrapper_name)
+
+
+def functions(step) -> np.ndarray | None:
+    """The addresses run_periods takes (int64), for the controller step ``step``; None where
+    MuJoCo's library is not found (the caller then runs its Python loop)."""
+    mj = _mujoco_functions()
+    if mj is None:
+        return None
+    return np.array([*mj, step_address(step)], dtype=np.int64)
