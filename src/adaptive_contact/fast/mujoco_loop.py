@@ -13,6 +13,7 @@ linear force law, under any controller :class:`~adaptive_contact.fast.FastContro
 in sampled data without jitter. V and W are not computed on this path (NaN); the readable path
 computes them.
 """
+
 from __future__ import annotations
 
 import math
