@@ -382,6 +382,7 @@ def _mujoco_loops(overrides, friction=0.0):
     setup = build(load_scenario("paper", {"simulation.mode": "sampled", **overrides}))
     mode = SampledData(1000.0)
     assert mujoco_native.functions(FastController(setup, mode)._step) is not None  # MuJoCo's library found
+    assert mujoco_native.covers(mujoco_plant_for(setup, friction=friction))  # so the first run is native
     return [
         simulate_mujoco(
             replace(setup, plant=mujoco_plant_for(setup, friction=friction)), mode, native_loop=native

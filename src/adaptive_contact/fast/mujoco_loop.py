@@ -169,7 +169,7 @@ def simulate_mujoco(
     F, status = np.empty(total), np.empty(total)
     states = np.empty((total, ctrl.state.size))
     series = (Q, QD, U, F, status, states)
-    fns = native.functions(ctrl._step) if native_loop and _contact_zero_only(plant) else None
+    fns = native.functions(ctrl._step) if native_loop and native.covers(plant) else None
     if fns is not None:  # the compiled loop, the GIL released
         T, how = native.run_periods(
             fns, m._address, d._address, steps, qpos, qvel, qfrc, np.zeros(6), ctrl._P, ctrl.state,

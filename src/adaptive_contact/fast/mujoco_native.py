@@ -12,10 +12,11 @@ and this module's loop compiles in seconds, without a second copy of the closed 
 MuJoCo's functions come from the library the ``mujoco`` package ships and has loaded
 (``ctypes`` opens the same file, which the dynamic loader does not load twice). Where it is not
 found, :func:`functions` returns None and the Python loop runs. A MuJoCo warning prints as it
-does on the Python path; a fatal MuJoCo error (``mju_error``, which the bindings turn into a
-Python exception) has no Python frame to go to here and ends the process: neither arises for
-the arms this loop runs (one contact pair, a fixed-size arena), but a model built by hand could
-exceed its arena.
+does on the Python path. A fatal MuJoCo error (``mju_error``, which the bindings turn into a
+Python exception) has no Python frame to go to here: MuJoCo prints it and ends the process.
+The one such error a step can raise is an arena overflow, so :func:`covers` takes models with
+one contact pair and an arena of at least :data:`MIN_ARENA` bytes (the generated arms have
+13 MB and use under 2 kB); others run the Python loop, where the overflow is an exception.
 """
 
 from __future__ import annotations
@@ -119,6 +120,19 @@ def run_periods(fns, m, d, steps, qpos, qvel, qfrc, buf, P, S, scr, dt, top, Q, 
         if not ok:
             return k + 1, DIVERGED
     return total, COMPLETED
+
+
+# The smallest arena (bytes) covers() accepts: a thousand times what the generated arms use.
+MIN_ARENA = 1 << 21
+
+
+def covers(plant) -> bool:
+    """Whether run_periods runs this MujocoPlant: the fingertip-surface pair its only source of
+    contacts (contact 0 is that pair, which mj_contactForce reads) and an arena of at least
+    MIN_ARENA bytes."""
+    from .mujoco_loop import _contact_zero_only
+
+    return _contact_zero_only(plant) and plant.model.narena >= MIN_ARENA
 
 
 def _library() -> Path | None:
