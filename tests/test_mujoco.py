@@ -417,6 +417,7 @@ def test_compiled_mujoco_runs_on_threads_give_each_runs_own_result():
     from concurrent.futures import ThreadPoolExecutor
 
     from adaptive_contact import SampledData, run
+    from adaptive_contact.fast import mujoco_native
     from adaptive_contact.plants.mujoco_plant import mujoco_plant_for
 
     setups = [
@@ -429,7 +430,9 @@ def test_compiled_mujoco_runs_on_threads_give_each_runs_own_result():
     ]
 
     def one(setup):
-        rec = run(setup, SampledData(1000.0), engine="compiled", plant=mujoco_plant_for(setup))
+        plant = mujoco_plant_for(setup)
+        assert mujoco_native.covers(plant)  # the compiled loop, not its Python twin
+        rec = run(setup, SampledData(1000.0), engine="compiled", plant=plant)
         assert rec.engine == "compiled", rec.reason
         return rec.result.f.tobytes(), rec.result.q.tobytes()
 
@@ -437,6 +440,88 @@ def test_compiled_mujoco_runs_on_threads_give_each_runs_own_result():
     with ThreadPoolExecutor(2) as ex:
         assert list(ex.map(one, setups)) == alone
     assert len(set(alone)) == len(setups)
+
+
+def _periods_with(step, duration=0.02):
+    """mujoco_native.run_periods on the paper's MuJoCo plant with the compiled function ``step``
+    (STEP_SIGNATURE) as the controller step: (T, how, Q)."""
+    from adaptive_contact.fast import mujoco_native
+    from adaptive_contact.plants.mujoco_plant import mujoco_plant_for
+
+    step.compile(mujoco_native.STEP_SIGNATURE)
+    setup = build(load_scenario("paper", {"simulation.mode": "sampled", "simulation.duration": duration}))
+    plant = mujoco_plant_for(setup)
+    plant._load(plant.reset(setup.initial.q, setup.initial.qd), np.zeros(2))
+    m, d = plant.model, plant.data
+    total = int(round(duration * 1e3)) + 1
+    Q, QD, U = np.zeros((total, 2)), np.zeros((total, 2)), np.zeros((total, 2))
+    fns = mujoco_native.functions(step)
+    assert fns is not None and mujoco_native.covers(plant)
+    T, how = mujoco_native.run_periods(
+        fns, m._address, d._address, 10, d.qpos[:2], d.qvel[:2], d.qfrc_applied[:2], np.zeros(6),
+        np.zeros(1), np.zeros(4), np.zeros(1), 1e-3, 1e3, Q, QD, U, np.zeros(total), np.zeros(total),
+        np.zeros((total, 4)),
+    )  # fmt: skip
+    return T, how, Q
+
+
+def test_an_exception_in_the_step_comes_out_of_the_compiled_mujoco_loop():
+    """The compiled loop calls the controller step with numba's calling convention: a step that
+    raises (here one that divides by zero at t = 5 ms) stops run_periods with its exception, as
+    the step's dispatcher raises it on the Python path, not with a torque of garbage."""
+    from numba import njit
+
+    @njit
+    def step(P, S, scr, q, qd, f, t, u):
+        u[0] = 0.0
+        u[1] = 0.0
+        return int(1.0 / (0.005 - t)) if t >= 0.005 else 0
+
+    with pytest.raises(ZeroDivisionError):
+        _periods_with(step)
+
+
+def test_a_singular_step_stops_the_compiled_mujoco_loop_before_its_sample_counts():
+    """A step that returns a negative status (the plain controller's singular Jacobian) at
+    t = 5 ms: run_periods returns T = 5 (sample 5 not counted, its q recorded for the reason),
+    SINGULAR, as the Python loop breaks there."""
+    from numba import njit
+
+    from adaptive_contact.fast import mujoco_native
+
+    @njit
+    def step(P, S, scr, q, qd, f, t, u):
+        u[0] = 0.0
+        u[1] = 0.0
+        return -1 if t >= 0.005 else 0
+
+    T, how, Q = _periods_with(step)
+    assert (T, how) == (5, mujoco_native.SINGULAR)
+    assert np.all(Q[:6] != 0.0) and np.all(Q[6:] == 0.0)
+
+
+def test_a_set_up_singular_at_its_start_stops_both_mujoco_loops_alike():
+    """A hand-built set-up at a stretched pose (the scenario builder refuses one): the first
+    sample is singular, and both loops say so with the same error."""
+    import dataclasses
+
+    from adaptive_contact import SampledData
+    from adaptive_contact.errors import SimulationError
+    from adaptive_contact.fast.mujoco_loop import simulate_mujoco
+    from adaptive_contact.plants.mujoco_plant import mujoco_plant_for
+
+    setup = build(load_scenario("paper", {"simulation.mode": "sampled", "simulation.duration": 0.02}))
+    setup = dataclasses.replace(setup, initial=dataclasses.replace(setup.initial, q=np.array([0.4, 0.0])))
+    errors = []
+    for native in (True, False):
+        with pytest.raises(SimulationError, match="before its first sample: singular") as err:
+            simulate_mujoco(
+                dataclasses.replace(setup, plant=mujoco_plant_for(setup)),
+                SampledData(1000.0),
+                native_loop=native,
+            )
+        errors.append(str(err.value))
+    assert errors[0] == errors[1]
 
 
 def test_what_the_compiled_mujoco_loop_does_not_cover_falls_back_to_the_readable_loop():

@@ -175,7 +175,14 @@ def simulate_mujoco(
             fns, m._address, d._address, steps, qpos, qvel, qfrc, np.zeros(6), ctrl._P, ctrl.state,
             ctrl._scr, dt, DIVERGENCE_SPEED, *series,
         )  # fmt: skip
-        d.time = max(T - 1, 0) * dt
+        # mjData's clock where the Python loop leaves it (that loop sets it at every sample; the
+        # compiled one leaves it to mj_step, and nothing this loop covers reads it)
+        t_end = T * dt if how != native.COMPLETED else (T - 1) * dt
+        if how == native.DIVERGED:
+            t_end = (T - 1) * dt
+            for _ in range(steps):
+                t_end += m.opt.timestep
+        d.time = t_end
     else:
         T, how = _python_periods(
             plant, steps, (qpos, qvel, qfrc), _normal_force(plant), ctrl, dt, DIVERGENCE_SPEED, series

@@ -5,9 +5,11 @@ The loop makes the calls the Python loop makes, in its order (``mj_forward``, th
 ``mj_contactForce``, the controller step, ``mj_step`` once per physics step of the period), on
 the same mjModel and mjData (their addresses: ``MjModel._address``), so the two give the same
 series bit for bit (tests/test_mujoco.py). The controller step is the one
-:class:`~adaptive_contact.fast.FastController` calls, reached through the C wrapper numba
-compiles beside every function (``llvm_cfunc_wrapper_name``): one machine code for both paths,
-and this module's loop compiles in seconds, without a second copy of the closed loop.
+:class:`~adaptive_contact.fast.FastController` calls, reached through the address of its native
+entry point (``fndesc.llvm_func_name``) and called with numba's own calling convention, so that
+an exception it raises comes out of :func:`run_periods` as it comes out of the step's
+dispatcher: one machine code for both paths, and this module's loop compiles in seconds,
+without a second copy of the closed loop.
 
 MuJoCo's functions come from the library the ``mujoco`` package ships and has loaded
 (``ctypes`` opens the same file, which the dynamic loader does not load twice). Where it is not
@@ -29,6 +31,7 @@ from pathlib import Path
 import numpy as np
 from llvmlite import ir
 from numba import njit, types
+from numba.core import cgutils
 from numba.extending import intrinsic
 
 # How the loop ended (the second value run_periods returns).
@@ -70,14 +73,20 @@ def _call_contact_force(typingctx, fn, m, d, i, out):
 
 @intrinsic
 def _call_step(typingctx, fn, P, S, scr, q, qd, f, t, u):
-    """The compiled controller step (``loop.controller_step``) through the address of its C
-    wrapper, which takes each argument as numba passes it by value."""
+    """The compiled controller step (``loop.controller_step``) at address fn, its native entry
+    point, called as numba calls a compiled function: an exception the step raises (a division
+    by zero, say) returns from the caller with it, and reaches Python when run_periods returns,
+    as it does from the step's dispatcher."""
     sig = types.int64(fn, P, S, scr, q, qd, f, t, u)
 
     def codegen(context, builder, signature, args):
-        ll_args = [context.get_value_type(a) for a in signature.args[1:]]
-        fnty = ir.FunctionType(context.get_value_type(types.int64), ll_args)
-        return builder.call(builder.inttoptr(args[0], fnty.as_pointer()), list(args[1:]))
+        argtys = signature.args[1:]
+        fnty = context.call_conv.get_function_type(types.int64, argtys)
+        callee = builder.inttoptr(args[0], fnty.as_pointer())
+        status, out = context.call_conv.call_function(builder, callee, types.int64, argtys, args[1:])
+        with cgutils.if_unlikely(builder, status.is_error):
+            context.call_conv.return_status_propagate(builder, status)
+        return out
 
     return sig, codegen
 
@@ -88,7 +97,8 @@ def run_periods(fns, m, d, steps, qpos, qvel, qfrc, buf, P, S, scr, dt, top, Q, 
     (qpos, qvel: views of mjData's arrays) into Q[k] and QD[k], the force from mj_contactForce of
     contact 0 into buf, the estimates S into states[k], the controller step (torque into U[k]),
     then qfrc (mjData's qfrc_applied) = U[k] and ``steps`` mj_step calls. fns: the addresses of
-    mj_forward, mj_step, mj_contactForce and the step's C wrapper; m, d: mjModel's and mjData's.
+    mj_forward, mj_step, mj_contactForce and the step's native entry point; m, d: mjModel's
+    and mjData's.
     Returns (T, how): T samples recorded, how COMPLETED, SINGULAR (at sample T, not recorded) or
     DIVERGED (after the step from sample T - 1)."""
     forward, step, contact_force, control = fns[0], fns[1], fns[2], fns[3]
@@ -163,17 +173,24 @@ def _mujoco_functions() -> tuple[int, int, int] | None:
         return None
 
 
-def step_address(step) -> int:
-    """The address of the C wrapper of the compiled controller step ``step`` (a dispatcher with
-    one signature, loaded)."""
-    cres = step.overloads[step.signatures[0]]
-    return cres.library.get_pointer_to_function(cres.fndesc.llvm_cfunc_wrapper_name)
+# The step's signature as run_periods calls it: (P, S, scr, q, qd, f, t, u).
+_ARRAY = types.Array(types.float64, 1, "C")
+STEP_SIGNATURE = (_ARRAY, _ARRAY, _ARRAY, _ARRAY, _ARRAY, types.float64, types.float64, _ARRAY)
+
+
+def step_address(step) -> int | None:
+    """The address of the native entry point of the compiled controller step ``step`` (a
+    dispatcher, loaded) for :data:`STEP_SIGNATURE`, None if it has no such overload."""
+    cres = step.overloads.get(STEP_SIGNATURE)
+    if cres is None or cres.signature.return_type != types.int64:
+        return None
+    return cres.library.get_pointer_to_function(cres.fndesc.llvm_func_name) or None
 
 
 def functions(step) -> np.ndarray | None:
     """The addresses run_periods takes (int64), for the controller step ``step``; None where
     MuJoCo's library is not found (the caller then runs its Python loop)."""
-    mj = _mujoco_functions()
-    if mj is None:
+    mj, at = _mujoco_functions(), step_address(step)
+    if mj is None or at is None:
         return None
-    return np.array([*mj, step_address(step)], dtype=np.int64)
+    return np.array([*mj, at], dtype=np.int64)

@@ -141,15 +141,15 @@ def _terms(trajectory, k: int, what: str) -> list[list]:
     """The trajectory as a list of reference terms of dimension k, each a list of floats (a Sum
     flattens)."""
     kind = type(trajectory)
-    if kind is traj.Sinusoid or (kind is not traj.Constant and isinstance(trajectory, traj.Sinusoid)):
+    if kind is traj.Constant or (kind is not traj.Sinusoid and isinstance(trajectory, traj.Constant)):
+        return [[_CONSTANT, 0.0, 0.0, 0.0] + _vec(trajectory.value, k) + [0.0] * (2 * k)]
+    if kind is traj.Sinusoid or isinstance(trajectory, traj.Sinusoid):
         return [
             [_SINUSOID, float(trajectory.omega), 0.0, 0.0]
             + _vec(trajectory.offset, k)
             + _vec(trajectory.amplitude, k)
             + _vec(trajectory.phase, k)
         ]
-    if kind is traj.Constant or isinstance(trajectory, traj.Constant):
-        return [[_CONSTANT, 0.0, 0.0, 0.0] + _vec(trajectory.value, k) + [0.0] * (2 * k)]
     if isinstance(trajectory, traj.Sum):
         return [row for part in trajectory.parts for row in _terms(part, k, what)]
     a, b = slice(L.R_A, L.R_A + k), slice(L.R_A + k, L.R_A + 2 * k)
@@ -324,7 +324,6 @@ def _problem_row(setup, mode, force_window_s: float) -> tuple:
     dt, jitter, duration = mode.dt, mode.jitter, float(setup.duration)
     max_samples = sample_bound(duration, dt, jitter)
     window_s = max(L.RMS_WINDOW_S, float(force_window_s))
-    window = min(max_samples, int(math.floor(window_s / (dt * (1.0 - jitter)))) + 3)
     surface = contact.surface
     normal0, point0 = surface.normal, surface.point
     radius, k0, mu_c = contact.radius, contact.stiffness, contact.exponent
@@ -336,6 +335,8 @@ def _problem_row(setup, mode, force_window_s: float) -> tuple:
     tau_act = _constant(n, math.inf) if sat is None else sat
     theta0, nhat0, dF0, n0 = inner.theta_hat, inner.n_hat, inner.delta_F, inner.n0
     jitter_seed = _seed(mode.seed, "jitter seed")
+    # (after the checks of the references and seeds: an overflow here is not a FastUnsupported)
+    window = min(max_samples, int(math.floor(window_s / (dt * (1.0 - jitter)))) + 3)
     substeps = plant.substeps
     force_window = force_window_s
     # Constants of other modules travel as data, so that editing those modules (metrics.py,
