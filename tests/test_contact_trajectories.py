@@ -253,3 +253,52 @@ def test_ramp_step_piecewise_and_sum_references_from_a_scenario_file(tmp_path):
                 },
             )
         )
+
+
+_KINDS = [
+    Constant(2.5),
+    Constant(np.array([0.1, -0.2])),
+    Sinusoid(9.0, 3.0, 1.0, np.pi / 2),
+    Sinusoid(np.array([0.39, 0.2]), np.array([0.0, 0.1]), 2.0, np.array([0.0, 0.3])),
+    MinimumJerk(1.0, 4.0, 2.0, 0.5),
+    MinimumJerk(np.array([0.3, 0.1]), np.array([0.4, 0.25]), 1.5),
+    traj.PiecewiseLinear((0.0, 1.0, 2.5), (1.0, 3.0, 2.0)),
+    traj.PiecewiseLinear((0.5, 1.0, 4.0), ((0.3, 0.1), (0.35, 0.2), (0.3, 0.3))),
+    Sum((MinimumJerk(0.0, 5.0, 1.0), Sinusoid(9.0, 1.0, 3.0))),
+    traj.Stacked((Sinusoid(np.array([0.3, 0.1]), np.array([0.02, 0.0]), 1.0), Constant(0.25))),
+]
+
+
+@pytest.mark.parametrize("trajectory", _KINDS, ids=lambda x: type(x).__name__)
+def test_values_over_many_times_are_the_values_at_each(trajectory):
+    """trajectories.values, numpy over a whole time grid (times before, inside and after the
+    knots and ramps), gives at(t)[0] at each time to round-off."""
+    t = np.linspace(-0.5, 5.0, 1101)
+    want = np.array([np.asarray(trajectory.at(float(ti))[0], dtype=float) for ti in t])
+    got = traj.values(trajectory, t)
+    assert got.shape == want.shape
+    np.testing.assert_allclose(got, want, rtol=1e-13, atol=1e-15)
+
+
+def test_values_of_another_kind_of_trajectory_are_its_at_time_by_time():
+    class Ramp:  # any object with at(t) -> (y, y', y'')
+        def at(self, t):
+            return 2.0 * t + 1.0, 2.0, 0.0
+
+    np.testing.assert_array_equal(traj.values(Ramp(), [0.0, 0.5, 2.0]), [1.0, 2.0, 5.0])
+
+
+def test_a_force_reference_that_touches_zero_is_refused_as_time_by_time():
+    """The build's f_d > 0 check runs on the whole grid at once; at or near zero it is made time
+    by time with at(t), so a reference whose minimum is exactly 0 N is refused as before."""
+    with pytest.raises(ScenarioError, match=r"f_d\(t\) must stay > 0 N .* min 0 N"):
+        ac.build(
+            ac.load_scenario(
+                "paper",
+                {
+                    "reference.force.offset": 3.0,
+                    "reference.force.phase_deg": 0.0,
+                    "simulation.duration": 3 * np.pi / 2,
+                },
+            )
+        )

@@ -128,6 +128,40 @@ class Stacked:
         return tuple(np.concatenate([np.atleast_1d(v[i]) for v in vals]) for i in range(3))
 
 
+def values(trajectory, t) -> np.ndarray:
+    """y of ``trajectory`` at every time of the 1-D array t, as one array (T,) or (T, m): numpy
+    over all the times at once for the kinds of this module (within round-off of ``at(t)[0]``
+    at each: the same formulas, evaluated on arrays), ``at`` time by time for any other object
+    with an ``at`` method."""
+    t = np.asarray(t, dtype=float)
+    kind = type(trajectory)
+    if kind is Constant:
+        v = _arr(trajectory.value)
+        return np.broadcast_to(v, t.shape + np.shape(v)).astype(float)
+    if kind is Sinusoid:
+        parts = (trajectory.offset, trajectory.amplitude, trajectory.phase)
+        o, a, p = (np.asarray(x, dtype=float) for x in parts)
+        tt = t[:, None] if max(o.ndim, a.ndim, p.ndim) else t
+        return o + a * np.sin(trajectory.omega * tt + p)
+    if kind is MinimumJerk:
+        start, end = np.asarray(trajectory.start, dtype=float), np.asarray(trajectory.end, dtype=float)
+        s = np.clip((t - trajectory.t0) / trajectory.duration, 0.0, 1.0)
+        if max(start.ndim, end.ndim):
+            s = s[:, None]
+        return start + (end - start) * (10 * s**3 - 15 * s**4 + 6 * s**5)
+    if kind is PiecewiseLinear:
+        knots, vals = np.asarray(trajectory.times, dtype=float), np.asarray(trajectory.values, dtype=float)
+        if vals.ndim == 1:
+            return np.interp(t, knots, vals)
+        return np.stack([np.interp(t, knots, vals[:, j]) for j in range(vals.shape[1])], axis=1)
+    if kind is Sum:
+        return sum(values(p, t) for p in trajectory.parts)
+    if kind is Stacked:
+        parts = [values(p, t) for p in trajectory.parts]
+        return np.concatenate([x.reshape(t.size, -1) for x in parts], axis=1)
+    return np.array([trajectory.at(float(ti))[0] for ti in t], dtype=float)
+
+
 @dataclass(frozen=True)
 class References:
     """Desired force magnitude f_d(t) and rigid-tip position p_d(t) together."""

@@ -392,7 +392,10 @@ def _build(sc: schema.Scenario) -> Setup:
     )
     sim = sc.simulation
     grid = np.linspace(0.0, sim.duration, 2001)
-    fmin = min(refs.force.at(t)[0] for t in grid)
+    f_grid = traj.values(refs.force, grid)  # all at once: time by time, this took 5 of a build's 6 ms
+    fmin = float(np.min(f_grid))
+    if not fmin > 1e-9 * max(1.0, float(np.max(np.abs(f_grid)))):  # at or near 0: time by time, as `at`
+        fmin = min(refs.force.at(t)[0] for t in grid)
     if not fmin > 0:
         raise ScenarioError(
             f"[reference.force] f_d(t) must stay > 0 N (the controller presses), min {fmin:.4g} N"
