@@ -792,3 +792,28 @@ def test_shipped_campaign_variants_run(name, picks):
     for row in out.rows:
         assert row["outcome"] in ("not_converged", "converged", "contact_lost"), row["reason"]
         assert row["stop_reason"] == "" and row["duration_s"] == pytest.approx(0.3)
+
+
+def test_a_variants_overrides_are_set_in_order_on_one_copy_of_the_base():
+    """build_variant sets every override on one copy of the base (loader.set_fields): a later
+    field inside an earlier value changes the copy, not the caller's object, and the base is
+    left as it was; a field that cannot be set is named."""
+    import copy
+
+    from adaptive_contact.batch import build_variant
+    from adaptive_contact.errors import ScenarioError
+    from adaptive_contact.scenarios.loader import resolve, set_field, set_fields
+
+    base, _ = resolve("paper")
+    before = copy.deepcopy(base)
+    damping = [7.0, 1.0]
+    overrides = {"controller.D": damping, "controller.D.0": 5.0, "simulation.mode": "sampled"}
+    setup = build_variant(base, overrides)
+    assert damping == [7.0, 1.0] and base == before
+    assert list(np.diag(setup.controller.gains.D)) == [5.0, 1.0]
+    one_by_one = base
+    for key, value in overrides.items():
+        one_by_one = set_field(one_by_one, key, value)
+    assert set_fields(base, overrides) == one_by_one
+    with pytest.raises(ScenarioError, match=r"cannot set field 'controller\.D\.7': IndexError"):
+        build_variant(base, {"controller.D.7": 1.0})

@@ -10,7 +10,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import ScenarioError
-from ..scenarios import Setup, build, set_field, validate
+from ..scenarios import Setup, build, validate
+from ..scenarios.loader import set_fields
 
 
 @dataclass(frozen=True)
@@ -66,10 +67,8 @@ def make_variants(
 
 def build_variant(base_raw: dict, overrides: dict, label: str = "<base>") -> Setup:
     """Validate and build one variant; ScenarioError if it cannot be built."""
-    raw = base_raw
-    for key, value in overrides.items():
-        try:
-            raw = set_field(raw, key, value)
-        except (KeyError, IndexError, ValueError, TypeError) as exc:
-            raise ScenarioError(f"cannot set field {key!r}: {type(exc).__name__}: {exc}") from None
+    try:
+        raw = set_fields(base_raw, overrides)
+    except (KeyError, IndexError, ValueError, TypeError) as exc:
+        raise ScenarioError(f"cannot set field {exc.field!r}: {type(exc).__name__}: {exc}") from None
     return build(validate(raw, label))

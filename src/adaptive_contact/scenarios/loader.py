@@ -224,7 +224,27 @@ def set_field(raw: dict, dotted: str, value) -> dict:
     """Copy of ``raw`` with the field at ``dotted`` (e.g. "controller.alpha", "controller.D.0")
     set to ``value``."""
     out = copy.deepcopy(raw)
-    node = out
+    _set_in(out, dotted, value)
+    return out
+
+
+def set_fields(raw: dict, fields: dict) -> dict:
+    """Copy of ``raw`` with every dotted field of ``fields`` set in order, as :func:`set_field`
+    one after the other sets them, with one copy of ``raw`` (each value copied as it is set, so
+    that a later field inside it does not write into the caller's object). The KeyError,
+    IndexError, ValueError or TypeError of a field that cannot be set carries its key as
+    ``exc.field``."""
+    out = copy.deepcopy(raw)
+    for key, value in fields.items():
+        try:
+            _set_in(out, key, copy.deepcopy(value))
+        except (KeyError, IndexError, ValueError, TypeError) as exc:
+            exc.field = key
+            raise
+    return out
+
+
+def _set_in(node, dotted: str, value) -> None:
     parts = dotted.split(".")
     for part in parts[:-1]:
         node = node[int(part)] if isinstance(node, list) else node.setdefault(part, {})
@@ -233,7 +253,6 @@ def set_field(raw: dict, dotted: str, value) -> dict:
         node[int(last)] = value
     else:
         node[last] = value
-    return out
 
 
 def load_scenario(name_or_path: str | Path, overrides: dict | None = None) -> Scenario:
