@@ -220,10 +220,27 @@ def _merge_origins(origins: dict, base: dict, over: dict, label: str, prefix: tu
     return out
 
 
+_ATOMS = (str, int, float, bool, type(None))
+
+
+def _tree_copy(x):
+    """A copy of a scenario's raw tree: every dict and list copied, numbers and strings shared,
+    anything else deep-copied (copy.deepcopy of the whole tree, with its memo of every object,
+    took a third of a variant's build)."""
+    kind = type(x)
+    if kind is dict:
+        return {k: _tree_copy(v) for k, v in x.items()}
+    if kind is list:
+        return [_tree_copy(v) for v in x]
+    if kind in _ATOMS:
+        return x
+    return copy.deepcopy(x)
+
+
 def set_field(raw: dict, dotted: str, value) -> dict:
     """Copy of ``raw`` with the field at ``dotted`` (e.g. "controller.alpha", "controller.D.0")
     set to ``value``."""
-    out = copy.deepcopy(raw)
+    out = _tree_copy(raw)
     _set_in(out, dotted, value)
     return out
 
@@ -234,10 +251,10 @@ def set_fields(raw: dict, fields: dict) -> dict:
     that a later field inside it does not write into the caller's object). The KeyError,
     IndexError, ValueError or TypeError of a field that cannot be set carries its key as
     ``exc.field``."""
-    out = copy.deepcopy(raw)
+    out = _tree_copy(raw)
     for key, value in fields.items():
         try:
-            _set_in(out, key, copy.deepcopy(value))
+            _set_in(out, key, _tree_copy(value))
         except (KeyError, IndexError, ValueError, TypeError) as exc:
             exc.field = key
             raise
