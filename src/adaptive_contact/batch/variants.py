@@ -70,5 +70,6 @@ def build_variant(base_raw: dict, overrides: dict, label: str = "<base>") -> Set
     try:
         raw = set_fields(base_raw, overrides)
     except (KeyError, IndexError, ValueError, TypeError) as exc:
-        raise ScenarioError(f"cannot set field {exc.field!r}: {type(exc).__name__}: {exc}") from None
+        what = f"field {exc.field!r}" if hasattr(exc, "field") else "the overrides"
+        raise ScenarioError(f"cannot set {what}: {type(exc).__name__}: {exc}") from None
     return build(validate(raw, label))
