@@ -160,11 +160,18 @@ def _library() -> Path | None:
 
 @functools.lru_cache(maxsize=1)
 def _mujoco_functions() -> tuple[int, int, int] | None:
+    """The addresses of mj_forward, mj_step and mj_contactForce in the library of
+    :func:`_library`, None where it is not found or is another version than the bindings'."""
     path = _library()
     if path is None:
         return None
+    import mujoco
+
     try:
         lib = ctypes.CDLL(str(path))
+        lib.mj_versionString.restype = ctypes.c_char_p
+        if lib.mj_versionString().decode() != mujoco.mj_versionString():
+            return None  # another MuJoCo than the bindings': its structs may differ
         return tuple(
             ctypes.cast(getattr(lib, name), ctypes.c_void_p).value
             for name in ("mj_forward", "mj_step", "mj_contactForce")
