@@ -117,6 +117,8 @@ _NUMBERS = (float, int)
 _WRAPPERS = (Sensed, Saturated)
 _CONSTANT, _SINUSOID = float(L.REF_CONSTANT), float(L.REF_SINUSOID)
 _F64 = np.dtype(np.float64)
+# the types whose float() _vec takes for a scalar coefficient without converting an array
+_SCALARS = frozenset((float, int, np.float64))
 
 
 def _shape(a) -> tuple:
@@ -144,12 +146,10 @@ def _terms(trajectory, k: int, what: str) -> list[list]:
     if kind is traj.Constant or (kind is not traj.Sinusoid and isinstance(trajectory, traj.Constant)):
         return [[_CONSTANT, 0.0, 0.0, 0.0] + _vec(trajectory.value, k) + [0.0] * (2 * k)]
     if kind is traj.Sinusoid or isinstance(trajectory, traj.Sinusoid):
-        return [
-            [_SINUSOID, float(trajectory.omega), 0.0, 0.0]
-            + _vec(trajectory.offset, k)
-            + _vec(trajectory.amplitude, k)
-            + _vec(trajectory.phase, k)
-        ]
+        o, a, p = trajectory.offset, trajectory.amplitude, trajectory.phase
+        if k == 1 and type(o) in _SCALARS and type(a) in _SCALARS and type(p) in _SCALARS:
+            return [[_SINUSOID, float(trajectory.omega), 0.0, 0.0, float(o), float(a), float(p)]]
+        return [[_SINUSOID, float(trajectory.omega), 0.0, 0.0] + _vec(o, k) + _vec(a, k) + _vec(p, k)]
     if isinstance(trajectory, traj.Sum):
         return [row for part in trajectory.parts for row in _terms(part, k, what)]
     a, b = slice(L.R_A, L.R_A + k), slice(L.R_A + k, L.R_A + 2 * k)
