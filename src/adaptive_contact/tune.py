@@ -153,13 +153,11 @@ class Tuning:
         return hashlib.sha256(json.dumps(spec, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
     def _scenario(self, gains: dict, draw: dict):
-        from .scenarios.loader import set_field, validate
+        from .scenarios.loader import set_fields, validate
 
         raw = json.loads(json.dumps(self.raw))
         raw["controller"].update(gains)
-        for field, value in draw.items():
-            raw = set_field(raw, field, value)
-        return validate(raw, f"{self.sc.name} (tuning)")
+        return validate(set_fields(raw, draw), f"{self.sc.name} (tuning)")
 
     def evaluate(self, x) -> tuple[float, list[dict]]:
         """(score, per-draw details) of a search vector."""

@@ -36,8 +36,7 @@ def expand(campaign: Campaign) -> list[batch.Variant]:
     base_fixed = campaign.base_raw
     derived_axes = [a for a in spec.axes if a.relative_to is not None]
     if derived_axes:
-        for key, value in campaign.fixed.items():
-            base_fixed = loader.set_field(base_fixed, key, value)
+        base_fixed = loader.set_fields(base_fixed, campaign.fixed)
     out = []
     for index, (gi, k) in enumerate(itertools.product(list(grid_iter), samples)):
         chosen = [values[j][gi[j]] for j in range(n_grid)]
@@ -48,9 +47,7 @@ def expand(campaign: Campaign) -> list[batch.Variant]:
         plain = {a.field: v for a, v in zip(spec.axes, chosen, strict=True) if a.relative_to is None}
         overrides.update(plain)
         if derived_axes:
-            raw = base_fixed
-            for key, value in plain.items():
-                raw = loader.set_field(raw, key, value)
+            raw = loader.set_fields(base_fixed, plain) if plain else base_fixed
             for a, v in zip(spec.axes, chosen, strict=True):
                 if a.relative_to is not None:
                     overrides[a.field] = _derive(raw, a, v, campaign.label)

@@ -276,8 +276,8 @@ def load_scenario(name_or_path: str | Path, overrides: dict | None = None) -> Sc
     """Load and validate a scenario by shipped name ("paper") or path; ``overrides`` maps dotted
     field names to values applied before validation."""
     raw, label, origins = resolve_with_origins(name_or_path)
-    for key, value in (overrides or {}).items():
-        raw = set_field(raw, key, value)
+    raw = set_fields(raw, overrides or {})
+    for key in overrides or {}:
         origins[tuple(p for p in key.split(".") if not p.isdigit())] = "an override"
     return validate(raw, label, origins)
 
