@@ -51,14 +51,16 @@ def _as_slice(index: np.ndarray):
 
 
 def _references(refs, t: np.ndarray):
-    """f_d (T,) and p_d (T, m) at the sample times: evaluated on the whole time vector where the
-    references take arrays and agree with their scalar evaluation at the first, middle and last
-    sample, else sample by sample."""
+    """f_d (T,) and p_d (T, m) at the sample times: evaluated on the whole time vector
+    (trajectories.values) where that agrees with their scalar evaluation at the first, middle
+    and last sample, else sample by sample."""
+    from ..trajectories import values
+
     T = t.size
     m = np.atleast_1d(refs.position.at(0.0)[0]).size
     try:
-        f_d = np.broadcast_to(np.asarray(refs.force.at(t)[0], dtype=float), (T,)).copy()
-        p_d = np.broadcast_to(np.asarray(refs.position.at(t[:, None])[0], dtype=float), (T, m)).copy()
+        f_d = np.broadcast_to(values(refs.force, t), (T,)).copy()
+        p_d = np.broadcast_to(values(refs.position, t), (T, m)).copy()
         for i in {0, T // 2, T - 1}:
             r = refs.at(float(t[i]))
             if not (f_d[i] == r.fd and np.array_equal(p_d[i], r.pd)):
@@ -176,13 +178,12 @@ def simulate_mujoco(
             ctrl._scr, dt, DIVERGENCE_SPEED, *series,
         )  # fmt: skip
         # mjData's clock where the Python loop leaves it (that loop sets it at every sample; the
-        # compiled one leaves it to mj_step, and nothing this loop covers reads it)
-        t_end = T * dt if how != native.COMPLETED else (T - 1) * dt
+        # compiled one leaves it to mj_step, and nothing this loop covers reads it): the last
+        # sample's time, the singular sample's, or mj_step's after the step that diverged
+        d.time = T * dt if how == native.SINGULAR else (T - 1) * dt
         if how == native.DIVERGED:
-            t_end = (T - 1) * dt
             for _ in range(steps):
-                t_end += m.opt.timestep
-        d.time = t_end
+                d.time += m.opt.timestep
     else:
         T, how = _python_periods(
             plant, steps, (qpos, qvel, qfrc), _normal_force(plant), ctrl, dt, DIVERGENCE_SPEED, series
