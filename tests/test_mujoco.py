@@ -369,7 +369,7 @@ def test_a_diverging_run_on_mujoco_stops_on_the_compiled_loop_as_on_the_readable
 _SERIES = ("t", "q", "qd", "f", "u", "theta_hat", "n_hat", "delta_F", "status", "p", "e_tan")
 
 
-def _mujoco_loops(overrides, friction=0.0):
+def _mujoco_loops(overrides, friction=0.0, integrator="euler"):
     """The compiled MuJoCo loop (mujoco_native) and its Python twin on one set-up, each on a
     fresh plant."""
     from dataclasses import replace
@@ -382,20 +382,22 @@ def _mujoco_loops(overrides, friction=0.0):
     setup = build(load_scenario("paper", {"simulation.mode": "sampled", **overrides}))
     mode = SampledData(1000.0)
     assert mujoco_native.functions(FastController(setup, mode)._step) is not None  # MuJoCo's library found
-    assert mujoco_native.covers(mujoco_plant_for(setup, friction=friction))  # so the first run is native
+    options = {"friction": friction, "integrator": integrator}
+    assert mujoco_native.covers(mujoco_plant_for(setup, **options))  # so the first run is native
     return [
-        simulate_mujoco(
-            replace(setup, plant=mujoco_plant_for(setup, friction=friction)), mode, native_loop=native
-        )
+        simulate_mujoco(replace(setup, plant=mujoco_plant_for(setup, **options)), mode, native_loop=native)
         for native in (True, False)
     ]
 
 
-@pytest.mark.parametrize("friction", [0.0, 0.3])
-def test_the_compiled_mujoco_loop_gives_the_python_loops_series_bit_for_bit(friction):
+@pytest.mark.parametrize(("friction", "integrator"), [(0.0, "euler"), (0.3, "euler"), (0.0, "rk4")])
+def test_the_compiled_mujoco_loop_gives_the_python_loops_series_bit_for_bit(friction, integrator):
     """mujoco_native.run_periods (MuJoCo and the controller step through their addresses, the
-    GIL released) makes the Python loop's calls in its order: the same series, bit for bit."""
-    native, python = _mujoco_loops({"simulation.duration": 1.0}, friction)
+    GIL released) computes what the Python loop computes, in its order: the same series, bit for
+    bit; with the Euler integrator through mj_step1, mj_forwardSkip and mj_step2 (one position
+    and velocity stage a period for the reading and the first step), with RK4 through the Python
+    loop's mj_forward and mj_step."""
+    native, python = _mujoco_loops({"simulation.duration": 1.0}, friction, integrator)
     assert native.stop_reason == python.stop_reason == ""
     for name in _SERIES:
         a, b = getattr(native, name), getattr(python, name)
@@ -442,9 +444,9 @@ def test_compiled_mujoco_runs_on_threads_give_each_runs_own_result():
     assert len(set(alone)) == len(setups)
 
 
-def _periods_with(step, duration=0.02):
+def _periods_with(step, duration=0.02, split=True):
     """mujoco_native.run_periods on the paper's MuJoCo plant with the compiled function ``step``
-    (STEP_SIGNATURE) as the controller step: (T, how, Q)."""
+    (STEP_SIGNATURE) as the controller step: (T, how, Q). split: see run_periods."""
     from adaptive_contact.fast import mujoco_native
     from adaptive_contact.plants.mujoco_plant import mujoco_plant_for
 
@@ -458,14 +460,15 @@ def _periods_with(step, duration=0.02):
     fns = mujoco_native.functions(step)
     assert fns is not None and mujoco_native.covers(plant)
     T, how = mujoco_native.run_periods(
-        fns, m._address, d._address, 10, d.qpos[:2], d.qvel[:2], d.qfrc_applied[:2], np.zeros(6),
+        fns, m._address, d._address, 10, split, d.qpos[:2], d.qvel[:2], d.qfrc_applied[:2], np.zeros(6),
         np.zeros(1), np.zeros(4), np.zeros(1), 1e-3, 1e3, Q, QD, U, np.zeros(total), np.zeros(total),
         np.zeros((total, 4)),
     )  # fmt: skip
     return T, how, Q
 
 
-def test_an_exception_in_the_step_comes_out_of_the_compiled_mujoco_loop():
+@pytest.mark.parametrize("split", [True, False])
+def test_an_exception_in_the_step_comes_out_of_the_compiled_mujoco_loop(split):
     """The compiled loop calls the controller step with numba's calling convention: a step that
     raises (here one that divides by zero at t = 5 ms) stops run_periods with its exception, as
     the step's dispatcher raises it on the Python path, not with a torque of garbage."""
@@ -478,10 +481,11 @@ def test_an_exception_in_the_step_comes_out_of_the_compiled_mujoco_loop():
         return int(1.0 / (0.005 - t)) if t >= 0.005 else 0
 
     with pytest.raises(ZeroDivisionError):
-        _periods_with(step)
+        _periods_with(step, split=split)
 
 
-def test_a_singular_step_stops_the_compiled_mujoco_loop_before_its_sample_counts():
+@pytest.mark.parametrize("split", [True, False])
+def test_a_singular_step_stops_the_compiled_mujoco_loop_before_its_sample_counts(split):
     """A step that returns a negative status (the plain controller's singular Jacobian) at
     t = 5 ms: run_periods returns T = 5 (sample 5 not counted, its q recorded for the reason),
     SINGULAR, as the Python loop breaks there."""
@@ -495,7 +499,7 @@ def test_a_singular_step_stops_the_compiled_mujoco_loop_before_its_sample_counts
         u[1] = 0.0
         return -1 if t >= 0.005 else 0
 
-    T, how, Q = _periods_with(step)
+    T, how, Q = _periods_with(step, split=split)
     assert (T, how) == (5, mujoco_native.SINGULAR)
     assert np.all(Q[:6] != 0.0) and np.all(Q[6:] == 0.0)
 
@@ -583,3 +587,26 @@ def test_the_mujoco_engine_takes_friction_to_its_workers(tmp_path):
         app, ["sweep", "paper_angles", "--out", str(tmp_path / "s"), "--friction", "0.3"]
     )
     assert res.exit_code == 2 and "needs --engine mujoco" in res.output
+
+
+def test_island_discovery_is_off_and_changes_no_number():
+    """The generated model disables MuJoCo's constraint islands (one arm, one contact: a single
+    island, whose discovery costs about a twentieth of a step in contact): the paper's run gives
+    the same series bit for bit with the islands on."""
+    import mujoco
+
+    from adaptive_contact import SampledData, run
+    from adaptive_contact.plants.mujoco_plant import mujoco_plant_for
+
+    setup = build(load_scenario("paper", {"simulation.mode": "sampled", "simulation.duration": 1.0}))
+    island = mujoco.mjtDisableBit.mjDSBL_ISLAND.value
+    series = []
+    for on in (False, True):
+        plant = mujoco_plant_for(setup)
+        assert plant.model.opt.disableflags & island
+        if on:
+            plant.model.opt.disableflags &= ~island
+        rec = run(setup, SampledData(1000.0), engine="compiled", plant=plant)
+        assert rec.engine == "compiled" and rec.outcome.completed, rec.reason
+        series.append((rec.result.f.tobytes(), rec.result.q.tobytes(), rec.result.u.tobytes()))
+    assert series[0] == series[1]

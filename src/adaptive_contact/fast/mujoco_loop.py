@@ -1,10 +1,11 @@
-"""The MuJoCo plant driven by the compiled controller step: one ``mj_forward`` and ``nstep``
-``mj_step`` calls per control period, the readings written into preallocated arrays.
+"""The MuJoCo plant driven by the compiled controller step: per control period one forward
+pass for the reading and ``nstep`` physics steps, the readings written into preallocated arrays.
 
 The periods run in compiled code (:mod:`.mujoco_native`: MuJoCo's C functions and the
 controller step through their addresses, the GIL released), or, where that loop does not run
 (a force reader other than contact 0, no MuJoCo library found), in :func:`_python_periods`,
-which makes the same calls through the bindings; the two give the same series bit for bit.
+which computes the same through the bindings (``mj_forward``, one ``mj_step`` call of nstep
+steps); the two give the same series bit for bit.
 Either runs what the readable path (:func:`adaptive_contact.simulate` with a
 :class:`~adaptive_contact.plants.mujoco_plant.MujocoPlant`) runs, in the same order of MuJoCo
 calls, so the two agree sample for sample; the readable path stays the reference. Covered: a
@@ -145,6 +146,8 @@ def simulate_mujoco(
     """Run ``setup`` (its plant a :class:`MujocoPlant`) with the compiled controller step: in
     the compiled loop of :mod:`.mujoco_native` where it runs (``native_loop``), else in
     :func:`_python_periods`; the two give the same series bit for bit."""
+    import mujoco
+
     from ..plants.analytic import AnalyticPlant
     from ..robots.base import effort_limit, fk_many
     from . import FastController
@@ -174,7 +177,8 @@ def simulate_mujoco(
     fns = native.functions(ctrl._step) if native_loop and native.covers(plant) else None
     if fns is not None:  # the compiled loop, the GIL released
         T, how = native.run_periods(
-            fns, m._address, d._address, steps, qpos, qvel, qfrc, np.zeros(6), ctrl._P, ctrl.state,
+            fns, m._address, d._address, steps, m.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER,
+            qpos, qvel, qfrc, np.zeros(6), ctrl._P, ctrl.state,
             ctrl._scr, dt, DIVERGENCE_SPEED, *series,
         )  # fmt: skip
         # mjData's clock where the Python loop leaves it (that loop sets it at every sample; the

@@ -1,10 +1,13 @@
 """The MuJoCo loop of :mod:`.mujoco_loop` as compiled code: MuJoCo's C functions and the
 compiled controller step called through their addresses, the GIL released for the whole run.
 
-The loop makes the calls the Python loop makes, in its order (``mj_forward``, the force reading
-``mj_contactForce``, the controller step, ``mj_step`` once per physics step of the period), on
-the same mjModel and mjData (their addresses: ``MjModel._address``), so the two give the same
-series bit for bit (tests/test_mujoco.py). The controller step is the one
+The loop computes what the Python loop computes, in its order (the forward pass, the force
+reading ``mj_contactForce``, the controller step, one ``mj_step`` per physics step of the
+period), on the same mjModel and mjData (their addresses: ``MjModel._address``), so the two give
+the same series bit for bit (tests/test_mujoco.py). With the Euler integrator it computes the
+period's position and velocity stages once for the reading and the first physics step
+(``mj_step1``, ``mj_forwardSkip``, ``mj_step2``) rather than twice (``mj_forward``, then
+``mj_step``). The controller step is the one
 :class:`~adaptive_contact.fast.FastController` calls, reached through the address of its native
 entry point (``fndesc.llvm_func_name``) and called with numba's own calling convention, so that
 an exception it raises comes out of :func:`run_periods` as it comes out of the step's
@@ -37,18 +40,39 @@ from numba.extending import intrinsic
 # How the loop ended (the second value run_periods returns).
 COMPLETED, SINGULAR, DIVERGED = 0, 1, 2
 
+# mjtStage's mjSTAGE_VEL: mj_forwardSkip from it skips the position and velocity stages.
+STAGE_VEL = 2
+
 _VOIDP = ir.IntType(8).as_pointer()
 
 
 @intrinsic
 def _call_md(typingctx, fn, m, d):
-    """``void fn(const mjModel* m, mjData* d)`` at address fn (mj_forward, mj_step)."""
+    """``void fn(const mjModel* m, mjData* d)`` at address fn (mj_forward, mj_step, mj_step1,
+    mj_step2)."""
     sig = types.void(types.int64, types.int64, types.int64)
 
     def codegen(context, builder, signature, args):
         fnty = ir.FunctionType(ir.VoidType(), [_VOIDP, _VOIDP])
         f = builder.inttoptr(args[0], fnty.as_pointer())
         builder.call(f, [builder.inttoptr(args[1], _VOIDP), builder.inttoptr(args[2], _VOIDP)])
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@intrinsic
+def _call_skip(typingctx, fn, m, d, skipstage, skipsensor):
+    """``void mj_forwardSkip(const mjModel* m, mjData* d, int skipstage, int skipsensor)`` at
+    address fn."""
+    sig = types.void(types.int64, types.int64, types.int64, types.int64, types.int64)
+
+    def codegen(context, builder, signature, args):
+        i32 = ir.IntType(32)
+        fnty = ir.FunctionType(ir.VoidType(), [_VOIDP, _VOIDP, i32, i32])
+        f = builder.inttoptr(args[0], fnty.as_pointer())
+        m_, d_ = (builder.inttoptr(args[k], _VOIDP) for k in (1, 2))
+        builder.call(f, [m_, d_, builder.trunc(args[3], i32), builder.trunc(args[4], i32)])
         return context.get_dummy_value()
 
     return sig, codegen
@@ -92,22 +116,36 @@ def _call_step(typingctx, fn, P, S, scr, q, qd, f, t, u):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def run_periods(fns, m, d, steps, qpos, qvel, qfrc, buf, P, S, scr, dt, top, Q, QD, U, F, status, states):
-    """Periods 0, 1, ... of a run until its end or its stop: at each, mj_forward, the joint state
-    (qpos, qvel: views of mjData's arrays) into Q[k] and QD[k], the force from mj_contactForce of
-    contact 0 into buf, the estimates S into states[k], the controller step (torque into U[k]),
-    then qfrc (mjData's qfrc_applied) = U[k] and ``steps`` mj_step calls. fns: the addresses of
-    mj_forward, mj_step, mj_contactForce and the step's native entry point; m, d: mjModel's
-    and mjData's.
+def run_periods(
+    fns, m, d, steps, split, qpos, qvel, qfrc, buf, P, S, scr, dt, top, Q, QD, U, F, status, states
+):
+    """Periods 0, 1, ... of a run until its end or its stop: at each, the forward pass (the
+    torque held), the joint state (qpos, qvel: views of mjData's arrays) into Q[k] and QD[k], the
+    force from mj_contactForce of contact 0 into buf, the estimates S into states[k], the
+    controller step (torque into U[k]), then qfrc (mjData's qfrc_applied) = U[k] and ``steps``
+    physics steps. fns: the addresses of :func:`functions`; m, d: mjModel's and mjData's.
+
+    With split (an integrator whose ``mj_step`` is ``mj_step1`` then ``mj_step2``: Euler), the
+    period's position and velocity stages are computed once: ``mj_step1``, then
+    ``mj_forwardSkip`` from the acceleration stage for the reading, and after the controller
+    step ``mj_step2`` (the acceleration stage again, under the new torque, and the first
+    physics step) and ``steps - 1`` ``mj_step`` calls. Those are the computations of
+    ``mj_forward`` and ``steps`` ``mj_step`` calls (the Python loop's), on the same data, so the
+    two give the same numbers; without split, the loop makes those calls.
     Returns (T, how): T samples recorded, how COMPLETED, SINGULAR (at sample T, not recorded) or
     DIVERGED (after the step from sample T - 1)."""
     forward, step, contact_force, control = fns[0], fns[1], fns[2], fns[3]
+    step1, forward_skip, step2 = fns[4], fns[5], fns[6]
     n = qpos.size
     total = Q.shape[0]
     out = buf.ctypes.data
     for k in range(total):
         t = k * dt
-        _call_md(forward, m, d)
+        if split:
+            _call_md(step1, m, d)
+            _call_skip(forward_skip, m, d, STAGE_VEL, 0)
+        else:
+            _call_md(forward, m, d)
         for i in range(n):
             Q[k, i] = qpos[i]
             QD[k, i] = qvel[i]
@@ -122,7 +160,11 @@ def run_periods(fns, m, d, steps, qpos, qvel, qfrc, buf, P, S, scr, dt, top, Q, 
             return total, COMPLETED
         for i in range(n):
             qfrc[i] = U[k, i]
-        for _ in range(steps):
+        if split:
+            _call_md(step2, m, d)
+        else:
+            _call_md(step, m, d)
+        for _ in range(steps - 1):
             _call_md(step, m, d)
         ok = True
         for i in range(n):
@@ -158,10 +200,15 @@ def _library() -> Path | None:
     return found[0] if found else None
 
 
+# The MuJoCo functions run_periods calls, in the order of its fns (the step's address after
+# the first three).
+_NAMES = ("mj_forward", "mj_step", "mj_contactForce", "mj_step1", "mj_forwardSkip", "mj_step2")
+
+
 @functools.lru_cache(maxsize=1)
-def _mujoco_functions() -> tuple[int, int, int] | None:
-    """The addresses of mj_forward, mj_step and mj_contactForce in the library of
-    :func:`_library`, None where it is not found or is another version than the bindings'."""
+def _mujoco_functions() -> tuple[int, ...] | None:
+    """The addresses of :data:`_NAMES` in the library of :func:`_library`, None where it is not
+    found or is another version than the bindings'."""
     path = _library()
     if path is None:
         return None
@@ -172,10 +219,7 @@ def _mujoco_functions() -> tuple[int, int, int] | None:
         lib.mj_versionString.restype = ctypes.c_char_p
         if lib.mj_versionString().decode() != mujoco.mj_versionString():
             return None  # another MuJoCo than the bindings': its structs may differ
-        return tuple(
-            ctypes.cast(getattr(lib, name), ctypes.c_void_p).value
-            for name in ("mj_forward", "mj_step", "mj_contactForce")
-        )
+        return tuple(ctypes.cast(getattr(lib, name), ctypes.c_void_p).value for name in _NAMES)
     except (OSError, AttributeError):
         return None
 
@@ -200,4 +244,4 @@ def functions(step) -> np.ndarray | None:
     mj, at = _mujoco_functions(), step_address(step)
     if mj is None or at is None:
         return None
-    return np.array([*mj, at], dtype=np.int64)
+    return np.array([*mj[:3], at, *mj[3:]], dtype=np.int64)

@@ -230,7 +230,7 @@ def mjcf(robot, contact: ContactModel, options: MujocoOptions = MujocoOptions())
   <compiler angle="radian" inertiafromgeom="false" autolimits="true"/>
   <option timestep="{o.timestep:.17g}" gravity="{_fmt(gravity)}" integrator="{_INTEGRATORS[o.integrator]}"
           cone="elliptic" impratio="{o.impratio:.17g}">
-    <flag warmstart="disable"/>
+    <flag warmstart="disable" island="disable"/>
   </option>
   <visual>
     <global offwidth="1280" offheight="960"/>
