@@ -375,13 +375,13 @@ def _mujoco_loops(overrides, friction=0.0, integrator="euler"):
     from dataclasses import replace
 
     from adaptive_contact import SampledData
-    from adaptive_contact.fast import FastController, mujoco_native
+    from adaptive_contact.fast import mujoco_native
     from adaptive_contact.fast.mujoco_loop import simulate_mujoco
     from adaptive_contact.plants.mujoco_plant import mujoco_plant_for
 
     setup = build(load_scenario("paper", {"simulation.mode": "sampled", **overrides}))
     mode = SampledData(1000.0)
-    assert mujoco_native.functions(FastController(setup, mode)._step) is not None  # MuJoCo's library found
+    assert mujoco_native._mujoco_functions() is not None  # MuJoCo's library found
     options = {"friction": friction, "integrator": integrator}
     assert mujoco_native.covers(mujoco_plant_for(setup, **options))  # so the first run is native
     return [
@@ -392,8 +392,8 @@ def _mujoco_loops(overrides, friction=0.0, integrator="euler"):
 
 @pytest.mark.parametrize(("friction", "integrator"), [(0.0, "euler"), (0.3, "euler"), (0.0, "rk4")])
 def test_the_compiled_mujoco_loop_gives_the_python_loops_series_bit_for_bit(friction, integrator):
-    """mujoco_native.run_periods (MuJoCo and the controller step through their addresses, the
-    GIL released) computes what the Python loop computes, in its order: the same series, bit for
+    """The compiled MuJoCo loop (the closed loop calling MuJoCo through its addresses, the GIL
+    released) computes what the Python loop computes, in its order: the same series, bit for
     bit; with the Euler integrator through mj_step1, mj_forwardSkip and mj_step2 (one position
     and velocity stage a period for the reading and the first step), with RK4 through the Python
     loop's mj_forward and mj_step."""
@@ -444,64 +444,26 @@ def test_compiled_mujoco_runs_on_threads_give_each_runs_own_result():
     assert len(set(alone)) == len(setups)
 
 
-def _periods_with(step, duration=0.02, split=True):
-    """mujoco_native.run_periods on the paper's MuJoCo plant with the compiled function ``step``
-    (STEP_SIGNATURE) as the controller step: (T, how, Q). split: see run_periods."""
-    from adaptive_contact.fast import mujoco_native
+def test_an_exception_in_the_step_comes_out_of_the_compiled_mujoco_loop_as_out_of_the_python_loop():
+    """The compiled MuJoCo loop runs the controller step inside the compiled closed loop: an
+    initial normal estimate of zero divides by |n_hat|^2 = 0 in its first step, which raises
+    ZeroDivisionError out of both loops (not a torque of garbage)."""
+    import dataclasses
+
+    from adaptive_contact import SampledData
+    from adaptive_contact.fast.mujoco_loop import simulate_mujoco
     from adaptive_contact.plants.mujoco_plant import mujoco_plant_for
 
-    step.compile(mujoco_native.STEP_SIGNATURE)
-    setup = build(load_scenario("paper", {"simulation.mode": "sampled", "simulation.duration": duration}))
-    plant = mujoco_plant_for(setup)
-    plant._load(plant.reset(setup.initial.q, setup.initial.qd), np.zeros(2))
-    m, d = plant.model, plant.data
-    total = int(round(duration * 1e3)) + 1
-    Q, QD, U = np.zeros((total, 2)), np.zeros((total, 2)), np.zeros((total, 2))
-    fns = mujoco_native.functions(step)
-    assert fns is not None and mujoco_native.covers(plant)
-    T, how = mujoco_native.run_periods(
-        fns, m._address, d._address, 10, split, d.qpos[:2], d.qvel[:2], d.qfrc_applied[:2], np.zeros(6),
-        np.zeros(1), np.zeros(4), np.zeros(1), 1e-3, 1e3, Q, QD, U, np.zeros(total), np.zeros(total),
-        np.zeros((total, 4)),
-    )  # fmt: skip
-    return T, how, Q
-
-
-@pytest.mark.parametrize("split", [True, False])
-def test_an_exception_in_the_step_comes_out_of_the_compiled_mujoco_loop(split):
-    """The compiled loop calls the controller step with numba's calling convention: a step that
-    raises (here one that divides by zero at t = 5 ms) stops run_periods with its exception, as
-    the step's dispatcher raises it on the Python path, not with a torque of garbage."""
-    from numba import njit
-
-    @njit
-    def step(P, S, scr, q, qd, f, t, u):
-        u[0] = 0.0
-        u[1] = 0.0
-        return int(1.0 / (0.005 - t)) if t >= 0.005 else 0
-
-    with pytest.raises(ZeroDivisionError):
-        _periods_with(step, split=split)
-
-
-@pytest.mark.parametrize("split", [True, False])
-def test_a_singular_step_stops_the_compiled_mujoco_loop_before_its_sample_counts(split):
-    """A step that returns a negative status (the plain controller's singular Jacobian) at
-    t = 5 ms: run_periods returns T = 5 (sample 5 not counted, its q recorded for the reason),
-    SINGULAR, as the Python loop breaks there."""
-    from numba import njit
-
-    from adaptive_contact.fast import mujoco_native
-
-    @njit
-    def step(P, S, scr, q, qd, f, t, u):
-        u[0] = 0.0
-        u[1] = 0.0
-        return -1 if t >= 0.005 else 0
-
-    T, how, Q = _periods_with(step, split=split)
-    assert (T, how) == (5, mujoco_native.SINGULAR)
-    assert np.all(Q[:6] != 0.0) and np.all(Q[6:] == 0.0)
+    setup = build(load_scenario("paper", {"simulation.mode": "sampled", "simulation.duration": 0.02}))
+    ic = dataclasses.replace(setup.initial.controller, n_hat=np.zeros(2))
+    setup = dataclasses.replace(setup, initial=dataclasses.replace(setup.initial, controller=ic))
+    for native in (True, False):
+        with pytest.raises(ZeroDivisionError):
+            simulate_mujoco(
+                dataclasses.replace(setup, plant=mujoco_plant_for(setup)),
+                SampledData(1000.0),
+                native_loop=native,
+            )
 
 
 def test_a_set_up_singular_at_its_start_stops_both_mujoco_loops_alike():
@@ -610,3 +572,25 @@ def test_island_discovery_is_off_and_changes_no_number():
         assert rec.engine == "compiled" and rec.outcome.completed, rec.reason
         series.append((rec.result.f.tobytes(), rec.result.q.tobytes(), rec.result.u.tobytes()))
     assert series[0] == series[1]
+
+
+def test_the_closed_loop_refuses_a_mujoco_run_without_its_mujoco_vector():
+    """Stride MUJOCO with an empty MuJoCo vector (or a record of the wrong rows) is an error, not
+    a call through an address read out of bounds."""
+    from adaptive_contact import SampledData
+    from adaptive_contact.fast import _entry, compile_setup, loop
+    from adaptive_contact.fast import layout as L
+
+    setup = build(load_scenario("paper", {"simulation.mode": "sampled", "simulation.duration": 0.01}))
+    prob = compile_setup(setup, SampledData(1000.0))
+    nrows = loop.mujoco_rows(2, L.initial_state(prob.vector).size)[-1]
+    for mj, rows in ((np.zeros(0), nrows), (np.zeros(loop.MJ_LEN), nrows + 1)):
+        with pytest.raises(ValueError, match="a MuJoCo run needs mj of MJ_LEN entries"):
+            _entry("run_one")(
+                prob.vector,
+                np.zeros((rows, 11)),
+                loop.MUJOCO,
+                np.empty(L.N_METRICS),
+                np.zeros(L.info_len(2)),
+                mj,
+            )

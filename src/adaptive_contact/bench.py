@@ -28,9 +28,11 @@ Figures (keys of :func:`run_benchmarks`):
   ``mujoco_bare_s``, ``mujoco_readable_run_s`` (the readable loop on the same plant, best of
   two) and ``mujoco_replay_s`` (the run's torques replayed open loop, one ``mj_step`` call per
   period: MuJoCo's own share of the closed loop) beside it; ``mujoco_engine_s`` the same replay
-  with the closed loop's ``mj_forward`` before each period (every MuJoCo call the run makes,
-  with nothing else), and ``mujoco_run_vs_engine`` the run over it (what the loop adds to its
-  MuJoCo calls: the controller step, the readings, the record); ``mujoco_batch_runs_per_s`` the
+  making every MuJoCo call the run makes, its force reading's forward pass included (with the
+  Euler integrator ``mj_step1``, ``mj_forwardSkip``, ``mj_step2`` and ``mj_step(m, d, nstep -
+  1)``), from Python, and ``mujoco_run_vs_engine`` the run over it (what the compiled loop adds
+  to its MuJoCo calls, the controller step, the readings and the record, against the bindings'
+  cost of four calls a period); ``mujoco_batch_runs_per_s`` the
   runs per second of 64 such runs (surface angles 95-115 deg) through ``run_batch(...,
   engine="mujoco")`` over every core's worker process, process start-up included. None where
   MuJoCo is not installed.
@@ -132,10 +134,19 @@ def _mujoco_figures() -> dict:
     u = run(setup, mode, engine="compiled", plant=plant, record=True).result.u
     per = int(round(mode.dt / plant.options.timestep))
 
-    def replay(forward: bool):  # with forward, the loop's force reading before each period too
+    def replay(forward: bool):  # with forward, the loop's own MuJoCo calls (its reading too)
         plant._load(plant.reset(setup.initial.q, setup.initial.qd), 0.0 * setup.initial.q)
         m.opt.timestep = mode.dt / per
+        split = m.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER
         for row in u[:-1]:
+            if forward and split:  # the compiled loop's calls: one position stage a period
+                mujoco.mj_step1(m, d)
+                mujoco.mj_forwardSkip(m, d, mujoco.mjtStage.mjSTAGE_VEL, 0)
+                d.qfrc_applied[plant._vadr] = row
+                mujoco.mj_step2(m, d)
+                if per > 1:
+                    mujoco.mj_step(m, d, per - 1)
+                continue
             if forward:
                 mujoco.mj_forward(m, d)
             d.qfrc_applied[plant._vadr] = row

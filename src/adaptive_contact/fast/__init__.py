@@ -70,7 +70,7 @@ def _loop():
 
 # Signatures of the compiled entry points (one each: every call passes these types).
 _SIGNATURES = {
-    "run_one": "void(float64[::1], float64[:, ::1], int64, float64[::1], float64[::1])",
+    "run_one": "void(float64[::1], float64[:, ::1], int64, float64[::1], float64[::1], float64[::1])",
     "controller_step": (
         "int64(float64[::1], float64[::1], float64[::1], float64[::1], float64[::1], "
         "float64, float64, float64[::1])"
@@ -215,12 +215,16 @@ def run_fast(setup, mode=None, record: int = 1) -> SimulationResult:
     return run(setup, mode, engine="compiled").raise_error().result
 
 
+# run_one's MuJoCo vector for a run on the analytic plant (loop.MJ_LEN: only for stride MUJOCO).
+_NO_MUJOCO = np.zeros(0)
+
+
 def _run_prepared(prob: FastProblem, stride: int, criteria=None):
     rows = prob.max_samples // stride + 1 if stride else 0
     rec = np.empty((prob.ncols, rows))
     met = np.empty(L.N_METRICS)
     info = np.empty(L.info_len(prob.n))
-    _entry("run_one")(prob.vector, rec, stride, met, info)  # releases the GIL (nogil)
+    _entry("run_one")(prob.vector, rec, stride, met, info, _NO_MUJOCO)  # releases the GIL (nogil)
     if stride:
         return _result(prob, rec[:, : int(info[L.I_ROWS])], info)
     return _metrics(prob, met, info, criteria)

@@ -22,6 +22,7 @@ _PACKAGE = Path(__file__).resolve().parent.parent
 # Every module whose register_jitable kernels the compiled loop inlines, and the loop itself.
 DEPENDENCIES = (
     "fast/loop.py",
+    "fast/_mjcalls.py",
     "fast/lanes.py",
     "fast/_planar.py",
     "fast/_cart3.py",
@@ -36,16 +37,18 @@ DEPENDENCIES = (
 # The compiled files and what each one's stamp covers: the per-run loop does not use lanes.py or
 # the kernels generated for the lanes, so an edit there leaves the per-run loop's cache valid; the
 # planar lanes do not use the Cartesian kernels.
-_PLANAR = tuple(d for d in DEPENDENCIES if d != "fast/_cart3.py")
+# The lanes do not call MuJoCo (fast/_mjcalls.py).
+_LANES = tuple(d for d in DEPENDENCIES if d != "fast/_mjcalls.py")
+_PLANAR = tuple(d for d in _LANES if d != "fast/_cart3.py")
 _LOOP_FILES = {
     str(_PACKAGE / "fast" / "loop.py"): tuple(
         d for d in DEPENDENCIES if d not in ("fast/lanes.py", "fast/_planar.py", "fast/_cart3.py")
     ),
     str(_PACKAGE / "fast" / "lanes.py"): _PLANAR,
     str(_PACKAGE / "fast" / "lanes_full.py"): (*_PLANAR, "fast/lanes_full.py"),
-    str(_PACKAGE / "fast" / "lanes_cart.py"): (*DEPENDENCIES, "fast/lanes_cart.py"),
+    str(_PACKAGE / "fast" / "lanes_cart.py"): (*_LANES, "fast/lanes_cart.py"),
     str(_PACKAGE / "fast" / "lanes_full_cart.py"): (
-        *DEPENDENCIES,
+        *_LANES,
         "fast/lanes_cart.py",
         "fast/lanes_full.py",
         "fast/lanes_full_cart.py",

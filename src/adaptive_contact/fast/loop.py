@@ -10,8 +10,10 @@ events, the reference trajectories, RK4, recording, the online metrics. Nothing 
 loop allocates: every buffer is carved once per run from one scratch array.
 
 Entry points (``cache=True``, on-disk cache, see :mod:`._cache`; ``nogil=True``, so runs go in
-parallel on Python threads): :func:`run_one` and :func:`controller_step` (one controller step,
-for a real loop driven from Python).
+parallel on Python threads): :func:`run_one` (a run on the analytic plant, or with stride
+``MUJOCO`` on a MuJoCo plant, whose C functions it calls through their addresses:
+:mod:`._mjcalls`, :mod:`.mujoco_native`) and :func:`controller_step` (one controller step, for a
+real loop driven from Python).
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from ..plants.sensors import JITTER_STREAM, sensor_reading, uniform_draw
 from ..robots.kernels import cartesian_terms_into, planar2_terms_into
 from ..simulation import lyapunov_terms
 from . import _cache  # noqa: F401  (installs the dependency-aware cache locators before @njit)
+from . import _mjcalls as mjc
 from . import layout as L
 
 Work = namedtuple(
@@ -817,19 +820,81 @@ def prepare(P):
 
 # closed_loop's stride for one controller step (controller_step) instead of a run.
 STEP_ONLY = -1
+# closed_loop's stride for a run on a MuJoCo plant (mujoco_loop), which the vector mj describes.
+MUJOCO = -2
+# The entries of mj (float64; addresses are exact doubles): the addresses of mj_forward,
+# mj_step, mj_contactForce, mj_step1, mj_forwardSkip, mj_step2, of the mjModel and mjData, of
+# mjData's qpos, qvel and qfrc_applied at the arm's first joint, of 6 doubles for the contact
+# force; the physics steps of a period; 1.0 where a period computes its position and velocity
+# stages once (mj_step1, mj_forwardSkip, mj_step2: the Euler integrator), else 0.0.
+(MJ_FORWARD, MJ_STEP, MJ_CONTACT_FORCE, MJ_STEP1, MJ_SKIP, MJ_STEP2, MJ_MODEL, MJ_DATA) = range(8)
+MJ_QPOS, MJ_QVEL, MJ_QFRC, MJ_BUF, MJ_STEPS, MJ_SPLIT, MJ_LEN = range(8, 15)
+# mjtStage's mjSTAGE_VEL: mj_forwardSkip from it skips the position and velocity stages.
+MJ_STAGE_VEL = 2
+
+
+@register_jitable
+def mujoco_rows(n, ns):
+    """The rows of a MuJoCo run's record (one column a sample): q (n), qd (n), u (n), f, status,
+    the state before the step (ns), then their number."""
+    return 0, n, 2 * n, 3 * n, 3 * n + 1, 3 * n + 2, 3 * n + 2 + ns
+
+
+@njit(inline="always")
+def _mj_measure(mj, x, n):
+    """The forward pass at mjData's state under the torque held (mj_forward, or mj_step1 and
+    mj_forwardSkip from the acceleration stage), x = (q, qd) read from mjData, and the normal
+    force of contact 0 (mj_contactForce; 0 without contact)."""
+    m, d = int(mj[MJ_MODEL]), int(mj[MJ_DATA])
+    if mj[MJ_SPLIT] > 0.0:
+        mjc.call_md(int(mj[MJ_STEP1]), m, d)
+        mjc.call_skip(int(mj[MJ_SKIP]), m, d, MJ_STAGE_VEL, 0)
+    else:
+        mjc.call_md(int(mj[MJ_FORWARD]), m, d)
+    qpos, qvel = int(mj[MJ_QPOS]), int(mj[MJ_QVEL])
+    for i in range(n):
+        x[i] = mjc.load(qpos, i)
+        x[n + i] = mjc.load(qvel, i)
+    buf = int(mj[MJ_BUF])
+    mjc.call_contact_force(int(mj[MJ_CONTACT_FORCE]), m, d, 0, buf)
+    return abs(mjc.load(buf, 0))
+
+
+@njit(inline="always")
+def _mj_advance(mj, u, n, top):
+    """qfrc_applied = u, then the period's physics steps (mj_step2 first where the measurement
+    ran mj_step1); whether the state after them is finite with every |qd_i| < top and u
+    finite."""
+    m, d = int(mj[MJ_MODEL]), int(mj[MJ_DATA])
+    qpos, qvel, qfrc = int(mj[MJ_QPOS]), int(mj[MJ_QVEL]), int(mj[MJ_QFRC])
+    for i in range(n):
+        mjc.store(qfrc, i, u[i])
+    step = int(mj[MJ_STEP])
+    mjc.call_md(int(mj[MJ_STEP2]) if mj[MJ_SPLIT] > 0.0 else step, m, d)
+    for _ in range(int(mj[MJ_STEPS]) - 1):
+        mjc.call_md(step, m, d)
+    ok = True
+    for i in range(n):
+        v = mjc.load(qvel, i)
+        ok = ok and -top < v < top and np.isfinite(mjc.load(qpos, i)) and np.isfinite(u[i])
+    return ok
 
 
 @njit(cache=True, nogil=True, _nrt=False)
-def closed_loop(pb, w, S, x, delay_line, ring, rec, stride, met, info, f_step, t_step):
+def closed_loop(pb, w, S, x, delay_line, ring, rec, stride, met, info, f_step, t_step, mj):
     """simulation._simulate_sampled for the unpacked problem pb with the buffers w: every
     ``stride``-th sample into a column of rec (ncols, rows), or with stride 0 nothing recorded
     and the metrics accumulated on the fly into met; how the run ended into info.
 
     With stride STEP_ONLY it makes one controller step instead, for :func:`controller_step`: the
     measurement is x = (q, qd) and the force f_step at t_step, the torque goes into w.u and the
-    status into info[0]. The controller step is written once in this function, so that numba
-    compiles the law and the defences once for both entry points (they are most of the
-    compile time).
+    status into info[0]. With stride MUJOCO the plant is MuJoCo (mj: see MJ_LEN; the loop of
+    :mod:`.mujoco_loop`): each sample the forward pass, the joint state and contact 0's normal
+    force read from mjData, the controller step as with STEP_ONLY, then the period's physics
+    steps under the torque; every sample into a column of rec (:func:`mujoco_rows`), as many as
+    rec has columns unless the run stops. The controller step is written once in this function,
+    so that numba compiles the law and the defences once for every entry point (they are most
+    of the compile time).
 
     Compiled without numba's runtime (``_nrt=False``): nothing in here allocates or counts
     references, and the kernels are inlined (no calls in the period loop), which is what makes a
@@ -845,10 +910,21 @@ def closed_loop(pb, w, S, x, delay_line, ring, rec, stride, met, info, f_step, t
     dt, duration, jitter = pb.dt, pb.duration, pb.jitter
     outcome = L.OUT_OK
     step_only = stride == STEP_ONLY
+    mujoco = stride == MUJOCO
+    r_q, r_qd, r_u, r_f, r_status, r_state, nrows = mujoco_rows(n, S.shape[0])
+    if mujoco and (mj.shape[0] != MJ_LEN or rec.shape[0] != nrows or rec.shape[1] == 0):
+        raise ValueError("a MuJoCo run needs mj of MJ_LEN entries and rec of mujoco_rows rows")
     t, k, rows, samples = t_step if step_only else 0.0, 0, 0, 0
     while True:
         q, qd = x[:n], x[n:]
-        if step_only:  # the measurement is given: no plant, nothing true to reuse
+        if mujoco:  # MuJoCo's reading; then as a step from Python
+            f_step = _mj_measure(mj, x, n)
+            for i in range(n):
+                rec[r_q + i, k] = x[i]
+                rec[r_qd + i, k] = x[n + i]
+            for i in range(S.shape[0]):
+                rec[r_state + i, k] = S[i]
+        if step_only or mujoco:  # the measurement is given: no plant, nothing true to reuse
             f_true, f_meas, k_s = f_step, f_step, 0.0
             for i in range(n):
                 w.qm[i] = q[i]
@@ -884,6 +960,19 @@ def closed_loop(pb, w, S, x, delay_line, ring, rec, stride, met, info, f_step, t
                 info[L.I_Q + i] = w.qm[i]
             break
         samples += 1
+        if mujoco:
+            for i in range(n):
+                rec[r_u + i, k] = w.u[i]
+            rec[r_f, k], rec[r_status, k] = f_step, status
+            if k == rec.shape[1] - 1:
+                break
+            ok = _mj_advance(mj, w.u, n, pb.divergence_speed)
+            k += 1
+            t = k * dt
+            if not ok:
+                outcome = L.OUT_DIVERGED
+                break
+            continue
         # with stride 0 the metrics on the fly and nothing recorded, else every stride-th row
         # recorded (the metrics then come from the result); fill_row is written once
         if stride == 0 or (k % stride == 0 and rows < rec.shape[1]):
@@ -924,12 +1013,13 @@ def closed_loop(pb, w, S, x, delay_line, ring, rec, stride, met, info, f_step, t
 
 
 @njit(cache=True, nogil=True)
-def run_one(P, rec, stride, met, info):
-    """One run of the problem vector P (see :func:`closed_loop`)."""
+def run_one(P, rec, stride, met, info, mj):
+    """One run of the problem vector P (see :func:`closed_loop`; mj: empty except with stride
+    MUJOCO)."""
     scr, S, x, delay_line, ring = prepare(P)
     pb = unpack(P)
     w, _ = carve(scr, pb.n, pb.m, pb.d)
-    closed_loop(pb, w, S, x, delay_line, ring, rec, stride, met, info, 0.0, 0.0)
+    closed_loop(pb, w, S, x, delay_line, ring, rec, stride, met, info, 0.0, 0.0, mj)
 
 
 @register_jitable
@@ -960,7 +1050,7 @@ def controller_step(P, S, scr, q, qd, f, t, u):
         x[i] = q[i]
         x[n + i] = qd[i]
     # np.int64: a plain int, not the literal -1 (for which numba would compile a second copy)
-    closed_loop(pb, w, S, x, delay_line, ring, rec, np.int64(STEP_ONLY), met, info, f, t)
+    closed_loop(pb, w, S, x, delay_line, ring, rec, np.int64(STEP_ONLY), met, info, f, t, scr[o:o])
     for i in range(n):
         u[i] = w.u[i]
     return int(info[0])

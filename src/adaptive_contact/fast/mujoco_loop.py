@@ -99,7 +99,7 @@ def _normal_force(plant):
 
 
 def _python_periods(plant, steps, views, force, ctrl, dt, top, series):
-    """The periods of :func:`.mujoco_native.run_periods` in Python (MuJoCo through its
+    """The periods of :func:`_compiled_periods` in Python (MuJoCo through its
     bindings, the step through its dispatcher): the same calls in the same order, and the same
     (T, how). Runs where the native loop cannot (another force reader, no MuJoCo library)."""
     import mujoco
@@ -140,14 +140,41 @@ def _python_periods(plant, steps, views, force, ctrl, dt, top, series):
     return total, COMPLETED
 
 
+def _compiled_periods(ctrl, mj, series):
+    """The periods of :func:`_python_periods` in the compiled closed loop (``loop.run_one`` with
+    stride ``MUJOCO``, MuJoCo described by mj: :func:`.mujoco_native.vector`), into the same
+    series: (T, how)."""
+    from . import _entry, loop
+    from . import layout as L
+    from . import mujoco_native as native
+
+    Q, QD, U, F, status, states = series
+    n, ns = Q.shape[1], states.shape[1]
+    r_q, r_qd, r_u, r_f, r_status, r_state, nrows = loop.mujoco_rows(n, ns)
+    rec = np.zeros((nrows, Q.shape[0]))
+    info = np.zeros(L.info_len(n))
+    _entry("run_one")(ctrl._P, rec, loop.MUJOCO, np.empty(L.N_METRICS), info, mj)
+    T = int(info[L.I_SAMPLES])
+    outcome = int(info[L.I_OUTCOME])
+    how = {L.OUT_OK: native.COMPLETED, L.OUT_SINGULAR: native.SINGULAR, L.OUT_DIVERGED: native.DIVERGED}[
+        outcome
+    ]
+    seen = T + 1 if how == native.SINGULAR else T  # the singular sample's q, qd and state too
+    Q[:seen] = rec[r_q:r_qd, :seen].T
+    QD[:seen] = rec[r_qd:r_u, :seen].T
+    states[:seen] = rec[r_state:nrows, :seen].T
+    U[:T] = rec[r_u:r_f, :T].T
+    F[:T] = rec[r_f, :T]
+    status[:T] = rec[r_status, :T]
+    return T, how
+
+
 def simulate_mujoco(
     setup, mode=None, duration: float | None = None, native_loop: bool = True
 ) -> SimulationResult:
     """Run ``setup`` (its plant a :class:`MujocoPlant`) with the compiled controller step: in
     the compiled loop of :mod:`.mujoco_native` where it runs (``native_loop``), else in
     :func:`_python_periods`; the two give the same series bit for bit."""
-    import mujoco
-
     from ..plants.analytic import AnalyticPlant
     from ..robots.base import effort_limit, fk_many
     from . import FastController
@@ -174,13 +201,10 @@ def simulate_mujoco(
     F, status = np.empty(total), np.empty(total)
     states = np.empty((total, ctrl.state.size))
     series = (Q, QD, U, F, status, states)
-    fns = native.functions(ctrl._step) if native_loop and native.covers(plant) else None
-    if fns is not None:  # the compiled loop, the GIL released
-        T, how = native.run_periods(
-            fns, m._address, d._address, steps, m.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER,
-            qpos, qvel, qfrc, np.zeros(6), ctrl._P, ctrl.state,
-            ctrl._scr, dt, DIVERGENCE_SPEED, *series,
-        )  # fmt: skip
+    buf = np.zeros(6)
+    mj = native.vector(plant, qpos, qvel, qfrc, buf, steps) if native_loop and native.covers(plant) else None
+    if mj is not None:  # the compiled loop, the GIL released
+        T, how = _compiled_periods(ctrl, mj, series)
         # mjData's clock where the Python loop leaves it (that loop sets it at every sample; the
         # compiled one leaves it to mj_step, and nothing this loop covers reads it): the last
         # sample's time, the singular sample's, or mj_step's after the step that diverged
