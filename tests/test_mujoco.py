@@ -575,20 +575,20 @@ def test_island_discovery_is_off_and_changes_no_number():
 
 
 def test_the_closed_loop_refuses_a_mujoco_run_without_its_mujoco_vector():
-    """Stride MUJOCO with an empty MuJoCo vector (or a record of the wrong rows) is an error, not
-    a call through an address read out of bounds."""
+    """Stride MUJOCO with an empty MuJoCo vector (or a record without columns) is an error, not a
+    call through an address read out of bounds."""
     from adaptive_contact import SampledData
-    from adaptive_contact.fast import _entry, compile_setup, loop
+    from adaptive_contact.fast import _entry, compile_setup, loop, mujoco_native
     from adaptive_contact.fast import layout as L
 
     setup = build(load_scenario("paper", {"simulation.mode": "sampled", "simulation.duration": 0.01}))
     prob = compile_setup(setup, SampledData(1000.0))
-    nrows = loop.mujoco_rows(2, L.initial_state(prob.vector).size)[-1]
-    for mj, rows in ((np.zeros(0), nrows), (np.zeros(loop.MJ_LEN), nrows + 1)):
-        with pytest.raises(ValueError, match="a MuJoCo run needs mj of MJ_LEN entries"):
+    nrows = mujoco_native.mujoco_rows(2, L.initial_state(prob.vector).size)[-1]
+    for mj, cols in ((np.zeros(0), 11), (np.zeros(mujoco_native.MJ_LEN), 0)):
+        with pytest.raises(ValueError, match="a MuJoCo run needs its MuJoCo vector"):
             _entry("run_one")(
                 prob.vector,
-                np.zeros((rows, 11)),
+                np.zeros((nrows, cols)),
                 loop.MUJOCO,
                 np.empty(L.N_METRICS),
                 np.zeros(L.info_len(2)),

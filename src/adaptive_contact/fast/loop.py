@@ -11,9 +11,8 @@ loop allocates: every buffer is carved once per run from one scratch array.
 
 Entry points (``cache=True``, on-disk cache, see :mod:`._cache`; ``nogil=True``, so runs go in
 parallel on Python threads): :func:`run_one` (a run on the analytic plant, or with stride
-``MUJOCO`` on a MuJoCo plant, whose C functions it calls through their addresses:
-:mod:`._mjcalls`, :mod:`.mujoco_native`) and :func:`controller_step` (one controller step, for a
-real loop driven from Python).
+``MUJOCO`` on a MuJoCo plant, through the compiled functions of :mod:`.mujoco_native`) and
+:func:`controller_step` (one controller step, for a real loop driven from Python).
 """
 
 from __future__ import annotations
@@ -820,64 +819,12 @@ def prepare(P):
 
 # closed_loop's stride for one controller step (controller_step) instead of a run.
 STEP_ONLY = -1
-# closed_loop's stride for a run on a MuJoCo plant (mujoco_loop), which the vector mj describes.
+# closed_loop's stride for a run on a MuJoCo plant (mujoco_loop), which the vector mj describes:
+# mj[MJ_MEASURE] and mj[MJ_AFTER] are the addresses of two compiled functions
+# (:mod:`.mujoco_native`; see :func:`._mjcalls.call_measure` and :func:`._mjcalls.call_after`),
+# and the rest of mj is theirs.
 MUJOCO = -2
-# The entries of mj (float64; addresses are exact doubles): the addresses of mj_forward,
-# mj_step, mj_contactForce, mj_step1, mj_forwardSkip, mj_step2, of the mjModel and mjData, of
-# mjData's qpos, qvel and qfrc_applied at the arm's first joint, of 6 doubles for the contact
-# force; the physics steps of a period; 1.0 where a period computes its position and velocity
-# stages once (mj_step1, mj_forwardSkip, mj_step2: the Euler integrator), else 0.0.
-(MJ_FORWARD, MJ_STEP, MJ_CONTACT_FORCE, MJ_STEP1, MJ_SKIP, MJ_STEP2, MJ_MODEL, MJ_DATA) = range(8)
-MJ_QPOS, MJ_QVEL, MJ_QFRC, MJ_BUF, MJ_STEPS, MJ_SPLIT, MJ_LEN = range(8, 15)
-# mjtStage's mjSTAGE_VEL: mj_forwardSkip from it skips the position and velocity stages.
-MJ_STAGE_VEL = 2
-
-
-@register_jitable
-def mujoco_rows(n, ns):
-    """The rows of a MuJoCo run's record (one column a sample): q (n), qd (n), u (n), f, status,
-    the state before the step (ns), then their number."""
-    return 0, n, 2 * n, 3 * n, 3 * n + 1, 3 * n + 2, 3 * n + 2 + ns
-
-
-@njit(inline="always")
-def _mj_measure(mj, x, n):
-    """The forward pass at mjData's state under the torque held (mj_forward, or mj_step1 and
-    mj_forwardSkip from the acceleration stage), x = (q, qd) read from mjData, and the normal
-    force of contact 0 (mj_contactForce; 0 without contact)."""
-    m, d = int(mj[MJ_MODEL]), int(mj[MJ_DATA])
-    if mj[MJ_SPLIT] > 0.0:
-        mjc.call_md(int(mj[MJ_STEP1]), m, d)
-        mjc.call_skip(int(mj[MJ_SKIP]), m, d, MJ_STAGE_VEL, 0)
-    else:
-        mjc.call_md(int(mj[MJ_FORWARD]), m, d)
-    qpos, qvel = int(mj[MJ_QPOS]), int(mj[MJ_QVEL])
-    for i in range(n):
-        x[i] = mjc.load(qpos, i)
-        x[n + i] = mjc.load(qvel, i)
-    buf = int(mj[MJ_BUF])
-    mjc.call_contact_force(int(mj[MJ_CONTACT_FORCE]), m, d, 0, buf)
-    return abs(mjc.load(buf, 0))
-
-
-@njit(inline="always")
-def _mj_advance(mj, u, n, top):
-    """qfrc_applied = u, then the period's physics steps (mj_step2 first where the measurement
-    ran mj_step1); whether the state after them is finite with every |qd_i| < top and u
-    finite."""
-    m, d = int(mj[MJ_MODEL]), int(mj[MJ_DATA])
-    qpos, qvel, qfrc = int(mj[MJ_QPOS]), int(mj[MJ_QVEL]), int(mj[MJ_QFRC])
-    for i in range(n):
-        mjc.store(qfrc, i, u[i])
-    step = int(mj[MJ_STEP])
-    mjc.call_md(int(mj[MJ_STEP2]) if mj[MJ_SPLIT] > 0.0 else step, m, d)
-    for _ in range(int(mj[MJ_STEPS]) - 1):
-        mjc.call_md(step, m, d)
-    ok = True
-    for i in range(n):
-        v = mjc.load(qvel, i)
-        ok = ok and -top < v < top and np.isfinite(mjc.load(qpos, i)) and np.isfinite(u[i])
-    return ok
+MJ_MEASURE, MJ_AFTER = 0, 1
 
 
 @njit(cache=True, nogil=True, _nrt=False)
@@ -888,11 +835,14 @@ def closed_loop(pb, w, S, x, delay_line, ring, rec, stride, met, info, f_step, t
 
     With stride STEP_ONLY it makes one controller step instead, for :func:`controller_step`: the
     measurement is x = (q, qd) and the force f_step at t_step, the torque goes into w.u and the
-    status into info[0]. With stride MUJOCO the plant is MuJoCo (mj: see MJ_LEN; the loop of
-    :mod:`.mujoco_loop`): each sample the forward pass, the joint state and contact 0's normal
-    force read from mjData, the controller step as with STEP_ONLY, then the period's physics
-    steps under the torque; every sample into a column of rec (:func:`mujoco_rows`), as many as
-    rec has columns unless the run stops. The controller step is written once in this function,
+    status into info[0]. With stride MUJOCO the plant is MuJoCo (the loop of
+    :mod:`.mujoco_loop`): each sample a function at mj[MJ_MEASURE] makes MuJoCo's forward pass,
+    reads the joint state into x and records it, with the state S, into column k of rec, and
+    returns the force; the controller step runs as with STEP_ONLY; a function at mj[MJ_AFTER]
+    records the torque, the force and the status and, but after the last column of rec, runs
+    the period's physics steps and says whether the state stays finite and slow. The MuJoCo
+    code is theirs, compiled apart: in this loop it is two calls, so that the per-run loop keeps
+    its machine code. The controller step is written once in this function,
     so that numba compiles the law and the defences once for every entry point (they are most
     of the compile time).
 
@@ -911,21 +861,18 @@ def closed_loop(pb, w, S, x, delay_line, ring, rec, stride, met, info, f_step, t
     outcome = L.OUT_OK
     step_only = stride == STEP_ONLY
     mujoco = stride == MUJOCO
-    r_q, r_qd, r_u, r_f, r_status, r_state, nrows = mujoco_rows(n, S.shape[0])
-    if mujoco and (mj.shape[0] != MJ_LEN or rec.shape[0] != nrows or rec.shape[1] == 0):
-        raise ValueError("a MuJoCo run needs mj of MJ_LEN entries and rec of mujoco_rows rows")
+    if mujoco and (mj.shape[0] < 2 or rec.shape[1] == 0):
+        raise ValueError("a MuJoCo run needs its MuJoCo vector mj and a record of one column or more")
     t, k, rows, samples = t_step if step_only else 0.0, 0, 0, 0
     while True:
         q, qd = x[:n], x[n:]
-        if mujoco:  # MuJoCo's reading; then as a step from Python
-            f_step = _mj_measure(mj, x, n)
-            for i in range(n):
-                rec[r_q + i, k] = x[i]
-                rec[r_qd + i, k] = x[n + i]
-            for i in range(S.shape[0]):
-                rec[r_state + i, k] = S[i]
+        f_in = f_step
+        if mujoco:  # MuJoCo's reading, as a step from Python gets it
+            f_in = mjc.call_measure(
+                int(mj[MJ_MEASURE]), mj.ctypes.data, x.ctypes.data, S.ctypes.data, rec.ctypes.data, k
+            )
         if step_only or mujoco:  # the measurement is given: no plant, nothing true to reuse
-            f_true, f_meas, k_s = f_step, f_step, 0.0
+            f_true, f_meas, k_s = f_in, f_in, 0.0
             for i in range(n):
                 w.qm[i] = q[i]
                 w.qdm[i] = qd[i]
@@ -960,13 +907,13 @@ def closed_loop(pb, w, S, x, delay_line, ring, rec, stride, met, info, f_step, t
                 info[L.I_Q + i] = w.qm[i]
             break
         samples += 1
-        if mujoco:
-            for i in range(n):
-                rec[r_u + i, k] = w.u[i]
-            rec[r_f, k], rec[r_status, k] = f_step, status
-            if k == rec.shape[1] - 1:
+        if mujoco:  # the record, and MuJoCo's steps but after the last column
+            last = k == rec.shape[1] - 1
+            ok = mjc.call_after(
+                int(mj[MJ_AFTER]), mj.ctypes.data, w.u.ctypes.data, rec.ctypes.data, k, f_in, status, last
+            )
+            if last:
                 break
-            ok = _mj_advance(mj, w.u, n, pb.divergence_speed)
             k += 1
             t = k * dt
             if not ok:

@@ -1,14 +1,15 @@
 """The MuJoCo plant driven by the compiled controller step: per control period one forward
 pass for the reading and ``nstep`` physics steps, the readings written into preallocated arrays.
 
-The periods run in compiled code (:mod:`.mujoco_native`: MuJoCo's C functions and the
-controller step through their addresses, the GIL released), or, where that loop does not run
+The periods run in compiled code (:mod:`.mujoco_native`: the compiled closed loop, which holds
+the controller step, calls MuJoCo's C functions through their addresses, the GIL released), or,
+where that loop does not run
 (a force reader other than contact 0, no MuJoCo library found), in :func:`_python_periods`,
 which computes the same through the bindings (``mj_forward``, one ``mj_step`` call of nstep
 steps); the two give the same series bit for bit.
-Either runs what the readable path (:func:`adaptive_contact.simulate` with a
-:class:`~adaptive_contact.plants.mujoco_plant.MujocoPlant`) runs, in the same order of MuJoCo
-calls, so the two agree sample for sample; the readable path stays the reference. Covered: a
+Either computes what the readable path (:func:`adaptive_contact.simulate` with a
+:class:`~adaptive_contact.plants.mujoco_plant.MujocoPlant`) computes, in the same order, so the
+two agree sample for sample; the readable path stays the reference. Covered: a
 bare MuJoCo plant (no sensor or actuator wrapper) whose contact is constant in time with a
 linear force law, under any controller :class:`~adaptive_contact.fast.FastController` compiles,
 in sampled data without jitter. V and W are not computed on this path (NaN); the readable path
@@ -99,9 +100,11 @@ def _normal_force(plant):
 
 
 def _python_periods(plant, steps, views, force, ctrl, dt, top, series):
-    """The periods of :func:`_compiled_periods` in Python (MuJoCo through its
-    bindings, the step through its dispatcher): the same calls in the same order, and the same
-    (T, how). Runs where the native loop cannot (another force reader, no MuJoCo library)."""
+    """The periods of :func:`_compiled_periods` in Python (MuJoCo through its bindings, the step
+    through its dispatcher): the same computations in the same order (``mj_forward``, then one
+    ``mj_step`` call of ``steps`` steps, where the compiled loop splits them at MuJoCo's
+    ``mj_step1``/``mj_step2``), and the same (T, how). Runs where the compiled loop cannot
+    (another force reader, no MuJoCo library)."""
     import mujoco
 
     from .mujoco_native import COMPLETED, DIVERGED, SINGULAR
@@ -150,7 +153,7 @@ def _compiled_periods(ctrl, mj, series):
 
     Q, QD, U, F, status, states = series
     n, ns = Q.shape[1], states.shape[1]
-    r_q, r_qd, r_u, r_f, r_status, r_state, nrows = loop.mujoco_rows(n, ns)
+    r_q, r_qd, r_u, r_f, r_status, r_state, nrows = native.mujoco_rows(n, ns)
     rec = np.zeros((nrows, Q.shape[0]))
     info = np.zeros(L.info_len(n))
     _entry("run_one")(ctrl._P, rec, loop.MUJOCO, np.empty(L.N_METRICS), info, mj)
@@ -202,7 +205,9 @@ def simulate_mujoco(
     states = np.empty((total, ctrl.state.size))
     series = (Q, QD, U, F, status, states)
     buf = np.zeros(6)
-    mj = native.vector(plant, qpos, qvel, qfrc, buf, steps) if native_loop and native.covers(plant) else None
+    mj = None
+    if native_loop and native.covers(plant):
+        mj = native.vector(plant, qpos, qvel, qfrc, buf, steps, DIVERGENCE_SPEED, n, states.shape[1], total)
     if mj is not None:  # the compiled loop, the GIL released
         T, how = _compiled_periods(ctrl, mj, series)
         # mjData's clock where the Python loop leaves it (that loop sets it at every sample; the

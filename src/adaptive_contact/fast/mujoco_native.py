@@ -1,6 +1,8 @@
 """The MuJoCo loop of :mod:`.mujoco_loop` as compiled code: the compiled closed loop
-(:func:`.loop.closed_loop`, entry :func:`.loop.run_one`, stride ``MUJOCO``) calls MuJoCo's C
-functions through their addresses, with the GIL released for the whole run.
+(:func:`.loop.closed_loop`, entry :func:`.loop.run_one`, stride ``MUJOCO``) calls two compiled
+functions of this module each period (:func:`_measure` and :func:`_after`, numba ``cfunc``
+functions reached through their addresses), which call MuJoCo's C functions through theirs, with the GIL
+released for the whole run.
 
 The loop computes what the Python loop computes, in its order (the forward pass, the force
 reading ``mj_contactForce``, the controller step, one ``mj_step`` per physics step of the
@@ -10,7 +12,9 @@ period's position and velocity stages once for the reading and the first physics
 (``mj_step1``, ``mj_forwardSkip``, ``mj_step2``) rather than twice (``mj_forward``, then
 ``mj_step``). The controller step is the one :class:`~adaptive_contact.fast.FastController`
 calls, written once in the closed loop, which is compiled once for the per-run loop, the step
-and this loop: the problem is unpacked once a run, not once a step.
+and this loop: the problem is unpacked once a run, not once a step. The MuJoCo code stays out
+of the closed loop's machine code (two calls in it): the per-run loop is the same code as
+before it, and an edit here leaves its cache valid.
 
 MuJoCo's functions come from the library the ``mujoco`` package ships and has loaded
 (``ctypes`` opens the same file, which the dynamic loader does not load twice). Where it is not
@@ -29,9 +33,163 @@ import functools
 from pathlib import Path
 
 import numpy as np
+from llvmlite import ir
+from numba import carray, cfunc, types
+from numba.extending import intrinsic, register_jitable
+
+from . import loop
 
 # How the loop ended.
 COMPLETED, SINGULAR, DIVERGED = 0, 1, 2
+
+# The entries of the MuJoCo vector mj (float64; an address below 2**53 is an exact double): the
+# addresses of _measure and _after (loop.MJ_MEASURE, loop.MJ_AFTER), of MuJoCo's mj_forward,
+# mj_step, mj_contactForce, mj_step1, mj_forwardSkip, mj_step2, of the mjModel and mjData, of
+# mjData's qpos, qvel and qfrc_applied at the arm's first joint, of 6 doubles for the contact
+# force; the physics steps of a period; 1.0 where a period computes its position and velocity
+# stages once (mj_step1, mj_forwardSkip, mj_step2: the Euler integrator), else 0.0; the
+# divergence speed; n; the state's length; the record's columns.
+(MJ_FORWARD, MJ_STEP, MJ_CONTACT_FORCE, MJ_STEP1, MJ_SKIP, MJ_STEP2) = range(2, 8)
+MJ_MODEL, MJ_DATA, MJ_QPOS, MJ_QVEL, MJ_QFRC, MJ_BUF = range(8, 14)
+MJ_STEPS, MJ_SPLIT, MJ_TOP, MJ_N, MJ_NS, MJ_TOTAL, MJ_LEN = range(14, 21)
+assert (loop.MJ_MEASURE, loop.MJ_AFTER) == (0, 1)
+# mjtStage's mjSTAGE_VEL: mj_forwardSkip from it skips the position and velocity stages.
+_STAGE_VEL = 2
+
+_VOIDP = ir.IntType(8).as_pointer()
+_F64P = ir.DoubleType().as_pointer()
+
+
+@register_jitable
+def mujoco_rows(n, ns):
+    """The rows of a MuJoCo run's record (one column a sample): q (n), qd (n), u (n), f, status,
+    the state before the step (ns), then their number."""
+    return 0, n, 2 * n, 3 * n, 3 * n + 1, 3 * n + 2, 3 * n + 2 + ns
+
+
+@intrinsic
+def _call_md(typingctx, fn, m, d):
+    """``void fn(const mjModel* m, mjData* d)`` at address fn (mj_forward, mj_step, mj_step1,
+    mj_step2)."""
+    sig = types.void(types.int64, types.int64, types.int64)
+
+    def codegen(context, builder, signature, args):
+        fnty = ir.FunctionType(ir.VoidType(), [_VOIDP, _VOIDP])
+        f = builder.inttoptr(args[0], fnty.as_pointer())
+        builder.call(f, [builder.inttoptr(args[1], _VOIDP), builder.inttoptr(args[2], _VOIDP)])
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@intrinsic
+def _call_skip(typingctx, fn, m, d, skipstage, skipsensor):
+    """``void mj_forwardSkip(const mjModel* m, mjData* d, int skipstage, int skipsensor)`` at
+    address fn."""
+    sig = types.void(types.int64, types.int64, types.int64, types.int64, types.int64)
+
+    def codegen(context, builder, signature, args):
+        i32 = ir.IntType(32)
+        fnty = ir.FunctionType(ir.VoidType(), [_VOIDP, _VOIDP, i32, i32])
+        f = builder.inttoptr(args[0], fnty.as_pointer())
+        m_, d_ = (builder.inttoptr(args[k], _VOIDP) for k in (1, 2))
+        builder.call(f, [m_, d_, builder.trunc(args[3], i32), builder.trunc(args[4], i32)])
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@intrinsic
+def _call_contact_force(typingctx, fn, m, d, i, out):
+    """``void mj_contactForce(const mjModel* m, const mjData* d, int id, mjtNum out[6])`` at
+    address fn (out: the address of 6 doubles)."""
+    sig = types.void(types.int64, types.int64, types.int64, types.int64, types.int64)
+
+    def codegen(context, builder, signature, args):
+        i32 = ir.IntType(32)
+        fnty = ir.FunctionType(ir.VoidType(), [_VOIDP, _VOIDP, i32, _VOIDP])
+        f = builder.inttoptr(args[0], fnty.as_pointer())
+        m_, d_, out_ = (builder.inttoptr(args[k], _VOIDP) for k in (1, 2, 4))
+        builder.call(f, [m_, d_, builder.trunc(args[3], i32), out_])
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@intrinsic
+def _doubles(typingctx, at):
+    """The address ``at`` as a pointer to doubles (for numba.carray)."""
+    sig = types.CPointer(types.float64)(types.int64)
+
+    def codegen(context, builder, signature, args):
+        return builder.inttoptr(args[0], _F64P)
+
+    return sig, codegen
+
+
+_ADDR = types.int64
+
+
+@cfunc(types.float64(_ADDR, _ADDR, _ADDR, _ADDR, types.int64), cache=True)
+def _measure(mj_at, x_at, S_at, rec_at, k):
+    """The forward pass at mjData's state under the torque held (mj_forward, or mj_step1 and
+    mj_forwardSkip from the acceleration stage), x = (q, qd) read from mjData, x and the state S
+    into column k of the record; returns the normal force of contact 0 (mj_contactForce; 0
+    without contact)."""
+    mj = carray(_doubles(mj_at), (MJ_LEN,))
+    n, ns, total = int(mj[MJ_N]), int(mj[MJ_NS]), int(mj[MJ_TOTAL])
+    r_q, r_qd, _, _, _, r_state, nrows = mujoco_rows(n, ns)
+    x, S = carray(_doubles(x_at), (2 * n,)), carray(_doubles(S_at), (ns,))
+    rec = carray(_doubles(rec_at), (nrows, total))
+    m, d = int(mj[MJ_MODEL]), int(mj[MJ_DATA])
+    if mj[MJ_SPLIT] > 0.0:
+        _call_md(int(mj[MJ_STEP1]), m, d)
+        _call_skip(int(mj[MJ_SKIP]), m, d, _STAGE_VEL, 0)
+    else:
+        _call_md(int(mj[MJ_FORWARD]), m, d)
+    qpos, qvel = carray(_doubles(int(mj[MJ_QPOS])), (n,)), carray(_doubles(int(mj[MJ_QVEL])), (n,))
+    for i in range(n):
+        x[i] = qpos[i]
+        x[n + i] = qvel[i]
+        rec[r_q + i, k] = qpos[i]
+        rec[r_qd + i, k] = qvel[i]
+    for i in range(ns):
+        rec[r_state + i, k] = S[i]
+    _call_contact_force(int(mj[MJ_CONTACT_FORCE]), m, d, 0, int(mj[MJ_BUF]))
+    return abs(carray(_doubles(int(mj[MJ_BUF])), (6,))[0])
+
+
+@cfunc(types.int64(_ADDR, _ADDR, _ADDR, types.int64, types.float64, types.int64, types.int64), cache=True)
+def _after(mj_at, u_at, rec_at, k, f, status, last):
+    """The torque u, the force f and the status into column k of the record; then, unless
+    ``last``, qfrc_applied = u and the period's physics steps (mj_step2 first where the reading
+    ran mj_step1). Returns 1 where the state after them is finite with every |qd_i| below the
+    divergence speed and u finite (and at the last column), else 0."""
+    mj = carray(_doubles(mj_at), (MJ_LEN,))
+    n, ns, total = int(mj[MJ_N]), int(mj[MJ_NS]), int(mj[MJ_TOTAL])
+    _, _, r_u, r_f, r_status, _, nrows = mujoco_rows(n, ns)
+    u, rec = carray(_doubles(u_at), (n,)), carray(_doubles(rec_at), (nrows, total))
+    for i in range(n):
+        rec[r_u + i, k] = u[i]
+    rec[r_f, k] = f
+    rec[r_status, k] = status
+    if last:
+        return 1
+    m, d = int(mj[MJ_MODEL]), int(mj[MJ_DATA])
+    qpos, qvel = carray(_doubles(int(mj[MJ_QPOS])), (n,)), carray(_doubles(int(mj[MJ_QVEL])), (n,))
+    qfrc = carray(_doubles(int(mj[MJ_QFRC])), (n,))
+    for i in range(n):
+        qfrc[i] = u[i]
+    step = int(mj[MJ_STEP])
+    _call_md(int(mj[MJ_STEP2]) if mj[MJ_SPLIT] > 0.0 else step, m, d)
+    for _ in range(int(mj[MJ_STEPS]) - 1):
+        _call_md(step, m, d)
+    top = mj[MJ_TOP]
+    ok = True
+    for i in range(n):
+        ok = ok and -top < qvel[i] < top and np.isfinite(qpos[i]) and np.isfinite(u[i])
+    return 1 if ok else 0
+
 
 # The smallest arena (bytes) covers() accepts: a thousand times what the generated arms use.
 MIN_ARENA = 1 << 21
@@ -59,7 +217,7 @@ def _library() -> Path | None:
     return found[0] if found else None
 
 
-# The MuJoCo functions the compiled loop calls, in the order of loop.MJ_FORWARD ... MJ_STEP2.
+# The MuJoCo functions the compiled loop calls, in the order of MJ_FORWARD ... MJ_STEP2.
 _NAMES = ("mj_forward", "mj_step", "mj_contactForce", "mj_step1", "mj_forwardSkip", "mj_step2")
 
 
@@ -82,16 +240,15 @@ def _mujoco_functions() -> tuple[int, ...] | None:
         return None
 
 
-def vector(plant, qpos, qvel, qfrc, buf, steps: int) -> np.ndarray | None:
-    """The compiled loop's description of this MuJoCo plant (``loop.MJ_LEN`` doubles, see
-    ``loop.MJ_FORWARD``): MuJoCo's functions, the plant's mjModel and mjData, the addresses of
-    the views qpos, qvel and qfrc of mjData's joint buffers (contiguous) and of ``buf`` (6
-    doubles, kept alive by the caller), ``steps`` physics steps a period, and whether a period
-    splits its forward pass (the Euler integrator). None where MuJoCo's library is not found
-    (the caller then runs its Python loop)."""
+def vector(plant, qpos, qvel, qfrc, buf, steps: int, top: float, n: int, ns: int, total: int):
+    """The MuJoCo vector of the compiled loop (:data:`MJ_LEN` doubles, see :data:`MJ_FORWARD`):
+    the addresses of :func:`_measure` and :func:`_after`, of MuJoCo's functions, of the plant's
+    mjModel and mjData, of the views qpos, qvel and qfrc of mjData's joint buffers (contiguous)
+    and of ``buf`` (6 doubles, kept alive by the caller); ``steps`` physics steps a period,
+    whether a period splits its forward pass (the Euler integrator), the divergence speed
+    ``top``, n joints, the state's length ns and the record's ``total`` columns. None where
+    MuJoCo's library is not found (the caller then runs its Python loop)."""
     import mujoco
-
-    from . import loop
 
     fns = _mujoco_functions()
     if fns is None:
@@ -100,6 +257,8 @@ def vector(plant, qpos, qvel, qfrc, buf, steps: int) -> np.ndarray | None:
         if not (a.flags.c_contiguous and a.dtype == np.float64):
             raise ValueError("the compiled MuJoCo loop reads and writes contiguous float64 buffers")
     addresses = (
+        _measure.address,
+        _after.address,
         *fns,
         plant.model._address,
         plant.data._address,
@@ -111,6 +270,6 @@ def vector(plant, qpos, qvel, qfrc, buf, steps: int) -> np.ndarray | None:
     if any(a <= 0 or a >= 2**53 for a in addresses):  # a double holds an address below 2**53 exactly
         return None
     split = plant.model.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER
-    mj = np.array([*addresses, steps, 1.0 if split else 0.0], dtype=np.float64)
-    assert mj.size == loop.MJ_LEN
+    mj = np.array([*addresses, steps, 1.0 if split else 0.0, top, n, ns, total], dtype=np.float64)
+    assert mj.size == MJ_LEN
     return mj
