@@ -575,22 +575,54 @@ def test_island_discovery_is_off_and_changes_no_number():
 
 
 def test_the_closed_loop_refuses_a_mujoco_run_without_its_mujoco_vector():
-    """Stride MUJOCO with an empty MuJoCo vector (or a record without columns) is an error, not a
-    call through an address read out of bounds."""
+    """Stride MUJOCO with a vector that is not a MuJoCo vector for this run (empty, short, or
+    made for another record) is an error, not a call through an address read out of bounds."""
     from adaptive_contact import SampledData
     from adaptive_contact.fast import _entry, compile_setup, loop, mujoco_native
     from adaptive_contact.fast import layout as L
 
     setup = build(load_scenario("paper", {"simulation.mode": "sampled", "simulation.duration": 0.01}))
     prob = compile_setup(setup, SampledData(1000.0))
-    nrows = mujoco_native.mujoco_rows(2, L.initial_state(prob.vector).size)[-1]
-    for mj, cols in ((np.zeros(0), 11), (np.zeros(mujoco_native.MJ_LEN), 0)):
+    ns = L.initial_state(prob.vector).size
+    nrows = mujoco_native.mujoco_rows(2, ns)[-1]
+    fitting = np.zeros(mujoco_native.MJ_LEN)
+    fitting[[mujoco_native.MJ_N, mujoco_native.MJ_NS, mujoco_native.MJ_TOTAL]] = 2, ns, 11
+    other_total = fitting.copy()
+    other_total[mujoco_native.MJ_TOTAL] = 12
+    for mj, shape in (
+        (np.zeros(0), (nrows, 11)),
+        (np.zeros(5), (nrows, 11)),
+        (other_total, (nrows, 11)),
+        (fitting, (nrows + 1, 11)),
+        (fitting, (nrows, 0)),
+    ):
         with pytest.raises(ValueError, match="a MuJoCo run needs its MuJoCo vector"):
             _entry("run_one")(
-                prob.vector,
-                np.zeros((nrows, cols)),
-                loop.MUJOCO,
-                np.empty(L.N_METRICS),
-                np.zeros(L.info_len(2)),
-                mj,
+                prob.vector, np.zeros(shape), loop.MUJOCO, np.empty(L.N_METRICS), np.zeros(L.info_len(2)), mj
             )
+
+
+def test_a_start_beyond_mujocos_bound_gives_both_loops_the_same_series():
+    """A joint speed beyond MuJoCo's bound (mjMAXVAL, 1e10) at the start: mj_step1 would reset
+    the state before the reading where mj_forward does not, so the compiled loop makes the
+    Python loop's calls there, and the two give the same series."""
+    import dataclasses
+
+    from adaptive_contact import SampledData
+    from adaptive_contact.fast.mujoco_loop import simulate_mujoco
+    from adaptive_contact.plants.mujoco_plant import mujoco_plant_for
+
+    setup = build(load_scenario("paper", {"simulation.mode": "sampled", "simulation.duration": 0.02}))
+    setup = dataclasses.replace(setup, initial=dataclasses.replace(setup.initial, qd=np.array([0.0, 2e10])))
+    out = []
+    for native in (True, False):
+        try:
+            res = simulate_mujoco(
+                dataclasses.replace(setup, plant=mujoco_plant_for(setup)),
+                SampledData(1000.0),
+                native_loop=native,
+            )
+            out.append((res.stop_reason, *(getattr(res, k).tobytes() for k in ("t", "q", "qd", "f", "u"))))
+        except Exception as exc:  # the same error from both
+            out.append((type(exc).__name__, str(exc)))
+    assert out[0] == out[1]

@@ -819,12 +819,11 @@ def prepare(P):
 
 # closed_loop's stride for one controller step (controller_step) instead of a run.
 STEP_ONLY = -1
-# closed_loop's stride for a run on a MuJoCo plant (mujoco_loop), which the vector mj describes:
-# mj[MJ_MEASURE] and mj[MJ_AFTER] are the addresses of two compiled functions
-# (:mod:`.mujoco_native`; see :func:`._mjcalls.call_measure` and :func:`._mjcalls.call_after`),
-# and the rest of mj is theirs.
+# closed_loop's stride for a run on a MuJoCo plant (mujoco_loop), which the vector mj describes
+# (:mod:`._mjcalls`): mj[MJ_MEASURE] and mj[MJ_AFTER] are the addresses of two compiled
+# functions (:mod:`.mujoco_native`; see :func:`._mjcalls.call_measure` and
+# :func:`._mjcalls.call_after`), and the rest of mj is theirs.
 MUJOCO = -2
-MJ_MEASURE, MJ_AFTER = 0, 1
 
 
 @njit(cache=True, nogil=True, _nrt=False)
@@ -841,13 +840,13 @@ def closed_loop(pb, w, S, x, delay_line, ring, rec, stride, met, info, f_step, t
     returns the force; the controller step runs as with STEP_ONLY; a function at mj[MJ_AFTER]
     records the torque, the force and the status and, but after the last column of rec, runs
     the period's physics steps and says whether the state stays finite and slow. The MuJoCo
-    code is theirs, compiled apart: in this loop it is two calls, so that the per-run loop keeps
-    its machine code. The controller step is written once in this function,
+    code is theirs, compiled apart: in this loop it is two calls in branches the other strides
+    do not take. The controller step is written once in this function,
     so that numba compiles the law and the defences once for every entry point (they are most
     of the compile time).
 
     Compiled without numba's runtime (``_nrt=False``): nothing in here allocates or counts
-    references, and the kernels are inlined (no calls in the period loop), which is what makes a
+    references, and the kernels are inlined (no calls in the period loop but MuJoCo's), which is what makes a
     period cost under a microsecond rather than ten. The caller makes pb and w (views need the
     runtime); numba's IR inliner is kept out of functions that run with it. Passing pb and w
     costs about a microsecond per call, which a run pays once and a controller step each time.
@@ -861,15 +860,15 @@ def closed_loop(pb, w, S, x, delay_line, ring, rec, stride, met, info, f_step, t
     outcome = L.OUT_OK
     step_only = stride == STEP_ONLY
     mujoco = stride == MUJOCO
-    if mujoco and (mj.shape[0] < 2 or rec.shape[1] == 0):
-        raise ValueError("a MuJoCo run needs its MuJoCo vector mj and a record of one column or more")
+    if mujoco and not mjc.mujoco_vector_fits(mj, n, S.shape[0], rec):
+        raise ValueError("a MuJoCo run needs its MuJoCo vector mj, for its n, state and record")
     t, k, rows, samples = t_step if step_only else 0.0, 0, 0, 0
     while True:
         q, qd = x[:n], x[n:]
         f_in = f_step
         if mujoco:  # MuJoCo's reading, as a step from Python gets it
             f_in = mjc.call_measure(
-                int(mj[MJ_MEASURE]), mj.ctypes.data, x.ctypes.data, S.ctypes.data, rec.ctypes.data, k
+                int(mj[mjc.MJ_MEASURE]), mj.ctypes.data, x.ctypes.data, S.ctypes.data, rec.ctypes.data, k
             )
         if step_only or mujoco:  # the measurement is given: no plant, nothing true to reuse
             f_true, f_meas, k_s = f_in, f_in, 0.0
@@ -910,7 +909,7 @@ def closed_loop(pb, w, S, x, delay_line, ring, rec, stride, met, info, f_step, t
         if mujoco:  # the record, and MuJoCo's steps but after the last column
             last = k == rec.shape[1] - 1
             ok = mjc.call_after(
-                int(mj[MJ_AFTER]), mj.ctypes.data, w.u.ctypes.data, rec.ctypes.data, k, f_in, status, last
+                int(mj[mjc.MJ_AFTER]), mj.ctypes.data, w.u.ctypes.data, rec.ctypes.data, k, f_in, status, last
             )
             if last:
                 break

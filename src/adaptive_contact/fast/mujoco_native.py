@@ -13,8 +13,8 @@ period's position and velocity stages once for the reading and the first physics
 ``mj_step``). The controller step is the one :class:`~adaptive_contact.fast.FastController`
 calls, written once in the closed loop, which is compiled once for the per-run loop, the step
 and this loop: the problem is unpacked once a run, not once a step. The MuJoCo code stays out
-of the closed loop's machine code (two calls in it): the per-run loop is the same code as
-before it, and an edit here leaves its cache valid.
+of the closed loop's machine code (two calls in it, in branches the per-run loop does not take),
+and an edit here leaves the per-run loop's cache valid.
 
 MuJoCo's functions come from the library the ``mujoco`` package ships and has loaded
 (``ctypes`` opens the same file, which the dynamic loader does not load twice). Where it is not
@@ -35,36 +35,43 @@ from pathlib import Path
 import numpy as np
 from llvmlite import ir
 from numba import carray, cfunc, types
-from numba.extending import intrinsic, register_jitable
+from numba.extending import intrinsic
 
-from . import loop
+from ._mjcalls import (
+    MJ_AFTER,
+    MJ_BUF,
+    MJ_CONTACT_FORCE,
+    MJ_DATA,
+    MJ_FORWARD,
+    MJ_LEN,
+    MJ_MEASURE,
+    MJ_MODEL,
+    MJ_N,
+    MJ_NS,
+    MJ_QFRC,
+    MJ_QPOS,
+    MJ_QVEL,
+    MJ_SKIP,
+    MJ_SPLIT,
+    MJ_STEP,
+    MJ_STEP1,
+    MJ_STEP2,
+    MJ_STEPS,
+    MJ_TOP,
+    MJ_TOTAL,
+    mujoco_rows,
+)
 
 # How the loop ended.
 COMPLETED, SINGULAR, DIVERGED = 0, 1, 2
 
-# The entries of the MuJoCo vector mj (float64; an address below 2**53 is an exact double): the
-# addresses of _measure and _after (loop.MJ_MEASURE, loop.MJ_AFTER), of MuJoCo's mj_forward,
-# mj_step, mj_contactForce, mj_step1, mj_forwardSkip, mj_step2, of the mjModel and mjData, of
-# mjData's qpos, qvel and qfrc_applied at the arm's first joint, of 6 doubles for the contact
-# force; the physics steps of a period; 1.0 where a period computes its position and velocity
-# stages once (mj_step1, mj_forwardSkip, mj_step2: the Euler integrator), else 0.0; the
-# divergence speed; n; the state's length; the record's columns.
-(MJ_FORWARD, MJ_STEP, MJ_CONTACT_FORCE, MJ_STEP1, MJ_SKIP, MJ_STEP2) = range(2, 8)
-MJ_MODEL, MJ_DATA, MJ_QPOS, MJ_QVEL, MJ_QFRC, MJ_BUF = range(8, 14)
-MJ_STEPS, MJ_SPLIT, MJ_TOP, MJ_N, MJ_NS, MJ_TOTAL, MJ_LEN = range(14, 21)
-assert (loop.MJ_MEASURE, loop.MJ_AFTER) == (0, 1)
 # mjtStage's mjSTAGE_VEL: mj_forwardSkip from it skips the position and velocity stages.
 _STAGE_VEL = 2
+# mjMAXVAL (mjtype.h): the largest |qpos|, |qvel| mj_checkPos and mj_checkVel let pass.
+_MAXVAL = 1e10
 
 _VOIDP = ir.IntType(8).as_pointer()
 _F64P = ir.DoubleType().as_pointer()
-
-
-@register_jitable
-def mujoco_rows(n, ns):
-    """The rows of a MuJoCo run's record (one column a sample): q (n), qd (n), u (n), f, status,
-    the state before the step (ns), then their number."""
-    return 0, n, 2 * n, 3 * n, 3 * n + 1, 3 * n + 2, 3 * n + 2 + ns
 
 
 @intrinsic
@@ -256,6 +263,7 @@ def vector(plant, qpos, qvel, qfrc, buf, steps: int, top: float, n: int, ns: int
     for a in (qpos, qvel, qfrc, buf):
         if not (a.flags.c_contiguous and a.dtype == np.float64):
             raise ValueError("the compiled MuJoCo loop reads and writes contiguous float64 buffers")
+    assert (MJ_MEASURE, MJ_AFTER, MJ_FORWARD) == (0, 1, 2)
     addresses = (
         _measure.address,
         _after.address,
@@ -269,7 +277,11 @@ def vector(plant, qpos, qvel, qfrc, buf, steps: int, top: float, n: int, ns: int
     )
     if any(a <= 0 or a >= 2**53 for a in addresses):  # a double holds an address below 2**53 exactly
         return None
-    split = plant.model.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER
+    # mj_step1 checks the state (mj_checkPos, mj_checkVel) before the reading, mj_forward does
+    # not: a state beyond MuJoCo's bound (mjMAXVAL) at the start, which MuJoCo resets, runs the
+    # unsplit calls (later states stay below the loop's divergence speed)
+    start_ok = bool(np.all(np.abs(plant.data.qpos) < _MAXVAL) and np.all(np.abs(plant.data.qvel) < _MAXVAL))
+    split = plant.model.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER and start_ok
     mj = np.array([*addresses, steps, 1.0 if split else 0.0, top, n, ns, total], dtype=np.float64)
     assert mj.size == MJ_LEN
     return mj
