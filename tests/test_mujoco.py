@@ -602,7 +602,7 @@ def test_the_closed_loop_refuses_a_mujoco_run_without_its_mujoco_vector():
             )
 
 
-def test_a_start_beyond_mujocos_bound_gives_both_loops_the_same_series():
+def test_a_start_beyond_mujocos_bound_gives_both_loops_the_same_series(tmp_path, monkeypatch):
     """A joint speed beyond MuJoCo's bound (mjMAXVAL, 1e10) at the start: mj_step1 would reset
     the state before the reading where mj_forward does not, so the compiled loop makes the
     Python loop's calls there, and the two give the same series."""
@@ -611,6 +611,8 @@ def test_a_start_beyond_mujocos_bound_gives_both_loops_the_same_series():
     from adaptive_contact import SampledData
     from adaptive_contact.fast.mujoco_loop import simulate_mujoco
     from adaptive_contact.plants.mujoco_plant import mujoco_plant_for
+
+    monkeypatch.chdir(tmp_path)  # MuJoCo writes its warning to MUJOCO_LOG.TXT here
 
     setup = build(load_scenario("paper", {"simulation.mode": "sampled", "simulation.duration": 0.02}))
     setup = dataclasses.replace(setup, initial=dataclasses.replace(setup.initial, qd=np.array([0.0, 2e10])))
