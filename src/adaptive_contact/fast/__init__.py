@@ -215,7 +215,8 @@ def run_fast(setup, mode=None, record: int = 1) -> SimulationResult:
     return run(setup, mode, engine="compiled").raise_error().result
 
 
-# run_one's MuJoCo vector for a run on the analytic plant (loop.MJ_LEN: only for stride MUJOCO).
+# run_one's MuJoCo vector for a run on the analytic plant (_mjcalls.MJ_LEN entries only with
+# stride MUJOCO).
 _NO_MUJOCO = np.zeros(0)
 
 

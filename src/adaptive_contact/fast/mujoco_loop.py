@@ -207,7 +207,7 @@ def simulate_mujoco(
     buf = np.zeros(6)
     mj = None
     if native_loop and native.covers(plant):
-        mj = native.vector(plant, qpos, qvel, qfrc, buf, steps, DIVERGENCE_SPEED, n, states.shape[1], total)
+        mj = native.vector(plant, qpos, qvel, qfrc, buf, steps, DIVERGENCE_SPEED, states.shape[1], total)
     if mj is not None:  # the compiled loop, the GIL released
         T, how = _compiled_periods(ctrl, mj, series)
         # mjData's clock where the Python loop leaves it (that loop sets it at every sample; the

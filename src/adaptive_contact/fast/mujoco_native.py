@@ -247,14 +247,14 @@ def _mujoco_functions() -> tuple[int, ...] | None:
         return None
 
 
-def vector(plant, qpos, qvel, qfrc, buf, steps: int, top: float, n: int, ns: int, total: int):
+def vector(plant, qpos, qvel, qfrc, buf, steps: int, top: float, ns: int, total: int):
     """The MuJoCo vector of the compiled loop (:data:`MJ_LEN` doubles, see :data:`MJ_FORWARD`):
     the addresses of :func:`_measure` and :func:`_after`, of MuJoCo's functions, of the plant's
     mjModel and mjData, of the views qpos, qvel and qfrc of mjData's joint buffers (contiguous)
     and of ``buf`` (6 doubles, kept alive by the caller); ``steps`` physics steps a period,
     whether a period splits its forward pass (the Euler integrator), the divergence speed
-    ``top``, n joints, the state's length ns and the record's ``total`` columns. None where
-    MuJoCo's library is not found (the caller then runs its Python loop)."""
+    ``top``, n (qpos's size), the state's length ns and the record's ``total`` columns. None
+    where MuJoCo's library is not found (the caller then runs its Python loop)."""
     import mujoco
 
     fns = _mujoco_functions()
@@ -282,6 +282,6 @@ def vector(plant, qpos, qvel, qfrc, buf, steps: int, top: float, n: int, ns: int
     # unsplit calls (later states stay below the loop's divergence speed)
     start_ok = bool(np.all(np.abs(plant.data.qpos) < _MAXVAL) and np.all(np.abs(plant.data.qvel) < _MAXVAL))
     split = plant.model.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER and start_ok
-    mj = np.array([*addresses, steps, 1.0 if split else 0.0, top, n, ns, total], dtype=np.float64)
+    mj = np.array([*addresses, steps, 1.0 if split else 0.0, top, qpos.size, ns, total], dtype=np.float64)
     assert mj.size == MJ_LEN
     return mj
